@@ -1,6 +1,110 @@
-//! The command line (under construction).
+//! The command line: `run`, `check`, `inspect`, `plot`, `bench` (DESIGN §4).
+//!
+//! This layer only parses arguments, sets up logging and threads, and maps results to exit
+//! codes; the work is in [`crate::job`].
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Exit codes of DESIGN §4.
+pub mod exit {
+    /// Finished.
+    pub const OK: i32 = 0;
+    /// Anything else (I/O failure, failed checkpoint write, ...).
+    pub const FAILURE: i32 = 1;
+    /// Invalid job or usage.
+    pub const INVALID: i32 = 2;
+    /// Numerical instability detected; the last good checkpoint is kept.
+    pub const UNSTABLE: i32 = 3;
+    /// Stopped by a signal or `--max-wall` after writing a checkpoint: run again to resume.
+    pub const STOPPED: i32 = 75;
+}
+
+/// lbdem: D3Q19 lattice Boltzmann + Hertz-Mindlin DEM (immersed moving boundary), as batch jobs.
+#[derive(Parser, Debug)]
+#[command(name = "lbdem", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run one or more jobs (each resumes from its newest valid checkpoint unless --fresh).
+    Run(RunArgs),
+    /// Validate a job and print every derived parameter and estimate.
+    Check {
+        /// The job file.
+        job: PathBuf,
+    },
+    /// Describe a checkpoint or run folder: header, lineage, sections, checksums, state_hash.
+    Inspect {
+        /// A checkpoint file or a run folder (its newest valid checkpoint).
+        path: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Print the particle table as CSV (id, x, y, z, vx, vy, vz, wx, wy, wz, diameter).
+        #[arg(long)]
+        particles: bool,
+    },
+    /// Regenerate plots from series.csv and the checkpoints of one or more run folders
+    /// (several runs: also a comparison figure).
+    Plot {
+        /// Run folders.
+        #[arg(required = true)]
+        run_dirs: Vec<PathBuf>,
+    },
+    /// Speed and accuracy-versus-cost benchmarks.
+    Bench(crate::job::bench::BenchArgs),
+}
+
+/// Arguments of `lbdem run`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Job files, run in order (a collapse runs its deposition first when needed).
+    #[arg(required = true)]
+    pub jobs: Vec<PathBuf>,
+    /// Folder holding the run folders.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Start over: delete the named jobs' checkpoints and outputs first.
+    #[arg(long)]
+    pub fresh: bool,
+    /// Stop (with a checkpoint, exit 75) once this much simulated time of the job is done.
+    #[arg(long, value_name = "SECONDS")]
+    pub until: Option<f64>,
+    /// Stop (with a checkpoint, exit 75) after this much wall time, e.g. 23h50m.
+    #[arg(long, value_name = "DURATION", value_parser = crate::job::duration::parse_duration_arg)]
+    pub max_wall: Option<std::time::Duration>,
+    /// Run even if the memory estimate exceeds the available memory.
+    #[arg(long)]
+    pub force: bool,
+}
 
 /// Entry point of the binary; returns the process exit code.
 pub fn main() -> i32 {
-    0
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return match e.kind() {
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => exit::OK,
+                _ => exit::INVALID,
+            };
+        }
+    };
+    crate::job::logging::init_stderr();
+    match cli.command {
+        Command::Run(args) => crate::job::runner::run_jobs(&args),
+        Command::Check { job } => crate::job::commands::check(&job),
+        Command::Inspect { path, json, particles } => crate::job::commands::inspect(&path, json, particles),
+        Command::Plot { run_dirs } => crate::job::commands::plot(&run_dirs),
+        Command::Bench(args) => crate::job::bench::run(&args),
+    }
 }

@@ -1,0 +1,69 @@
+//! Progress on stderr: a bar on a terminal (simulated time, ETA, speeds), plain periodic log
+//! lines otherwise (batch logs).
+
+use crate::state::{Model, State};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+/// Progress reporter of one run.
+pub struct Progress {
+    bar: Option<ProgressBar>,
+    name: String,
+    end_step: u64,
+    start: Instant,
+    start_step: u64,
+    last_line: Instant,
+    every: Duration,
+}
+
+impl Progress {
+    /// Start reporting; `end_step` is the job's last step (an estimate for depositions).
+    pub fn new(name: &str, end_step: u64, step: u64, _model: &Model) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = ProgressBar::new(end_step.max(1));
+            b.set_style(
+                ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% {msg} ETA {eta}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+            b.set_prefix(name.to_string());
+            b.set_position(step);
+            b
+        });
+        Self {
+            bar,
+            name: name.to_string(),
+            end_step,
+            start: Instant::now(),
+            start_step: step,
+            last_line: Instant::now(),
+            every: Duration::from_secs(30),
+        }
+    }
+
+    /// Report the state after a chunk of steps.
+    pub fn update(&mut self, state: &State, model: &Model) {
+        let step = state.clock.step;
+        let wall = self.start.elapsed().as_secs_f64().max(1e-9);
+        let done = step.saturating_sub(self.start_step);
+        let speeds = model.speed_summary(done, wall, state);
+        let msg = format!("t = {:.4} s, {speeds}", state.clock.time_s());
+        if let Some(b) = &self.bar {
+            b.set_position(step.min(self.end_step));
+            b.set_message(msg);
+        } else if self.last_line.elapsed() >= self.every {
+            self.last_line = Instant::now();
+            let frac = step as f64 / self.end_step.max(1) as f64;
+            let eta = if done > 0 { (self.end_step.saturating_sub(step)) as f64 * wall / done as f64 } else { f64::NAN };
+            tracing::info!("{}: step {step}/{} ({:.1}%), {msg}, ETA {:.0} s", self.name, self.end_step, 100.0 * frac, eta);
+        }
+    }
+
+    /// Clear the bar.
+    pub fn finish(&mut self) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+    }
+}
