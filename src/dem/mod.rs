@@ -1,1 +1,938 @@
-//! dem (under construction).
+//! The particles: a discrete element model of spheres (DESIGN §2, issue 3).
+//!
+//! - State as structure-of-arrays ([`Particles`]), contacts with their tangential springs
+//!   ([`Contacts`]), planar walls ([`Wall`]; the domain's non-periodic faces become walls
+//!   automatically), a periodic or walled box ([`DemDomain`]).
+//! - Contact law: simplified Hertz-Mindlin with tangential history, as LIGGGHTS
+//!   `model hertz tangential history` ([`contact`], validation.md §4). The normal force is not
+//!   clamped at zero, which realises the input restitution coefficient (see [`contact`]).
+//! - Neighbours: cell list -> half Verlet list with a skin, rebuilt when the largest displacement
+//!   since the last build exceeds half the skin ([`neighbour`]).
+//! - Integration: symplectic Euler (kick then drift) for translation and rotation,
+//!   v_{n+1} = v_n + F(x_n, v_n)/m dt, x_{n+1} = x_n + v_{n+1} dt, the same for omega with the
+//!   torque, and q_{n+1} = exp(omega_{n+1} dt) q_n for the orientation. Forces are recomputed
+//!   from the state at the start of each step, so the state needs no stored forces.
+//!
+//! **Determinism.** Each pair's force is computed once (in parallel over pairs, each pair reading
+//! only its own state); each particle then sums its touching pairs in ascending partner index,
+//! then its walls in wall order. Neither the thread count nor the moment the Verlet list was
+//! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
+//! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
+
+pub mod bench;
+pub mod contact;
+pub mod neighbour;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
+use neighbour::NeighbourList;
+
+/// Particles per rayon task in the per-particle passes.
+const PARTICLE_CHUNK: usize = 512;
+/// Pairs per rayon task in the pair pass.
+const PAIR_CHUNK: usize = 2048;
+
+/// A particle material (SI).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Material {
+    /// Density (kg/m^3).
+    pub density_kg_m3: f64,
+    /// Young's modulus (Pa); `f64::INFINITY` makes a rigid material (for walls).
+    pub youngs_modulus_pa: f64,
+    /// Poisson's ratio.
+    pub poisson_ratio: f64,
+    /// Coefficient of restitution, 0 < e <= 1.
+    pub restitution: f64,
+    /// Coulomb friction coefficient (>= 0); 0 skips all tangential work.
+    pub friction: f64,
+}
+
+/// The evolving particle state, structure-of-arrays; everything here is checkpointed.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Particles {
+    /// Stable id (survives removal of other particles).
+    pub id: Vec<u64>,
+    /// Centre position (m); periodic coordinates are kept in [0, L).
+    pub pos: Vec<Vector3<f64>>,
+    /// Velocity (m/s).
+    pub vel: Vec<Vector3<f64>>,
+    /// Angular velocity (rad/s).
+    pub omega: Vec<Vector3<f64>>,
+    /// Orientation.
+    pub orient: Vec<UnitQuaternion<f64>>,
+    /// Radius (m).
+    pub radius: Vec<f64>,
+    /// Mass (kg).
+    pub mass: Vec<f64>,
+    /// Moment of inertia about the centre (kg m^2), 2/5 m R^2 for a solid sphere.
+    pub inertia: Vec<f64>,
+    /// Index into [`DemParams::materials`].
+    pub material: Vec<u16>,
+    /// A fixed particle keeps its prescribed velocity and angular velocity (it still moves with
+    /// them, and still records its contact force and torque).
+    pub fixed: Vec<bool>,
+    /// External (hydrodynamic) force (N), held fixed over the sub-steps of one [`Dem::step`].
+    pub force_ext: Vec<Vector3<f64>>,
+    /// External (hydrodynamic) torque (N m).
+    pub torque_ext: Vec<Vector3<f64>>,
+    /// Contact force of the last step (N; output, recomputed every step).
+    pub force_contact: Vec<Vector3<f64>>,
+    /// Contact torque of the last step (N m; output).
+    pub torque_contact: Vec<Vector3<f64>>,
+}
+
+impl Particles {
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// Whether there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// Appends a solid sphere at rest of `radius_m` and `density_kg_m3` (mass 4/3 pi R^3 rho,
+    /// inertia 2/5 m R^2) with identity orientation.
+    pub fn push_sphere(
+        &mut self,
+        id: u64,
+        pos: Vector3<f64>,
+        radius_m: f64,
+        density_kg_m3: f64,
+        material: u16,
+    ) {
+        let mass = 4.0 / 3.0 * std::f64::consts::PI * radius_m.powi(3) * density_kg_m3;
+        self.id.push(id);
+        self.pos.push(pos);
+        self.vel.push(Vector3::zeros());
+        self.omega.push(Vector3::zeros());
+        self.orient.push(UnitQuaternion::identity());
+        self.radius.push(radius_m);
+        self.mass.push(mass);
+        self.inertia.push(0.4 * mass * radius_m * radius_m);
+        self.material.push(material);
+        self.fixed.push(false);
+        self.force_ext.push(Vector3::zeros());
+        self.torque_ext.push(Vector3::zeros());
+        self.force_contact.push(Vector3::zeros());
+        self.torque_contact.push(Vector3::zeros());
+    }
+
+    /// Checks that all arrays have the same length.
+    fn check_lengths(&self) -> Result<(), DemError> {
+        let n = self.id.len();
+        let lens = [
+            self.pos.len(),
+            self.vel.len(),
+            self.omega.len(),
+            self.orient.len(),
+            self.radius.len(),
+            self.mass.len(),
+            self.inertia.len(),
+            self.material.len(),
+            self.fixed.len(),
+            self.force_ext.len(),
+            self.torque_ext.len(),
+            self.force_contact.len(),
+            self.torque_contact.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(DemError::Inconsistent(format!(
+                "particle arrays differ in length: id {n}, others {lens:?}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Keeps the particles for which `keep(index)` is true, in order.
+    fn retain(&mut self, keep: &[bool]) {
+        fn r<T>(v: &mut Vec<T>, keep: &[bool]) {
+            let mut k = 0;
+            v.retain(|_| {
+                k += 1;
+                keep[k - 1]
+            });
+        }
+        r(&mut self.id, keep);
+        r(&mut self.pos, keep);
+        r(&mut self.vel, keep);
+        r(&mut self.omega, keep);
+        r(&mut self.orient, keep);
+        r(&mut self.radius, keep);
+        r(&mut self.mass, keep);
+        r(&mut self.inertia, keep);
+        r(&mut self.material, keep);
+        r(&mut self.fixed, keep);
+        r(&mut self.force_ext, keep);
+        r(&mut self.torque_ext, keep);
+        r(&mut self.force_contact, keep);
+        r(&mut self.torque_contact, keep);
+    }
+}
+
+/// A plane acting on particles; they live on the side `normal` points to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Wall {
+    /// Name ("x-", "x+", ... for domain faces; user names for `[[walls]]`).
+    pub name: String,
+    /// A point on the plane (m).
+    pub point: Vector3<f64>,
+    /// Unit normal towards the particles.
+    pub normal: Vector3<f64>,
+    /// Velocity of the wall's surface (m/s); tangential motion only, the plane does not move.
+    pub velocity: Vector3<f64>,
+    /// An inactive wall (a removed gate) exerts no force.
+    pub active: bool,
+    /// Material index of the wall (R = m = infinity in the contact law).
+    pub material: u16,
+}
+
+/// A touching particle pair with its tangential spring, i < j (indices into [`Particles`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairContact {
+    /// First particle index.
+    pub i: u32,
+    /// Second particle index (> i).
+    pub j: u32,
+    /// Tangential spring (m), in the tangent plane of the contact.
+    pub spring_m: Vector3<f64>,
+}
+
+/// All contact history (checkpointed): written at the end of every [`Dem::step`], read when the
+/// neighbour list is rebuilt after a resume.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Contacts {
+    /// Touching pairs at the end of the last step, sorted by (i, j).
+    pub pairs: Vec<PairContact>,
+    /// Particle-wall springs (m), `[particle * wall_stride + wall]`, zero when not touching.
+    pub wall_spring: Vec<Vector3<f64>>,
+    /// Row length of `wall_spring`: max(number of walls, 1).
+    pub wall_stride: usize,
+}
+
+/// The box: `size_m` from the origin, periodic axes wrap; the other faces are walls.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemDomain {
+    /// Extent (m) from (0, 0, 0).
+    pub size_m: [f64; 3],
+    /// Periodicity per axis.
+    pub periodic: [bool; 3],
+}
+
+/// Parameters of a DEM step (not evolving state).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemParams {
+    /// DEM time step (s).
+    pub dt_s: f64,
+    /// Gravity (m/s^2).
+    pub gravity_m_s2: Vector3<f64>,
+    /// Fluid density (kg/m^3) for the buoyant weight (rho_p - rho_f) V g; 0 for a dry run.
+    pub fluid_density_kg_m3: f64,
+    /// Materials, indexed by [`Particles::material`] and [`Wall::material`].
+    pub materials: Vec<Material>,
+    /// Verlet skin (m): pairs closer than this (surface to surface) are listed.
+    pub skin_m: f64,
+    /// Largest overlap allowed, as a fraction of the smaller radius, before [`DemError::Overlap`].
+    pub max_overlap_fraction: f64,
+}
+
+/// Errors of the DEM.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DemError {
+    /// Two particles overlap beyond the guard.
+    #[error(
+        "DEM step {step}: particles {id_a} and {id_b} overlap by {overlap_m:.3e} m, {fraction:.3} of the smaller radius (limit {limit})"
+    )]
+    Overlap {
+        /// Step at which it happened.
+        step: u64,
+        /// First particle id.
+        id_a: u64,
+        /// Second particle id.
+        id_b: u64,
+        /// Overlap (m).
+        overlap_m: f64,
+        /// Overlap over the smaller radius.
+        fraction: f64,
+        /// The limit.
+        limit: f64,
+    },
+    /// A particle overlaps a wall beyond the guard.
+    #[error("DEM step {step}: particle {id} overlaps wall '{wall}' by {overlap_m:.3e} m, {fraction:.3} of its radius (limit {limit})")]
+    WallOverlap {
+        /// Step.
+        step: u64,
+        /// Particle id.
+        id: u64,
+        /// Wall name.
+        wall: String,
+        /// Overlap (m).
+        overlap_m: f64,
+        /// Overlap over the radius.
+        fraction: f64,
+        /// The limit.
+        limit: f64,
+    },
+    /// A particle's position or velocity became non-finite.
+    #[error("DEM step {step}: particle {id} has a non-finite position or velocity")]
+    NonFinite {
+        /// Step.
+        step: u64,
+        /// Particle id.
+        id: u64,
+    },
+    /// Invalid parameters.
+    #[error("invalid DEM parameters: {0}")]
+    InvalidParams(String),
+    /// Inconsistent state (array lengths, indices).
+    #[error("inconsistent DEM state: {0}")]
+    Inconsistent(String),
+}
+
+/// Minimum-image separation along periodic axes.
+#[inline(always)]
+pub fn min_image(mut d: Vector3<f64>, size_m: [f64; 3], periodic: [bool; 3]) -> Vector3<f64> {
+    for a in 0..3 {
+        if periodic[a] {
+            let l = size_m[a];
+            if d[a] > 0.5 * l {
+                d[a] -= l;
+            } else if d[a] < -0.5 * l {
+                d[a] += l;
+            }
+        }
+    }
+    d
+}
+
+/// Rayleigh critical time step of the smallest grain of any material present (s); the usual
+/// DEM practice runs at 0.1-0.3 of it (validation.md §4).
+pub fn critical_time_step_s(particles: &Particles, materials: &[Material]) -> f64 {
+    let mut t = f64::INFINITY;
+    for k in 0..particles.len() {
+        if let Some(m) = materials.get(particles.material[k] as usize) {
+            t = t.min(crate::units::rayleigh_time_s(
+                particles.radius[k],
+                m.density_kg_m3,
+                m.youngs_modulus_pa,
+                m.poisson_ratio,
+            ));
+        }
+    }
+    t
+}
+
+/// The DEM: state plus derived neighbour structure.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Dem {
+    /// Particle state.
+    pub particles: Particles,
+    /// Contact history.
+    pub contacts: Contacts,
+    /// Walls: the domain's non-periodic faces first (x-, x+, y-, y+, z-, z+), then user walls.
+    pub walls: Vec<Wall>,
+    /// The box.
+    pub domain: DemDomain,
+    /// DEM steps taken so far.
+    pub step_count: u64,
+    /// Derived Verlet list (rebuilt on demand; not serialized).
+    #[serde(skip)]
+    nlist: Option<NeighbourList>,
+    /// Per-material-pair coefficients, `[a * n + b]`; the last `n` rows... see `prepare`.
+    #[serde(skip)]
+    coeffs: Vec<PairCoeffs>,
+    /// Per-material gravity factor (1 - rho_f / rho_p).
+    #[serde(skip)]
+    buoyancy: Vec<f64>,
+    /// Largest squared displacement since the last build (m^2).
+    #[serde(skip)]
+    max_disp2: f64,
+}
+
+impl Dem {
+    /// A DEM over `domain` with `particles` and the user `walls`; each non-periodic face of the
+    /// domain becomes a wall (material 0, named "x-", "x+", ...) ahead of the user walls.
+    pub fn new(domain: DemDomain, particles: Particles, walls: Vec<Wall>) -> Self {
+        let mut all = Vec::new();
+        let names = [["x-", "x+"], ["y-", "y+"], ["z-", "z+"]];
+        for a in 0..3 {
+            if domain.periodic[a] {
+                continue;
+            }
+            for (s, name) in names[a].iter().enumerate() {
+                let mut point = Vector3::zeros();
+                let mut normal = Vector3::zeros();
+                if s == 0 {
+                    normal[a] = 1.0;
+                } else {
+                    point[a] = domain.size_m[a];
+                    normal[a] = -1.0;
+                }
+                all.push(Wall {
+                    name: name.to_string(),
+                    point,
+                    normal,
+                    velocity: Vector3::zeros(),
+                    active: true,
+                    material: 0,
+                });
+            }
+        }
+        all.extend(walls);
+        let stride = all.len().max(1);
+        let n = particles.len();
+        Self {
+            particles,
+            contacts: Contacts {
+                pairs: Vec::new(),
+                wall_spring: vec![Vector3::zeros(); n * stride],
+                wall_stride: stride,
+            },
+            walls: all,
+            domain,
+            step_count: 0,
+            nlist: None,
+            coeffs: Vec::new(),
+            buoyancy: Vec::new(),
+            max_disp2: 0.0,
+        }
+    }
+
+    /// Index of the wall called `name`.
+    pub fn wall_index(&self, name: &str) -> Option<usize> {
+        self.walls.iter().position(|w| w.name == name)
+    }
+
+    /// Adds a wall after construction (resizes the wall springs).
+    pub fn add_wall(&mut self, wall: Wall) {
+        let old = self.contacts.wall_stride;
+        self.walls.push(wall);
+        let stride = self.walls.len().max(1);
+        let n = self.particles.len();
+        let mut s = vec![Vector3::zeros(); n * stride];
+        for p in 0..n {
+            for w in 0..self.walls.len() - 1 {
+                s[p * stride + w] = self.contacts.wall_spring[p * old + w];
+            }
+        }
+        self.contacts.wall_spring = s;
+        self.contacts.wall_stride = stride;
+    }
+
+    /// Drops the neighbour list, so that the next step rebuilds it from [`Contacts`] (what a
+    /// resumed run does). The trajectory does not change.
+    pub fn invalidate_neighbours(&mut self) {
+        self.nlist = None;
+    }
+
+    /// Number of Verlet-list builds since the list was last (re)created (diagnostic).
+    pub fn neighbour_builds(&self) -> u64 {
+        self.nlist.as_ref().map_or(0, |l| l.builds)
+    }
+
+    /// Number of listed pairs (diagnostic).
+    pub fn neighbour_pairs(&self) -> usize {
+        self.nlist.as_ref().map_or(0, |l| l.pi.len())
+    }
+
+    fn validate(&self, params: &DemParams) -> Result<(), DemError> {
+        self.particles.check_lengths()?;
+        let bad = |s: String| Err(DemError::InvalidParams(s));
+        if !(params.dt_s > 0.0 && params.dt_s.is_finite()) {
+            return bad(format!(
+                "dt_s must be positive and finite, got {}",
+                params.dt_s
+            ));
+        }
+        if !(params.skin_m > 0.0 && params.skin_m.is_finite()) {
+            return bad(format!("skin_m must be positive, got {}", params.skin_m));
+        }
+        if !(params.max_overlap_fraction > 0.0) {
+            return bad(format!(
+                "max_overlap_fraction must be positive, got {}",
+                params.max_overlap_fraction
+            ));
+        }
+        if !(params.fluid_density_kg_m3 >= 0.0) {
+            return bad(format!(
+                "fluid density must be >= 0, got {}",
+                params.fluid_density_kg_m3
+            ));
+        }
+        if params.materials.is_empty() || params.materials.len() > u16::MAX as usize {
+            return bad("need at least one material".into());
+        }
+        for (k, m) in params.materials.iter().enumerate() {
+            let ok = m.density_kg_m3 > 0.0
+                && m.youngs_modulus_pa > 0.0
+                && (-1.0..0.5).contains(&m.poisson_ratio)
+                && m.restitution > 0.0
+                && m.restitution <= 1.0
+                && m.friction >= 0.0
+                && m.friction.is_finite();
+            if !ok {
+                return bad(format!("material {k} out of range: {m:?}"));
+            }
+        }
+        let nm = params.materials.len();
+        if let Some(k) = self
+            .particles
+            .material
+            .iter()
+            .position(|&m| m as usize >= nm)
+        {
+            return bad(format!(
+                "particle {} has material {} but only {nm} exist",
+                self.particles.id[k], self.particles.material[k]
+            ));
+        }
+        if let Some(w) = self.walls.iter().find(|w| w.material as usize >= nm) {
+            return bad(format!(
+                "wall '{}' has material {} but only {nm} exist",
+                w.name, w.material
+            ));
+        }
+        let stride = self.walls.len().max(1);
+        if self.contacts.wall_stride != stride
+            || self.contacts.wall_spring.len() != self.particles.len() * stride
+        {
+            return Err(DemError::Inconsistent(format!(
+                "wall springs sized {} (stride {}) for {} particles and {} walls; add walls with Dem::add_wall",
+                self.contacts.wall_spring.len(),
+                self.contacts.wall_stride,
+                self.particles.len(),
+                self.walls.len()
+            )));
+        }
+        for a in 0..3 {
+            if !(self.domain.size_m[a] > 0.0) {
+                return bad(format!(
+                    "domain size must be positive, got {:?}",
+                    self.domain.size_m
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Fills the material tables (no allocation once sized).
+    fn prepare(&mut self, params: &DemParams) {
+        let nm = params.materials.len();
+        self.coeffs.clear();
+        for a in &params.materials {
+            for b in &params.materials {
+                self.coeffs.push(PairCoeffs::new(a, b));
+            }
+        }
+        self.buoyancy.clear();
+        for m in &params.materials {
+            self.buoyancy.push(if params.fluid_density_kg_m3 > 0.0 {
+                1.0 - params.fluid_density_kg_m3 / m.density_kg_m3
+            } else {
+                1.0
+            });
+        }
+        debug_assert_eq!(self.coeffs.len(), nm * nm);
+    }
+
+    /// Advances `n_steps` DEM steps of `params.dt_s`, with [`Particles::force_ext`] and
+    /// [`Particles::torque_ext`] held fixed. On an error (overlap guard, non-finite state) the
+    /// step that failed has not moved any particle but its springs may have advanced: keep the
+    /// last good checkpoint rather than continuing.
+    pub fn step(&mut self, params: &DemParams, n_steps: usize) -> Result<(), DemError> {
+        self.validate(params)?;
+        self.prepare(params);
+        if self.nlist.is_none() {
+            let mut l = NeighbourList::default();
+            l.build(
+                &self.particles.pos,
+                &self.particles.radius,
+                self.domain.size_m,
+                self.domain.periodic,
+                params.skin_m,
+                Some(&self.contacts.pairs),
+            );
+            self.nlist = Some(l);
+            self.max_disp2 = 0.0;
+        }
+        for _ in 0..n_steps {
+            let half_skin = 0.5 * params.skin_m;
+            if self.max_disp2 > half_skin * half_skin {
+                let l = self.nlist.as_mut().expect("list exists");
+                l.build(
+                    &self.particles.pos,
+                    &self.particles.radius,
+                    self.domain.size_m,
+                    self.domain.periodic,
+                    params.skin_m,
+                    None,
+                );
+                self.max_disp2 = 0.0;
+            }
+            self.one_step(params)?;
+        }
+        let l = self.nlist.as_ref().expect("list exists");
+        l.export(&mut self.contacts.pairs);
+        Ok(())
+    }
+
+    fn one_step(&mut self, params: &DemParams) -> Result<(), DemError> {
+        let dt = params.dt_s;
+        let nm = params.materials.len();
+        let size = self.domain.size_m;
+        let periodic = self.domain.periodic;
+        let limit = params.max_overlap_fraction;
+        let step = self.step_count;
+        let p = &mut self.particles;
+        let l = self.nlist.as_mut().expect("list exists");
+        let coeffs = &self.coeffs[..];
+
+        // Pass A: pair forces, once per pair.
+        {
+            let (pos, vel, omega, radius, mass, material) =
+                (&p.pos, &p.vel, &p.omega, &p.radius, &p.mass, &p.material);
+            let worst = (
+                l.pi.par_chunks(PAIR_CHUNK),
+                l.pj.par_chunks(PAIR_CHUNK),
+                l.spring.par_chunks_mut(PAIR_CHUNK),
+                l.active.par_chunks_mut(PAIR_CHUNK),
+                l.force.par_chunks_mut(PAIR_CHUNK),
+                l.torque_i.par_chunks_mut(PAIR_CHUNK),
+                l.torque_j.par_chunks_mut(PAIR_CHUNK),
+            )
+                .into_par_iter()
+                .enumerate()
+                .map(|(c, (pi, pj, spring, active, force, ti, tj))| {
+                    let mut worst: Option<(f64, usize, f64)> = None;
+                    for k in 0..pi.len() {
+                        let (i, j) = (pi[k] as usize, pj[k] as usize);
+                        let d = min_image(pos[j] - pos[i], size, periodic);
+                        let (ri, rj) = (radius[i], radius[j]);
+                        let sum = ri + rj;
+                        let r2 = d.norm_squared();
+                        if r2 >= sum * sum {
+                            active[k] = false;
+                            spring[k] = Vector3::zeros();
+                            continue;
+                        }
+                        let r = r2.sqrt();
+                        let n = d / r;
+                        let delta = sum - r;
+                        let frac = delta / ri.min(rj);
+                        if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                            worst = Some((frac, c * PAIR_CHUNK + k, delta));
+                        }
+                        let arm_i = ri - 0.5 * delta;
+                        let arm_j = rj - 0.5 * delta;
+                        let u = vel[i] - vel[j] + (omega[i] * arm_i + omega[j] * arm_j).cross(&n);
+                        let (mi, mj) = (mass[i], mass[j]);
+                        let input = ContactInput {
+                            normal: n,
+                            delta_m: delta,
+                            r_eff_m: ri * rj / sum,
+                            m_eff_kg: mi * mj / (mi + mj),
+                            arm_i_m: arm_i,
+                            arm_j_m: arm_j,
+                            rel_vel_m_s: u,
+                        };
+                        let kc = &coeffs[material[i] as usize * nm + material[j] as usize];
+                        let out = hertz_mindlin(&input, kc, dt, &mut spring[k]);
+                        active[k] = true;
+                        force[k] = out.force;
+                        ti[k] = out.torque_i;
+                        tj[k] = out.torque_j;
+                    }
+                    worst
+                })
+                .reduce(|| None, pick_worst);
+            if let Some((frac, k, delta)) = worst {
+                return Err(DemError::Overlap {
+                    step,
+                    id_a: p.id[l.pi[k] as usize],
+                    id_b: p.id[l.pj[k] as usize],
+                    overlap_m: delta,
+                    fraction: frac,
+                    limit,
+                });
+            }
+        }
+
+        // Pass B: per particle, gather pairs (ascending partner) then walls (in order).
+        let walls = &self.walls[..];
+        let stride = self.contacts.wall_stride;
+        {
+            let (pos, vel, omega, radius, mass, material) =
+                (&p.pos, &p.vel, &p.omega, &p.radius, &p.mass, &p.material);
+            let (row_start, entry, active, pforce, ti, tj) = (
+                &l.row_start,
+                &l.entry,
+                &l.active,
+                &l.force,
+                &l.torque_i,
+                &l.torque_j,
+            );
+            let worst = (
+                p.force_contact.par_chunks_mut(PARTICLE_CHUNK),
+                p.torque_contact.par_chunks_mut(PARTICLE_CHUNK),
+                self.contacts
+                    .wall_spring
+                    .par_chunks_mut(PARTICLE_CHUNK * stride),
+            )
+                .into_par_iter()
+                .enumerate()
+                .map(|(c, (fc, tc, ws))| {
+                    let mut worst: Option<(f64, usize, f64)> = None;
+                    for k in 0..fc.len() {
+                        let i = c * PARTICLE_CHUNK + k;
+                        let mut f = Vector3::zeros();
+                        let mut t = Vector3::zeros();
+                        for &e in &entry[row_start[i] as usize..row_start[i + 1] as usize] {
+                            let q = (e >> 1) as usize;
+                            if !active[q] {
+                                continue;
+                            }
+                            if e & 1 == 0 {
+                                f += pforce[q];
+                                t += ti[q];
+                            } else {
+                                f -= pforce[q];
+                                t += tj[q];
+                            }
+                        }
+                        let ri = radius[i];
+                        for (w, wall) in walls.iter().enumerate() {
+                            let spring = &mut ws[k * stride + w];
+                            let dist = (pos[i] - wall.point).dot(&wall.normal);
+                            let delta = ri - dist;
+                            if !wall.active || delta <= 0.0 {
+                                *spring = Vector3::zeros();
+                                continue;
+                            }
+                            let frac = delta / ri;
+                            if frac > limit && worst.is_none_or(|x| frac > x.0) {
+                                worst = Some((frac, i * stride + w, delta));
+                            }
+                            let n = -wall.normal;
+                            let u = vel[i] - wall.velocity + (omega[i] * dist).cross(&n);
+                            let input = ContactInput {
+                                normal: n,
+                                delta_m: delta,
+                                r_eff_m: ri,
+                                m_eff_kg: mass[i],
+                                arm_i_m: dist,
+                                arm_j_m: 0.0,
+                                rel_vel_m_s: u,
+                            };
+                            let kc = &coeffs[material[i] as usize * nm + wall.material as usize];
+                            let out = hertz_mindlin(&input, kc, dt, spring);
+                            f += out.force;
+                            t += out.torque_i;
+                        }
+                        fc[k] = f;
+                        tc[k] = t;
+                    }
+                    worst
+                })
+                .reduce(|| None, pick_worst);
+            if let Some((frac, k, delta)) = worst {
+                return Err(DemError::WallOverlap {
+                    step,
+                    id: p.id[k / stride],
+                    wall: walls[k % stride].name.clone(),
+                    overlap_m: delta,
+                    fraction: frac,
+                    limit,
+                });
+            }
+        }
+
+        // Pass C: symplectic Euler, wrap, displacement since the last build.
+        let g = params.gravity_m_s2;
+        let buoyancy = &self.buoyancy[..];
+        let (radius, mass, inertia, material, fixed) =
+            (&p.radius, &p.mass, &p.inertia, &p.material, &p.fixed);
+        let (fc, tc, fe, te) = (
+            &p.force_contact,
+            &p.torque_contact,
+            &p.force_ext,
+            &p.torque_ext,
+        );
+        let pos_at_build = &l.pos_at_build;
+        let _ = radius;
+        let (max_disp2, bad) = (
+            p.pos.par_chunks_mut(PARTICLE_CHUNK),
+            p.vel.par_chunks_mut(PARTICLE_CHUNK),
+            p.omega.par_chunks_mut(PARTICLE_CHUNK),
+            p.orient.par_chunks_mut(PARTICLE_CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(c, (x, v, w, q))| {
+                let mut md2 = 0.0f64;
+                let mut bad = usize::MAX;
+                for k in 0..x.len() {
+                    let i = c * PARTICLE_CHUNK + k;
+                    if !fixed[i] {
+                        let weight = g * (mass[i] * buoyancy[material[i] as usize]);
+                        v[k] += (fc[i] + fe[i] + weight) * (dt / mass[i]);
+                        w[k] += (tc[i] + te[i]) * (dt / inertia[i]);
+                    }
+                    let mut xn = x[k] + v[k] * dt;
+                    for a in 0..3 {
+                        if periodic[a] {
+                            let len = size[a];
+                            if xn[a] >= len {
+                                xn[a] -= len;
+                            }
+                            if xn[a] < 0.0 {
+                                xn[a] += len;
+                                if xn[a] >= len {
+                                    xn[a] = 0.0;
+                                }
+                            }
+                        }
+                    }
+                    x[k] = xn;
+                    let rot = w[k] * dt;
+                    if rot != Vector3::zeros() {
+                        q[k] = UnitQuaternion::from_scaled_axis(rot) * q[k];
+                    }
+                    let d2 = min_image(xn - pos_at_build[i], size, periodic).norm_squared();
+                    if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
+                    {
+                        bad = i;
+                    }
+                    md2 = md2.max(d2);
+                }
+                (md2, bad)
+            })
+            .reduce(|| (0.0, usize::MAX), |a, b| (a.0.max(b.0), a.1.min(b.1)));
+        self.step_count += 1;
+        if bad != usize::MAX {
+            return Err(DemError::NonFinite {
+                step,
+                id: p.id[bad],
+            });
+        }
+        self.max_disp2 = max_disp2;
+        let _ = stride;
+        Ok(())
+    }
+
+    /// Kinetic energy, translational plus rotational, of all particles (J).
+    pub fn kinetic_energy_j(&self) -> f64 {
+        let p = &self.particles;
+        let mut e = 0.0;
+        for k in 0..p.len() {
+            e += 0.5 * p.mass[k] * p.vel[k].norm_squared()
+                + 0.5 * p.inertia[k] * p.omega[k].norm_squared();
+        }
+        e
+    }
+
+    /// Elastic energy stored in the Hertz normal overlaps (J), 8/15 E* sqrt(R*) delta^(5/2) per
+    /// contact, from the current positions (tangential springs not included).
+    pub fn normal_elastic_energy_j(&self, params: &DemParams) -> f64 {
+        let p = &self.particles;
+        let nm = params.materials.len();
+        let coeff = |a: u16, b: u16| {
+            PairCoeffs::new(
+                &params.materials[a as usize % nm],
+                &params.materials[b as usize % nm],
+            )
+        };
+        let mut e = 0.0;
+        for c in &self.contacts.pairs {
+            let (i, j) = (c.i as usize, c.j as usize);
+            let d = min_image(
+                p.pos[j] - p.pos[i],
+                self.domain.size_m,
+                self.domain.periodic,
+            )
+            .norm();
+            let delta = p.radius[i] + p.radius[j] - d;
+            if delta > 0.0 {
+                let r = p.radius[i] * p.radius[j] / (p.radius[i] + p.radius[j]);
+                e += hertz_energy_j(coeff(p.material[i], p.material[j]).e_star_pa, r, delta);
+            }
+        }
+        for k in 0..p.len() {
+            for wall in self.walls.iter().filter(|w| w.active) {
+                let delta = p.radius[k] - (p.pos[k] - wall.point).dot(&wall.normal);
+                if delta > 0.0 {
+                    e += hertz_energy_j(
+                        coeff(p.material[k], wall.material).e_star_pa,
+                        p.radius[k],
+                        delta,
+                    );
+                }
+            }
+        }
+        e
+    }
+
+    /// Mean particle-particle coordination number 2 N_c / N_p (walls not counted), from the
+    /// contacts of the last step.
+    pub fn coordination_number(&self) -> f64 {
+        if self.particles.is_empty() {
+            return 0.0;
+        }
+        2.0 * self.contacts.pairs.len() as f64 / self.particles.len() as f64
+    }
+
+    /// Keeps the particles for which `keep(index)` is true; contacts and wall springs are
+    /// remapped, the neighbour list is rebuilt on the next step.
+    pub fn remove_particles(&mut self, keep: impl Fn(usize) -> bool) {
+        let n = self.particles.len();
+        let mask: Vec<bool> = (0..n).map(&keep).collect();
+        let mut new_index = vec![u32::MAX; n];
+        let mut m = 0u32;
+        for k in 0..n {
+            if mask[k] {
+                new_index[k] = m;
+                m += 1;
+            }
+        }
+        self.particles.retain(&mask);
+        let pairs = std::mem::take(&mut self.contacts.pairs);
+        self.contacts.pairs = pairs
+            .into_iter()
+            .filter(|c| mask[c.i as usize] && mask[c.j as usize])
+            .map(|c| PairContact {
+                i: new_index[c.i as usize],
+                j: new_index[c.j as usize],
+                spring_m: c.spring_m,
+            })
+            .collect();
+        let stride = self.contacts.wall_stride;
+        let ws = std::mem::take(&mut self.contacts.wall_spring);
+        self.contacts.wall_spring = ws
+            .chunks(stride)
+            .zip(&mask)
+            .filter(|(_, &k)| k)
+            .flat_map(|(c, _)| c.iter().copied())
+            .collect();
+        self.nlist = None;
+    }
+}
+
+/// Deterministic reduction of overlap-guard violations: largest fraction, then lowest index.
+fn pick_worst(
+    a: Option<(f64, usize, f64)>,
+    b: Option<(f64, usize, f64)>,
+) -> Option<(f64, usize, f64)> {
+    match (a, b) {
+        (None, x) | (x, None) => x,
+        (Some(x), Some(y)) => {
+            if y.0 > x.0 || (y.0 == x.0 && y.1 < x.1) {
+                Some(y)
+            } else {
+                Some(x)
+            }
+        }
+    }
+}

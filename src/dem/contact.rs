@@ -1,0 +1,153 @@
+//! The contact law: simplified Hertz-Mindlin with tangential history, as LIGGGHTS
+//! `model hertz tangential history` (validation.md §4; Di Renzo & Di Maio 2004).
+//!
+//! For an overlap `delta > 0` between two bodies with effective radius R*, effective mass m*,
+//! effective Young's modulus E* and shear modulus G*:
+//!
+//! - S_n = 2 E* sqrt(R* delta), S_t = 8 G* sqrt(R* delta)
+//! - k_n = 4/3 E* sqrt(R* delta), so that the elastic normal force is the Hertz force
+//!   k_n delta = 4/3 E* sqrt(R*) delta^(3/2); k_t = S_t
+//! - beta = ln e / sqrt(ln^2 e + pi^2), gamma_{n,t} = -2 sqrt(5/6) beta sqrt(S_{n,t} m*)
+//! - normal force F_n = k_n delta + gamma_n u_n (u_n the approach speed)
+//! - tangential: the spring xi is projected onto the current tangent plane, incremented by
+//!   u_t dt, F_t = -k_t xi - gamma_t u_t; if |F_t| > mu |F_n| it is rescaled to mu |F_n| and xi
+//!   is set so that -k_t xi equals the rescaled force (validation.md §4).
+//!
+//! **Clamping choice.** The normal force is *not* clamped at zero (LIGGGHTS' default,
+//! `limitForce off`): near the end of a damped contact the viscous term can make F_n slightly
+//! attractive, and the contact ends when the overlap returns to zero. With this choice the
+//! realised restitution coefficient equals the input `e` (validation.md §3 test 3, checked in
+//! tests/dem_contact.rs). The Coulomb limit uses |F_n|.
+
+use nalgebra::Vector3;
+
+use super::Material;
+
+/// 2 sqrt(5/6), the damping prefactor of Tsuji et al. (1992) as used by LIGGGHTS.
+pub const DAMPING_PREFACTOR: f64 = 1.825_741_858_350_553_8; // 2 * sqrt(5/6)
+
+/// Effective contact coefficients of a pair of materials.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairCoeffs {
+    /// E* = 1 / ((1 - nu_i^2)/E_i + (1 - nu_j^2)/E_j) (Pa).
+    pub e_star_pa: f64,
+    /// G* = 1 / (2 (2 - nu_i)(1 + nu_i)/E_i + 2 (2 - nu_j)(1 + nu_j)/E_j) (Pa).
+    pub g_star_pa: f64,
+    /// -2 sqrt(5/6) beta, with beta = ln e / sqrt(ln^2 e + pi^2) (>= 0).
+    pub damping: f64,
+    /// Coulomb friction coefficient, the smaller of the two materials'.
+    pub mu: f64,
+}
+
+impl PairCoeffs {
+    /// Coefficients of materials `a` and `b`. A material with infinite Young's modulus is rigid
+    /// (its compliance is zero). Restitution of an unlike pair: the arithmetic mean of the two.
+    pub fn new(a: &Material, b: &Material) -> Self {
+        let compliance =
+            |m: &Material| (1.0 - m.poisson_ratio * m.poisson_ratio) / m.youngs_modulus_pa;
+        let shear_compliance = |m: &Material| {
+            2.0 * (2.0 - m.poisson_ratio) * (1.0 + m.poisson_ratio) / m.youngs_modulus_pa
+        };
+        let e = 0.5 * (a.restitution + b.restitution);
+        let beta = if e >= 1.0 {
+            0.0
+        } else {
+            let ln_e = e.ln();
+            ln_e / (ln_e * ln_e + std::f64::consts::PI * std::f64::consts::PI).sqrt()
+        };
+        Self {
+            e_star_pa: 1.0 / (compliance(a) + compliance(b)),
+            g_star_pa: 1.0 / (shear_compliance(a) + shear_compliance(b)),
+            damping: -DAMPING_PREFACTOR * beta,
+            mu: a.friction.min(b.friction),
+        }
+    }
+}
+
+/// What one contact evaluation produces.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactForce {
+    /// Force on body i (N).
+    pub force: Vector3<f64>,
+    /// Torque on body i about its centre (N m).
+    pub torque_i: Vector3<f64>,
+    /// Torque on body j about its centre (N m); zero for a wall.
+    pub torque_j: Vector3<f64>,
+}
+
+/// Geometry and kinematics of one contact, as seen from body i.
+#[derive(Clone, Copy, Debug)]
+pub struct ContactInput {
+    /// Unit normal from i towards j (or towards the wall).
+    pub normal: Vector3<f64>,
+    /// Overlap (m), > 0.
+    pub delta_m: f64,
+    /// Effective radius R* (m).
+    pub r_eff_m: f64,
+    /// Effective mass m* (kg).
+    pub m_eff_kg: f64,
+    /// Distance from i's centre to the contact point (m).
+    pub arm_i_m: f64,
+    /// Distance from j's centre to the contact point (m); 0 for a wall.
+    pub arm_j_m: f64,
+    /// Velocity of i's material at the contact point minus j's (m/s).
+    pub rel_vel_m_s: Vector3<f64>,
+}
+
+/// Evaluates the contact law for one touching contact and advances its tangential spring
+/// `spring_m` (in/out) over `dt_s`.
+#[inline(always)]
+pub fn hertz_mindlin(
+    c: &ContactInput,
+    k: &PairCoeffs,
+    dt_s: f64,
+    spring_m: &mut Vector3<f64>,
+) -> ContactForce {
+    let n = c.normal;
+    let sq = (c.r_eff_m * c.delta_m).sqrt();
+    let kn = (4.0 / 3.0) * k.e_star_pa * sq;
+    let sn = 2.0 * k.e_star_pa * sq;
+    let gamma_n = k.damping * (sn * c.m_eff_kg).sqrt();
+    let u = c.rel_vel_m_s;
+    let un = u.dot(&n); // > 0 when approaching
+                        // Repulsive magnitude on i along -n (not clamped at zero, see module docs).
+    let fn_mag = kn * c.delta_m + gamma_n * un;
+    let mut force = n * (-fn_mag);
+    if k.mu > 0.0 {
+        let ut = u - n * un;
+        let st = 8.0 * k.g_star_pa * sq;
+        let kt = st;
+        let gamma_t = k.damping * (st * c.m_eff_kg).sqrt();
+        // Turn the spring into the current tangent plane, then integrate the slip.
+        let mut xi = *spring_m;
+        xi -= n * xi.dot(&n);
+        xi += ut * dt_s;
+        let mut ft = xi * (-kt) - ut * gamma_t;
+        let ft_mag2 = ft.norm_squared();
+        let limit = k.mu * fn_mag.abs();
+        if ft_mag2 > limit * limit {
+            ft *= limit / ft_mag2.sqrt();
+            xi = ft * (-1.0 / kt);
+        }
+        *spring_m = xi;
+        force += ft;
+        let nxt = n.cross(&ft);
+        ContactForce {
+            force,
+            torque_i: nxt * c.arm_i_m,
+            torque_j: nxt * c.arm_j_m,
+        }
+    } else {
+        *spring_m = Vector3::zeros();
+        ContactForce {
+            force,
+            torque_i: Vector3::zeros(),
+            torque_j: Vector3::zeros(),
+        }
+    }
+}
+
+/// Elastic energy stored in a Hertz normal contact, 8/15 E* sqrt(R*) delta^(5/2) (J).
+pub fn hertz_energy_j(e_star_pa: f64, r_eff_m: f64, delta_m: f64) -> f64 {
+    (8.0 / 15.0) * e_star_pa * r_eff_m.sqrt() * delta_m.powf(2.5)
+}

@@ -1,0 +1,274 @@
+//! Neighbour maintenance: a cell list feeding a half Verlet list with a skin.
+//!
+//! The list holds every pair (i < j) whose surfaces were closer than `skin` when it was built;
+//! it is rebuilt when some particle has moved more than `skin / 2` since (so no pair outside the
+//! list can touch in between). Per pair it carries the tangential spring and the per-step
+//! force outputs; a CSR index gives, for each particle, its pairs sorted by ascending partner
+//! index, so that forces are gathered in an order that depends neither on the thread count nor
+//! on when the list was built (DESIGN §7).
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use super::{min_image, PairContact};
+
+/// The derived neighbour structure (not checkpointed: rebuilt from [`super::Contacts`]).
+#[derive(Clone, Debug, Default)]
+pub struct NeighbourList {
+    /// First particle of each pair (sorted by (i, j), i < j).
+    pub pi: Vec<u32>,
+    /// Second particle of each pair.
+    pub pj: Vec<u32>,
+    /// Tangential spring of each pair (m), zero when not touching.
+    pub spring: Vec<Vector3<f64>>,
+    /// Whether the pair touched in the last force evaluation.
+    pub active: Vec<bool>,
+    /// Force on i from the last evaluation (N).
+    pub force: Vec<Vector3<f64>>,
+    /// Torque on i (N m).
+    pub torque_i: Vec<Vector3<f64>>,
+    /// Torque on j (N m).
+    pub torque_j: Vec<Vector3<f64>>,
+    /// CSR row starts per particle (len n + 1).
+    pub row_start: Vec<u32>,
+    /// CSR entries: pair index << 1 | side (0: the particle is i, 1: it is j), ascending partner.
+    pub entry: Vec<u32>,
+    /// Positions at the last build.
+    pub pos_at_build: Vec<Vector3<f64>>,
+    /// Number of builds so far (diagnostic).
+    pub builds: u64,
+}
+
+/// Cell-list grid over the domain.
+struct Grid {
+    n: [usize; 3],
+    inv_cell: [f64; 3],
+    periodic: [bool; 3],
+}
+
+impl Grid {
+    fn new(size_m: [f64; 3], periodic: [bool; 3], min_cell_m: f64) -> Self {
+        let mut n = [1usize; 3];
+        let mut inv_cell = [0.0; 3];
+        for a in 0..3 {
+            n[a] = ((size_m[a] / min_cell_m).floor() as usize).clamp(1, 1 << 20);
+            inv_cell[a] = n[a] as f64 / size_m[a];
+        }
+        Self {
+            n,
+            inv_cell,
+            periodic,
+        }
+    }
+
+    fn coord(&self, x: f64, a: usize) -> usize {
+        let c = (x * self.inv_cell[a]).floor();
+        if c < 0.0 {
+            0
+        } else {
+            (c as usize).min(self.n[a] - 1)
+        }
+    }
+
+    fn cell_of(&self, p: &Vector3<f64>) -> [usize; 3] {
+        [self.coord(p.x, 0), self.coord(p.y, 1), self.coord(p.z, 2)]
+    }
+
+    fn flat(&self, c: [usize; 3]) -> usize {
+        (c[2] * self.n[1] + c[1]) * self.n[0] + c[0]
+    }
+
+    /// Distinct neighbouring coordinates along axis `a` of cell coordinate `c`.
+    fn neighbours_1d(&self, c: usize, a: usize, out: &mut [usize; 3]) -> usize {
+        let n = self.n[a];
+        let mut k = 0;
+        for d in [-1isize, 0, 1] {
+            let v = c as isize + d;
+            let v = if v < 0 || v >= n as isize {
+                if !self.periodic[a] {
+                    continue;
+                }
+                v.rem_euclid(n as isize)
+            } else {
+                v
+            } as usize;
+            if !out[..k].contains(&v) {
+                out[k] = v;
+                k += 1;
+            }
+        }
+        k
+    }
+}
+
+impl NeighbourList {
+    /// Rebuilds the list for `pos`/`radius`, carrying the springs over from `from_contacts`
+    /// (pairs sorted by (i, j)) when given, else from this list's previous pairs; old pairs not
+    /// in the new list are not touching and are dropped.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build(
+        &mut self,
+        pos: &[Vector3<f64>],
+        radius: &[f64],
+        size_m: [f64; 3],
+        periodic: [bool; 3],
+        skin_m: f64,
+        from_contacts: Option<&[PairContact]>,
+    ) {
+        let n = pos.len();
+        let r_max = radius.iter().cloned().fold(0.0, f64::max);
+        let grid = Grid::new(size_m, periodic, 2.0 * r_max + skin_m);
+        let n_cells = grid.n[0] * grid.n[1] * grid.n[2];
+        // Counting sort of particles into cells (ascending index within a cell).
+        let cell: Vec<usize> = pos.iter().map(|p| grid.flat(grid.cell_of(p))).collect();
+        let mut cell_start = vec![0u32; n_cells + 1];
+        for &c in &cell {
+            cell_start[c + 1] += 1;
+        }
+        for c in 0..n_cells {
+            cell_start[c + 1] += cell_start[c];
+        }
+        let mut fill = cell_start.clone();
+        let mut cell_particles = vec![0u32; n];
+        for (i, &c) in cell.iter().enumerate() {
+            cell_particles[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        // Rows: for each i, the j > i within cutoff, ascending.
+        let rows: Vec<Vec<u32>> = (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                let mut row = Vec::new();
+                let pi = pos[i];
+                let ri = radius[i];
+                let c = grid.cell_of(&pi);
+                let (mut nx, mut ny, mut nz) = ([0; 3], [0; 3], [0; 3]);
+                let kx = grid.neighbours_1d(c[0], 0, &mut nx);
+                let ky = grid.neighbours_1d(c[1], 1, &mut ny);
+                let kz = grid.neighbours_1d(c[2], 2, &mut nz);
+                for &cz in &nz[..kz] {
+                    for &cy in &ny[..ky] {
+                        for &cx in &nx[..kx] {
+                            let f = grid.flat([cx, cy, cz]);
+                            for &j in
+                                &cell_particles[cell_start[f] as usize..cell_start[f + 1] as usize]
+                            {
+                                if (j as usize) <= i {
+                                    continue;
+                                }
+                                let d = min_image(pos[j as usize] - pi, size_m, periodic);
+                                let cut = ri + radius[j as usize] + skin_m;
+                                if d.norm_squared() < cut * cut {
+                                    row.push(j);
+                                }
+                            }
+                        }
+                    }
+                }
+                row.sort_unstable();
+                row
+            })
+            .collect();
+        let n_pairs: usize = rows.iter().map(|r| r.len()).sum();
+        // Old springs, merged by (i, j).
+        let old_pairs = std::mem::take(&mut self.pi);
+        let old_pj = std::mem::take(&mut self.pj);
+        let old_spring = std::mem::take(&mut self.spring);
+        self.pi = Vec::with_capacity(n_pairs);
+        self.pj = Vec::with_capacity(n_pairs);
+        self.spring = Vec::with_capacity(n_pairs);
+        for (i, row) in rows.iter().enumerate() {
+            for &j in row {
+                self.pi.push(i as u32);
+                self.pj.push(j);
+            }
+        }
+        self.spring.resize(n_pairs, Vector3::zeros());
+        // Source of springs: the previous list if it exists, else the checkpointed contacts.
+        match from_contacts {
+            Some(old) => merge_springs(
+                &self.pi,
+                &self.pj,
+                &mut self.spring,
+                old.iter().map(|c| (c.i, c.j, c.spring_m)),
+            ),
+            None => merge_springs(
+                &self.pi,
+                &self.pj,
+                &mut self.spring,
+                old_pairs
+                    .iter()
+                    .zip(&old_pj)
+                    .zip(&old_spring)
+                    .map(|((&a, &b), s)| (a, b, *s)),
+            ),
+        }
+        self.active.clear();
+        self.active.resize(n_pairs, false);
+        for v in [&mut self.force, &mut self.torque_i, &mut self.torque_j] {
+            v.clear();
+            v.resize(n_pairs, Vector3::zeros());
+        }
+        // CSR, partners ascending: first the pairs (k, p) with k < p (in pair order), then p's row.
+        let mut n_lower = vec![0u32; n];
+        for &j in &self.pj {
+            n_lower[j as usize] += 1;
+        }
+        self.row_start.clear();
+        self.row_start.resize(n + 1, 0);
+        for p in 0..n {
+            self.row_start[p + 1] = self.row_start[p] + n_lower[p] + rows[p].len() as u32;
+        }
+        self.entry.clear();
+        self.entry.resize(2 * n_pairs, 0);
+        let mut lower_fill: Vec<u32> = self.row_start[..n].to_vec();
+        let mut k = 0u32;
+        for (p, row) in rows.iter().enumerate() {
+            let mut upper = self.row_start[p] + n_lower[p];
+            for &j in row {
+                self.entry[upper as usize] = k << 1;
+                upper += 1;
+                let slot = &mut lower_fill[j as usize];
+                self.entry[*slot as usize] = (k << 1) | 1;
+                *slot += 1;
+                k += 1;
+            }
+        }
+        self.pos_at_build.clear();
+        self.pos_at_build.extend_from_slice(pos);
+        self.builds += 1;
+    }
+
+    /// Writes the touching pairs with their springs into `out` (cleared first).
+    pub fn export(&self, out: &mut Vec<PairContact>) {
+        out.clear();
+        for k in 0..self.pi.len() {
+            if self.active[k] {
+                out.push(PairContact {
+                    i: self.pi[k],
+                    j: self.pj[k],
+                    spring_m: self.spring[k],
+                });
+            }
+        }
+    }
+}
+
+/// Copies springs from `src` (sorted by (i, j)) into the matching pairs of (`pi`, `pj`).
+fn merge_springs(
+    pi: &[u32],
+    pj: &[u32],
+    spring: &mut [Vector3<f64>],
+    src: impl Iterator<Item = (u32, u32, Vector3<f64>)>,
+) {
+    let mut k = 0usize;
+    for (a, b, s) in src {
+        while k < pi.len() && (pi[k], pj[k]) < (a, b) {
+            k += 1;
+        }
+        if k < pi.len() && (pi[k], pj[k]) == (a, b) {
+            spring[k] = s;
+        }
+    }
+}
