@@ -1,1 +1,4 @@
 //! job (under construction).
+
+pub mod lock;
+pub mod signals;
