@@ -1,1 +1,114 @@
-//! output (under construction).
+//! Outputs of a run: the time series (`series.csv`), VTK files for ParaView, PNG plots and
+//! the one-page collapse summary.
+//!
+//! Everything here takes plain data (slices and the small structs defined in these modules),
+//! never the simulation `State`, so that output does not depend on the physics modules and can
+//! be tested on synthetic data; the runner adapts its state to these inputs (DESIGN §1, §5).
+//! There is no physics here.
+//!
+//! - [`series`]: `series.csv` writer that survives any number of resumes with each output
+//!   time present exactly once (issue 2 item 9), and a reader for plots.
+//! - [`vtk`]: XML VTK (`.vtp` particles, `.vti` fluid with stride or sub-box, `.pvd` collection).
+//! - [`plot`]: PNG figures with an embedded DejaVu Sans font (a fresh machine has no fonts).
+//! - [`summary`]: Markdown summary of a collapse next to the paper's values.
+//!
+//! Files that are rewritten as a whole (the `.pvd`, a trimmed `series.csv`, the summary) are
+//! written atomically through [`write_atomic`]: temporary file, fsync, rename, fsync of the
+//! folder, so a kill at any instant leaves either the old or the new file.
+
+pub mod plot;
+pub mod series;
+pub mod summary;
+pub mod vtk;
+
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Errors of the output writers and readers.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// An operating-system error on a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder concerned.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// An existing `series.csv` was written with other columns than this run expects.
+    #[error("{path}: header is `{found}`, expected `{expected}` (the series was written by a different scene; move it away or start with --fresh)")]
+    HeaderMismatch {
+        /// The series file.
+        path: PathBuf,
+        /// Header found in the file.
+        found: String,
+        /// Header this run would write.
+        expected: String,
+    },
+    /// A file could not be parsed.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (0 when not applicable).
+        line: usize,
+        /// What was wrong.
+        message: String,
+    },
+    /// Inputs are inconsistent (lengths differ, empty column set, bad stride...).
+    #[error("invalid output input: {0}")]
+    Invalid(String),
+    /// The plotting backend failed.
+    #[error("plot {path}: {message}")]
+    Plot {
+        /// The PNG being drawn.
+        path: PathBuf,
+        /// The backend's message.
+        message: String,
+    },
+}
+
+/// Result type of this module.
+pub type Result<T> = std::result::Result<T, OutputError>;
+
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
+    move |source| OutputError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Write `bytes` to `path` atomically: a temporary file next to it, fsync, rename over
+/// `path`, fsync of the folder. A crash at any instant leaves the old or the new content.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| OutputError::Invalid(format!("{} has no file name", path.display())))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(file_name);
+    tmp_name.push(format!(".tmp-{}", std::process::id()));
+    let tmp = dir.join(tmp_name);
+    {
+        let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
+        f.write_all(bytes).map_err(io_err(&tmp))?;
+        f.sync_all().map_err(io_err(&tmp))?;
+    }
+    fs::rename(&tmp, path).map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        OutputError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        }
+    })?;
+    // fsync of the folder makes the rename durable; some filesystems refuse it, ignore that.
+    if let Ok(d) = File::open(&dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
