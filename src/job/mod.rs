@@ -1,4 +1,113 @@
-//! job (under construction).
+//! The batch runner: the job file (schema, validation, fork resolution), the run folder, the
+//! lock, signals, schedules, progress, and the run loop that drives a [`crate::state::State`].
+//!
+//! `job` is the only layer that reads job files and writes run folders; it turns a job into a
+//! [`crate::scene::Scene`] and hands the physics plain data.
 
+pub mod bench;
+pub mod check;
+pub mod commands;
+pub mod duration;
+pub mod error;
+pub mod folder;
 pub mod lock;
+pub mod logging;
+pub mod outputs;
+pub mod progress;
+pub mod resolve;
+pub mod runner;
+pub mod schedule;
 pub mod signals;
+pub mod spec;
+pub mod validate;
+
+pub use error::JobError;
+pub use resolve::StartSource;
+
+use std::path::{Path, PathBuf};
+
+/// A job file loaded, validated and merged with its chain of parents.
+#[derive(Clone, Debug)]
+pub struct LoadedJob {
+    /// The job as given (its own tables only).
+    pub own: spec::JobSpec,
+    /// The job merged with its parents (the domain and inherited tables filled in).
+    pub spec: spec::JobSpec,
+    /// The file.
+    pub path: PathBuf,
+    name: String,
+}
+
+impl LoadedJob {
+    /// The run folder name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    /// What the job starts from (`[start] from`), if it is a fork.
+    pub fn start_source(&self) -> Result<Option<StartSource>, JobError> {
+        resolve::resolve_start(&self.own)
+    }
+    /// The scene to build.
+    pub fn to_scene(&self) -> Result<crate::scene::Scene, JobError> {
+        self.spec.to_scene()
+    }
+    /// The resolved job (merged with its parents, defaults filled in) as TOML.
+    pub fn resolved_text(&self) -> String {
+        self.spec.to_toml()
+    }
+}
+
+/// Load a job file: parse, validate, follow and merge its parents.
+pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
+    let own = spec::JobSpec::load(path)?;
+    let (mut merged, lineage) = resolve::load_merged(path)?;
+    // A root forking a run folder or checkpoint: merge the resolved job stored in it in front.
+    if let Some(src) = &lineage.root_start {
+        if let Some(parent_text) = parent_job_text(src) {
+            if let Ok(parent) = spec::JobSpec::parse(&parent_text, src.path()) {
+                let mut m = resolve::merge_fork(&parent, &lineage.jobs[0])?;
+                for child in &lineage.jobs[1..] {
+                    m = resolve::merge_fork(&m, child)?;
+                }
+                merged = m;
+            }
+        }
+    }
+    // Keep the requested job's identity on the merged spec.
+    merged.name = Some(own.name());
+    merged.origin = own.origin.clone();
+    let name = own.name();
+    Ok(LoadedJob { own, spec: merged, path: path.to_path_buf(), name })
+}
+
+/// The resolved job text inside a run folder's final checkpoint or a checkpoint file.
+fn parent_job_text(src: &StartSource) -> Option<String> {
+    let file = match src {
+        StartSource::RunFolder(d) => d.join("checkpoints").join(crate::checkpoint::FINAL_FILE_NAME),
+        StartSource::Checkpoint(f) => f.clone(),
+        StartSource::ParentJob(_) => return None,
+    };
+    crate::checkpoint::Checkpoint::open(&file).ok().map(|c| c.header().job_text.clone())
+}
+
+/// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;
+/// `[time]`, `[checkpoint]` and `[output]` may change between sessions (e.g. a longer end time).
+pub fn check_resume_compatible(job: &LoadedJob, ck: &crate::checkpoint::Checkpoint) -> Result<(), String> {
+    fn physics(text: &str) -> Option<toml::Table> {
+        let mut t: toml::Table = toml::from_str(text).ok()?;
+        for k in ["time", "checkpoint", "output", "name", "stability"] {
+            t.remove(k);
+        }
+        Some(t)
+    }
+    let old = physics(&ck.header().job_text);
+    let new = physics(&job.resolved_text());
+    if old.is_some() && old != new {
+        return Err(format!(
+            "{}: the job's physics changed since {} was written (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name",
+            job.path.display(),
+            ck.path().display()
+        ));
+    }
+    Ok(())
+}

@@ -213,7 +213,16 @@ fn run_locked(
                     })?;
                     let parent = State::from_checkpoint_any(&ck).map_err(|e| RunError::Failed(format!("{}: {e}", p.display())))?;
                     info!("{name}: forking {} (parent step {}, lineage t = {:.6} s)", p.display(), parent.clock.step, parent.clock.lineage_time_s());
-                    State::fork(parent, scene, model).map_err(|e| RunError::Invalid(format!("{name}: {e}")))?
+                    let lineage = checkpoint::Lineage {
+                        parent_hash: ck.file_hash(),
+                        parent_path: p.display().to_string(),
+                        parent_job_name: ck.header().job_name.clone(),
+                        parent_step: ck.header().step,
+                        parent_time_s: ck.header().time_s,
+                    };
+                    let mut st = State::fork(parent, scene, model).map_err(|e| RunError::Invalid(format!("{name}: {e}")))?;
+                    st.lineage = Some(lineage);
+                    st
                 }
             };
             info!("{name}: starting fresh ({})", if parent_ckpt.is_some() { "fork" } else { "new scene" });
@@ -221,9 +230,8 @@ fn run_locked(
             (state, false)
         }
     };
-    let lineage = parent_ckpt.map(|p| p.to_path_buf());
-    let mut writer = crate::job::outputs::Outputs::open(folder, scene, model, &state, resumed).map_err(|e| RunError::Failed(e.to_string()))?;
-    let sched = crate::job::schedule::Schedule::new(job, model);
+    let mut writer = crate::job::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed).map_err(|e| RunError::Failed(e.to_string()))?;
+    let sched = crate::job::schedule::Schedule::from_job(&job.spec, model);
     let until_step = until_s.map(|t| model.steps_for(t));
     let wall_start = Instant::now();
     let mut last_ckpt_wall = Instant::now();
@@ -236,15 +244,21 @@ fn run_locked(
     }
 
     loop {
-        if state.is_done(&sched) {
+        if state.is_done() {
             break;
         }
         // Where the next event is, in steps.
         let now = state.clock.step;
-        let mut next = sched.next_event_after(now, &state);
+        let mut next = sched.next_event(now, state.stage_end_step(model));
+        if model.deposition.is_some() {
+            next = next.min((now / sched.settle_check_every + 1) * sched.settle_check_every);
+        }
+        if let Some(s) = writer.snapshot_steps.iter().copied().filter(|&s| s > now).min() {
+            next = next.min(s);
+        }
         if let Some(u) = until_step {
             if now >= u {
-                write_checkpoint(&state, folder, job, lineage.as_deref(), &sched, false)?;
+                write_checkpoint(&state, model, folder, job, &sched, false)?;
                 info!("{name}: reached --until at t = {:.6} s", state.clock.time_s());
                 return Ok(Outcome::Stopped);
             }
@@ -258,7 +272,7 @@ fn run_locked(
             error!("{msg}");
             RunError::Unstable(msg)
         })?;
-        state.apply_stage_transitions(model, &sched).map_err(|e| RunError::Unstable(e.to_string()))?;
+        state.apply_stage_transitions(model, sched.settle_check_every);
         progress.update(&state, model);
 
         let step = state.clock.step;
@@ -268,9 +282,10 @@ fn run_locked(
         if sched.is_vtk_step(step) {
             writer.vtk(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
         }
+        writer.snapshot_if_due(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
         let wall_due = sched.every_wall.is_some_and(|w| last_ckpt_wall.elapsed() >= w);
         if sched.is_checkpoint_step(step) || wall_due {
-            write_checkpoint(&state, folder, job, lineage.as_deref(), &sched, false)?;
+            write_checkpoint(&state, model, folder, job, &sched, false)?;
             last_ckpt_wall = Instant::now();
         }
         // Stop requests: signals, --max-wall, SLURM end time.
@@ -278,8 +293,8 @@ fn run_locked(
             ctx.deadline.filter(|d| Instant::now() >= *d).map(|_| "the wall-clock limit".to_string())
         });
         if let Some(reason) = reason {
-            if !state.is_done(&sched) {
-                write_checkpoint(&state, folder, job, lineage.as_deref(), &sched, false)?;
+            if !state.is_done() {
+                write_checkpoint(&state, model, folder, job, &sched, false)?;
                 info!("{name}: stopped by {reason} at step {step} (t = {:.6} s) after writing a checkpoint; run again to resume", state.clock.time_s());
                 progress.finish();
                 return Ok(Outcome::Stopped);
@@ -287,7 +302,7 @@ fn run_locked(
         }
     }
     progress.finish();
-    write_checkpoint(&state, folder, job, lineage.as_deref(), &sched, true)?;
+    write_checkpoint(&state, model, folder, job, &sched, true)?;
     writer.finish(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
     let wall = wall_start.elapsed().as_secs_f64();
     let steps = state.clock.step - first_step;
@@ -304,16 +319,16 @@ fn run_locked(
 /// Write a checkpoint (periodic or final) after checking the state is sound.
 fn write_checkpoint(
     state: &State,
+    model: &Model,
     folder: &RunFolder,
     job: &crate::job::LoadedJob,
-    lineage: Option<&Path>,
     sched: &crate::job::schedule::Schedule,
     final_: bool,
 ) -> Result<(), RunError> {
-    state.check_sound().map_err(|e| RunError::Unstable(format!("{e}; no checkpoint written from this state")))?;
+    state.check_sound(model).map_err(|e| RunError::Unstable(format!("{e}; no checkpoint written from this state")))?;
     let path = if final_ { folder.final_checkpoint() } else { folder.checkpoints().join(checkpoint::checkpoint_file_name(state.clock.step)) };
     let t0 = Instant::now();
-    let stats = state.write_checkpoint(&path, job, lineage).map_err(|e| RunError::Failed(format!("checkpoint {}: {e}", path.display())))?;
+    let stats = state.write_checkpoint(&path, job.name(), &job.resolved_text()).map_err(|e| RunError::Failed(format!("checkpoint {}: {e}", path.display())))?;
     info!(
         "checkpoint {} ({:.1} MB raw -> {:.1} MB, {:.2} s)",
         path.display(),

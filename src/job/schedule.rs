@@ -85,3 +85,23 @@ mod tests {
         assert_eq!(steps_of(1e-9, 1.0), 1);
     }
 }
+
+impl Schedule {
+    /// The schedule of a job: its `[checkpoint]` and `[output]` tables over the model's step.
+    pub fn from_job(spec: &crate::job::spec::JobSpec, model: &crate::state::Model) -> Self {
+        let dt = model.dt_s;
+        let end_s = model.end_step as f64 * dt;
+        // Without `series_every`, about 500 rows over the run.
+        let series_every = steps_of(spec.output.series_every.unwrap_or(end_s / 500.0), dt);
+        Schedule {
+            series_every,
+            vtk_every: spec.output.vtk_every.map(|v| steps_of(v, dt)),
+            checkpoint_every: spec.checkpoint.every.map(|v| steps_of(v, dt)),
+            every_wall: spec.checkpoint.every_wall.as_ref().map(|w| Duration::from_secs_f64(w.seconds)),
+            keep: spec.checkpoint.keep.max(1) as usize,
+            end_step: model.end_step,
+            final_settle_steps: model.deposition.as_ref().map_or(0, |d| d.final_settle_steps),
+            settle_check_every: series_every,
+        }
+    }
+}

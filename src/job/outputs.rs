@@ -1,0 +1,367 @@
+//! The runner's side of the outputs: what to observe at each series step, the VTK frames, the
+//! snapshots and the end-of-run plots and summary. It reads the state (never writes it) and hands
+//! plain arrays to [`crate::output`].
+
+use crate::job::folder::RunFolder;
+use crate::observe;
+use crate::output::series::{SeriesLayout, SeriesWriter};
+use crate::output::vtk::{self, DataArray, PvdCollection, PvdEntry, Values};
+use crate::scene::Scene;
+use crate::state::{Model, State};
+use std::path::Path;
+
+/// Times (s) of the paper's Fig. 2 snapshots.
+pub const SNAPSHOT_TIMES_S: [f64; 5] = [0.08, 0.224, 0.384, 0.624, 1.904];
+
+/// Output writers of one run.
+pub struct Outputs {
+    folder: RunFolder,
+    series: SeriesWriter,
+    pvd: Option<PvdCollection>,
+    name: String,
+    runout_length_m: Option<f64>,
+    column_x_range_m: [f64; 2],
+    probes: usize,
+    has_particles: bool,
+    has_fluid: bool,
+    /// Steps at which a Fig. 2 snapshot is drawn (collapse runs).
+    pub snapshot_steps: Vec<u64>,
+    plots: bool,
+    scratch: Vec<f64>,
+    row: Vec<f64>,
+}
+
+/// Errors of the outputs.
+pub type Result<T> = std::result::Result<T, crate::output::OutputError>;
+
+impl Outputs {
+    /// Open the run's outputs: fresh (truncating) or for a resume (dropping rows after the
+    /// resume time, so each output time appears exactly once).
+    pub fn open(folder: &RunFolder, spec: &crate::job::spec::JobSpec, scene: &Scene, model: &Model, state: &State, resumed: bool) -> Result<Self> {
+        let has_particles = state.dem.is_some();
+        let has_fluid = state.fluid.is_some();
+        let runout_length_m = spec.output.runout_length;
+        let probes = model.fluid.as_ref().map_or(0, |f| f.probes_m.len());
+        let layout = SeriesLayout {
+            runout: runout_length_m.is_some() && has_particles,
+            particles: has_particles,
+            packing_fraction: has_particles,
+            probes,
+            fluid: has_fluid,
+            extra: if has_particles { vec!["max_x".into(), "coordination_number".into()] } else { vec![] },
+        };
+        let cols = layout.columns();
+        let series = if resumed {
+            SeriesWriter::open_for_resume(&folder.series(), &cols, state.clock.time_s())?
+        } else {
+            SeriesWriter::create(&folder.series(), &cols)?
+        };
+        let pvd_path = folder.vtk().join("series.pvd");
+        let pvd = if spec.output.vtk_every.is_some() {
+            std::fs::create_dir_all(folder.vtk()).map_err(|e| crate::output::OutputError::Io { path: folder.vtk(), source: e })?;
+            Some(if resumed && pvd_path.exists() { PvdCollection::open_for_resume(&pvd_path, state.clock.time_s())? } else { PvdCollection::create(&pvd_path) })
+        } else {
+            None
+        };
+        // The column's x extent: from the rear wall to the gate (a wall named "gate"), else L_i.
+        let gate_x = scene.walls.iter().find(|w| w.name == "gate").map(|w| w.point_m[0]);
+        let column_x_range_m = [0.0, gate_x.or(runout_length_m).unwrap_or(scene.domain.size_m[0])];
+        let snapshot_steps = if runout_length_m.is_some() && has_particles {
+            SNAPSHOT_TIMES_S.iter().filter(|&&t| t <= scene.end_time_s + 1e-12).map(|&t| model.steps_for(t)).collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Self {
+            folder: folder.clone(),
+            series,
+            pvd,
+            name: scene.name.clone(),
+            runout_length_m,
+            column_x_range_m,
+            probes,
+            has_particles,
+            has_fluid,
+            snapshot_steps,
+            plots: spec.output.plots,
+            scratch: Vec::new(),
+            row: Vec::new(),
+        })
+    }
+
+    /// Append one series row for the current state.
+    pub fn observe(&mut self, state: &State, model: &Model) -> Result<()> {
+        self.row.clear();
+        self.row.push(state.clock.time_s());
+        self.row.push(state.clock.step as f64);
+        let mut max_x = f64::NAN;
+        let mut coord = f64::NAN;
+        if let (Some(d), Some(dm)) = (&state.dem, &model.dem) {
+            let p = &d.particles;
+            let diam = dm.mean_diameter_m;
+            if let Some(l) = self.runout_length_m {
+                let f = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch);
+                let fx = f.map_or(f64::NAN, |f| f.front_x_m);
+                max_x = f.map_or(f64::NAN, |f| f.max_x_m);
+                self.row.push(fx / l);
+                self.row.push(fx);
+            } else if let Some(f) = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch) {
+                max_x = f.max_x_m;
+            }
+            self.row.push(d.kinetic_energy_j());
+            self.row.push(observe::max_speed(&p.vel));
+            let phi = observe::column_measuring_box(&p.pos, self.column_x_range_m, model.domain.size_m[2], 2.0 * diam, &mut self.scratch)
+                .map_or(f64::NAN, |bx| observe::packing_fraction_in_box(&p.pos, &p.radius, &bx));
+            self.row.push(phi);
+            coord = d.coordination_number();
+        }
+        if let (Some(f), Some(fm)) = (&state.fluid, &model.fluid) {
+            for pr in &fm.probes_lattice {
+                let rho = f.density_trilinear(*pr);
+                self.row.push(crate::lbm::excess_pressure_pa(rho, &fm.units));
+            }
+            let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
+            self.row.push((f.total_mass() - m0) / m0);
+        }
+        if self.has_particles {
+            self.row.push(max_x);
+            self.row.push(coord);
+        }
+        debug_assert!(self.probes == model.fluid.as_ref().map_or(0, |f| f.probes_m.len()));
+        self.series.write_row(&self.row)?;
+        Ok(())
+    }
+
+    /// Write a VTK frame (particles and, strided, the fluid) and add it to series.pvd.
+    pub fn vtk(&mut self, state: &State, model: &Model) -> Result<()> {
+        let step = state.clock.step;
+        let t = state.clock.time_s();
+        let dir = self.folder.vtk();
+        let mut entries = Vec::new();
+        if let Some(d) = &state.dem {
+            let p = &d.particles;
+            let pos: Vec<[f64; 3]> = p.pos.iter().map(|v| [v.x, v.y, v.z]).collect();
+            let vel: Vec<[f64; 3]> = p.vel.iter().map(|v| [v.x, v.y, v.z]).collect();
+            let omg: Vec<[f64; 3]> = p.omega.iter().map(|v| [v.x, v.y, v.z]).collect();
+            let fh: Vec<[f64; 3]> = p.force_ext.iter().map(|v| [v.x, v.y, v.z]).collect();
+            let fc: Vec<[f64; 3]> = p.force_contact.iter().map(|v| [v.x, v.y, v.z]).collect();
+            let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
+            let reference: Vec<nalgebra::Vector3<f64>> = state.observers.reference_pos_m.iter().map(|r| nalgebra::Vector3::from(*r)).collect();
+            let mut disp = Vec::new();
+            observe::displacement_xy(&p.pos, &reference, &mut disp);
+            disp.resize(p.len(), f64::NAN);
+            let file = format!("particles_{step:010}.vtp");
+            vtk::write_vtp(
+                &dir.join(&file),
+                &DataArray::vec3_f64("position", &pos),
+                &[
+                    DataArray::scalar("id", Values::U64(&p.id)),
+                    DataArray::scalar("diameter", Values::F64(&diam)),
+                    DataArray::vec3_f64("velocity", &vel),
+                    DataArray::vec3_f64("angular_velocity", &omg),
+                    DataArray::scalar("displacement_xy", Values::F64(&disp)),
+                    DataArray::vec3_f64("hydro_force", &fh),
+                    DataArray::vec3_f64("contact_force", &fc),
+                ],
+            )?;
+            entries.push(PvdEntry { time_s: t, part: 0, name: "particles".into(), file });
+        }
+        if let (Some(f), Some(fm)) = (&state.fluid, &model.fluid) {
+            // Keep a frame below about 2 million samples: every k-th cell along each axis.
+            let n = fm.grid.n;
+            let cells = fm.grid.cells() as f64;
+            let k = ((cells / 2.0e6).cbrt().ceil() as usize).max(1);
+            let m = [n[0].div_ceil(k), n[1].div_ceil(k), n[2].div_ceil(k)];
+            let len = m[0] * m[1] * m[2];
+            let mut pressure = Vec::with_capacity(len);
+            let mut velocity = Vec::with_capacity(len);
+            let mut solid = vec![0.0f64; len];
+            let vscale = fm.units.dx_m / fm.units.dt_s;
+            for z in 0..m[2] {
+                for y in 0..m[1] {
+                    for x in 0..m[0] {
+                        let cell = fm.grid.index(x * k, y * k, z * k);
+                        let (rho, u) = f.density_velocity(cell, &fm.params);
+                        pressure.push(crate::lbm::excess_pressure_pa(rho, &fm.units));
+                        velocity.push([u[0] * vscale, u[1] * vscale, u[2] * vscale]);
+                    }
+                }
+            }
+            let psm = state.partial_solid();
+            for c in 0..psm.cells.len() {
+                let [x, y, z] = fm.grid.coords(psm.cells[c] as usize);
+                if x % k == 0 && y % k == 0 && z % k == 0 {
+                    let b: f64 = psm.entries(c).map(|e| psm.entry_b[e]).sum();
+                    solid[x / k + m[0] * (y / k + m[1] * (z / k))] = eps_from_b(b, fm);
+                }
+            }
+            let lattice = vtk::Lattice {
+                cells: m,
+                spacing_m: [fm.units.dx_m * k as f64; 3],
+                origin_m: [0.0; 3],
+                order: vtk::MemoryOrder::XFastest,
+            };
+            let file = format!("fluid_{step:010}.vti");
+            vtk::write_vti(
+                &dir.join(&file),
+                &lattice,
+                &vtk::Sampling::full(),
+                &[
+                    DataArray::scalar("excess_pressure_pa", Values::F64(&pressure)),
+                    DataArray::vec3_f64("velocity", &velocity),
+                    DataArray::scalar("solid_fraction", Values::F64(&solid)),
+                ],
+            )?;
+            entries.push(PvdEntry { time_s: t, part: 1, name: "fluid".into(), file });
+        }
+        if let Some(pvd) = self.pvd.as_mut() {
+            for e in entries {
+                pvd.add(e)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Draw a Fig. 2 snapshot if one is due at this step.
+    pub fn snapshot_if_due(&mut self, state: &State, model: &Model) -> Result<()> {
+        if !self.snapshot_steps.contains(&state.clock.step) || !self.plots {
+            return Ok(());
+        }
+        self.snapshot(state, model, &format!("snapshot_{:.3}.png", state.clock.time_s()))
+    }
+
+    fn snapshot(&mut self, state: &State, model: &Model, file: &str) -> Result<()> {
+        let (Some(d), Some(dm)) = (&state.dem, &model.dem) else { return Ok(()) };
+        let p = &d.particles;
+        let x: Vec<f64> = p.pos.iter().map(|v| v.x).collect();
+        let y: Vec<f64> = p.pos.iter().map(|v| v.y).collect();
+        let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
+        let reference: Vec<nalgebra::Vector3<f64>> = state.observers.reference_pos_m.iter().map(|r| nalgebra::Vector3::from(*r)).collect();
+        let mut disp = Vec::new();
+        observe::displacement_xy(&p.pos, &reference, &mut disp);
+        disp.resize(p.len(), 0.0);
+        let size = model.domain.size_m;
+        crate::output::plot::plot_snapshot(
+            &self.folder.plots().join(file),
+            &crate::output::plot::Grains { x_m: &x, y_m: &y, diameter_m: &diam, displacement_xy_m: &disp },
+            &crate::output::plot::Snapshot {
+                name: &self.name,
+                time_s: state.clock.time_s(),
+                d_m: dm.mean_diameter_m,
+                x_range_m: (0.0, size[0]),
+                y_range_m: (0.0, size[1]),
+                width_px: 1200,
+            },
+        )
+    }
+
+    /// End of the run: plots from series.csv and the collapse summary.
+    pub fn finish(&mut self, state: &State, model: &Model) -> Result<()> {
+        if self.plots {
+            plots_for_run(&self.folder, &self.name)?;
+            if state.dem.is_some() && self.runout_length_m.is_none() {
+                self.snapshot(state, model, "final.png")?;
+            }
+        }
+        if self.runout_length_m.is_some() && self.has_particles {
+            write_summary(&self.folder, &self.name, state, model)?;
+        }
+        let _ = self.has_fluid;
+        Ok(())
+    }
+}
+
+/// Solid fraction from the summed weight B of a cell (inverse of eq. 2.10, or B = eps).
+fn eps_from_b(b: f64, fm: &crate::state::FluidModel) -> f64 {
+    match fm.coupling.b_weight {
+        crate::coupling::BWeight::Epsilon => b,
+        crate::coupling::BWeight::NobleTorczynski => {
+            let t = fm.units.tau - 0.5;
+            (b * (1.0 + t) / (t + b)).clamp(0.0, 1.0)
+        }
+    }
+}
+
+/// runout.png and pore_pressure.png of one run from its series.csv.
+pub fn plots_for_run(folder: &RunFolder, name: &str) -> Result<()> {
+    let s = crate::output::series::read_series(&folder.series())?;
+    let Some(t) = s.column("time") else { return Ok(()) };
+    if let Some(r) = s.column("runout") {
+        crate::output::plot::plot_runout(&folder.plots().join("runout.png"), &[crate::output::plot::Curve { label: name, x: &t, y: &r }], &[])?;
+    }
+    if let Some(col) = s.pore_pressure_columns().first() {
+        if let Some(p) = s.column(col) {
+            crate::output::plot::plot_pore_pressure(&folder.plots().join("pore_pressure.png"), &[crate::output::plot::Curve { label: name, x: &t, y: &p }], col)?;
+        }
+    }
+    Ok(())
+}
+
+/// The one-page collapse summary (summary.md).
+pub fn write_summary(folder: &RunFolder, name: &str, state: &State, model: &Model) -> Result<()> {
+    use crate::output::summary as sm;
+    let s = crate::output::series::read_series(&folder.series())?;
+    let (Some(t), Some(r)) = (s.column("time"), s.column("runout")) else { return Ok(()) };
+    let fx = s.column("front_x");
+    let pp = s.pore_pressure_columns().first().and_then(|c| s.column(c));
+    let (x, y, dm): (Vec<f64>, Vec<f64>, Vec<f64>) = match &state.dem {
+        Some(d) => (
+            d.particles.pos.iter().map(|v| v.x).collect(),
+            d.particles.pos.iter().map(|v| v.y).collect(),
+            d.particles.radius.iter().map(|r| 2.0 * r).collect(),
+        ),
+        None => (vec![], vec![], vec![]),
+    };
+    let bin = model.dem.as_ref().map_or(1e-3, |d| 2.0 * d.mean_diameter_m);
+    let deposit = sm::Deposit { x_m: &x, y_m: &y, diameter_m: &dm, wall_x_m: 0.0, bin_width_m: bin };
+    let summary = sm::summarize(
+        &sm::CollapseSeries { time_s: &t, runout: &r, front_x_m: fx.as_deref(), pore_pressure_pa: pp.as_deref() },
+        Some(&deposit),
+        0.4,
+    );
+    let paper = if name.contains("loose") {
+        Some(sm::PaperReference::LOOSE)
+    } else if name.contains("dense") {
+        Some(sm::PaperReference::DENSE)
+    } else {
+        None
+    };
+    let md = sm::summary_markdown(name, &summary, paper.as_ref());
+    crate::output::write_atomic(&folder.summary(), md.as_bytes())?;
+    tracing::info!("{name}: summary written to {}", folder.summary().display());
+    Ok(())
+}
+
+/// Comparison figures of several runs (the paper's Fig. 3): runout and pore pressure.
+pub fn comparison(out_dir: &Path, runs: &[(String, RunFolder)]) -> Result<()> {
+    let mut data = Vec::new();
+    for (name, f) in runs {
+        if let Ok(s) = crate::output::series::read_series(&f.series()) {
+            let t = s.column("time");
+            let r = s.column("runout");
+            let p = s.pore_pressure_columns().first().and_then(|c| s.column(c));
+            if let Some(t) = t {
+                data.push((name.clone(), t, r, p));
+            }
+        }
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| crate::output::OutputError::Io { path: out_dir.to_path_buf(), source: e })?;
+    let curves: Vec<_> = data
+        .iter()
+        .filter_map(|(n, t, r, _)| r.as_ref().map(|r| crate::output::plot::Curve { label: n, x: t, y: r }))
+        .collect();
+    if curves.len() >= 2 {
+        let refs = [
+            crate::output::plot::RefLine { label: "paper, loose (1.45)", y: 1.45, color_of: None },
+            crate::output::plot::RefLine { label: "paper, dense (1.19)", y: 1.19, color_of: None },
+        ];
+        crate::output::plot::plot_runout(&out_dir.join("runout.png"), &curves, &refs)?;
+    }
+    let pcurves: Vec<_> = data
+        .iter()
+        .filter_map(|(n, t, _, p)| p.as_ref().map(|p| crate::output::plot::Curve { label: n, x: t, y: p }))
+        .collect();
+    if pcurves.len() >= 2 {
+        crate::output::plot::plot_pore_pressure(&out_dir.join("pore_pressure.png"), &pcurves, "probe 0")?;
+    }
+    Ok(())
+}
