@@ -1,0 +1,481 @@
+//! [`Fluid`]: the lattice state (distributions, step parity, obstacles) and everything read
+//! from it (macroscopic fields, probes, stability guard, raw data for checkpoints).
+
+// Index loops over directions and axes read like the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
+use super::kernel::{self, Geom};
+use super::lattice::{CF, Q, W};
+use super::psm::PartialSolid;
+use super::{
+    FluidParams, Grid, Instability, LbmError, Precision, RawDistributions, RawOwned,
+    StabilityLimits,
+};
+use rayon::prelude::*;
+
+#[derive(Clone)]
+enum Store {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+}
+
+/// The fluid state: distributions of every direction of every cell (shifted by the weights,
+/// direction-major SoA, AA layout of the current parity), the number of steps done (its parity
+/// says how to read the lattice) and the optional fixed obstacles.
+#[derive(Clone)]
+pub struct Fluid {
+    grid: Grid,
+    precision: Precision,
+    steps: u64,
+    store: Store,
+    solid: Option<Vec<bool>>,
+    /// Per row (y, z): the row or a neighbouring row holds a solid cell, so it takes the
+    /// per-cell path. Empty without obstacles.
+    slow_rows: Vec<bool>,
+}
+
+impl std::fmt::Debug for Fluid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Fluid")
+            .field("grid", &self.grid)
+            .field("precision", &self.precision)
+            .field("steps", &self.steps)
+            .field("obstacles", &self.solid.is_some())
+            .finish()
+    }
+}
+
+fn check_grid(grid: &Grid) -> Result<usize, LbmError> {
+    if grid.n.contains(&0) {
+        return Err(LbmError::InvalidGrid {
+            n: grid.n,
+            why: "every axis needs at least one cell",
+        });
+    }
+    let cells = grid.n[0]
+        .checked_mul(grid.n[1])
+        .and_then(|v| v.checked_mul(grid.n[2]))
+        .filter(|&c| c <= u32::MAX as usize && c.checked_mul(Q).is_some())
+        .ok_or(LbmError::InvalidGrid {
+            n: grid.n,
+            why: "more than 2^32 cells",
+        })?;
+    Ok(cells)
+}
+
+impl Fluid {
+    /// A fluid at rest with rho = 1 everywhere.
+    pub fn new(grid: Grid, precision: Precision) -> Result<Self, LbmError> {
+        let cells = check_grid(&grid)?;
+        let store = match precision {
+            Precision::F32 => Store::F32(vec![0.0; Q * cells]),
+            Precision::F64 => Store::F64(vec![0.0; Q * cells]),
+        };
+        Ok(Self {
+            grid,
+            precision,
+            steps: 0,
+            store,
+            solid: None,
+            slow_rows: Vec::new(),
+        })
+    }
+
+    /// Memory the lattice needs (distributions, plus one byte per cell for an obstacle mask),
+    /// for `lbdem check`; nothing is allocated.
+    pub fn memory_bytes(grid: &Grid, precision: Precision) -> u64 {
+        let cells = grid.n.iter().map(|&n| n as u64).product::<u64>();
+        cells * (Q as u64) * precision.bytes() as u64
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// The storage precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Steps done since the state was created; its parity selects the AA layout.
+    pub fn steps_done(&self) -> u64 {
+        self.steps
+    }
+
+    /// The obstacle mask, if any.
+    pub fn obstacles(&self) -> Option<&[bool]> {
+        self.solid.as_deref()
+    }
+
+    /// Mark fixed solid cells (one flag per cell, index `x + nx*(y + ny*z)`). Links into solid
+    /// cells bounce back (walls at rest halfway between the nodes). Solid cells are reset to rest.
+    pub fn set_obstacles(&mut self, solid: &[bool]) -> Result<(), LbmError> {
+        let cells = self.grid.cells();
+        if solid.len() != cells {
+            return Err(LbmError::Length {
+                what: "obstacle mask",
+                expected: cells,
+                got: solid.len(),
+            });
+        }
+        if !solid.iter().any(|&s| s) {
+            self.solid = None;
+            self.slow_rows.clear();
+            return Ok(());
+        }
+        self.solid = Some(solid.to_vec());
+        self.slow_rows = slow_rows(&self.grid, solid);
+        let odd = self.steps % 2 == 1;
+        let geom = Geom::new(self.grid.n, self.grid.periodic, &[[[0.0; 3]; 2]; 3], None);
+        for (cell, _) in solid.iter().enumerate().filter(|(_, &s)| s) {
+            for i in 0..Q {
+                let (idx, _) = geom.loc(odd, cell, i);
+                match &mut self.store {
+                    Store::F32(d) => d[idx] = 0.0,
+                    Store::F64(d) => d[idx] = 0.0,
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn geom(&self, params: Option<&FluidParams>) -> Geom<'_> {
+        let fv = params
+            .map(|p| p.face_velocity)
+            .unwrap_or([[[0.0; 3]; 2]; 3]);
+        Geom::new(self.grid.n, self.grid.periodic, &fv, self.solid.as_deref())
+    }
+
+    /// Advance one time step: one fused stream + collide pass (AA pattern), with the
+    /// Noble-Torczynski collision in the cells listed in `psm` (whose `entry_momentum` is
+    /// overwritten with each entry's momentum transfer to the fluid). Deterministic for any
+    /// number of rayon threads.
+    pub fn step(&mut self, params: &FluidParams, psm: &mut PartialSolid) {
+        let odd = self.steps % 2 == 1;
+        let fv = params.face_velocity;
+        let geom = Geom::new(self.grid.n, self.grid.periodic, &fv, self.solid.as_deref());
+        match &mut self.store {
+            Store::F32(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
+            Store::F64(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
+        }
+        self.steps += 1;
+    }
+
+    /// True for solid (obstacle) cells.
+    #[inline]
+    pub fn is_solid(&self, cell: usize) -> bool {
+        self.solid.as_ref().is_some_and(|s| s[cell])
+    }
+
+    fn shifted_with(&self, geom: &Geom<'_>, cell: usize) -> [f64; Q] {
+        let odd = self.steps % 2 == 1;
+        std::array::from_fn(|i| {
+            let (idx, k) = geom.loc(odd, cell, i);
+            let v = match &self.store {
+                Store::F32(d) => d[idx] as f64,
+                Store::F64(d) => d[idx],
+            };
+            v + k
+        })
+    }
+
+    /// Pre-collision populations f_i of a cell at the current time (moving-wall terms included;
+    /// `params` supplies the face velocities, `None` for walls at rest).
+    pub fn distributions(&self, cell: usize, params: Option<&FluidParams>) -> [f64; Q] {
+        let g = self.shifted_with(&self.geom(params), cell);
+        std::array::from_fn(|i| g[i] + W[i])
+    }
+
+    /// Density and physical velocity u = (sum f_i c_i + F/2) / rho of one cell (lattice units).
+    pub fn density_velocity(&self, cell: usize, params: &FluidParams) -> (f64, [f64; 3]) {
+        let g = self.shifted_with(&self.geom(Some(params)), cell);
+        moments(&g, params.body_force)
+    }
+
+    /// Density and velocity of every cell (solid cells: rho = 1, u = 0).
+    pub fn macroscopic(&self, params: &FluidParams, rho: &mut [f64], u: &mut [[f64; 3]]) {
+        let geom = self.geom(Some(params));
+        let nx = self.grid.n[0];
+        rho.par_chunks_mut(nx)
+            .zip(u.par_chunks_mut(nx))
+            .enumerate()
+            .for_each(|(row, (r, v))| {
+                for x in 0..r.len() {
+                    let cell = row * nx + x;
+                    if self.is_solid(cell) {
+                        r[x] = 1.0;
+                        v[x] = [0.0; 3];
+                    } else {
+                        let (d, w) = moments(&self.shifted_with(&geom, cell), params.body_force);
+                        r[x] = d;
+                        v[x] = w;
+                    }
+                }
+            });
+    }
+
+    /// Sum of rho over the fluid cells, accumulated in f64 in a fixed order.
+    pub fn total_mass(&self) -> f64 {
+        self.reduce_rows(|g| g.iter().sum::<f64>() + 1.0)
+            .iter()
+            .sum()
+    }
+
+    /// Total momentum sum_i f_i c_i over the fluid cells (without the F/2 correction).
+    pub fn total_momentum(&self) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for a in 0..3 {
+            let s = self.reduce_rows(|g| (0..Q).map(|i| CF[i][a] * g[i]).sum());
+            out[a] = s.iter().sum();
+        }
+        out
+    }
+
+    /// Per-row sums of `f(g)` over fluid cells at rest wall velocity; deterministic order.
+    fn reduce_rows(&self, f: impl Fn(&[f64; Q]) -> f64 + Sync) -> Vec<f64> {
+        let geom = self.geom(None);
+        let nx = self.grid.n[0];
+        let rows = self.grid.n[1] * self.grid.n[2];
+        (0..rows)
+            .into_par_iter()
+            .map(|row| {
+                let mut s = 0.0;
+                for x in 0..nx {
+                    let cell = row * nx + x;
+                    if !self.is_solid(cell) {
+                        s += f(&self.shifted_with(&geom, cell));
+                    }
+                }
+                s
+            })
+            .collect()
+    }
+
+    /// Density interpolated trilinearly at `pos_lattice` (cell units, cell centres at i + 1/2).
+    /// Periodic axes wrap; on wall axes the position is clamped to the outermost centres.
+    /// Solid cells are left out and the remaining weights renormalised.
+    pub fn density_trilinear(&self, pos_lattice: [f64; 3]) -> f64 {
+        let geom = self.geom(None);
+        let mut idx = [[0usize; 2]; 3];
+        let mut frac = [0.0; 3];
+        for a in 0..3 {
+            let n = self.grid.n[a];
+            let mut s = pos_lattice[a] - 0.5;
+            if self.grid.periodic[a] {
+                s = s.rem_euclid(n as f64);
+                let i0 = (s.floor() as usize).min(n - 1);
+                idx[a] = [i0, (i0 + 1) % n];
+                frac[a] = s - i0 as f64;
+            } else {
+                s = s.clamp(0.0, (n - 1) as f64);
+                let i0 = (s.floor() as usize).min(n.saturating_sub(2));
+                idx[a] = [i0, (i0 + 1).min(n - 1)];
+                frac[a] = s - i0 as f64;
+            }
+        }
+        let (mut sum, mut wsum) = (0.0, 0.0);
+        for corner in 0..8 {
+            let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+            let mut w = 1.0;
+            for a in 0..3 {
+                w *= if b[a] == 1 { frac[a] } else { 1.0 - frac[a] };
+            }
+            let cell = self.grid.index(idx[0][b[0]], idx[1][b[1]], idx[2][b[2]]);
+            if w == 0.0 || self.is_solid(cell) {
+                continue;
+            }
+            let g = self.shifted_with(&geom, cell);
+            sum += w * (1.0 + g.iter().sum::<f64>());
+            wsum += w;
+        }
+        if wsum > 0.0 {
+            sum / wsum
+        } else {
+            1.0
+        }
+    }
+
+    /// The stability guard: every population finite, density within the limits, speed below
+    /// the limit, in every fluid cell. Reports the first failing cell in index order, so the
+    /// answer does not depend on the thread count. Cost: one read pass over the lattice.
+    pub fn check_stability(
+        &self,
+        params: &FluidParams,
+        limits: &StabilityLimits,
+    ) -> Result<(), Instability> {
+        let geom = self.geom(Some(params));
+        let nx = self.grid.n[0];
+        let rows = self.grid.n[1] * self.grid.n[2];
+        let bad = (0..rows).into_par_iter().find_map_first(|row| {
+            for x in 0..nx {
+                let cell = row * nx + x;
+                if self.is_solid(cell) {
+                    continue;
+                }
+                let g = self.shifted_with(&geom, cell);
+                if let Some(v) = g.iter().find(|v| !v.is_finite()) {
+                    return Some((cell, "non-finite distribution", *v));
+                }
+                let (rho, u) = moments(&g, params.body_force);
+                if !(limits.min_density..=limits.max_density).contains(&rho) {
+                    return Some((cell, "density", rho));
+                }
+                let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+                if speed > limits.max_speed {
+                    return Some((cell, "speed", speed));
+                }
+            }
+            None
+        });
+        match bad {
+            None => Ok(()),
+            Some((cell, what, value)) => Err(Instability {
+                step: self.steps,
+                cell: self.grid.coords(cell),
+                what: what.to_string(),
+                value,
+            }),
+        }
+    }
+
+    /// Set every fluid cell to the equilibrium of `state(x, y, z) = (rho, u)` (lattice units).
+    pub fn set_equilibrium(&mut self, state: impl Fn([usize; 3]) -> (f64, [f64; 3])) {
+        let geom = Geom::new(
+            self.grid.n,
+            self.grid.periodic,
+            &[[[0.0; 3]; 2]; 3],
+            self.solid.as_deref(),
+        );
+        let odd = self.steps % 2 == 1;
+        let mut writes = Vec::with_capacity(Q);
+        for cell in 0..self.grid.cells() {
+            if self.is_solid(cell) {
+                continue;
+            }
+            let (rho, u) = state(self.grid.coords(cell));
+            writes.clear();
+            for i in 0..Q {
+                let (idx, k) = geom.loc(odd, cell, i);
+                writes.push((idx, super::lattice::equilibrium(i, rho, u) - W[i] - k));
+            }
+            match &mut self.store {
+                Store::F32(d) => writes.iter().for_each(|&(i, v)| d[i] = v as f32),
+                Store::F64(d) => writes.iter().for_each(|&(i, v)| d[i] = v),
+            }
+        }
+    }
+
+    /// The raw distributions (f_i - w_i, AA layout of the parity of `steps_done`), for
+    /// checkpoints and state hashes.
+    pub fn raw(&self) -> RawDistributions<'_> {
+        match &self.store {
+            Store::F32(d) => RawDistributions::F32(d),
+            Store::F64(d) => RawDistributions::F64(d),
+        }
+    }
+
+    /// Rebuild a fluid from what [`Fluid::raw`], [`Fluid::steps_done`] and
+    /// [`Fluid::obstacles`] gave.
+    pub fn from_raw(
+        grid: Grid,
+        precision: Precision,
+        steps_done: u64,
+        obstacles: Option<Vec<bool>>,
+        data: RawOwned,
+    ) -> Result<Self, LbmError> {
+        let cells = check_grid(&grid)?;
+        let store = match (precision, data) {
+            (Precision::F32, RawOwned::F32(d)) => Store::F32(d),
+            (Precision::F64, RawOwned::F64(d)) => Store::F64(d),
+            (p, RawOwned::F32(_)) => {
+                return Err(LbmError::Precision {
+                    expected: p,
+                    got: Precision::F32,
+                })
+            }
+            (p, RawOwned::F64(_)) => {
+                return Err(LbmError::Precision {
+                    expected: p,
+                    got: Precision::F64,
+                })
+            }
+        };
+        let len = match &store {
+            Store::F32(d) => d.len(),
+            Store::F64(d) => d.len(),
+        };
+        if len != Q * cells {
+            return Err(LbmError::Length {
+                what: "raw distributions",
+                expected: Q * cells,
+                got: len,
+            });
+        }
+        let mut fluid = Self {
+            grid,
+            precision,
+            steps: steps_done,
+            store,
+            solid: None,
+            slow_rows: Vec::new(),
+        };
+        if let Some(mask) = obstacles {
+            if mask.len() != cells {
+                return Err(LbmError::Length {
+                    what: "obstacle mask",
+                    expected: cells,
+                    got: mask.len(),
+                });
+            }
+            if mask.iter().any(|&s| s) {
+                fluid.slow_rows = slow_rows(&grid, &mask);
+                fluid.solid = Some(mask);
+            }
+        }
+        Ok(fluid)
+    }
+}
+
+/// Density and velocity (with the Guo half-force correction) from shifted populations.
+fn moments(g: &[f64; Q], force: [f64; 3]) -> (f64, [f64; 3]) {
+    let mut drho = 0.0;
+    let mut j = [0.0; 3];
+    for i in 0..Q {
+        drho += g[i];
+        for a in 0..3 {
+            j[a] += CF[i][a] * g[i];
+        }
+    }
+    let rho = 1.0 + drho;
+    (rho, [0, 1, 2].map(|a| (j[a] + 0.5 * force[a]) / rho))
+}
+
+/// Rows (y, z) that hold a solid cell or neighbour a row that does.
+fn slow_rows(grid: &Grid, solid: &[bool]) -> Vec<bool> {
+    let [nx, ny, nz] = grid.n;
+    let has: Vec<bool> = solid.chunks(nx).map(|r| r.iter().any(|&s| s)).collect();
+    let mut out = vec![false; ny * nz];
+    for z in 0..nz {
+        for y in 0..ny {
+            if !has[y + ny * z] {
+                continue;
+            }
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    let (mut yy, mut zz) = (y as i64 + dy, z as i64 + dz);
+                    if grid.periodic[1] {
+                        yy = yy.rem_euclid(ny as i64);
+                    }
+                    if grid.periodic[2] {
+                        zz = zz.rem_euclid(nz as i64);
+                    }
+                    if (0..ny as i64).contains(&yy) && (0..nz as i64).contains(&zz) {
+                        out[yy as usize + ny * zz as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    out
+}

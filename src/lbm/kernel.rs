@@ -1,0 +1,583 @@
+//! The fused stream + collide pass (AA pattern) and the per-cell collision arithmetic.
+//!
+//! Every step is written as: for each cell x and direction i, *load* the pre-collision
+//! population f_i(x) from a location `loc(x, i)` (plus a constant for moving walls), collide,
+//! and *store* the post-collision population of the opposite direction, f_{-i}(x) (plus the
+//! same constant), back to `loc(x, i)`. With
+//! - even steps: `loc(x, i) = (x, slot i)` (local: the post-collision f_{-i} goes to slot i),
+//! - odd steps: `loc(x, i) = (x - c_i, slot -i)`, or `(x, slot i)` with constant
+//!   `6 w_i c_i . u_wall` when x - c_i is behind a wall or inside a solid cell (halfway
+//!   bounce-back with a moving wall, Ladd 1994; Krüger et al. 2017 eq. 5.27),
+//!
+//! this is the AA pattern (Bailey et al. 2009): each cell reads and writes the same 19
+//! locations, and the location sets of different cells are disjoint, so the update is in place
+//! and race-free for any partition of the cells among threads. Rows of x are processed in chunks
+//! of [`CH`] cells: the 19 contiguous source runs are copied into a small buffer, collided there
+//! (the loop over the chunk vectorises; no aliasing), and copied back. Row-level descriptors take
+//! care of y/z walls and wrap-around for free; only the two x-end cells of a row and the rows
+//! next to fixed obstacles go through the table-driven per-cell path [`Geom::link`].
+
+// Index loops over directions and axes read like the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
+use super::lattice::{C, CF, OPP, Q, W};
+use super::psm::PartialSolid;
+use super::FluidParams;
+use rayon::prelude::*;
+use std::ops::{Add, Div, Mul, Sub};
+
+/// Cells per chunk of a row (buffer of Q x CH values on the stack).
+pub(crate) const CH: usize = 64;
+
+/// The arithmetic the kernel needs from f32 and f64.
+pub(crate) trait Real:
+    Copy
+    + Send
+    + Sync
+    + Default
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + 'static
+{
+    fn from_f64(v: f64) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+impl Real for f32 {
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// Geometry of the lattice plus the per-face bounce-back constants of one step.
+pub(crate) struct Geom<'a> {
+    pub n: [usize; 3],
+    pub periodic: [bool; 3],
+    pub ncell: usize,
+    /// `face_k[axis][side][i]` = 6 w_i c_i . u_face (tangential part), the moving-wall term.
+    pub face_k: [[[f64; Q]; 2]; 3],
+    pub solid: Option<&'a [bool]>,
+}
+
+impl<'a> Geom<'a> {
+    pub fn new(
+        n: [usize; 3],
+        periodic: [bool; 3],
+        face_velocity: &[[[f64; 3]; 2]; 3],
+        solid: Option<&'a [bool]>,
+    ) -> Self {
+        let mut face_k = [[[0.0; Q]; 2]; 3];
+        for a in 0..3 {
+            if periodic[a] {
+                continue;
+            }
+            for s in 0..2 {
+                let mut u = face_velocity[a][s];
+                u[a] = 0.0; // tangential only
+                for i in 0..Q {
+                    let cu = CF[i][0] * u[0] + CF[i][1] * u[1] + CF[i][2] * u[2];
+                    face_k[a][s][i] = 6.0 * W[i] * cu;
+                }
+            }
+        }
+        Self {
+            n,
+            periodic,
+            ncell: n[0] * n[1] * n[2],
+            face_k,
+            solid,
+        }
+    }
+
+    /// Odd-step location of the pre-collision f_i(x, y, z): (index into the lattice, constant
+    /// to add). A link that crosses several walls (an edge or corner) adds every crossed face's
+    /// moving-wall term.
+    #[inline]
+    pub fn link(&self, x: usize, y: usize, z: usize, i: usize) -> (usize, f64) {
+        let p = [x, y, z];
+        let mut s = [0usize; 3];
+        let mut crossed = false;
+        let mut k = 0.0;
+        for a in 0..3 {
+            let v = p[a] as i64 - C[i][a] as i64;
+            let na = self.n[a] as i64;
+            if v < 0 {
+                if self.periodic[a] {
+                    s[a] = (v + na) as usize;
+                } else {
+                    crossed = true;
+                    k += self.face_k[a][0][i];
+                }
+            } else if v >= na {
+                if self.periodic[a] {
+                    s[a] = (v - na) as usize;
+                } else {
+                    crossed = true;
+                    k += self.face_k[a][1][i];
+                }
+            } else {
+                s[a] = v as usize;
+            }
+        }
+        let own = x + self.n[0] * (y + self.n[1] * z);
+        if crossed {
+            return (i * self.ncell + own, k);
+        }
+        let src = s[0] + self.n[0] * (s[1] + self.n[1] * s[2]);
+        if let Some(solid) = self.solid {
+            if solid[src] {
+                return (i * self.ncell + own, 0.0);
+            }
+        }
+        (OPP[i] * self.ncell + src, 0.0)
+    }
+
+    /// Location of f_i for the given parity.
+    #[inline]
+    pub fn loc(&self, odd: bool, cell: usize, i: usize) -> (usize, f64) {
+        if odd {
+            let r = cell / self.n[0];
+            self.link(cell % self.n[0], r % self.n[1], r / self.n[1], i)
+        } else {
+            (i * self.ncell + cell, 0.0)
+        }
+    }
+
+    /// Row descriptors for the bulk path: element x of direction i is at `base + x + shift`,
+    /// valid for x in `lo..hi`; the other x go through [`Geom::link`].
+    fn row_desc(&self, odd: bool, row: usize) -> [Desc; Q] {
+        let nx = self.n[0];
+        let (ny, nz) = (self.n[1], self.n[2]);
+        let (y, z) = (row % ny, row / ny);
+        std::array::from_fn(|i| {
+            if !odd {
+                return Desc {
+                    base: i * self.ncell + row * nx,
+                    shift: 0,
+                    lo: 0,
+                    hi: nx,
+                    k: 0.0,
+                };
+            }
+            let cx = C[i][0] as isize;
+            let lo = cx.max(0) as usize;
+            let hi = (nx as isize + cx.min(0)) as usize;
+            let mut crossed = false;
+            let mut k = 0.0;
+            let mut s = [0usize; 2];
+            for (j, (p, na)) in [(y, ny), (z, nz)].into_iter().enumerate() {
+                let a = j + 1;
+                let v = p as i64 - C[i][a] as i64;
+                if v < 0 {
+                    if self.periodic[a] {
+                        s[j] = (v + na as i64) as usize;
+                    } else {
+                        crossed = true;
+                        k += self.face_k[a][0][i];
+                    }
+                } else if v >= na as i64 {
+                    if self.periodic[a] {
+                        s[j] = (v - na as i64) as usize;
+                    } else {
+                        crossed = true;
+                        k += self.face_k[a][1][i];
+                    }
+                } else {
+                    s[j] = v as usize;
+                }
+            }
+            if crossed {
+                Desc {
+                    base: i * self.ncell + row * nx,
+                    shift: 0,
+                    lo,
+                    hi,
+                    k,
+                }
+            } else {
+                let src_row = s[0] + ny * s[1];
+                Desc {
+                    base: OPP[i] * self.ncell + src_row * nx,
+                    shift: -cx,
+                    lo,
+                    hi,
+                    k: 0.0,
+                }
+            }
+        })
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Desc {
+    base: usize,
+    shift: isize,
+    lo: usize,
+    hi: usize,
+    k: f64,
+}
+
+/// Collision constants in the working precision.
+#[derive(Clone, Copy)]
+pub(crate) struct Consts<T> {
+    op: T,
+    om: T,
+    ap: T,
+    am: T,
+    f: [T; 3],
+    hf: [T; 3],
+}
+
+impl<T: Real> Consts<T> {
+    pub fn new(params: &FluidParams) -> Self {
+        let (op, om) = params.omegas();
+        let f = params.body_force;
+        Self {
+            op: T::from_f64(op),
+            om: T::from_f64(om),
+            ap: T::from_f64(1.0 - 0.5 * op),
+            am: T::from_f64(1.0 - 0.5 * om),
+            f: f.map(T::from_f64),
+            hf: f.map(|v| T::from_f64(0.5 * v)),
+        }
+    }
+}
+
+/// c_i . v for the first member of each of the 9 opposite pairs (directions 1, 3, ..., 17).
+#[inline(always)]
+fn pair_dots<T: Real>(x: T, y: T, z: T) -> [T; 9] {
+    [x, y, z, x + y, x - y, x + z, x - z, y + z, y - z]
+}
+
+/// TRT collision with Guo forcing of one cell, in shifted populations g_i = f_i - w_i.
+/// BGK is the case omega- = omega+. Equilibrium: Krüger et al. 2017 eq. 3.54; forcing:
+/// Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i] . F, split
+/// into its even part (relaxed with omega+) and odd part (omega-) as in Seta (2013).
+#[inline(always)]
+fn collide_cell<T: Real>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
+    let c15 = T::from_f64(1.5);
+    let c3 = T::from_f64(3.0);
+    let c45 = T::from_f64(4.5);
+    let c9 = T::from_f64(9.0);
+    let half = T::from_f64(0.5);
+    let one = T::from_f64(1.0);
+    let w0 = T::from_f64(W[0]);
+    let w1 = T::from_f64(W[1]);
+    let w2 = T::from_f64(W[7]);
+
+    let mut drho = g[0];
+    for v in g.iter().skip(1) {
+        drho = drho + *v;
+    }
+    let jx = (g[1] - g[2]) + (g[7] - g[8]) + (g[9] - g[10]) + (g[11] - g[12]) + (g[13] - g[14]);
+    let jy = (g[3] - g[4]) + (g[7] - g[8]) + (g[10] - g[9]) + (g[15] - g[16]) + (g[17] - g[18]);
+    let jz = (g[5] - g[6]) + (g[11] - g[12]) + (g[14] - g[13]) + (g[15] - g[16]) + (g[18] - g[17]);
+    let rho = one + drho;
+    let inv = one / rho;
+    let ux = (jx + k.hf[0]) * inv;
+    let uy = (jy + k.hf[1]) * inv;
+    let uz = (jz + k.hf[2]) * inv;
+    let uu = ux * ux + uy * uy + uz * uz;
+    let uf = ux * k.f[0] + uy * k.f[1] + uz * k.f[2];
+    let cu = pair_dots(ux, uy, uz);
+    let cf = pair_dots(k.f[0], k.f[1], k.f[2]);
+
+    let mut out = [T::default(); Q];
+    let eq0 = w0 * (drho - rho * c15 * uu);
+    out[0] = g[0] - k.op * (g[0] - eq0) - k.ap * w0 * c3 * uf;
+    for p in 0..9 {
+        let i = 2 * p + 1;
+        let w = if p < 3 { w1 } else { w2 };
+        let (gi, go) = (g[i], g[i + 1]);
+        let eqp = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
+        let eqm = w * rho * c3 * cu[p];
+        let gp = (gi + go) * half;
+        let gm = (gi - go) * half;
+        let sp = k.ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
+        let sm = k.am * w * c3 * cf[p];
+        let dp = sp - k.op * (gp - eqp);
+        let dm = sm - k.om * (gm - eqm);
+        out[i] = gi + dp + dm;
+        out[i + 1] = go + dp - dm;
+    }
+    out
+}
+
+#[inline(always)]
+fn collide_chunk<T: Real>(buf: &mut [[T; CH]; Q], k: &Consts<T>) {
+    for c in 0..CH {
+        let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
+        let out = collide_cell(&g, k);
+        for i in 0..Q {
+            buf[i][c] = out[i];
+        }
+    }
+}
+
+/// Shifted equilibrium g_i^eq = f_i^eq - w_i (f64), for the solid collision.
+#[inline]
+fn geq(i: usize, drho: f64, rho: f64, u: [f64; 3]) -> f64 {
+    let cu = CF[i][0] * u[0] + CF[i][1] * u[1] + CF[i][2] * u[2];
+    let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+    W[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - 1.5 * uu))
+}
+
+/// Partially saturated cell (paper eqs. 2.9-2.11; Noble & Torczynski 1998), in f64:
+/// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_p B_p Omega_i^s(u_s,p), with
+/// Omega_i^s = f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i and `post` the plain fluid
+/// collision (its forcing term is thereby scaled by 1 - B_tot). Writes
+/// B_p sum_i Omega_i^s c_i for each entry into `mom`.
+#[inline]
+fn psm_cell(
+    pre: &[f64; Q],
+    post: &mut [f64; Q],
+    hf: [f64; 3],
+    b: &[f64],
+    us: &[[f64; 3]],
+    mom: &mut [[f64; 3]],
+) {
+    let drho: f64 = pre.iter().sum();
+    let rho = 1.0 + drho;
+    let mut j = [0.0; 3];
+    for i in 0..Q {
+        for a in 0..3 {
+            j[a] += CF[i][a] * pre[i];
+        }
+    }
+    let u = [
+        (j[0] + hf[0]) / rho,
+        (j[1] + hf[1]) / rho,
+        (j[2] + hf[2]) / rho,
+    ];
+    let eq_u: [f64; Q] = std::array::from_fn(|i| geq(i, drho, rho, u));
+    let b_tot: f64 = b.iter().sum();
+    let mut out: [f64; Q] = std::array::from_fn(|i| pre[i] + (1.0 - b_tot) * (post[i] - pre[i]));
+    for e in 0..b.len() {
+        let mut m = [0.0; 3];
+        for i in 0..Q {
+            let o = OPP[i];
+            let om = (pre[o] - eq_u[o]) + (geq(i, drho, rho, us[e]) - pre[i]);
+            let d = b[e] * om;
+            out[i] += d;
+            for a in 0..3 {
+                m[a] += CF[i][a] * d;
+            }
+        }
+        mom[e] = m;
+    }
+    *post = out;
+}
+
+/// Raw pointer shared across the rayon workers; see the module doc for why the accesses are
+/// disjoint.
+#[derive(Clone, Copy)]
+struct SyncPtr<T>(*mut T);
+impl<T> SyncPtr<T> {
+    #[inline(always)]
+    fn get(&self) -> *mut T {
+        self.0
+    }
+}
+unsafe impl<T> Send for SyncPtr<T> {}
+unsafe impl<T> Sync for SyncPtr<T> {}
+
+/// One fused stream + collide step over the whole lattice.
+pub(crate) fn step<T: Real>(
+    data: &mut [T],
+    geom: &Geom<'_>,
+    slow_rows: &[bool],
+    odd: bool,
+    params: &FluidParams,
+    psm: &mut PartialSolid,
+) {
+    let [nx, ny, nz] = geom.n;
+    assert_eq!(data.len(), Q * geom.ncell);
+    let rows = ny * nz;
+    let n_entries = *psm.entry_start.last().unwrap_or(&0) as usize;
+    psm.entry_momentum.resize(n_entries, [0.0; 3]);
+    assert!(psm.entry_b.len() >= n_entries && psm.entry_us.len() >= n_entries);
+    assert_eq!(psm.entry_start.len(), psm.cells.len() + 1);
+    if let Some(&last) = psm.cells.last() {
+        assert!(
+            (last as usize) < geom.ncell,
+            "PartialSolid cell out of range"
+        );
+    }
+    let consts = Consts::<T>::new(params);
+    let hf = params.body_force.map(|v| 0.5 * v);
+    let ptr = SyncPtr(data.as_mut_ptr());
+    let mom_ptr = SyncPtr(psm.entry_momentum.as_mut_ptr());
+    let psm_ref: &PartialSolid = psm;
+    let n_blocks = rows.min(8 * rayon::current_num_threads()).max(1);
+    (0..n_blocks).into_par_iter().for_each(|b| {
+        let r0 = rows * b / n_blocks;
+        let r1 = rows * (b + 1) / n_blocks;
+        let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
+        let mut buf = [[T::default(); CH]; Q];
+        let mut pre = [[0.0f64; Q]; CH];
+        let mut pre_col = [0usize; CH];
+        for row in r0..r1 {
+            let slow = !slow_rows.is_empty() && slow_rows[row];
+            let desc = geom.row_desc(odd, row);
+            let (y, z) = (row % ny, row / ny);
+            let mut x0 = 0;
+            while x0 < nx {
+                let len = CH.min(nx - x0);
+                let cell0 = row * nx + x0;
+                // ---- load ----
+                // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
+                // loc return in-range cells) and belongs to this chunk's cells only.
+                unsafe {
+                    if slow {
+                        let solid = geom.solid.expect("slow rows exist only with obstacles");
+                        for c in 0..len {
+                            if solid[cell0 + c] {
+                                continue;
+                            }
+                            for i in 0..Q {
+                                let (idx, k) = geom.loc(odd, cell0 + c, i);
+                                buf[i][c] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                            }
+                        }
+                    } else {
+                        for i in 0..Q {
+                            let d = &desc[i];
+                            let lo = d.lo.max(x0);
+                            let hi = d.hi.min(x0 + len);
+                            if lo < hi {
+                                let src = ptr
+                                    .0
+                                    .add((d.base as isize + lo as isize + d.shift) as usize);
+                                let dst = &mut buf[i][lo - x0..hi - x0];
+                                std::ptr::copy_nonoverlapping(src, dst.as_mut_ptr(), hi - lo);
+                                if d.k != 0.0 {
+                                    let kt = T::from_f64(d.k);
+                                    for v in dst.iter_mut() {
+                                        *v = *v + kt;
+                                    }
+                                }
+                            }
+                        }
+                        if odd {
+                            for x in edge_columns(x0, len, nx) {
+                                for i in 1..Q {
+                                    let sx = x as isize - C[i][0] as isize;
+                                    if C[i][0] != 0 && (sx < 0 || sx >= nx as isize) {
+                                        let (idx, k) = geom.link(x, y, z, i);
+                                        buf[i][x - x0] =
+                                            T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                // ---- partially saturated cells: keep their pre-collision populations ----
+                let psm_first = cursor;
+                while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len
+                {
+                    let col = psm_ref.cells[cursor] as usize - cell0;
+                    let m = cursor - psm_first;
+                    pre[m] = std::array::from_fn(|i| buf[i][col].to_f64());
+                    pre_col[m] = col;
+                    cursor += 1;
+                }
+                // ---- collide ----
+                collide_chunk(&mut buf, &consts);
+                for (m, kcell) in (psm_first..cursor).enumerate() {
+                    let col = pre_col[m];
+                    let mut post: [f64; Q] = std::array::from_fn(|i| buf[i][col].to_f64());
+                    let e = psm_ref.entries(kcell);
+                    // SAFETY: entry ranges of distinct cells are disjoint.
+                    let mom = unsafe {
+                        std::slice::from_raw_parts_mut(mom_ptr.get().add(e.start), e.len())
+                    };
+                    psm_cell(
+                        &pre[m],
+                        &mut post,
+                        hf,
+                        &psm_ref.entry_b[e.clone()],
+                        &psm_ref.entry_us[e],
+                        mom,
+                    );
+                    for i in 0..Q {
+                        buf[i][col] = T::from_f64(post[i]);
+                    }
+                }
+                // ---- store: f_{-i} goes where f_i came from ----
+                unsafe {
+                    if slow {
+                        let solid = geom.solid.expect("slow rows exist only with obstacles");
+                        for c in 0..len {
+                            if solid[cell0 + c] {
+                                continue;
+                            }
+                            for i in 0..Q {
+                                let (idx, k) = geom.loc(odd, cell0 + c, i);
+                                *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][c].to_f64() + k);
+                            }
+                        }
+                    } else {
+                        for i in 0..Q {
+                            let d = &desc[i];
+                            let lo = d.lo.max(x0);
+                            let hi = d.hi.min(x0 + len);
+                            if lo < hi {
+                                let src = &mut buf[OPP[i]][lo - x0..hi - x0];
+                                if d.k != 0.0 {
+                                    let kt = T::from_f64(d.k);
+                                    for v in src.iter_mut() {
+                                        *v = *v + kt;
+                                    }
+                                }
+                                let dst = ptr
+                                    .0
+                                    .add((d.base as isize + lo as isize + d.shift) as usize);
+                                std::ptr::copy_nonoverlapping(src.as_ptr(), dst, hi - lo);
+                            }
+                        }
+                        if odd {
+                            for x in edge_columns(x0, len, nx) {
+                                for i in 1..Q {
+                                    let sx = x as isize - C[i][0] as isize;
+                                    if C[i][0] != 0 && (sx < 0 || sx >= nx as isize) {
+                                        let (idx, k) = geom.link(x, y, z, i);
+                                        *ptr.get().add(idx) =
+                                            T::from_f64(buf[OPP[i]][x - x0].to_f64() + k);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                x0 += len;
+            }
+        }
+    });
+}
+
+/// The x-end cells (x = 0, x = nx - 1) that fall in the chunk starting at x0.
+#[inline]
+fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = usize> {
+    let first = (x0 == 0).then_some(0);
+    let last = (x0 + len == nx && nx > 1).then_some(nx - 1);
+    first.into_iter().chain(last)
+}
