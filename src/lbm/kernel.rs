@@ -27,7 +27,7 @@ use rayon::prelude::*;
 use std::ops::{Add, Div, Mul, Sub};
 
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
-pub(crate) const CH: usize = 64;
+pub(crate) const CH: usize = 32;
 
 /// The arithmetic the kernel needs from f32 and f64.
 pub(crate) trait Real:
@@ -170,6 +170,7 @@ impl<'a> Geom<'a> {
         std::array::from_fn(|i| {
             if !odd {
                 return Desc {
+                    bounce: false,
                     base: i * self.ncell + row * nx,
                     shift: 0,
                     lo: 0,
@@ -206,6 +207,7 @@ impl<'a> Geom<'a> {
             }
             if crossed {
                 Desc {
+                    bounce: true,
                     base: i * self.ncell + row * nx,
                     shift: 0,
                     lo,
@@ -215,6 +217,7 @@ impl<'a> Geom<'a> {
             } else {
                 let src_row = s[0] + ny * s[1];
                 Desc {
+                    bounce: false,
                     base: OPP[i] * self.ncell + src_row * nx,
                     shift: -cx,
                     lo,
@@ -226,8 +229,39 @@ impl<'a> Geom<'a> {
     }
 }
 
+impl Geom<'_> {
+    /// Odd-step locations of the x-end links of a bulk row: `[side][m]` for direction
+    /// `X_DIRS[side][m]` of cell x = 0 (side 0) or x = nx - 1 (side 1). Same result as
+    /// [`Geom::link`] for rows without obstacles, from the row descriptors.
+    fn edge_locs(&self, desc: &[Desc; Q], row: usize) -> [[(usize, f64); 5]; 2] {
+        let nx = self.n[0];
+        std::array::from_fn(|side| {
+            let x = if side == 0 { 0 } else { nx - 1 };
+            std::array::from_fn(|m| {
+                let i = X_DIRS[side][m];
+                let d = &desc[i];
+                let own = i * self.ncell + row * nx + x;
+                let kx = if self.periodic[0] {
+                    0.0
+                } else {
+                    self.face_k[0][side][i]
+                };
+                if d.bounce {
+                    (own, kx + d.k)
+                } else if self.periodic[0] {
+                    let sx = if side == 0 { nx - 1 } else { 0 };
+                    (d.base + sx, 0.0)
+                } else {
+                    (own, kx)
+                }
+            })
+        })
+    }
+}
+
 #[derive(Clone, Copy)]
 struct Desc {
+    bounce: bool,
     base: usize,
     shift: isize,
     lo: usize,
@@ -244,6 +278,7 @@ pub(crate) struct Consts<T> {
     am: T,
     f: [T; 3],
     hf: [T; 3],
+    force: bool,
 }
 
 impl<T: Real> Consts<T> {
@@ -257,6 +292,7 @@ impl<T: Real> Consts<T> {
             am: T::from_f64(1.0 - 0.5 * om),
             f: f.map(T::from_f64),
             hf: f.map(|v| T::from_f64(0.5 * v)),
+            force: f != [0.0; 3],
         }
     }
 }
@@ -272,7 +308,7 @@ fn pair_dots<T: Real>(x: T, y: T, z: T) -> [T; 9] {
 /// Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i] . F, split
 /// into its even part (relaxed with omega+) and odd part (omega-) as in Seta (2013).
 #[inline(always)]
-fn collide_cell<T: Real>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
+fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
     let c15 = T::from_f64(1.5);
     let c3 = T::from_f64(3.0);
     let c45 = T::from_f64(4.5);
@@ -302,7 +338,10 @@ fn collide_cell<T: Real>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
 
     let mut out = [T::default(); Q];
     let eq0 = w0 * (drho - rho * c15 * uu);
-    out[0] = g[0] - k.op * (g[0] - eq0) - k.ap * w0 * c3 * uf;
+    out[0] = g[0] - k.op * (g[0] - eq0);
+    if FORCE {
+        out[0] = out[0] - k.ap * w0 * c3 * uf;
+    }
     for p in 0..9 {
         let i = 2 * p + 1;
         let w = if p < 3 { w1 } else { w2 };
@@ -311,10 +350,12 @@ fn collide_cell<T: Real>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
         let eqm = w * rho * c3 * cu[p];
         let gp = (gi + go) * half;
         let gm = (gi - go) * half;
-        let sp = k.ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
-        let sm = k.am * w * c3 * cf[p];
-        let dp = sp - k.op * (gp - eqp);
-        let dm = sm - k.om * (gm - eqm);
+        let mut dp = T::default() - k.op * (gp - eqp);
+        let mut dm = T::default() - k.om * (gm - eqm);
+        if FORCE {
+            dp = dp + k.ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
+            dm = dm + k.am * w * c3 * cf[p];
+        }
         out[i] = gi + dp + dm;
         out[i + 1] = go + dp - dm;
     }
@@ -322,10 +363,10 @@ fn collide_cell<T: Real>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
 }
 
 #[inline(always)]
-fn collide_chunk<T: Real>(buf: &mut [[T; CH]; Q], k: &Consts<T>) {
+fn collide_chunk<T: Real, const FORCE: bool>(buf: &mut [[T; CH]; Q], k: &Consts<T>) {
     for c in 0..CH {
         let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
-        let out = collide_cell(&g, k);
+        let out = collide_cell::<T, FORCE>(&g, k);
         for i in 0..Q {
             buf[i][c] = out[i];
         }
@@ -386,6 +427,22 @@ fn psm_cell(
     *post = out;
 }
 
+/// Copy `n` values; full chunks take a fixed-size copy the compiler inlines as vector moves.
+///
+/// # Safety
+/// Both ranges valid for `n` values and disjoint.
+#[inline(always)]
+unsafe fn copy_run<T: Copy>(src: *const T, dst: *mut T, n: usize) {
+    if n == CH {
+        std::ptr::write_unaligned(
+            dst as *mut [T; CH],
+            std::ptr::read_unaligned(src as *const [T; CH]),
+        );
+    } else {
+        std::ptr::copy_nonoverlapping(src, dst, n);
+    }
+}
+
 /// Raw pointer shared across the rayon workers; see the module doc for why the accesses are
 /// disjoint.
 #[derive(Clone, Copy)]
@@ -408,7 +465,7 @@ pub(crate) fn step<T: Real>(
     params: &FluidParams,
     psm: &mut PartialSolid,
 ) {
-    let [nx, ny, nz] = geom.n;
+    let [_, ny, nz] = geom.n;
     assert_eq!(data.len(), Q * geom.ncell);
     let rows = ny * nz;
     let n_entries = *psm.entry_start.last().unwrap_or(&0) as usize;
@@ -427,157 +484,235 @@ pub(crate) fn step<T: Real>(
     let mom_ptr = SyncPtr(psm.entry_momentum.as_mut_ptr());
     let psm_ref: &PartialSolid = psm;
     let n_blocks = rows.min(8 * rayon::current_num_threads()).max(1);
+    let ctx = Ctx {
+        ptr,
+        mom_ptr,
+        geom,
+        slow_rows,
+        odd,
+        consts,
+        hf,
+        psm: psm_ref,
+        rows,
+        n_blocks,
+    };
+    let avx2 = has_avx2();
     (0..n_blocks).into_par_iter().for_each(|b| {
-        let r0 = rows * b / n_blocks;
-        let r1 = rows * (b + 1) / n_blocks;
-        let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
-        let mut buf = [[T::default(); CH]; Q];
-        let mut pre = [[0.0f64; Q]; CH];
-        let mut pre_col = [0usize; CH];
-        for row in r0..r1 {
-            let slow = !slow_rows.is_empty() && slow_rows[row];
-            let desc = geom.row_desc(odd, row);
-            let (y, z) = (row % ny, row / ny);
-            let mut x0 = 0;
-            while x0 < nx {
-                let len = CH.min(nx - x0);
-                let cell0 = row * nx + x0;
-                // ---- load ----
-                // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
-                // loc return in-range cells) and belongs to this chunk's cells only.
-                unsafe {
-                    if slow {
-                        let solid = geom.solid.expect("slow rows exist only with obstacles");
-                        for c in 0..len {
-                            if solid[cell0 + c] {
-                                continue;
-                            }
-                            for i in 0..Q {
-                                let (idx, k) = geom.loc(odd, cell0 + c, i);
-                                buf[i][c] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
-                            }
-                        }
-                    } else {
-                        for i in 0..Q {
-                            let d = &desc[i];
-                            let lo = d.lo.max(x0);
-                            let hi = d.hi.min(x0 + len);
-                            if lo < hi {
-                                let src = ptr
-                                    .0
-                                    .add((d.base as isize + lo as isize + d.shift) as usize);
-                                let dst = &mut buf[i][lo - x0..hi - x0];
-                                std::ptr::copy_nonoverlapping(src, dst.as_mut_ptr(), hi - lo);
-                                if d.k != 0.0 {
-                                    let kt = T::from_f64(d.k);
-                                    for v in dst.iter_mut() {
-                                        *v = *v + kt;
-                                    }
-                                }
-                            }
-                        }
-                        if odd {
-                            for x in edge_columns(x0, len, nx) {
-                                for i in 1..Q {
-                                    let sx = x as isize - C[i][0] as isize;
-                                    if C[i][0] != 0 && (sx < 0 || sx >= nx as isize) {
-                                        let (idx, k) = geom.link(x, y, z, i);
-                                        buf[i][x - x0] =
-                                            T::from_f64((*ptr.get().add(idx)).to_f64() + k);
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                // ---- partially saturated cells: keep their pre-collision populations ----
-                let psm_first = cursor;
-                while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len
-                {
-                    let col = psm_ref.cells[cursor] as usize - cell0;
-                    let m = cursor - psm_first;
-                    pre[m] = std::array::from_fn(|i| buf[i][col].to_f64());
-                    pre_col[m] = col;
-                    cursor += 1;
-                }
-                // ---- collide ----
-                collide_chunk(&mut buf, &consts);
-                for (m, kcell) in (psm_first..cursor).enumerate() {
-                    let col = pre_col[m];
-                    let mut post: [f64; Q] = std::array::from_fn(|i| buf[i][col].to_f64());
-                    let e = psm_ref.entries(kcell);
-                    // SAFETY: entry ranges of distinct cells are disjoint.
-                    let mom = unsafe {
-                        std::slice::from_raw_parts_mut(mom_ptr.get().add(e.start), e.len())
-                    };
-                    psm_cell(
-                        &pre[m],
-                        &mut post,
-                        hf,
-                        &psm_ref.entry_b[e.clone()],
-                        &psm_ref.entry_us[e],
-                        mom,
-                    );
-                    for i in 0..Q {
-                        buf[i][col] = T::from_f64(post[i]);
-                    }
-                }
-                // ---- store: f_{-i} goes where f_i came from ----
-                unsafe {
-                    if slow {
-                        let solid = geom.solid.expect("slow rows exist only with obstacles");
-                        for c in 0..len {
-                            if solid[cell0 + c] {
-                                continue;
-                            }
-                            for i in 0..Q {
-                                let (idx, k) = geom.loc(odd, cell0 + c, i);
-                                *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][c].to_f64() + k);
-                            }
-                        }
-                    } else {
-                        for i in 0..Q {
-                            let d = &desc[i];
-                            let lo = d.lo.max(x0);
-                            let hi = d.hi.min(x0 + len);
-                            if lo < hi {
-                                let src = &mut buf[OPP[i]][lo - x0..hi - x0];
-                                if d.k != 0.0 {
-                                    let kt = T::from_f64(d.k);
-                                    for v in src.iter_mut() {
-                                        *v = *v + kt;
-                                    }
-                                }
-                                let dst = ptr
-                                    .0
-                                    .add((d.base as isize + lo as isize + d.shift) as usize);
-                                std::ptr::copy_nonoverlapping(src.as_ptr(), dst, hi - lo);
-                            }
-                        }
-                        if odd {
-                            for x in edge_columns(x0, len, nx) {
-                                for i in 1..Q {
-                                    let sx = x as isize - C[i][0] as isize;
-                                    if C[i][0] != 0 && (sx < 0 || sx >= nx as isize) {
-                                        let (idx, k) = geom.link(x, y, z, i);
-                                        *ptr.get().add(idx) =
-                                            T::from_f64(buf[OPP[i]][x - x0].to_f64() + k);
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                x0 += len;
+        if avx2 {
+            // SAFETY: the CPU supports AVX2 (checked at run time).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                run_block_avx2(&ctx, b)
             }
+        } else {
+            run_block(&ctx, b)
         }
     });
 }
 
-/// The x-end cells (x = 0, x = nx - 1) that fall in the chunk starting at x0.
+/// Everything one block of rows needs.
+struct Ctx<'a, T> {
+    ptr: SyncPtr<T>,
+    mom_ptr: SyncPtr<[f64; 3]>,
+    geom: &'a Geom<'a>,
+    slow_rows: &'a [bool],
+    odd: bool,
+    consts: Consts<T>,
+    hf: [f64; 3],
+    psm: &'a PartialSolid,
+    rows: usize,
+    n_blocks: usize,
+}
+
+// SAFETY: the raw pointers are only used for disjoint accesses (module doc).
+unsafe impl<T: Send> Sync for Ctx<'_, T> {}
+
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`run_block`] compiled for AVX2 (wider vectors; no FMA, so results are bitwise those of
+/// the baseline build).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_block_avx2<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
+    run_block(ctx, b)
+}
+
+/// Stream + collide the rows of block `b`.
+#[inline(always)]
+fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
+    let Ctx {
+        ptr,
+        mom_ptr,
+        geom,
+        slow_rows,
+        odd,
+        ref consts,
+        hf,
+        psm: psm_ref,
+        rows,
+        n_blocks,
+    } = *ctx;
+    let nx = geom.n[0];
+    let r0 = rows * b / n_blocks;
+    let r1 = rows * (b + 1) / n_blocks;
+    let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
+    let mut buf = [[T::default(); CH]; Q];
+    let mut pre = [[0.0f64; Q]; CH];
+    let mut pre_col = [0usize; CH];
+    for row in r0..r1 {
+        let slow = !slow_rows.is_empty() && slow_rows[row];
+        let desc = geom.row_desc(odd, row);
+        let edges = if odd && !slow {
+            geom.edge_locs(&desc, row)
+        } else {
+            [[(0, 0.0); 5]; 2]
+        };
+        let mut x0 = 0;
+        while x0 < nx {
+            let len = CH.min(nx - x0);
+            let cell0 = row * nx + x0;
+            // ---- load ----
+            // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
+            // loc return in-range cells) and belongs to this chunk's cells only.
+            unsafe {
+                if slow {
+                    let solid = geom.solid.expect("slow rows exist only with obstacles");
+                    for c in 0..len {
+                        if solid[cell0 + c] {
+                            continue;
+                        }
+                        for i in 0..Q {
+                            let (idx, k) = geom.loc(odd, cell0 + c, i);
+                            buf[i][c] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                        }
+                    }
+                } else {
+                    for i in 0..Q {
+                        let d = &desc[i];
+                        let lo = d.lo.max(x0);
+                        let hi = d.hi.min(x0 + len);
+                        if lo < hi {
+                            let src = ptr
+                                .0
+                                .add((d.base as isize + lo as isize + d.shift) as usize);
+                            let dst = &mut buf[i][lo - x0..hi - x0];
+                            copy_run(src, dst.as_mut_ptr(), hi - lo);
+                            if d.k != 0.0 {
+                                let kt = T::from_f64(d.k);
+                                for v in dst.iter_mut() {
+                                    *v = *v + kt;
+                                }
+                            }
+                        }
+                    }
+                    if odd {
+                        for (x, side) in edge_columns(x0, len, nx) {
+                            for (m, &i) in X_DIRS[side].iter().enumerate() {
+                                let (idx, k) = edges[side][m];
+                                buf[i][x - x0] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                            }
+                        }
+                    }
+                }
+            }
+            // ---- partially saturated cells: keep their pre-collision populations ----
+            let psm_first = cursor;
+            while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len {
+                let col = psm_ref.cells[cursor] as usize - cell0;
+                let m = cursor - psm_first;
+                pre[m] = std::array::from_fn(|i| buf[i][col].to_f64());
+                pre_col[m] = col;
+                cursor += 1;
+            }
+            // ---- collide ----
+            if consts.force {
+                collide_chunk::<T, true>(&mut buf, consts);
+            } else {
+                collide_chunk::<T, false>(&mut buf, consts);
+            }
+            for (m, kcell) in (psm_first..cursor).enumerate() {
+                let col = pre_col[m];
+                let mut post: [f64; Q] = std::array::from_fn(|i| buf[i][col].to_f64());
+                let e = psm_ref.entries(kcell);
+                // SAFETY: entry ranges of distinct cells are disjoint.
+                let mom =
+                    unsafe { std::slice::from_raw_parts_mut(mom_ptr.get().add(e.start), e.len()) };
+                psm_cell(
+                    &pre[m],
+                    &mut post,
+                    hf,
+                    &psm_ref.entry_b[e.clone()],
+                    &psm_ref.entry_us[e],
+                    mom,
+                );
+                for i in 0..Q {
+                    buf[i][col] = T::from_f64(post[i]);
+                }
+            }
+            // ---- store: f_{-i} goes where f_i came from ----
+            unsafe {
+                if slow {
+                    let solid = geom.solid.expect("slow rows exist only with obstacles");
+                    for c in 0..len {
+                        if solid[cell0 + c] {
+                            continue;
+                        }
+                        for i in 0..Q {
+                            let (idx, k) = geom.loc(odd, cell0 + c, i);
+                            *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][c].to_f64() + k);
+                        }
+                    }
+                } else {
+                    for i in 0..Q {
+                        let d = &desc[i];
+                        let lo = d.lo.max(x0);
+                        let hi = d.hi.min(x0 + len);
+                        if lo < hi {
+                            let src = &mut buf[OPP[i]][lo - x0..hi - x0];
+                            if d.k != 0.0 {
+                                let kt = T::from_f64(d.k);
+                                for v in src.iter_mut() {
+                                    *v = *v + kt;
+                                }
+                            }
+                            let dst = ptr
+                                .0
+                                .add((d.base as isize + lo as isize + d.shift) as usize);
+                            copy_run(src.as_ptr(), dst, hi - lo);
+                        }
+                    }
+                    if odd {
+                        for (x, side) in edge_columns(x0, len, nx) {
+                            for (m, &i) in X_DIRS[side].iter().enumerate() {
+                                let (idx, k) = edges[side][m];
+                                *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][x - x0].to_f64() + k);
+                            }
+                        }
+                    }
+                }
+            }
+            x0 += len;
+        }
+    }
+}
+
+/// The directions that leave the row at x = 0 (c_x = +1, their source is at x = -1) and at
+/// x = nx - 1 (c_x = -1).
+const X_DIRS: [[usize; 5]; 2] = [[1, 7, 9, 11, 13], [2, 8, 10, 12, 14]];
+
+/// The x-end cells (x = 0 with side 0, x = nx - 1 with side 1) in the chunk starting at x0.
 #[inline]
-fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = usize> {
-    let first = (x0 == 0).then_some(0);
-    let last = (x0 + len == nx && nx > 1).then_some(nx - 1);
+fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = (usize, usize)> {
+    let first = (x0 == 0).then_some((0, 0));
+    let last = (x0 + len == nx).then_some((nx - 1, 1));
     first.into_iter().chain(last)
 }
