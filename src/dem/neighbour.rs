@@ -39,30 +39,59 @@ pub struct NeighbourList {
     pub builds: u64,
 }
 
-/// Cell-list grid over the domain.
+/// Cell-list grid: periodic axes span [0, L); non-periodic axes span the particles' extent.
 struct Grid {
     n: [usize; 3],
+    origin: [f64; 3],
     inv_cell: [f64; 3],
     periodic: [bool; 3],
 }
 
 impl Grid {
-    fn new(size_m: [f64; 3], periodic: [bool; 3], min_cell_m: f64) -> Self {
+    fn new(pos: &[Vector3<f64>], size_m: [f64; 3], periodic: [bool; 3], min_cell_m: f64) -> Self {
+        let mut lo = [0.0; 3];
+        let mut len = size_m;
+        for a in 0..3 {
+            if !periodic[a] {
+                let (mn, mx) = pos
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
+                        (l.min(p[a]), h.max(p[a]))
+                    });
+                if mn.is_finite() && mx.is_finite() {
+                    lo[a] = mn;
+                    len[a] = (mx - mn).max(min_cell_m) * (1.0 + 1e-9);
+                }
+            }
+        }
         let mut n = [1usize; 3];
+        for a in 0..3 {
+            n[a] = ((len[a] / min_cell_m).floor() as usize).clamp(1, 1 << 20);
+        }
+        // Cap the cell count near the particle count (sparse scenes in large boxes); bigger
+        // cells only add candidates, never miss pairs.
+        let cap = (2 * pos.len()).max(27) as f64;
+        let total = (n[0] * n[1] * n[2]) as f64;
+        if total > cap {
+            let f = (cap / total).cbrt();
+            for a in 0..3 {
+                n[a] = ((n[a] as f64 * f).floor() as usize).max(1);
+            }
+        }
         let mut inv_cell = [0.0; 3];
         for a in 0..3 {
-            n[a] = ((size_m[a] / min_cell_m).floor() as usize).clamp(1, 1 << 20);
-            inv_cell[a] = n[a] as f64 / size_m[a];
+            inv_cell[a] = n[a] as f64 / len[a];
         }
         Self {
             n,
+            origin: lo,
             inv_cell,
             periodic,
         }
     }
 
     fn coord(&self, x: f64, a: usize) -> usize {
-        let c = (x * self.inv_cell[a]).floor();
+        let c = ((x - self.origin[a]) * self.inv_cell[a]).floor();
         if c < 0.0 {
             0
         } else {
@@ -117,7 +146,7 @@ impl NeighbourList {
     ) {
         let n = pos.len();
         let r_max = radius.iter().cloned().fold(0.0, f64::max);
-        let grid = Grid::new(size_m, periodic, 2.0 * r_max + skin_m);
+        let grid = Grid::new(pos, size_m, periodic, 2.0 * r_max + skin_m);
         let n_cells = grid.n[0] * grid.n[1] * grid.n[2];
         // Counting sort of particles into cells (ascending index within a cell).
         let cell: Vec<usize> = pos.iter().map(|p| grid.flat(grid.cell_of(p))).collect();
