@@ -517,12 +517,8 @@ impl<'a> CheckpointWriter<'a> {
             }
             match &s.payload {
                 Payload::Bytes(b) => enc.write_all(b)?,
-                Payload::F32(v) => {
-                    write_floats(&mut enc, v, shuffled, &mut block, f32::to_le_bytes)?
-                }
-                Payload::F64(v) => {
-                    write_floats(&mut enc, v, shuffled, &mut block, f64::to_le_bytes)?
-                }
+                Payload::F32(v) => write_floats(&mut enc, v, shuffled, &mut block)?,
+                Payload::F64(v) => write_floats(&mut enc, v, shuffled, &mut block)?,
             }
             enc.finish()?;
             let (stored_bytes, checksum) = (sink.count, sink.hasher.digest());
@@ -557,30 +553,17 @@ impl<'a> CheckpointWriter<'a> {
     }
 }
 
-/// Streams `data` into `w` in blocks, shuffled or as plain little-endian bytes.
-fn write_floats<T: Copy, const W: usize>(
+/// Streams `data` into `w` in blocks of [`shuffle::BLOCK_ELEMS`], shuffled or plain.
+fn write_floats<T: shuffle::Element>(
     w: &mut impl Write,
     data: &[T],
     shuffled: bool,
     block: &mut Vec<u8>,
-    to_le: fn(T) -> [u8; W],
 ) -> io::Result<()> {
     for chunk in data.chunks(shuffle::BLOCK_ELEMS) {
-        let n = chunk.len();
         block.clear();
-        block.resize(n * W, 0);
-        if shuffled {
-            for (i, &v) in chunk.iter().enumerate() {
-                let bytes = to_le(v);
-                for (b, &byte) in bytes.iter().enumerate() {
-                    block[b * n + i] = byte;
-                }
-            }
-        } else {
-            for (dst, &v) in block.chunks_exact_mut(W).zip(chunk) {
-                dst.copy_from_slice(&to_le(v));
-            }
-        }
+        block.resize(chunk.len() * T::WIDTH, 0);
+        shuffle::encode_block(chunk, shuffled, block);
         w.write_all(block)?;
     }
     Ok(())
@@ -911,36 +894,22 @@ impl Checkpoint {
         }
     }
 
-    fn read_floats<T: Copy + Default, const W: usize>(
+    fn read_floats<T: shuffle::Element>(
         &self,
         name: &str,
         kind: SectionKind,
-        from_le: fn([u8; W]) -> T,
     ) -> Result<Vec<T>, CheckpointError> {
         let (s, stored) = self.stored(name, &[kind])?;
-        let len = (s.raw_bytes / W as u64) as usize;
+        let len = (s.raw_bytes / T::WIDTH as u64) as usize;
         let mut out = vec![T::default(); len];
         let mut dec = self.decoder(&stored)?;
-        let mut block = Vec::new();
+        let (mut block, mut scratch) = (Vec::new(), Vec::new());
         for chunk in out.chunks_mut(shuffle::BLOCK_ELEMS) {
-            let n = chunk.len();
             block.clear();
-            block.resize(n * W, 0);
+            block.resize(chunk.len() * T::WIDTH, 0);
             dec.read_exact(&mut block)
                 .map_err(|e| self.corrupt(format!("section '{name}' does not decompress: {e}")))?;
-            if s.shuffled {
-                for (i, v) in chunk.iter_mut().enumerate() {
-                    let mut bytes = [0u8; W];
-                    for (b, byte) in bytes.iter_mut().enumerate() {
-                        *byte = block[b * n + i];
-                    }
-                    *v = from_le(bytes);
-                }
-            } else {
-                for (v, src) in chunk.iter_mut().zip(block.chunks_exact(W)) {
-                    *v = from_le(src.try_into().expect("W bytes"));
-                }
-            }
+            shuffle::decode_block(&block, s.shuffled, chunk, &mut scratch);
         }
         self.expect_end(&mut dec, name)?;
         Ok(out)
@@ -960,12 +929,12 @@ impl Checkpoint {
 
     /// Reads an f32 array section.
     pub fn read_f32(&self, name: &str) -> Result<Vec<f32>, CheckpointError> {
-        self.read_floats(name, SectionKind::F32, f32::from_le_bytes)
+        self.read_floats(name, SectionKind::F32)
     }
 
     /// Reads an f64 array section.
     pub fn read_f64(&self, name: &str) -> Result<Vec<f64>, CheckpointError> {
-        self.read_floats(name, SectionKind::F64, f64::from_le_bytes)
+        self.read_floats(name, SectionKind::F64)
     }
 }
 

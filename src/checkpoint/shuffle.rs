@@ -35,9 +35,108 @@ pub fn unshuffle_into(src: &[u8], width: usize, dst: &mut [u8]) {
     }
 }
 
+/// A float type stored in checkpoints: its width and its bits as a `u64`.
+pub trait Element: Copy + Default {
+    /// Bytes per element.
+    const WIDTH: usize;
+    /// The IEEE bits, zero-extended.
+    fn to_bits64(self) -> u64;
+    /// Inverse of [`Element::to_bits64`].
+    fn from_bits64(bits: u64) -> Self;
+}
+
+impl Element for f32 {
+    const WIDTH: usize = 4;
+    fn to_bits64(self) -> u64 {
+        self.to_bits() as u64
+    }
+    fn from_bits64(bits: u64) -> Self {
+        f32::from_bits(bits as u32)
+    }
+}
+
+impl Element for f64 {
+    const WIDTH: usize = 8;
+    fn to_bits64(self) -> u64 {
+        self.to_bits()
+    }
+    fn from_bits64(bits: u64) -> Self {
+        f64::from_bits(bits)
+    }
+}
+
+/// Writes `src` as little-endian bytes into `dst` (`WIDTH * src.len()` bytes), shuffled
+/// (plane `b` holds byte `b` of every element) or plain. One pass per byte plane over a
+/// cache-sized block, without bounds checks in the inner loop.
+pub fn encode_block<T: Element>(src: &[T], shuffled: bool, dst: &mut [u8]) {
+    let n = src.len();
+    debug_assert_eq!(dst.len(), n * T::WIDTH);
+    if shuffled {
+        for (b, plane) in dst.chunks_exact_mut(n.max(1)).take(T::WIDTH).enumerate() {
+            for (o, v) in plane.iter_mut().zip(src) {
+                *o = (v.to_bits64() >> (8 * b)) as u8;
+            }
+        }
+    } else {
+        for (o, v) in dst.chunks_exact_mut(T::WIDTH).zip(src) {
+            o.copy_from_slice(&v.to_bits64().to_le_bytes()[..T::WIDTH]);
+        }
+    }
+}
+
+/// Inverse of [`encode_block`]; `scratch` is reused between calls.
+pub fn decode_block<T: Element>(src: &[u8], shuffled: bool, dst: &mut [T], scratch: &mut Vec<u64>) {
+    let n = dst.len();
+    debug_assert_eq!(src.len(), n * T::WIDTH);
+    if shuffled {
+        scratch.clear();
+        scratch.resize(n, 0);
+        for (b, plane) in src.chunks_exact(n.max(1)).take(T::WIDTH).enumerate() {
+            for (acc, &p) in scratch.iter_mut().zip(plane) {
+                *acc |= (p as u64) << (8 * b);
+            }
+        }
+        for (o, &bits) in dst.iter_mut().zip(scratch.iter()) {
+            *o = T::from_bits64(bits);
+        }
+    } else {
+        for (o, bytes) in dst.iter_mut().zip(src.chunks_exact(T::WIDTH)) {
+            let mut le = [0u8; 8];
+            le[..T::WIDTH].copy_from_slice(bytes);
+            *o = T::from_bits64(u64::from_le_bytes(le));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn typed_blocks_match_the_byte_shuffle() {
+        let v: Vec<f64> = (0..1000).map(|i| (i as f64 * 0.3).sin() * 1e-3).collect();
+        let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let mut reference = vec![0u8; bytes.len()];
+        shuffle_into(&bytes, 8, &mut reference);
+        for shuffled in [true, false] {
+            let mut enc = vec![0u8; bytes.len()];
+            encode_block(&v, shuffled, &mut enc);
+            assert_eq!(&enc, if shuffled { &reference } else { &bytes });
+            let mut back = vec![0.0f64; v.len()];
+            decode_block(&enc, shuffled, &mut back, &mut Vec::new());
+            assert_eq!(back, v);
+        }
+        let w: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+        let wb: Vec<u8> = w.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let mut r32 = vec![0u8; wb.len()];
+        shuffle_into(&wb, 4, &mut r32);
+        let mut enc = vec![0u8; wb.len()];
+        encode_block(&w, true, &mut enc);
+        assert_eq!(enc, r32);
+        let mut back = vec![0.0f32; w.len()];
+        decode_block(&enc, true, &mut back, &mut Vec::new());
+        assert_eq!(back, w);
+    }
 
     #[test]
     fn shuffle_round_trip_and_layout() {
