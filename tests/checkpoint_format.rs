@@ -154,25 +154,42 @@ fn round_trip_bitwise_with_and_without_shuffle() {
 }
 
 #[test]
-fn large_section_uses_worker_threads_and_round_trips() {
-    // 3 Mi f32 = 12 MiB raw, above the 8 MiB multithreading threshold and several shuffle blocks.
+fn multi_frame_sections_round_trip_and_bytes_do_not_depend_on_threads() {
+    // 196608 cells x 19 directions: 29.9 MB in f64 (2 frames of 16 MiB), 14.9 MB in f32.
     let dir = tempfile::tempdir().unwrap();
-    let data = bench::to_f32(&bench::fluid_in_motion([64, 64, 48], 3));
-    let data = &data[..3 << 20];
+    let f64s = bench::fluid_in_motion([64, 64, 48], 3);
+    let f32s = bench::to_f32(&f64s);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut files = Vec::new();
     for threads in [1, 2] {
         let path = dir.path().join(format!("big{threads}.lbdem"));
-        let mut w = CheckpointWriter::new(Header::new("big", 1, 0.0));
-        w.add_f32("f", data);
+        let mut h = Header::new("big", 1, 0.0);
+        h.created_unix_s = 0;
+        let mut w = CheckpointWriter::new(h);
+        w.add_f64("f64", &f64s);
+        w.add_f32("f32", &f32s);
         let opts = WriteOptions {
             zstd_level: 3,
             threads,
             shuffle: true,
         };
-        w.write_atomic(&path, &opts).unwrap();
+        pool.install(|| w.write_atomic(&path, &opts)).unwrap();
         let c = Checkpoint::open(&path).unwrap();
         c.verify().unwrap();
-        assert_eq!(bits32(&c.read_f32("f").unwrap()), bits32(data));
+        assert_eq!(c.section("f64").unwrap().frame_bytes.len(), 2);
+        assert_eq!(c.section("f32").unwrap().frame_bytes.len(), 1);
+        let (a, b) = pool.install(|| (c.read_f64("f64").unwrap(), c.read_f32("f32").unwrap()));
+        assert_eq!(bits64(&a), bits64(&f64s));
+        assert_eq!(bits32(&b), bits32(&f32s));
+        files.push(std::fs::read(&path).unwrap());
     }
+    assert!(
+        files[0] == files[1],
+        "file bytes depend on the thread count"
+    );
 }
 
 #[test]

@@ -14,8 +14,10 @@
 //! header_len u64
 //! header     header_len bytes, bincode of `Header`
 //! hdr_sum    u64      xxh3-64 of every byte above (magic .. header)
-//! payloads   section 0 stored bytes, section 1, ... (contiguous, in table order)
-//! table      bincode of `Vec<SectionInfo>`: name, kind, sizes, offset, xxh3-64 of stored bytes
+//! payloads   section 0 stored bytes, section 1, ... (contiguous, in table order); each
+//!            section is one or more zstd frames of FRAME_RAW_BYTES raw bytes
+//! table      bincode of `Vec<SectionInfo>`: name, kind, sizes, offset, frame sizes,
+//!            xxh3-64 of the stored bytes
 //! trailer    table_offset u64, table_len u64, table_sum u64, end magic "LBDEMEND"
 //!            (table_sum = xxh3-64 of table bytes ++ table_offset ++ table_len)
 //! ```
@@ -33,10 +35,13 @@
 //!
 //! # Writing
 //!
-//! [`CheckpointWriter`] borrows the arrays it is given (no copy) and streams each section
-//! through the shuffle (in blocks of [`shuffle::BLOCK_ELEMS`] elements) into a zstd encoder
-//! that writes straight into the temporary file, so peak memory is the state itself plus a
-//! block and zstd's window. Large sections use zstd's worker threads. The write is atomic
+//! [`CheckpointWriter`] borrows the arrays it is given (no copy). Each section is cut into
+//! frames of [`FRAME_RAW_BYTES`]; each frame is streamed through the shuffle (in blocks of
+//! [`shuffle::BLOCK_ELEMS`] elements) into its own zstd frame, frames in parallel on the
+//! current rayon pool. Peak memory is the state itself plus the compressed bytes of one
+//! section plus a block per worker. Since frames are compressed independently with fixed
+//! parameters, the file is byte-identical for any thread count, and reads decompress frames
+//! in parallel as well. The write is atomic
 //! (temporary file in the same folder, fsync, rename, fsync of the folder): a crash at any
 //! instant leaves the previous checkpoint in place, and a failed write removes its temporary
 //! file and returns the path and the OS error.
@@ -70,8 +75,10 @@ const PREFIX_LEN: u64 = 8 + 4 + 4 + 8;
 const TRAILER_LEN: u64 = 8 + 8 + 8 + 8;
 /// Sanity bound on the header and the table (they hold names, metadata and the job text).
 const MAX_META_LEN: u64 = 256 << 20;
-/// Sections at least this large (raw) are compressed with zstd worker threads.
-const MULTITHREAD_MIN_RAW_BYTES: u64 = 8 << 20;
+/// Raw bytes per zstd frame. Sections are cut into frames of this size (a whole number of
+/// shuffle blocks) that are compressed and decompressed independently, in parallel, so the
+/// file is identical for any thread count and reads scale with cores too.
+pub const FRAME_RAW_BYTES: u64 = 16 << 20;
 /// Buffer between the encoder and the file.
 const WRITE_BUFFER: usize = 1 << 20;
 
@@ -194,6 +201,9 @@ pub struct SectionInfo {
     pub offset: u64,
     /// xxh3-64 of the stored bytes.
     pub checksum: u64,
+    /// Stored size of each zstd frame; frame `k` holds raw bytes
+    /// `[k * FRAME_RAW_BYTES, (k + 1) * FRAME_RAW_BYTES)` (the last one may be shorter).
+    pub frame_bytes: Vec<u64>,
 }
 
 impl SectionInfo {
@@ -281,7 +291,9 @@ pub enum CheckpointError {
 pub struct WriteOptions {
     /// zstd level (1..=19; 3 is zstd's default and a good speed/size balance).
     pub zstd_level: i32,
-    /// zstd worker threads for large sections (0 or 1: compress in the calling thread).
+    /// 0 or 1: compress in the calling thread; more: compress the frames of a section in
+    /// parallel on the current rayon pool (size it with `ThreadPool::install`). The output is
+    /// the same bytes either way.
     pub threads: u32,
     /// Byte-shuffle float arrays before compression.
     pub shuffle: bool,
@@ -291,10 +303,7 @@ impl Default for WriteOptions {
     fn default() -> Self {
         WriteOptions {
             zstd_level: 3,
-            threads: std::thread::available_parallelism()
-                .map(|n| n.get() as u32)
-                .unwrap_or(1)
-                .min(8),
+            threads: rayon::current_num_threads() as u32,
             shuffle: true,
         }
     }
@@ -505,23 +514,29 @@ impl<'a> CheckpointWriter<'a> {
         let mut offset = prefix.len() as u64 + 8;
 
         let mut table = Vec::with_capacity(self.sections.len());
-        let mut block = Vec::new();
         for s in &self.sections {
             let raw_bytes = s.payload.raw_len();
             let shuffled = opts.shuffle && matches!(s.kind, SectionKind::F32 | SectionKind::F64);
-            let mut sink = HashCount::new(&mut out);
-            let mut enc = zstd::stream::write::Encoder::new(&mut sink, opts.zstd_level)?;
-            enc.set_pledged_src_size(Some(raw_bytes))?;
-            if opts.threads > 1 && raw_bytes >= MULTITHREAD_MIN_RAW_BYTES {
-                enc.multithread(opts.threads)?;
+            let level = opts.zstd_level;
+            let parallel = opts.threads > 1;
+            let frames = match &s.payload {
+                Payload::Bytes(b) => compress_frames(b, parallel, |c| compress(c, level))?,
+                Payload::F32(v) => {
+                    compress_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
+                }
+                Payload::F64(v) => {
+                    compress_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
+                }
+            };
+            let mut hasher = Xxh3::new();
+            let mut frame_bytes = Vec::with_capacity(frames.len());
+            for f in &frames {
+                out.write_all(f)?;
+                hasher.update(f);
+                frame_bytes.push(f.len() as u64);
             }
-            match &s.payload {
-                Payload::Bytes(b) => enc.write_all(b)?,
-                Payload::F32(v) => write_floats(&mut enc, v, shuffled, &mut block)?,
-                Payload::F64(v) => write_floats(&mut enc, v, shuffled, &mut block)?,
-            }
-            enc.finish()?;
-            let (stored_bytes, checksum) = (sink.count, sink.hasher.digest());
+            let stored_bytes = frame_bytes.iter().sum();
+            drop(frames);
             table.push(SectionInfo {
                 name: s.name.clone(),
                 kind: s.kind,
@@ -529,7 +544,8 @@ impl<'a> CheckpointWriter<'a> {
                 raw_bytes,
                 stored_bytes,
                 offset,
-                checksum,
+                checksum: hasher.digest(),
+                frame_bytes,
             });
             offset += stored_bytes;
         }
@@ -553,20 +569,50 @@ impl<'a> CheckpointWriter<'a> {
     }
 }
 
-/// Streams `data` into `w` in blocks of [`shuffle::BLOCK_ELEMS`], shuffled or plain.
-fn write_floats<T: shuffle::Element>(
-    w: &mut impl Write,
+/// Elements of width `width` per frame.
+fn frame_elems(width: usize) -> usize {
+    FRAME_RAW_BYTES as usize / width
+}
+
+/// Cuts `data` into frames of [`FRAME_RAW_BYTES`] and compresses each with `f`, in parallel on
+/// the current rayon pool when `parallel`. Output order is frame order either way.
+fn compress_frames<T: Sync>(
+    data: &[T],
+    parallel: bool,
+    f: impl Fn(&[T]) -> io::Result<Vec<u8>> + Sync,
+) -> io::Result<Vec<Vec<u8>>> {
+    use rayon::prelude::*;
+    let per = frame_elems(std::mem::size_of::<T>());
+    if parallel {
+        data.par_chunks(per).map(&f).collect()
+    } else {
+        data.chunks(per).map(&f).collect()
+    }
+}
+
+/// One zstd frame of `bytes`.
+fn compress(bytes: &[u8], level: i32) -> io::Result<Vec<u8>> {
+    zstd::bulk::compress(bytes, level)
+}
+
+/// One zstd frame of float data, streamed through the shuffle in blocks of
+/// [`shuffle::BLOCK_ELEMS`] so the shuffled copy never exceeds one block.
+fn compress_floats<T: shuffle::Element>(
     data: &[T],
     shuffled: bool,
-    block: &mut Vec<u8>,
-) -> io::Result<()> {
+    level: i32,
+) -> io::Result<Vec<u8>> {
+    let raw = (data.len() * T::WIDTH) as u64;
+    let mut enc = zstd::stream::write::Encoder::new(Vec::new(), level)?;
+    enc.set_pledged_src_size(Some(raw))?;
+    let mut block = Vec::new();
     for chunk in data.chunks(shuffle::BLOCK_ELEMS) {
         block.clear();
         block.resize(chunk.len() * T::WIDTH, 0);
-        shuffle::encode_block(chunk, shuffled, block);
-        w.write_all(block)?;
+        shuffle::encode_block(chunk, shuffled, &mut block);
+        enc.write_all(&block)?;
     }
-    Ok(())
+    enc.finish()
 }
 
 fn table_checksum(table: &[u8], offset: u64, len: u64) -> u64 {
@@ -589,35 +635,6 @@ fn temp_file_name(target: &str) -> String {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     format!(".{target}.tmp-{}-{n}", std::process::id())
-}
-
-/// A writer that hashes and counts what passes through it.
-struct HashCount<W> {
-    inner: W,
-    hasher: Xxh3,
-    count: u64,
-}
-
-impl<W> HashCount<W> {
-    fn new(inner: W) -> Self {
-        HashCount {
-            inner,
-            hasher: Xxh3::new(),
-            count: 0,
-        }
-    }
-}
-
-impl<W: Write> Write for HashCount<W> {
-    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.hasher.update(&buf[..n]);
-        self.count += n as u64;
-        Ok(n)
-    }
-    fn flush(&mut self) -> io::Result<()> {
-        self.inner.flush()
-    }
 }
 
 /// An opened checkpoint: header and section table are read and checked; sections are read on
@@ -738,6 +755,18 @@ impl Checkpoint {
             if s.raw_bytes % s.kind.width() as u64 != 0 {
                 return Err(corrupt(format!(
                     "section '{}' has a partial element",
+                    s.name
+                )));
+            }
+            let frames = s.raw_bytes.div_ceil(FRAME_RAW_BYTES);
+            if s.frame_bytes.len() as u64 != frames
+                || s.frame_bytes
+                    .iter()
+                    .try_fold(0u64, |a, &b| a.checked_add(b))
+                    != Some(s.stored_bytes)
+            {
+                return Err(corrupt(format!(
+                    "section '{}' has an inconsistent frame list",
                     s.name
                 )));
             }
@@ -870,31 +899,38 @@ impl Checkpoint {
     fn read_raw(&self, name: &str, kinds: &[SectionKind]) -> Result<Vec<u8>, CheckpointError> {
         let (s, stored) = self.stored(name, kinds)?;
         let mut out = vec![0u8; s.raw_bytes as usize];
-        let mut dec = self.decoder(&stored)?;
-        dec.read_exact(&mut out)
-            .map_err(|e| self.corrupt(format!("section '{name}' does not decompress: {e}")))?;
-        self.expect_end(&mut dec, name)?;
+        self.decode_frames(s, &stored, &mut out, |frame, dst| {
+            let mut dec = zstd::stream::read::Decoder::with_buffer(frame)?;
+            dec.read_exact(dst)?;
+            expect_end(&mut dec)
+        })?;
         Ok(out)
     }
 
-    fn decoder<'b>(
+    /// Splits `stored` into the section's frames and decodes frame `k` into the `k`-th
+    /// [`FRAME_RAW_BYTES`] of `out` with `f`, in parallel on the current rayon pool.
+    fn decode_frames<T: Send>(
         &self,
-        stored: &'b [u8],
-    ) -> Result<zstd::stream::read::Decoder<'static, &'b [u8]>, CheckpointError> {
-        zstd::stream::read::Decoder::with_buffer(stored)
-            .map_err(|e| self.corrupt(format!("zstd decoder: {e}")))
-    }
-
-    fn expect_end(&self, dec: &mut impl Read, name: &str) -> Result<(), CheckpointError> {
-        let mut extra = [0u8; 1];
-        match dec.read(&mut extra) {
-            Ok(0) => Ok(()),
-            Ok(_) => Err(self.corrupt(format!("section '{name}' is longer than its table entry"))),
-            Err(e) => Err(self.corrupt(format!("section '{name}' does not decompress: {e}"))),
+        s: &SectionInfo,
+        stored: &[u8],
+        out: &mut [T],
+        f: impl Fn(&[u8], &mut [T]) -> io::Result<()> + Sync,
+    ) -> Result<(), CheckpointError> {
+        use rayon::prelude::*;
+        let mut frames = Vec::with_capacity(s.frame_bytes.len());
+        let mut at = 0usize;
+        for &len in &s.frame_bytes {
+            frames.push(&stored[at..at + len as usize]);
+            at += len as usize;
         }
+        let per = frame_elems(std::mem::size_of::<T>());
+        out.par_chunks_mut(per)
+            .zip(frames.par_iter())
+            .try_for_each(|(dst, frame)| f(frame, dst))
+            .map_err(|e| self.corrupt(format!("section '{}' does not decompress: {e}", s.name)))
     }
 
-    fn read_floats<T: shuffle::Element>(
+    fn read_floats<T: shuffle::Element + Send>(
         &self,
         name: &str,
         kind: SectionKind,
@@ -902,16 +938,18 @@ impl Checkpoint {
         let (s, stored) = self.stored(name, &[kind])?;
         let len = (s.raw_bytes / T::WIDTH as u64) as usize;
         let mut out = vec![T::default(); len];
-        let mut dec = self.decoder(&stored)?;
-        let (mut block, mut scratch) = (Vec::new(), Vec::new());
-        for chunk in out.chunks_mut(shuffle::BLOCK_ELEMS) {
-            block.clear();
-            block.resize(chunk.len() * T::WIDTH, 0);
-            dec.read_exact(&mut block)
-                .map_err(|e| self.corrupt(format!("section '{name}' does not decompress: {e}")))?;
-            shuffle::decode_block(&block, s.shuffled, chunk, &mut scratch);
-        }
-        self.expect_end(&mut dec, name)?;
+        let shuffled = s.shuffled;
+        self.decode_frames(s, &stored, &mut out, |frame, dst| {
+            let mut dec = zstd::stream::read::Decoder::with_buffer(frame)?;
+            let (mut block, mut scratch) = (Vec::new(), Vec::new());
+            for chunk in dst.chunks_mut(shuffle::BLOCK_ELEMS) {
+                block.clear();
+                block.resize(chunk.len() * T::WIDTH, 0);
+                dec.read_exact(&mut block)?;
+                shuffle::decode_block(&block, shuffled, chunk, &mut scratch);
+            }
+            expect_end(&mut dec)
+        })?;
         Ok(out)
     }
 
@@ -935,6 +973,15 @@ impl Checkpoint {
     /// Reads an f64 array section.
     pub fn read_f64(&self, name: &str) -> Result<Vec<f64>, CheckpointError> {
         self.read_floats(name, SectionKind::F64)
+    }
+}
+
+/// Fails if a frame holds more than its share of raw bytes.
+fn expect_end(dec: &mut impl Read) -> io::Result<()> {
+    let mut extra = [0u8; 1];
+    match dec.read(&mut extra)? {
+        0 => Ok(()),
+        _ => Err(io::Error::other("frame is longer than its table entry")),
     }
 }
 
