@@ -1,1 +1,5 @@
-//! scene (under construction).
+//! scene (under construction): building a State from a [`description::Scene`].
+
+pub mod description;
+
+pub use description::Scene;

@@ -1,0 +1,502 @@
+//! `lbdem check`: every derived parameter of a job, memory and run-time estimates, warnings.
+//!
+//! The report is computed from the validated spec and its [`Scene`]; it does no I/O and
+//! allocates nothing of the simulation. Memory is estimated from the storage the design
+//! prescribes (one distribution array with in-place streaming, DESIGN §2), run time from kernel
+//! speeds passed in ([`Speeds`]): fluid cell updates at `mlups` and particle steps at
+//! `particle_steps_per_s`, summed (the coupling's cost is not modelled separately).
+
+use std::fmt;
+
+use crate::job::spec::{JobSpec, WARN_RAYLEIGH_FRACTION};
+use crate::scene::description::Scene;
+use crate::units::CS2;
+
+/// Kernel speeds the run-time estimate assumes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Speeds {
+    /// Fluid: million lattice-cell updates per second.
+    pub mlups: f64,
+    /// DEM: particle steps per second (one particle advanced by one DEM step).
+    pub particle_steps_per_s: f64,
+}
+
+impl Default for Speeds {
+    /// Assumed speeds for this project's 2-core machine until `lbdem bench` measures them:
+    /// 50 MLUPS (memory-bound D3Q19 in f32 on two cores) and 3.5e6 particle steps/s (issue 3:
+    /// LIGGGHTS reaches 3.4-4.0e6 on one core for the paper's grains).
+    fn default() -> Self {
+        Self {
+            mlups: 50.0,
+            particle_steps_per_s: 3.5e6,
+        }
+    }
+}
+
+/// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
+/// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
+/// displacement since the fork) plus id and material.
+pub const BYTES_PER_PARTICLE: usize = 40 * 8 + 16;
+/// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
+pub const BYTES_PER_CONTACT: usize = 48;
+/// Contacts per particle held in the list, coordination ~6 doubled for the Verlet skin.
+pub const CONTACTS_PER_PARTICLE: usize = 12;
+/// Verlet neighbour list entries per particle (u32 each).
+pub const NEIGHBOURS_PER_PARTICLE: usize = 24;
+/// Packing fraction assumed when estimating how many grains survive `trim_above`.
+pub const ASSUMED_SETTLED_PACKING: f64 = 0.6;
+
+/// Memory estimate in bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct MemoryEstimate {
+    /// Distributions: 19 x cells x float size (one array, in-place streaming).
+    pub distributions: usize,
+    /// Density and velocity (4 floats per cell), solid fraction (f32) and owner id (u32) per cell.
+    pub fluid_fields: usize,
+    /// Particle state and neighbour list.
+    pub particles: usize,
+    /// Contact list with spring history.
+    pub contacts: usize,
+}
+
+impl MemoryEstimate {
+    /// Sum of all parts.
+    pub fn total(&self) -> usize {
+        self.distributions + self.fluid_fields + self.particles + self.contacts
+    }
+}
+
+/// The derived parameters of a job (`lbdem check`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckReport {
+    /// Job name.
+    pub name: String,
+    /// True for a fork.
+    pub forked: bool,
+    /// Lattice spacing (m).
+    pub dx_m: Option<f64>,
+    /// Cells per smallest diameter, when both exist.
+    pub cells_per_diameter: Option<f64>,
+    /// Fluid time step (s).
+    pub fluid_dt_s: Option<f64>,
+    /// Relaxation time.
+    pub tau: Option<f64>,
+    /// Lattice kinematic viscosity (tau - 1/2)/3.
+    pub nu_lattice: Option<f64>,
+    /// Expected largest fluid speed (m/s) and where it came from.
+    pub expected_velocity_m_s: Option<(f64, &'static str)>,
+    /// Expected lattice Mach number u dt/dx / c_s.
+    pub expected_mach: Option<f64>,
+    /// Grid (cells).
+    pub grid: Option<[usize; 3]>,
+    /// Cell count.
+    pub cells: usize,
+    /// DEM step (s).
+    pub dem_dt_s: Option<f64>,
+    /// Rayleigh time of the smallest grain (s).
+    pub rayleigh_time_s: Option<f64>,
+    /// DEM step / Rayleigh time.
+    pub dem_rayleigh_fraction: Option<f64>,
+    /// DEM steps per fluid step.
+    pub substeps: Option<u32>,
+    /// Particle count (inserted + placed, or the hint for a fork).
+    pub particles: usize,
+    /// Particles left after trimming, estimated at a packing fraction of 0.6.
+    pub particles_after_trim: Option<usize>,
+    /// True when `particles` is an estimate (fork without a hint).
+    pub particles_unknown: bool,
+    /// Fluid steps to `end`.
+    pub fluid_steps: u64,
+    /// DEM steps to `end`.
+    pub dem_steps: u64,
+    /// Memory estimate.
+    pub memory: MemoryEstimate,
+    /// Run-time estimate (s) at `speeds`.
+    pub runtime_s: f64,
+    /// The speeds assumed.
+    pub speeds: Speeds,
+    /// Simulated time (s).
+    pub end_s: f64,
+    /// Warnings: values allowed but likely wrong or inaccurate.
+    pub warnings: Vec<String>,
+}
+
+/// The report at the default [`Speeds`], with the particle count taken from the job.
+pub fn report(spec: &JobSpec, scene: &Scene) -> CheckReport {
+    report_with(spec, scene, Speeds::default(), None)
+}
+
+/// The report at the given speeds; `particle_hint` is the particle count of a fork's parent
+/// (a fork's own job does not say how many grains it inherits).
+pub fn report_with(
+    spec: &JobSpec,
+    scene: &Scene,
+    speeds: Speeds,
+    particle_hint: Option<usize>,
+) -> CheckReport {
+    let mut warnings = Vec::new();
+    let fluid = scene.fluid.as_ref();
+    let units = fluid.map(|f| f.units);
+    let grid = fluid.map(|f| f.grid);
+    let cells = fluid.map(|f| f.cell_count()).unwrap_or(0);
+    let d_min = scene.particles.as_ref().map(|p| {
+        let placed = p
+            .placed
+            .iter()
+            .map(|q| q.diameter_m)
+            .fold(f64::INFINITY, f64::min);
+        if p.insertion.is_some() || p.placed.is_empty() {
+            p.diameter.min_m().min(placed)
+        } else {
+            placed
+        }
+    });
+
+    // Expected speed: the job's max_velocity, else a Poiseuille estimate from the body force
+    // u_max = F H^2 / (8 mu) over the narrowest wall-bounded extent, else a settling estimate
+    // sqrt(g d |rho_p/rho_f - 1|) for grains in the fluid.
+    let mut expected = None;
+    if let (Some(f), Some(fs)) = (fluid, spec.fluid.as_ref()) {
+        if let Some(u) = fs.max_velocity {
+            expected = Some((u, "max_velocity"));
+        } else {
+            let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let h = (0..3)
+                .filter(|&a| !scene.domain.periodic[a])
+                .map(|a| scene.domain.size_m[a])
+                .fold(f64::INFINITY, f64::min);
+            let mu = f.units.nu_m2_s * f.units.rho_kg_m3;
+            if fmag > 0.0 && h.is_finite() {
+                expected = Some((
+                    fmag * h * h / (8.0 * mu),
+                    "Poiseuille estimate F H^2/(8 mu)",
+                ));
+            } else if let (Some(d), Some(p)) = (d_min, scene.particles.as_ref()) {
+                let g = scene
+                    .domain
+                    .gravity_m_s2
+                    .iter()
+                    .map(|x| x * x)
+                    .sum::<f64>()
+                    .sqrt();
+                let r = (p.materials[0].density_kg_m3 / f.units.rho_kg_m3 - 1.0).abs();
+                if g > 0.0 {
+                    expected = Some((
+                        (g * d * r).sqrt(),
+                        "settling estimate sqrt(g d |rho_p/rho_f - 1|)",
+                    ));
+                }
+            }
+        }
+    }
+    let expected_mach = match (expected, units) {
+        (Some((u, _)), Some(un)) => Some(un.velocity_to_lattice(u) / CS2.sqrt()),
+        _ => None,
+    };
+
+    if let Some(un) = units {
+        if un.tau < 0.51 {
+            warnings.push(format!(
+                "tau = {:.4} is close to 1/2: BGK is marginally stable there (validation.md §1.3)",
+                un.tau
+            ));
+        }
+        if un.tau > 2.0 {
+            warnings.push(format!(
+                "tau = {:.3} is large: halfway bounce-back walls slip by O((tau-1/2)^2/H^2) (validation.md §1.1); consider TRT or a smaller dt",
+                un.tau
+            ));
+        }
+    }
+    if let Some(m) = expected_mach {
+        if m > scene.stability.max_lattice_mach {
+            warnings.push(format!(
+                "expected lattice Mach {m:.3} exceeds the stability limit {} (the run will stop): raise resolution or lower dt",
+                scene.stability.max_lattice_mach
+            ));
+        } else if m > 0.1 / CS2.sqrt() {
+            warnings.push(format!(
+                "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, validation.md §1.3)",
+                m * CS2.sqrt()
+            ));
+        }
+    }
+    let cpd = match (units, d_min) {
+        (Some(un), Some(d)) if d.is_finite() => Some(d / un.dx_m),
+        _ => None,
+    };
+    if let Some(n) = cpd {
+        if n < 5.0 {
+            warnings.push(format!(
+                "{n:.1} cells per diameter: IMB drag errors exceed ~10 % below about 5-8 cells"
+            ));
+        }
+    }
+    if let Some(dem) = &scene.dem {
+        let fr = dem.fraction_of_rayleigh();
+        if fr > 1.0 {
+            warnings.push(format!(
+                "DEM step is {fr:.2} of the Rayleigh time: contacts will be unstable (use 0.1-0.3)"
+            ));
+        } else if fr > WARN_RAYLEIGH_FRACTION {
+            warnings.push(format!("DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (validation.md §4)"));
+        }
+    }
+    if let Some(p) = &scene.particles {
+        let g2: f64 = scene.domain.gravity_m_s2.iter().map(|x| x * x).sum();
+        if g2 == 0.0 && p.insertion.is_some() {
+            warnings.push("gravity is zero: inserted grains will not settle".to_string());
+        }
+        if let Some(f) = fluid {
+            if p.materials[0].density_kg_m3 <= f.units.rho_kg_m3 {
+                warnings.push(
+                    "grains are not denser than the fluid: they will float or stay suspended"
+                        .to_string(),
+                );
+            }
+        }
+        if let Some(ins) = &p.insertion {
+            let vol: f64 = (0..3).map(|a| ins.max_m[a] - ins.min_m[a]).product();
+            let phi = ins.count as f64 * p.diameter.mean_volume_m3() / vol;
+            if phi > 0.38 {
+                warnings.push(format!(
+                    "insertion fills {phi:.3} of its region: above ~0.38 random sequential insertion stalls; the inserter must use a lattice with jitter"
+                ));
+            }
+        }
+    }
+    if let Some(dep) = &scene.deposition {
+        if dep.trim_above_m.is_some() && dep.settle_kinetic_energy_j.is_none() {
+            warnings.push("trim_above without time.settle_kinetic_energy: trimming happens only at the end time".to_string());
+        }
+    }
+    if let Some(f) = fluid {
+        for (i, p) in f.probes_m.iter().enumerate() {
+            if let Some(ins) = scene.particles.as_ref().and_then(|p| p.insertion.as_ref()) {
+                if (0..3).all(|a| p[a] >= ins.min_m[a] && p[a] <= ins.max_m[a]) {
+                    warnings.push(format!(
+                        "probe {i} lies in the insertion region: it may be covered by a grain"
+                    ));
+                }
+            }
+        }
+    }
+
+    // Particle count.
+    let (mut particles, mut after_trim) = (0usize, None);
+    if let Some(p) = &scene.particles {
+        particles = p.placed.len() + p.insertion.as_ref().map(|i| i.count).unwrap_or(0);
+        if let (Some(ins), Some(t)) = (
+            &p.insertion,
+            scene.deposition.as_ref().and_then(|d| d.trim_above_m),
+        ) {
+            let area = (ins.max_m[0] - ins.min_m[0]) * (ins.max_m[2] - ins.min_m[2]);
+            let keep = ASSUMED_SETTLED_PACKING * area * (t - ins.min_m[1]).max(0.0)
+                / p.diameter.mean_volume_m3();
+            after_trim = Some((keep as usize).min(ins.count) + p.placed.len());
+        }
+    }
+    let particles_unknown = scene.forked && particle_hint.is_none();
+    if let Some(h) = particle_hint {
+        particles = h;
+    }
+    let n_run = after_trim.unwrap_or(particles);
+
+    // Steps and run time.
+    let end = scene.end_time_s;
+    let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
+    let dem_steps = match (&scene.dem, units) {
+        (Some(d), Some(_)) => fluid_steps * d.substeps as u64,
+        (Some(d), None) => (end / d.dt_s).ceil() as u64,
+        _ => 0,
+    };
+    let fluid_time = cells as f64 * fluid_steps as f64 / (speeds.mlups * 1e6);
+    let dem_time = if scene.particles.is_some() {
+        n_run as f64 * dem_steps as f64 / speeds.particle_steps_per_s
+    } else {
+        0.0
+    };
+
+    let fsize = fluid.map(|f| f.precision.bytes()).unwrap_or(0);
+    let memory = MemoryEstimate {
+        distributions: 19 * cells * fsize,
+        fluid_fields: cells * (4 * fsize + 4 + 4),
+        particles: particles * (BYTES_PER_PARTICLE + 4 * NEIGHBOURS_PER_PARTICLE),
+        contacts: particles * CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT,
+    };
+
+    CheckReport {
+        name: scene.name.clone(),
+        forked: scene.forked,
+        dx_m: units.map(|u| u.dx_m),
+        cells_per_diameter: cpd,
+        fluid_dt_s: units.map(|u| u.dt_s),
+        tau: units.map(|u| u.tau),
+        nu_lattice: units.map(|u| u.nu_lattice()),
+        expected_velocity_m_s: expected,
+        expected_mach,
+        grid,
+        cells,
+        dem_dt_s: scene.dem.map(|d| d.dt_s),
+        rayleigh_time_s: scene.dem.map(|d| d.rayleigh_time_s),
+        dem_rayleigh_fraction: scene.dem.map(|d| d.fraction_of_rayleigh()),
+        substeps: scene.dem.filter(|_| fluid.is_some()).map(|d| d.substeps),
+        particles,
+        particles_after_trim: after_trim,
+        particles_unknown,
+        fluid_steps,
+        dem_steps,
+        memory,
+        runtime_s: fluid_time + dem_time,
+        speeds,
+        end_s: end,
+        warnings,
+    }
+}
+
+fn bytes(b: usize) -> String {
+    let b = b as f64;
+    if b >= 1024.0 * 1024.0 * 1024.0 {
+        format!("{:.2} GiB", b / (1024.0 * 1024.0 * 1024.0))
+    } else if b >= 1024.0 * 1024.0 {
+        format!("{:.1} MiB", b / (1024.0 * 1024.0))
+    } else {
+        format!("{:.1} KiB", b / 1024.0)
+    }
+}
+
+fn duration(s: f64) -> String {
+    if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else if s < 3.0 * 86400.0 {
+        format!("{:.1} h", s / 3600.0)
+    } else {
+        format!("{:.1} days", s / 86400.0)
+    }
+}
+
+impl fmt::Display for CheckReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mut rows: Vec<(String, String)> = Vec::new();
+        let mut row = |k: &str, v: String| rows.push((k.to_string(), v));
+        row(
+            "job",
+            format!("{}{}", self.name, if self.forked { " (fork)" } else { "" }),
+        );
+        row("simulated time", format!("{} s", self.end_s));
+        match (self.dx_m, self.fluid_dt_s, self.tau) {
+            (Some(dx), Some(dt), Some(tau)) => {
+                row("dx", format!("{dx:.4e} m"));
+                if let Some(n) = self.cells_per_diameter {
+                    row("cells per diameter", format!("{n:.2}"));
+                }
+                row("fluid dt", format!("{dt:.4e} s"));
+                row("tau", format!("{tau:.5}"));
+                row(
+                    "lattice viscosity",
+                    format!("{:.5}", self.nu_lattice.unwrap_or(0.0)),
+                );
+                match (self.expected_velocity_m_s, self.expected_mach) {
+                    (Some((u, src)), Some(m)) => {
+                        row("expected max speed", format!("{u:.4} m/s ({src})"));
+                        row(
+                            "expected lattice Mach",
+                            format!("{m:.4} (lattice speed {:.4})", m * CS2.sqrt()),
+                        );
+                    }
+                    _ => row(
+                        "expected lattice Mach",
+                        "n/a (give fluid.max_velocity)".to_string(),
+                    ),
+                }
+                if let Some(g) = self.grid {
+                    row("grid", format!("{} x {} x {}", g[0], g[1], g[2]));
+                }
+                row(
+                    "cells",
+                    format!("{} ({:.3e})", self.cells, self.cells as f64),
+                );
+                row("fluid steps", format!("{}", self.fluid_steps));
+            }
+            _ => row("fluid", "none (dry job: no lattice)".to_string()),
+        }
+        match (self.dem_dt_s, self.rayleigh_time_s) {
+            (Some(dt), Some(tr)) => {
+                row("DEM dt", format!("{dt:.4e} s"));
+                row("Rayleigh time", format!("{tr:.4e} s"));
+                row(
+                    "DEM dt / Rayleigh time",
+                    format!("{:.3}", self.dem_rayleigh_fraction.unwrap_or(0.0)),
+                );
+                if let Some(n) = self.substeps {
+                    row("DEM sub-steps per fluid step", format!("{n}"));
+                }
+                row("DEM steps", format!("{}", self.dem_steps));
+                let p = if self.particles_unknown {
+                    "from the parent run (count unknown here)".to_string()
+                } else {
+                    format!("{}", self.particles)
+                };
+                row("particles", p);
+                if let Some(n) = self.particles_after_trim {
+                    row(
+                        "particles after trim",
+                        format!("~{n} (at packing {ASSUMED_SETTLED_PACKING})"),
+                    );
+                }
+            }
+            _ => row("particles", "none (fluid-only job: no DEM)".to_string()),
+        }
+        row("memory: distributions", bytes(self.memory.distributions));
+        row("memory: fluid fields", bytes(self.memory.fluid_fields));
+        row("memory: particles", bytes(self.memory.particles));
+        row("memory: contacts", bytes(self.memory.contacts));
+        row("memory: total", bytes(self.memory.total()));
+        row(
+            "run time estimate",
+            format!(
+                "{} (at {} MLUPS, {:.2e} particle-steps/s)",
+                duration(self.runtime_s),
+                self.speeds.mlups,
+                self.speeds.particle_steps_per_s
+            ),
+        );
+        let w = rows.iter().map(|(k, _)| k.len()).max().unwrap_or(0);
+        for (k, v) in &rows {
+            writeln!(f, "  {k:<w$}  {v}")?;
+        }
+        if self.warnings.is_empty() {
+            writeln!(f, "  no warnings")?;
+        } else {
+            for wmsg in &self.warnings {
+                writeln!(f, "  warning: {wmsg}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Particles a scene starts the run with: after trimming when it trims, else inserted + placed.
+pub fn estimated_particles(spec: &JobSpec, scene: &Scene) -> usize {
+    let r = report_with(spec, scene, Speeds::default(), None);
+    r.particles_after_trim.unwrap_or(r.particles)
+}
+
+/// `lbdem check JOB`: load the job, merge it with its parent jobs, build the scene and report.
+/// For a fork whose lineage is all job files, the particle count is the root's estimate.
+pub fn report_job(
+    path: impl AsRef<std::path::Path>,
+    speeds: Speeds,
+) -> Result<CheckReport, crate::job::error::JobError> {
+    let (merged, lineage) = crate::job::resolve::load_merged(path)?;
+    let scene = merged.to_scene()?;
+    let hint = if merged.is_fork() && lineage.root_start.is_none() {
+        let root = &lineage.jobs[0];
+        Some(estimated_particles(root, &root.to_scene()?))
+    } else {
+        None
+    };
+    Ok(report_with(&merged, &scene, speeds, hint))
+}

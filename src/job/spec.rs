@@ -1,0 +1,991 @@
+//! The job file schema (DESIGN §3) as serde types, and its conversion to a [`Scene`].
+//!
+//! Every table denies unknown keys, so a misspelt key is an error with its line rather than a
+//! silently ignored setting. Where the schema allows alternatives the type is a sum type with a
+//! hand-written deserializer, so the error says what is allowed: [`Diameter`] (`0.8e-3` or
+//! `[min, max]`), [`TimeStep`] (`"auto"` or seconds), [`Substeps`] (a count or `"auto"`),
+//! [`WallDuration`] (`"30m"`, `"23h50m"`). Alternatives spread over two keys
+//! (`cells_per_diameter` | `cell_size`, `max_velocity` | `tau`) are two options of which
+//! validation demands exactly one; [`FluidSpec::resolution`] and [`FluidSpec::time_scale`]
+//! return them as enums.
+//!
+//! [`JobSpec::parse`] parses and validates (`crate::job::validate`), collecting every problem;
+//! [`JobSpec::to_scene`] derives the physical and lattice parameters (`crate::units`).
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::de::{self, Deserializer, SeqAccess, Visitor};
+use serde::{Deserialize, Serialize, Serializer};
+
+use crate::job::error::{issue_from_toml, JobError, SourceMap};
+use crate::job::validate;
+use crate::scene::description::{
+    BWeight, Collision, CollisionKind, DemTiming, Deposition, DiameterDistribution, Domain, Face,
+    FluidScene, Insertion, Material, ParticleScene, PlacedParticle, Precision, Scene,
+    SolidFraction, StabilityLimits, Wall,
+};
+use crate::units::{rayleigh_time_s, FluidUnits, DEFAULT_LATTICE_SPEED};
+
+/// Fraction of the Rayleigh time used by `time_step = "auto"` and `dem_substeps = "auto"`
+/// (validation.md §4: usual DEM practice is 0.1-0.3 dt_R).
+pub const AUTO_RAYLEIGH_FRACTION: f64 = 0.2;
+/// DEM steps above this fraction of the Rayleigh time get a warning (validation.md §4).
+pub const WARN_RAYLEIGH_FRACTION: f64 = 0.3;
+/// Default Verlet skin as a fraction of the largest diameter (LIGGGHTS reference of issue 3:
+/// 0.2 mm skin for 0.8 mm grains).
+pub const DEFAULT_SKIN_DIAMETERS: f64 = 0.25;
+/// Default TRT magic parameter Lambda = 3/16 (validation.md §1.1).
+pub const DEFAULT_TRT_MAGIC: f64 = 3.0 / 16.0;
+/// Default sub-samples per axis for the solid fraction of a boundary cell.
+pub const DEFAULT_SUBSAMPLES: u32 = 4;
+
+/// Where a spec was read from: kept for span lookups of later errors.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Origin {
+    /// The job file.
+    pub path: PathBuf,
+    /// Its text.
+    pub text: String,
+}
+
+/// A job file (DESIGN §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobSpec {
+    /// Run folder name; defaults to the file stem.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Fork source; absent for a fresh scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<StartSpec>,
+    /// The box; required in a fresh job, inherited (and, if given, required to be equal) in a fork.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub domain: Option<DomainSpec>,
+    /// The fluid; absent for a dry job.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fluid: Option<FluidSpec>,
+    /// The grains; absent for a fluid-only job (a fork without it inherits the parent's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub particles: Option<ParticlesSpec>,
+    /// Planes acting on particles.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub walls: Vec<WallSpec>,
+    /// Simulated time.
+    pub time: TimeSpec,
+    /// Checkpoint schedule.
+    #[serde(default)]
+    pub checkpoint: CheckpointSpec,
+    /// Outputs.
+    #[serde(default)]
+    pub output: OutputSpec,
+    /// Runner stability limits (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stability: Option<StabilitySpec>,
+    /// Where this spec was read from (not part of the file).
+    #[serde(skip)]
+    pub origin: Option<Origin>,
+}
+
+/// `[start]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartSpec {
+    /// A job file (relative to this job's folder), a run folder or a checkpoint file.
+    pub from: String,
+}
+
+/// `[domain]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomainSpec {
+    /// Edge lengths (m).
+    pub size: [f64; 3],
+    /// Periodic axes (default none).
+    #[serde(default)]
+    pub periodic: [bool; 3],
+    /// Gravity (m/s^2, default zero).
+    #[serde(default)]
+    pub gravity: [f64; 3],
+    /// Tangential velocity of domain faces (m/s).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub face_velocity: BTreeMap<Face, [f64; 3]>,
+}
+
+/// `[fluid]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluidSpec {
+    /// Density (kg/m^3).
+    pub density: f64,
+    /// Dynamic viscosity (Pa s).
+    pub viscosity: f64,
+    /// Cells per (smallest) grain diameter; or give `cell_size`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cells_per_diameter: Option<f64>,
+    /// Lattice spacing (m); or give `cells_per_diameter`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cell_size: Option<f64>,
+    /// Largest expected fluid speed (m/s), sets dt; or give `tau`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_velocity: Option<f64>,
+    /// BGK relaxation time; or give `max_velocity`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau: Option<f64>,
+    /// Lattice speed that `max_velocity` maps to (default 0.1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lattice_speed: Option<f64>,
+    /// Collision operator.
+    #[serde(default)]
+    pub collision: CollisionKind,
+    /// TRT magic parameter (default 3/16); TRT only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trt_magic: Option<f64>,
+    /// Storage precision.
+    #[serde(default)]
+    pub precision: Precision,
+    /// Pressure probes (m).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub probes: Vec<[f64; 3]>,
+    /// Body force density (N/m^3).
+    #[serde(default)]
+    pub body_force: [f64; 3],
+    /// `"cells"` (sub-sampled cell decomposition, default) or `"analytic"`.
+    #[serde(default)]
+    pub solid_fraction: SolidFractionKind,
+    /// Sub-samples per axis of a boundary cell (default 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub subsamples: Option<u32>,
+    /// `"noble"` (paper eq. 2.10, default) or `"eps"`.
+    #[serde(default)]
+    pub b_weight: BWeight,
+}
+
+/// Solid-fraction method as written in the job file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SolidFractionKind {
+    /// Cell decomposition with sub-sampling.
+    #[default]
+    Cells,
+    /// Closed-form estimate.
+    Analytic,
+}
+
+/// How the lattice spacing is given.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Resolution {
+    /// Cells per smallest grain diameter.
+    CellsPerDiameter(f64),
+    /// Lattice spacing (m).
+    CellSize(f64),
+}
+
+/// How the fluid time step is given.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TimeScale {
+    /// Largest expected speed (m/s) mapped to the lattice speed.
+    MaxVelocity(f64),
+    /// Relaxation time.
+    Tau(f64),
+}
+
+impl FluidSpec {
+    /// The resolution, when exactly one of `cells_per_diameter`, `cell_size` is given.
+    pub fn resolution(&self) -> Option<Resolution> {
+        match (self.cells_per_diameter, self.cell_size) {
+            (Some(n), None) => Some(Resolution::CellsPerDiameter(n)),
+            (None, Some(dx)) => Some(Resolution::CellSize(dx)),
+            _ => None,
+        }
+    }
+    /// The time scale, when exactly one of `max_velocity`, `tau` is given.
+    pub fn time_scale(&self) -> Option<TimeScale> {
+        match (self.max_velocity, self.tau) {
+            (Some(u), None) => Some(TimeScale::MaxVelocity(u)),
+            (None, Some(t)) => Some(TimeScale::Tau(t)),
+            _ => None,
+        }
+    }
+}
+
+/// `[particles]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParticlesSpec {
+    /// Diameter (m) or `[min, max]`.
+    pub diameter: Diameter,
+    /// Density (kg/m^3).
+    pub density: f64,
+    /// Young's modulus (Pa).
+    pub youngs_modulus: f64,
+    /// Poisson's ratio.
+    pub poisson_ratio: f64,
+    /// Coefficient of restitution.
+    pub restitution: f64,
+    /// Friction coefficient.
+    pub friction: f64,
+    /// DEM step of a dry job.
+    #[serde(default)]
+    pub time_step: TimeStep,
+    /// DEM steps per fluid step.
+    #[serde(default)]
+    pub dem_substeps: Substeps,
+    /// Verlet skin (m), default 0.25 of the largest diameter.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skin: Option<f64>,
+    /// Random insertion (fresh scenes only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub insert: Option<InsertSpec>,
+    /// Explicit particles (fresh scenes only).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub place: Vec<PlaceSpec>,
+}
+
+/// `[particles.insert]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InsertSpec {
+    /// Box to insert in.
+    pub region: RegionSpec,
+    /// Number of grains.
+    pub count: u64,
+    /// Random seed (default 1).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Trim height (m) applied once settled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trim_above: Option<f64>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// An axis-aligned box.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegionSpec {
+    /// Lower corner (m).
+    pub min: [f64; 3],
+    /// Upper corner (m).
+    pub max: [f64; 3],
+}
+
+/// `[[particles.place]]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlaceSpec {
+    /// Centre (m).
+    pub position: [f64; 3],
+    /// Velocity (m/s).
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    /// Angular velocity (rad/s).
+    #[serde(default)]
+    pub angular_velocity: [f64; 3],
+    /// Diameter (m); defaults to the (smallest) `[particles].diameter`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diameter: Option<f64>,
+    /// Keeps its prescribed velocity.
+    #[serde(default)]
+    pub fixed: bool,
+}
+
+/// `[[walls]]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSpec {
+    /// Unique name.
+    pub name: String,
+    /// A point on the plane (m).
+    pub point: [f64; 3],
+    /// Normal pointing to the particles' side (normalised on conversion).
+    pub normal: [f64; 3],
+    /// Removal time (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remove_at: Option<f64>,
+    /// Tangential velocity (m/s).
+    #[serde(default)]
+    pub velocity: [f64; 3],
+}
+
+/// `[time]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSpec {
+    /// Simulated time to run (s).
+    pub end: f64,
+    /// Kinetic energy (J) below which a deposition counts as settled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settle_kinetic_energy: Option<f64>,
+}
+
+/// `[checkpoint]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointSpec {
+    /// Simulated-time interval (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub every: Option<f64>,
+    /// Wall-clock interval (default 30m).
+    #[serde(
+        default = "default_every_wall",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub every_wall: Option<WallDuration>,
+    /// Newest checkpoints kept besides the final one (default 3).
+    #[serde(default = "default_keep")]
+    pub keep: u32,
+}
+
+fn default_every_wall() -> Option<WallDuration> {
+    Some(WallDuration { seconds: 1800.0 })
+}
+fn default_keep() -> u32 {
+    3
+}
+
+impl Default for CheckpointSpec {
+    fn default() -> Self {
+        Self {
+            every: None,
+            every_wall: default_every_wall(),
+            keep: default_keep(),
+        }
+    }
+}
+
+/// `[output]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// series.csv interval (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub series_every: Option<f64>,
+    /// VTK interval (s); absent for none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vtk_every: Option<f64>,
+    /// L_i (m): runout is x_front / L_i.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub runout_length: Option<f64>,
+    /// Write PNG plots at the end (default true).
+    #[serde(default = "default_true")]
+    pub plots: bool,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        Self {
+            series_every: None,
+            vtk_every: None,
+            runout_length: None,
+            plots: true,
+        }
+    }
+}
+
+/// `[stability]`: runner limits (DESIGN §7), all optional.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StabilitySpec {
+    /// Largest lattice Mach number (default 0.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_lattice_mach: Option<f64>,
+    /// Largest |rho - 1| in lattice units (default 0.1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_density_deviation: Option<f64>,
+    /// Largest overlap / smaller radius (default 0.05).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_overlap_fraction: Option<f64>,
+}
+
+// ----- sum types with their own (de)serializers -----
+
+/// `diameter = 0.8e-3` or `diameter = [min, max]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Diameter {
+    /// One diameter (m).
+    Mono(f64),
+    /// Uniform range (m).
+    Range(f64, f64),
+}
+
+impl Diameter {
+    /// As a scene distribution.
+    pub fn distribution(&self) -> DiameterDistribution {
+        match *self {
+            Diameter::Mono(d) => DiameterDistribution::Mono(d),
+            Diameter::Range(min, max) => DiameterDistribution::Uniform { min, max },
+        }
+    }
+}
+
+impl Serialize for Diameter {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            Diameter::Mono(d) => s.serialize_f64(d),
+            Diameter::Range(a, b) => [a, b].serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Diameter {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Diameter;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a diameter in m (a number such as 0.8e-3) or a [min, max] range")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Diameter, E> {
+                Ok(Diameter::Mono(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Diameter, E> {
+                Ok(Diameter::Mono(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Diameter, E> {
+                Ok(Diameter::Mono(v as f64))
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Diameter, A::Error> {
+                let a: f64 = seq
+                    .next_element()?
+                    .ok_or_else(|| de::Error::invalid_length(0, &self))?;
+                let b: f64 = seq
+                    .next_element()?
+                    .ok_or_else(|| de::Error::invalid_length(1, &self))?;
+                if seq.next_element::<f64>()?.is_some() {
+                    return Err(de::Error::invalid_length(3, &self));
+                }
+                Ok(Diameter::Range(a, b))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// `time_step = "auto"` (0.2 of the Rayleigh time) or seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum TimeStep {
+    /// 0.2 dt_R of the smallest grain.
+    #[default]
+    Auto,
+    /// Seconds.
+    Seconds(f64),
+}
+
+impl Serialize for TimeStep {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            TimeStep::Auto => s.serialize_str("auto"),
+            TimeStep::Seconds(t) => s.serialize_f64(t),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for TimeStep {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = TimeStep;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("\"auto\" or a time step in s (a number such as 5e-7)")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<TimeStep, E> {
+                Ok(TimeStep::Seconds(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<TimeStep, E> {
+                Ok(TimeStep::Seconds(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<TimeStep, E> {
+                Ok(TimeStep::Seconds(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<TimeStep, E> {
+                if v == "auto" {
+                    Ok(TimeStep::Auto)
+                } else {
+                    Err(E::invalid_value(de::Unexpected::Str(v), &self))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// `dem_substeps = 100` or `"auto"` (ceil(fluid dt / (0.2 dt_R))).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum Substeps {
+    /// Derived from the Rayleigh time.
+    #[default]
+    Auto,
+    /// A fixed count.
+    Count(u32),
+}
+
+impl Serialize for Substeps {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            Substeps::Auto => s.serialize_str("auto"),
+            Substeps::Count(n) => s.serialize_u32(n),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Substeps {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Substeps;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("\"auto\" or a whole number of DEM steps per fluid step, 1 to 1000000")
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Substeps, E> {
+                if (1..=1_000_000).contains(&v) {
+                    Ok(Substeps::Count(v as u32))
+                } else {
+                    Err(E::invalid_value(de::Unexpected::Signed(v), &self))
+                }
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Substeps, E> {
+                self.visit_i64(v.min(i64::MAX as u64) as i64)
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<Substeps, E> {
+                if v == "auto" {
+                    Ok(Substeps::Auto)
+                } else {
+                    Err(E::invalid_value(de::Unexpected::Str(v), &self))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// A wall-clock duration written as `"90s"`, `"30m"`, `"23h50m"`, `"1h"`, `"2d"` (or a number of
+/// seconds).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallDuration {
+    /// Seconds.
+    pub seconds: f64,
+}
+
+impl WallDuration {
+    /// Parse `"23h50m"`-style text: one or more `<number><unit>` with units d, h, m, s.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let t = text.trim();
+        if t.is_empty() {
+            return Err("empty duration".into());
+        }
+        let mut total = 0.0;
+        let mut num = String::new();
+        let mut any = false;
+        for c in t.chars() {
+            if c.is_ascii_digit() || c == '.' {
+                num.push(c);
+            } else {
+                let unit = match c {
+                    'd' => 86400.0,
+                    'h' => 3600.0,
+                    'm' => 60.0,
+                    's' => 1.0,
+                    _ => return Err(format!("unknown unit `{c}`")),
+                };
+                let v: f64 = num.parse().map_err(|_| format!("no number before `{c}`"))?;
+                total += v * unit;
+                num.clear();
+                any = true;
+            }
+        }
+        if !num.is_empty() || !any {
+            return Err("a number without a unit (d, h, m or s)".into());
+        }
+        Ok(Self { seconds: total })
+    }
+}
+
+impl fmt::Display for WallDuration {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mut s = self.seconds.round() as u64;
+        if (self.seconds - s as f64).abs() > 1e-9 {
+            return write!(f, "{}s", self.seconds);
+        }
+        if s == 0 {
+            return write!(f, "0s");
+        }
+        for (unit, len) in [("d", 86400u64), ("h", 3600), ("m", 60), ("s", 1)] {
+            if s >= len {
+                write!(f, "{}{unit}", s / len)?;
+                s %= len;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Serialize for WallDuration {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de> Deserialize<'de> for WallDuration {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = WallDuration;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str(
+                    "a duration such as \"90s\", \"30m\", \"1h\" or \"23h50m\" (units d, h, m, s)",
+                )
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<WallDuration, E> {
+                Ok(WallDuration { seconds: v })
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<WallDuration, E> {
+                Ok(WallDuration { seconds: v as f64 })
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<WallDuration, E> {
+                Ok(WallDuration { seconds: v as f64 })
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<WallDuration, E> {
+                WallDuration::parse(v).map_err(|why| E::custom(format!("invalid duration \"{v}\": {why}; expected {}", "a duration such as \"90s\", \"30m\", \"1h\" or \"23h50m\" (units d, h, m, s)")))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+// ----- parsing and conversion -----
+
+impl JobSpec {
+    /// Parse and validate a job's text; `file` names it in errors (and resolves `[start] from`).
+    /// Every problem found is reported in one [`JobError::Invalid`].
+    pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<JobSpec, JobError> {
+        let file = file.as_ref();
+        let map = SourceMap::new(text);
+        let mut spec: JobSpec = toml::from_str(text).map_err(|e| JobError::Invalid {
+            file: file.to_path_buf(),
+            issues: vec![issue_from_toml(&map, &e)],
+        })?;
+        spec.origin = Some(Origin {
+            path: file.to_path_buf(),
+            text: text.to_string(),
+        });
+        let issues = validate::validate(&spec, &map);
+        if issues.is_empty() {
+            Ok(spec)
+        } else {
+            Err(JobError::Invalid {
+                file: file.to_path_buf(),
+                issues,
+            })
+        }
+    }
+
+    /// Read, parse and validate a job file.
+    pub fn load(path: impl AsRef<Path>) -> Result<JobSpec, JobError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| JobError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// The job's name: `name`, else the file stem, else `"job"`.
+    pub fn name(&self) -> String {
+        if let Some(n) = &self.name {
+            return n.clone();
+        }
+        self.origin
+            .as_ref()
+            .and_then(|o| o.path.file_stem())
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "job".to_string())
+    }
+
+    /// The file this spec came from (`<input>` when unknown).
+    pub fn file(&self) -> PathBuf {
+        self.origin
+            .as_ref()
+            .map(|o| o.path.clone())
+            .unwrap_or_else(|| PathBuf::from("<input>"))
+    }
+
+    /// True for a fork (`[start] from` present).
+    pub fn is_fork(&self) -> bool {
+        self.start.is_some()
+    }
+
+    /// The job as TOML (the resolved job written into the run folder and checkpoints).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Convert to a [`Scene`], deriving dx, dt, tau, grid and DEM timing (DESIGN §2). A fork must
+    /// have been merged with its parent first (`crate::job::resolve::merge_fork`) so that its
+    /// domain is known.
+    pub fn to_scene(&self) -> Result<Scene, JobError> {
+        let text = self.origin.as_ref().map(|o| o.text.as_str()).unwrap_or("");
+        let map = SourceMap::new(text);
+        let mut issues = Vec::new();
+        let Some(dom) = &self.domain else {
+            return Err(JobError::single(
+                self.file(),
+                map.issue("domain", None, "missing table [domain]: a fresh job needs `size`; a fork takes its parent's (merge it first)"),
+            ));
+        };
+        let mut face_velocity_m_s = [[0.0; 3]; 6];
+        for (face, v) in &dom.face_velocity {
+            face_velocity_m_s[face.index()] = *v;
+        }
+        let domain = Domain {
+            size_m: dom.size,
+            periodic: dom.periodic,
+            gravity_m_s2: dom.gravity,
+            face_velocity_m_s,
+        };
+
+        let particles = self.particles.as_ref().map(|p| {
+            let diameter = p.diameter.distribution();
+            let material = Material {
+                density_kg_m3: p.density,
+                youngs_modulus_pa: p.youngs_modulus,
+                poisson_ratio: p.poisson_ratio,
+                restitution: p.restitution,
+                friction: p.friction,
+            };
+            let insertion = p.insert.as_ref().map(|ins| Insertion {
+                min_m: ins.region.min,
+                max_m: ins.region.max,
+                count: ins.count as usize,
+                seed: ins.seed,
+            });
+            let placed = p
+                .place
+                .iter()
+                .map(|pl| PlacedParticle {
+                    position_m: pl.position,
+                    velocity_m_s: pl.velocity,
+                    angular_velocity_rad_s: pl.angular_velocity,
+                    diameter_m: pl.diameter.unwrap_or(diameter.min_m()),
+                    fixed: pl.fixed,
+                })
+                .collect();
+            ParticleScene {
+                materials: vec![material],
+                diameter,
+                insertion,
+                placed,
+                skin_m: p.skin.unwrap_or(DEFAULT_SKIN_DIAMETERS * diameter.max_m()),
+            }
+        });
+
+        // The smallest grain sets both the Rayleigh time and `cells_per_diameter`.
+        let d_min = particles.as_ref().map(|p| {
+            let placed_min = p
+                .placed
+                .iter()
+                .map(|q| q.diameter_m)
+                .fold(f64::INFINITY, f64::min);
+            if p.insertion.is_some() || p.placed.is_empty() {
+                p.diameter.min_m().min(placed_min)
+            } else {
+                placed_min
+            }
+        });
+
+        let fluid = match &self.fluid {
+            None => None,
+            Some(f) => {
+                let dx_m = match f.resolution() {
+                    Some(Resolution::CellSize(dx)) => Some(dx),
+                    Some(Resolution::CellsPerDiameter(n)) => match d_min {
+                        Some(d) => Some(d / n),
+                        None => {
+                            issues.push(map.issue(
+                                "fluid.cells_per_diameter",
+                                None,
+                                "needs a [particles] table to take the diameter from; give `cell_size` (m) instead",
+                            ));
+                            None
+                        }
+                    },
+                    None => None, // reported by validation
+                };
+                let units = match (dx_m, f.time_scale()) {
+                    (Some(dx), Some(TimeScale::Tau(tau))) => {
+                        Some(FluidUnits::from_tau(dx, f.density, f.viscosity, tau))
+                    }
+                    (Some(dx), Some(TimeScale::MaxVelocity(u))) => {
+                        Some(FluidUnits::from_max_velocity(
+                            dx,
+                            f.density,
+                            f.viscosity,
+                            u,
+                            f.lattice_speed.unwrap_or(DEFAULT_LATTICE_SPEED),
+                        ))
+                    }
+                    _ => None,
+                };
+                match units {
+                    None => None,
+                    Some(units) => {
+                        let mut grid = [0usize; 3];
+                        for (a, cells) in grid.iter_mut().enumerate() {
+                            let n = dom.size[a] / units.dx_m;
+                            let r = n.round();
+                            if r < 1.0 || (n - r).abs() > 1e-6 * n.max(1.0) {
+                                issues.push(map.issue(
+                                    &format!("domain.size[{a}]"),
+                                    Some(format!("{}", dom.size[a])),
+                                    format!(
+                                        "is {n:.4} cells of dx = {:.6e} m; it must be a whole number of cells (change the size or the resolution)",
+                                        units.dx_m
+                                    ),
+                                ));
+                            }
+                            *cells = r.max(1.0) as usize;
+                        }
+                        if units.tau <= 0.5 {
+                            issues.push(map.issue(
+                                "fluid",
+                                None,
+                                format!("derived tau = {} must exceed 0.5", units.tau),
+                            ));
+                        }
+                        Some(FluidScene {
+                            units,
+                            grid,
+                            collision: match f.collision {
+                                CollisionKind::Bgk => Collision::Bgk,
+                                CollisionKind::Trt => Collision::Trt {
+                                    magic: f.trt_magic.unwrap_or(DEFAULT_TRT_MAGIC),
+                                },
+                            },
+                            precision: f.precision,
+                            probes_m: f.probes.clone(),
+                            body_force_n_m3: f.body_force,
+                            solid_fraction: match f.solid_fraction {
+                                SolidFractionKind::Cells => SolidFraction::Cells {
+                                    subsamples: f.subsamples.unwrap_or(DEFAULT_SUBSAMPLES),
+                                },
+                                SolidFractionKind::Analytic => SolidFraction::Analytic,
+                            },
+                            b_weight: f.b_weight,
+                            max_velocity_m_s: f.max_velocity,
+                        })
+                    }
+                }
+            }
+        };
+
+        let dem = match (&self.particles, d_min) {
+            (Some(p), Some(d)) if d.is_finite() => {
+                let t_r = rayleigh_time_s(0.5 * d, p.density, p.youngs_modulus, p.poisson_ratio);
+                match &fluid {
+                    Some(fl) => {
+                        let dt_f = fl.units.dt_s;
+                        if let TimeStep::Seconds(_) = p.time_step {
+                            issues.push(map.issue(
+                                "particles.time_step",
+                                None,
+                                "with a [fluid] the DEM step is the fluid step / `dem_substeps`; set `time_step = \"auto\"` or remove it",
+                            ));
+                        }
+                        let n = match p.dem_substeps {
+                            Substeps::Count(n) => n,
+                            Substeps::Auto => {
+                                (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0) as u32
+                            }
+                        };
+                        Some(DemTiming {
+                            dt_s: dt_f / n as f64,
+                            substeps: n,
+                            rayleigh_time_s: t_r,
+                        })
+                    }
+                    None => {
+                        let dt = match p.time_step {
+                            TimeStep::Auto => AUTO_RAYLEIGH_FRACTION * t_r,
+                            TimeStep::Seconds(t) => t,
+                        };
+                        Some(DemTiming {
+                            dt_s: dt,
+                            substeps: 1,
+                            rayleigh_time_s: t_r,
+                        })
+                    }
+                }
+            }
+            _ => None,
+        };
+
+        let walls = self
+            .walls
+            .iter()
+            .map(|w| {
+                let n = (w.normal[0] * w.normal[0]
+                    + w.normal[1] * w.normal[1]
+                    + w.normal[2] * w.normal[2])
+                    .sqrt();
+                Wall {
+                    name: w.name.clone(),
+                    point_m: w.point,
+                    normal: [w.normal[0] / n, w.normal[1] / n, w.normal[2] / n],
+                    remove_at_s: w.remove_at,
+                    velocity_m_s: w.velocity,
+                }
+            })
+            .collect();
+
+        let trim = self
+            .particles
+            .as_ref()
+            .and_then(|p| p.insert.as_ref())
+            .and_then(|i| i.trim_above);
+        let deposition = if self.time.settle_kinetic_energy.is_some() || trim.is_some() {
+            Some(Deposition {
+                settle_kinetic_energy_j: self.time.settle_kinetic_energy,
+                trim_above_m: trim,
+            })
+        } else {
+            None
+        };
+
+        let mut stability = StabilityLimits::default();
+        if let Some(s) = &self.stability {
+            stability.max_lattice_mach = s.max_lattice_mach.unwrap_or(stability.max_lattice_mach);
+            stability.max_density_deviation = s
+                .max_density_deviation
+                .unwrap_or(stability.max_density_deviation);
+            stability.max_overlap_fraction = s
+                .max_overlap_fraction
+                .unwrap_or(stability.max_overlap_fraction);
+        }
+
+        if !issues.is_empty() {
+            return Err(JobError::Invalid {
+                file: self.file(),
+                issues,
+            });
+        }
+        Ok(Scene {
+            name: self.name(),
+            domain,
+            fluid,
+            particles,
+            dem,
+            walls,
+            deposition,
+            end_time_s: self.time.end,
+            stability,
+            forked: self.is_fork(),
+        })
+    }
+}
