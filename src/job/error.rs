@@ -251,6 +251,20 @@ impl<'a> SourceMap<'a> {
         span
     }
 
+    fn value_at(&self, path: &[PathSeg]) -> Option<&DeValue<'a>> {
+        let tree = self.tree.as_ref()?;
+        let mut value: Option<&DeValue<'a>> = None;
+        let mut table = Some(tree);
+        for seg in path {
+            value = match seg {
+                PathSeg::Key(k) => Some(table?.get(k.as_str())?.get_ref()),
+                PathSeg::Index(i) => Some(value?.as_array()?.get(*i)?.get_ref()),
+            };
+            table = value.and_then(|v| v.as_table());
+        }
+        value
+    }
+
     /// The source text of a span, trimmed to one line of at most 60 characters.
     pub fn snippet(&self, span: Range<usize>) -> Option<String> {
         let s = self.text.get(span)?.trim();
@@ -290,7 +304,15 @@ impl<'a> SourceMap<'a> {
             }
             None => (None, None),
         };
-        let value = value.or_else(|| self.value_span_of(&segs).and_then(|s| self.snippet(s)));
+        // Prefer the value as written in the file; a table has no value to show.
+        let value = match self.value_at(&segs) {
+            Some(v) if v.as_table().is_some() => None,
+            Some(_) => self
+                .value_span_of(&segs)
+                .and_then(|s| self.snippet(s))
+                .or(value),
+            None => value,
+        };
         Issue {
             key: key.to_string(),
             line,
@@ -391,7 +413,7 @@ pub fn issue_from_toml(map: &SourceMap<'_>, err: &toml::de::Error) -> Issue {
         }
         None => (None, None),
     };
-    let value = if message.starts_with("missing field") {
+    let value = if message.starts_with("missing field") || message.starts_with("unknown field") {
         None
     } else {
         span.and_then(|s| map.snippet(s))
