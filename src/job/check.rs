@@ -62,7 +62,10 @@ pub struct MemoryEstimate {
 impl MemoryEstimate {
     /// Sum of all parts.
     pub fn total(&self) -> usize {
-        self.distributions + self.fluid_fields + self.particles + self.contacts
+        self.distributions
+            .saturating_add(self.fluid_fields)
+            .saturating_add(self.particles)
+            .saturating_add(self.contacts)
     }
 }
 
@@ -306,7 +309,7 @@ pub fn report_with(
     let end = scene.end_time_s;
     let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
     let dem_steps = match (&scene.dem, units) {
-        (Some(d), Some(_)) => fluid_steps * d.substeps as u64,
+        (Some(d), Some(_)) => fluid_steps.saturating_mul(d.substeps as u64),
         (Some(d), None) => (end / d.dt_s).ceil() as u64,
         _ => 0,
     };
@@ -319,10 +322,10 @@ pub fn report_with(
 
     let fsize = fluid.map(|f| f.precision.bytes()).unwrap_or(0);
     let memory = MemoryEstimate {
-        distributions: 19 * cells * fsize,
-        fluid_fields: cells * (4 * fsize + 4 + 4),
-        particles: particles * (BYTES_PER_PARTICLE + 4 * NEIGHBOURS_PER_PARTICLE),
-        contacts: particles * CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT,
+        distributions: cells.saturating_mul(19 * fsize),
+        fluid_fields: cells.saturating_mul(4 * fsize + 4 + 4),
+        particles: particles.saturating_mul(BYTES_PER_PARTICLE + 4 * NEIGHBOURS_PER_PARTICLE),
+        contacts: particles.saturating_mul(CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT),
     };
 
     CheckReport {

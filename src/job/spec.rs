@@ -38,6 +38,10 @@ pub const WARN_RAYLEIGH_FRACTION: f64 = 0.3;
 pub const DEFAULT_SKIN_DIAMETERS: f64 = 0.25;
 /// Default TRT magic parameter Lambda = 3/16 (validation.md §1.1).
 pub const DEFAULT_TRT_MAGIC: f64 = 3.0 / 16.0;
+/// Largest grid accepted (cells): 1e12 cells hold 76 TB of f32 distributions.
+pub const MAX_CELLS: f64 = 1e12;
+/// Largest `dem_substeps = "auto"` accepted.
+pub const MAX_AUTO_SUBSTEPS: f64 = 1e6;
 /// Default sub-samples per axis for the solid fraction of a boundary cell.
 pub const DEFAULT_SUBSAMPLES: u32 = 4;
 
@@ -852,6 +856,14 @@ impl JobSpec {
                             }
                             *cells = r.max(1.0) as usize;
                         }
+                        let total = grid.iter().fold(1.0f64, |acc, &n| acc * n as f64);
+                        if total > MAX_CELLS {
+                            issues.push(map.issue(
+                                "fluid",
+                                None,
+                                format!("the grid {grid:?} has {total:.3e} cells; at most {MAX_CELLS:e} are allowed (coarsen the resolution)"),
+                            ));
+                        }
                         if units.tau <= 0.5 {
                             issues.push(map.issue(
                                 "fluid",
@@ -901,7 +913,15 @@ impl JobSpec {
                         let n = match p.dem_substeps {
                             Substeps::Count(n) => n,
                             Substeps::Auto => {
-                                (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0) as u32
+                                let n = (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0);
+                                if !(n <= MAX_AUTO_SUBSTEPS) {
+                                    issues.push(map.issue(
+                                        "particles.dem_substeps",
+                                        None,
+                                        format!("\"auto\" needs {n:.3e} DEM steps per fluid step (fluid dt {dt_f:.3e} s, Rayleigh time {t_r:.3e} s); at most {MAX_AUTO_SUBSTEPS:e}: shorten the fluid step"),
+                                    ));
+                                }
+                                n.min(MAX_AUTO_SUBSTEPS) as u32
                             }
                         };
                         Some(DemTiming {

@@ -168,7 +168,9 @@ pub struct FluidScene {
 impl FluidScene {
     /// Number of lattice cells.
     pub fn cell_count(&self) -> usize {
-        self.grid.iter().product()
+        self.grid
+            .iter()
+            .fold(1usize, |acc, &n| acc.saturating_mul(n))
     }
 }
 
