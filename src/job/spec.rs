@@ -914,7 +914,7 @@ impl JobSpec {
                             Substeps::Count(n) => n,
                             Substeps::Auto => {
                                 let n = (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0);
-                                if !(n <= MAX_AUTO_SUBSTEPS) {
+                                if n.is_nan() || n > MAX_AUTO_SUBSTEPS {
                                     issues.push(map.issue(
                                         "particles.dem_substeps",
                                         None,
