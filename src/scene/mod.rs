@@ -1,3 +1,8 @@
-//! Building a state: random insertion of grains (the rest of the scene layer is the lead's).
+//! Building a state: the pure-data [`Scene`] a job becomes ([`description`]), and the random
+//! insertion of grains ([`insert`]). `State::from_scene` and `State::fork` (src/state.rs) use
+//! them; this layer never imports `job`.
 
+pub mod description;
 pub mod insert;
+
+pub use description::Scene;
