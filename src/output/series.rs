@@ -301,8 +301,8 @@ impl Series {
     }
 }
 
-/// Read a `series.csv`. A malformed or half-written last row (a run killed mid-write) is
-/// skipped; a malformed row before it is an error.
+/// Read a `series.csv`. A half-written last row (a run killed mid-write: no final newline, or
+/// malformed) is skipped; a malformed row before it is an error.
 pub fn read_series(path: &Path) -> Result<Series> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
     let mut lines = text.lines();
@@ -312,7 +312,11 @@ pub fn read_series(path: &Path) -> Result<Series> {
         message: "empty series file".into(),
     })?;
     let columns: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
-    let body: Vec<&str> = lines.collect();
+    let mut body: Vec<&str> = lines.collect();
+    // A last line without its newline is a row cut short by a kill, even if it parses.
+    if !text.ends_with('\n') && !body.is_empty() {
+        body.pop();
+    }
     let mut rows = Vec::with_capacity(body.len());
     for (k, l) in body.iter().enumerate() {
         if l.trim().is_empty() {
