@@ -501,7 +501,8 @@ pub fn plot_snapshot(path: &Path, g: &Grains<'_>, s: &Snapshot<'_>) -> Result<()
         let circles = (0..n)
             .filter(|&i| displacement_bin(g.displacement_xy_m[i], s.d_m) == bin)
             .map(|i| {
-                let r_px = (0.5 * g.diameter_m[i] * 1e3 / mm_per_px).max(1.0);
+                // Nearest whole pixel (plotters draws integer radii).
+                let r_px = (0.5 * g.diameter_m[i] * 1e3 / mm_per_px).round().max(1.0) as u32;
                 Circle::new((g.x_m[i] * 1e3, g.y_m[i] * 1e3), r_px, col.filled())
             });
         chart
