@@ -216,6 +216,23 @@ pub fn deposit_shape(d: &Deposit<'_>) -> Option<DepositShape> {
     })
 }
 
+impl DepositShape {
+    /// "trapezoidal" when the flat top is longer than a sloping face alone gives (the 95 % band
+    /// reaches 0.05 h / |slope| from the wall, plus two bins of rasterisation), "triangular"
+    /// otherwise, "undetermined" without a slope.
+    pub fn classify(&self, bin_width_m: f64) -> &'static str {
+        if !self.slope.is_finite() || self.slope >= 0.0 {
+            return "undetermined";
+        }
+        let band = 0.05 * self.wall_height_m / -self.slope + 2.0 * bin_width_m;
+        if self.plateau_length_m > band {
+            "trapezoidal"
+        } else {
+            "triangular"
+        }
+    }
+}
+
 /// The numbers of a collapse summary.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CollapseSummary {
@@ -235,6 +252,8 @@ pub struct CollapseSummary {
     pub end_time_s: f64,
     /// Deposit shape, when grain positions were given.
     pub deposit: Option<DepositShape>,
+    /// Its classification ([`DepositShape::classify`]).
+    pub deposit_class: Option<&'static str>,
 }
 
 /// Inputs of [`summarize`]: columns of the series (equal lengths).
@@ -274,6 +293,7 @@ pub fn summarize(
         mean_pressure_late_pa: late,
         split_time_s,
         end_time_s: end,
+        deposit_class: deposit.and_then(|d| deposit_shape(d).map(|s| s.classify(d.bin_width_m))),
         deposit: deposit.and_then(deposit_shape),
     }
 }
@@ -364,8 +384,13 @@ pub fn summary_markdown(
         );
         let _ = writeln!(
             m,
-            "| flat top from the wall (mm) | {:.2} | {} |",
-            d.plateau_length_m * 1e3,
+            "| flat top from the wall (mm) | {:.2} | - |",
+            d.plateau_length_m * 1e3
+        );
+        let _ = writeln!(
+            m,
+            "| deposit shape | {} | {} |",
+            s.deposit_class.unwrap_or("n/a"),
             pv(&|p| p.deposit_shape.into())
         );
     }
