@@ -1,1 +1,801 @@
-//! coupling (under construction).
+//! The immersed moving boundary (IMB) of Noble & Torczynski (1998), as the paper's section 2
+//! uses it (eqs. 2.9-2.13): solid fractions per lattice cell, the weight B of eq. 2.10, the
+//! solid velocity u_s at each covered cell, and the hydrodynamic force and torque that the
+//! solid collision of eq. 2.11 exerts on each particle.
+//!
+//! The coupling sits between the fluid ([`crate::lbm`]) and the particles ([`crate::dem`]) and
+//! talks to both only through slices and the [`PartialSolid`] contract of `lbm::psm`:
+//!
+//! 1. [`Coupling::build`] (before a fluid step) lists every cell any particle touches, with one
+//!    entry per particle: its B and its u_s = v + omega x (x_cell - x_p) (lattice units).
+//! 2. The fluid kernel applies eq. 2.9 to those cells only and writes, per entry, the momentum
+//!    the entry's solid collision added to the fluid (`entry_momentum`).
+//! 3. [`Coupling::forces`] (after the step) sums minus that momentum per particle into the
+//!    hydrodynamic force (eq. 2.12) and torque (eq. 2.13), converted to SI. The caller holds
+//!    them fixed during the DEM sub-steps of the fluid step ([`auto_substeps`]).
+//!
+//! # How `build` works, and why it is deterministic
+//! Particles are binned by the lattice rows (a row is the line of cells of fixed y and z) their
+//! sphere reaches; a row's particle list is in increasing particle index because the binning
+//! loops over particles in order. Rows are then processed in parallel chunks: in each row, the
+//! x-ranges of the particles' chords are sorted, grouped where they overlap, and every cell of
+//! a group gets one entry per covering particle, in particle order. Cells come out strictly
+//! increasing (x + nx (y + ny z) with rows in increasing y + ny z), so concatenating the chunks
+//! gives the canonical CSR order of `PartialSolid` (cells increasing, entries by particle index)
+//! whatever the thread count or chunking, and every value is a pure function of one cell and
+//! one particle. No entry list is ever sorted, and no scratch buffer is reallocated once the
+//! largest configuration has been seen.
+//!
+//! # Solid fraction
+//! * [`SolidFractionMethod::CellDecomposition`]: cells wholly inside (centre distance
+//!   r <= R - sqrt(3)/2) get eps = 1, wholly outside (r >= R + sqrt(3)/2) are skipped, and only
+//!   cells cut by the surface are sub-sampled on an n x n x n grid of points. The n^3 point
+//!   count is evaluated exactly but in O(n^2) operations: for each (y, z) sub-sample line the
+//!   chord of the sphere is known analytically, and the number of x sub-samples on it is a
+//!   difference of two floors.
+//! * [`SolidFractionMethod::Analytic`]: the linear distance-based estimate of Strack & Cook
+//!   (2007) / Jones & Williams (2017), eps = clamp(R_eff + 1/2 - r, 0, 1), with the radius
+//!   corrected to R_eff = R - 1/(12 R) so that the estimate is unbiased on average: averaged
+//!   over positions, sum_cells clamp(R + 1/2 - r) = 4/3 pi (R^3 + R/4), and
+//!   R_eff^3 + R_eff/4 = R^3 + O(R^-3). One square root per cell, no sub-sampling.
+//!
+//! # Several particles in one cell
+//! Each particle covering a cell gets its own entry with its own B and u_s (DESIGN §2). When
+//! the B of a cell's entries sum to more than 1 (overlapping particles, or the cell decomposition
+//! of two touching spheres both reaching a cell), they are scaled down proportionally so that
+//! the sum is exactly 1; the split between the particles then follows their own solid fractions.
+//!
+//! # Geometry
+//! Positions are in SI with the domain's corner at the origin; cell (i, j, k) has its centre at
+//! ((i + 1/2) dx, (j + 1/2) dx, (k + 1/2) dx) and linear index i + nx (j + ny k). On a periodic
+//! axis a particle's bounding box wraps and every displacement uses the minimum image (a
+//! particle's diameter must then be below the box length minus two cells; a larger one is
+//! clipped to one period). On a non-periodic axis the part of a sphere beyond the wall at 0 or
+//! L is ignored.
+
+pub mod bench;
+
+use crate::lbm::PartialSolid;
+use crate::units::FluidUnits;
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Half the diagonal of a unit cell, sqrt(3)/2: a cell whose centre is farther than this from
+/// the sphere surface lies wholly on one side of it.
+const HALF_DIAGONAL: f64 = 0.866_025_403_784_438_6;
+
+/// Default sub-samples per axis for the cell decomposition (8^3 = 512 points per cut cell,
+/// a volume resolution of 1/512 of a cell).
+pub const DEFAULT_SUBSAMPLES: u32 = 8;
+
+/// How the solid fraction eps of a cell is computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolidFractionMethod {
+    /// The paper's cell decomposition: only cells cut by the surface are sub-sampled with
+    /// `subsamples`^3 points.
+    CellDecomposition {
+        /// Points per axis in a cut cell (at least 1).
+        subsamples: u32,
+    },
+    /// Linear estimate from the signed distance of the cell centre to the surface.
+    Analytic,
+}
+
+impl Default for SolidFractionMethod {
+    fn default() -> Self {
+        Self::CellDecomposition {
+            subsamples: DEFAULT_SUBSAMPLES,
+        }
+    }
+}
+
+/// How the weight B of a covered cell follows from its solid fraction.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BWeight {
+    /// Paper eq. 2.10: B = eps (tau - 1/2) / ((1 - eps) + (tau - 1/2)).
+    #[default]
+    NobleTorczynski,
+    /// B = eps (the simpler weight of Holdych et al. 2003).
+    Epsilon,
+}
+
+/// Parameters of the coupling.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CouplingParams {
+    /// Solid-fraction estimate.
+    pub method: SolidFractionMethod,
+    /// Weighting function B(eps).
+    pub b_weight: BWeight,
+    /// BGK relaxation time of the fluid (lattice), which eq. 2.10 depends on.
+    pub tau: f64,
+}
+
+impl CouplingParams {
+    /// The paper's choice: cell decomposition with [`DEFAULT_SUBSAMPLES`] and eq. 2.10.
+    pub fn paper(tau: f64) -> Self {
+        Self {
+            method: SolidFractionMethod::default(),
+            b_weight: BWeight::NobleTorczynski,
+            tau,
+        }
+    }
+}
+
+/// Weight B of a cell with solid fraction `eps` (clamped to [0, 1]), eq. 2.10 or B = eps.
+#[inline]
+pub fn b_weight(eps: f64, tau: f64, weight: BWeight) -> f64 {
+    let eps = eps.clamp(0.0, 1.0);
+    match weight {
+        BWeight::NobleTorczynski => {
+            let t = tau - 0.5;
+            eps * t / ((1.0 - eps) + t)
+        }
+        BWeight::Epsilon => eps,
+    }
+}
+
+/// Solid fraction of the unit cell centred at `d` (cell centre minus sphere centre, lattice
+/// units) in a sphere of radius `r_lattice`. `r2` is `d.norm_squared()`, passed in because the
+/// caller has it.
+#[inline]
+pub fn cell_solid_fraction(d: [f64; 3], r_lattice: f64, method: SolidFractionMethod) -> f64 {
+    let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    match method {
+        SolidFractionMethod::CellDecomposition { subsamples } => {
+            let inner = r_lattice - HALF_DIAGONAL;
+            if inner > 0.0 && r2 <= inner * inner {
+                return 1.0;
+            }
+            let outer = r_lattice + HALF_DIAGONAL;
+            if r2 >= outer * outer {
+                return 0.0;
+            }
+            subsampled_fraction(d, r_lattice, subsamples.max(1))
+        }
+        SolidFractionMethod::Analytic => {
+            // Strack & Cook (2007) linear estimate with the bias-free radius (module docs).
+            let r_eff = r_lattice - 1.0 / (12.0 * r_lattice);
+            (r_eff + 0.5 - r2.sqrt()).clamp(0.0, 1.0)
+        }
+    }
+}
+
+/// Fraction of the n^3 sub-sample points of the cell centred at `d` that lie in the sphere
+/// (|p| <= R). Points sit at d + ((a + 1/2)/n - 1/2) per axis. The x count on each (y, z) line
+/// is computed from the chord half-length h: points with -h <= x_a <= h.
+fn subsampled_fraction(d: [f64; 3], r: f64, n: u32) -> f64 {
+    let nf = n as f64;
+    let inv_n = 1.0 / nf;
+    let r2 = r * r;
+    let mut count: i64 = 0;
+    for b in 0..n {
+        let pz = d[2] - 0.5 + (b as f64 + 0.5) * inv_n;
+        let rz = r2 - pz * pz;
+        if rz < 0.0 {
+            continue;
+        }
+        for a in 0..n {
+            let py = d[1] - 0.5 + (a as f64 + 0.5) * inv_n;
+            let h2 = rz - py * py;
+            if h2 < 0.0 {
+                continue;
+            }
+            let h = h2.sqrt();
+            // x_k = d0 - 1/2 + (k + 1/2)/n; -h <= x_k <= h  <=>  lo <= k <= hi.
+            let lo = ((-h - d[0] + 0.5) * nf - 0.5).ceil().max(0.0);
+            let hi = ((h - d[0] + 0.5) * nf - 0.5).floor().min(nf - 1.0);
+            if hi >= lo {
+                count += (hi - lo) as i64 + 1;
+            }
+        }
+    }
+    count as f64 / (nf * nf * nf)
+}
+
+/// DEM sub-steps per fluid step for `auto`: the smallest count whose DEM step
+/// fluid_dt / count does not exceed `dem_dt_limit_s` (at least 1). Non-finite or non-positive
+/// inputs give 1; the job validation is where such values are rejected.
+pub fn auto_substeps(fluid_dt_s: f64, dem_dt_limit_s: f64) -> usize {
+    if !(fluid_dt_s.is_finite() && dem_dt_limit_s.is_finite())
+        || fluid_dt_s <= 0.0
+        || dem_dt_limit_s <= 0.0
+    {
+        return 1;
+    }
+    let n = (fluid_dt_s / dem_dt_limit_s).ceil();
+    // Guard the division's round-off: n - 1 may already satisfy the limit.
+    let mut n = n.max(1.0) as usize;
+    while n > 1 && fluid_dt_s / ((n - 1) as f64) <= dem_dt_limit_s {
+        n -= 1;
+    }
+    while fluid_dt_s / (n as f64) > dem_dt_limit_s {
+        n += 1;
+    }
+    n
+}
+
+/// A particle in lattice coordinates, as the row processing needs it.
+#[derive(Clone, Copy, Debug, Default)]
+struct LatticeParticle {
+    centre: [f64; 3],
+    radius: f64,
+    vel: [f64; 3],
+    omega: [f64; 3],
+}
+
+/// One particle's chord in one row: cells `x0..x0+len` (already wrapped into the box), and the
+/// x of the particle's centre image that this piece uses.
+#[derive(Clone, Copy, Debug)]
+struct Piece {
+    x0: u32,
+    len: u32,
+    particle: u32,
+    xc: f64,
+    dy: f64,
+    dz: f64,
+}
+
+/// Output of one chunk of rows, in canonical order; copied into the `PartialSolid`.
+#[derive(Clone, Debug, Default)]
+struct ChunkOut {
+    cells: Vec<u32>,
+    /// Entries per cell, same length as `cells`.
+    counts: Vec<u32>,
+    particle: Vec<u32>,
+    b: Vec<f64>,
+    us: Vec<[f64; 3]>,
+    /// Row scratch: the pieces of the current row.
+    pieces: Vec<Piece>,
+    /// Row scratch: a group's pieces in particle order.
+    group: Vec<Piece>,
+}
+
+/// The coupling's scratch: buffers reused every fluid step (no allocation in steady state).
+#[derive(Clone, Debug, Default)]
+pub struct Coupling {
+    particles: Vec<LatticeParticle>,
+    /// Row -> particles CSR (rows y + ny z), particle indices increasing within a row.
+    row_start: Vec<u32>,
+    row_particles: Vec<u32>,
+    chunks: Vec<ChunkOut>,
+    /// Per entry-chunk partial force and torque (lattice), `FORCE_CHUNKS x particles`.
+    partial: Vec<[f64; 6]>,
+}
+
+/// Rows per build chunk are chosen so that there are about this many chunks (load balance for
+/// rayon; the result does not depend on it).
+const BUILD_CHUNKS: usize = 256;
+/// Maximum number of fixed entry chunks of the force reduction; the count depends only on the
+/// number of entries, never on the thread count (determinism).
+const FORCE_CHUNKS: usize = 32;
+/// Entries per force chunk below which fewer chunks are used.
+const FORCE_CHUNK_MIN: usize = 1 << 15;
+
+/// Minimum-image displacement on an axis of length n.
+#[inline]
+fn min_image(d: f64, n: f64, periodic: bool) -> f64 {
+    if periodic {
+        d - n * (d / n).round()
+    } else {
+        d
+    }
+}
+
+/// Distance from 0 to the interval [d - 1/2, d + 1/2].
+#[inline]
+fn interval_distance(d: f64) -> f64 {
+    (d.abs() - 0.5).max(0.0)
+}
+
+impl Coupling {
+    /// Empty scratch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Fill `psm` with every cell any particle touches (eps > 0): eps by `params.method`,
+    /// B by `params.b_weight` (a cell's B summed over its entries capped at 1, scaled down
+    /// proportionally), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
+    /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
+    /// `entry_momentum` is zeroed to the new entry count.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build(
+        &mut self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        units: &FluidUnits,
+        params: &CouplingParams,
+        pos_m: &[Vector3<f64>],
+        vel_m_s: &[Vector3<f64>],
+        omega_rad_s: &[Vector3<f64>],
+        radius_m: &[f64],
+        psm: &mut PartialSolid,
+    ) {
+        let np = pos_m
+            .len()
+            .min(vel_m_s.len())
+            .min(omega_rad_s.len())
+            .min(radius_m.len());
+        let [nx, ny, nz] = grid_n;
+        let nrows = ny * nz;
+        psm.clear();
+        if np == 0 || nx == 0 || nrows == 0 {
+            self.chunks.iter_mut().for_each(|c| c.clear_out());
+            return;
+        }
+
+        // 1. Particles in lattice units (cell centres at i + 1/2, so x_lattice = x / dx).
+        let inv_dx = 1.0 / units.dx_m;
+        let vscale = units.dt_s / units.dx_m;
+        self.particles.clear();
+        self.particles.extend((0..np).map(|p| LatticeParticle {
+            centre: [
+                pos_m[p].x * inv_dx,
+                pos_m[p].y * inv_dx,
+                pos_m[p].z * inv_dx,
+            ],
+            radius: radius_m[p] * inv_dx,
+            vel: [
+                vel_m_s[p].x * vscale,
+                vel_m_s[p].y * vscale,
+                vel_m_s[p].z * vscale,
+            ],
+            omega: [
+                omega_rad_s[p].x * units.dt_s,
+                omega_rad_s[p].y * units.dt_s,
+                omega_rad_s[p].z * units.dt_s,
+            ],
+        }));
+
+        // 2. Bin particles by the rows their sphere reaches (counting sort, particle order kept).
+        self.row_start.clear();
+        self.row_start.resize(nrows + 1, 0);
+        for pass in 0..2 {
+            if pass == 1 {
+                // Inclusive prefix: row_start[r] becomes the start of row r.
+                for r in 0..nrows {
+                    self.row_start[r + 1] += self.row_start[r];
+                }
+                self.row_particles.clear();
+                self.row_particles.resize(self.row_start[nrows] as usize, 0);
+            }
+            for (p, lp) in self.particles.iter().enumerate() {
+                for_each_row(lp, [ny, nz], [periodic[1], periodic[2]], |row| {
+                    if pass == 0 {
+                        self.row_start[row + 1] += 1;
+                    } else {
+                        let slot = &mut self.row_start[row];
+                        self.row_particles[*slot as usize] = p as u32;
+                        *slot += 1;
+                    }
+                });
+            }
+        }
+        // After the fill, row_start[r] points at the end of row r; shift back.
+        for r in (1..=nrows).rev() {
+            self.row_start[r] = self.row_start[r - 1];
+        }
+        self.row_start[0] = 0;
+
+        // 3. Rows in parallel chunks.
+        let rows_per_chunk = nrows.div_ceil(BUILD_CHUNKS).max(1);
+        let nchunks = nrows.div_ceil(rows_per_chunk);
+        if self.chunks.len() < nchunks {
+            self.chunks.resize_with(nchunks, ChunkOut::default);
+        }
+        let particles = &self.particles;
+        let row_start = &self.row_start;
+        let row_particles = &self.row_particles;
+        let geo = Geometry {
+            n: grid_n,
+            periodic,
+            params: *params,
+        };
+        self.chunks[..nchunks]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(c, out)| {
+                out.clear_out();
+                let r0 = c * rows_per_chunk;
+                let r1 = (r0 + rows_per_chunk).min(nrows);
+                for row in r0..r1 {
+                    let list = &row_particles[row_start[row] as usize..row_start[row + 1] as usize];
+                    if !list.is_empty() {
+                        out.process_row(row, list, particles, &geo);
+                    }
+                }
+            });
+        for c in self.chunks[nchunks..].iter_mut() {
+            c.clear_out();
+        }
+
+        // 4. Concatenate into the CSR in chunk order (parallel copy, no allocation).
+        let chunks = &self.chunks[..nchunks];
+        let ncells: usize = chunks.iter().map(|c| c.cells.len()).sum();
+        let nentries: usize = chunks.iter().map(|c| c.particle.len()).sum();
+        psm.cells.resize(ncells, 0);
+        psm.entry_start.resize(ncells + 1, 0);
+        psm.entry_particle.resize(nentries, 0);
+        psm.entry_b.resize(nentries, 0.0);
+        psm.entry_us.resize(nentries, [0.0; 3]);
+        psm.entry_momentum.resize(nentries, [0.0; 3]);
+        psm.entry_momentum
+            .par_iter_mut()
+            .with_min_len(1 << 14)
+            .for_each(|m| *m = [0.0; 3]);
+        psm.entry_start[ncells] = nentries as u32;
+        let dst = Dst {
+            cells: &mut psm.cells[..ncells],
+            start: &mut psm.entry_start[..ncells],
+            particle: &mut psm.entry_particle,
+            b: &mut psm.entry_b,
+            us: &mut psm.entry_us,
+        };
+        copy_chunks(chunks, dst, 0);
+    }
+
+    /// After the fluid step: hydrodynamic force (N) and torque (N m) on every particle,
+    /// F = -sum over its entries of `entry_momentum` (eq. 2.12, with the sign of the momentum
+    /// the fluid lost) and T = sum (x_cell - x_p) x F_entry (eq. 2.13), minimum image on
+    /// periodic axes. The entries are split into a fixed number of chunks that depends only on
+    /// the entry count; each chunk sums in entry order and the chunks are added in order, so
+    /// the result is bitwise the same for any thread count. Particles no cell lists get zero.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forces(
+        &mut self,
+        psm: &PartialSolid,
+        units: &FluidUnits,
+        pos_m: &[Vector3<f64>],
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        force_n: &mut [Vector3<f64>],
+        torque_nm: &mut [Vector3<f64>],
+    ) {
+        let np = pos_m.len().min(force_n.len()).min(torque_nm.len());
+        force_n.iter_mut().for_each(|f| *f = Vector3::zeros());
+        torque_nm.iter_mut().for_each(|t| *t = Vector3::zeros());
+        let nentries = psm.entry_particle.len().min(psm.entry_momentum.len());
+        if np == 0 || psm.cells.is_empty() || nentries == 0 {
+            return;
+        }
+        let [nx, ny, _] = grid_n;
+        let nf = [grid_n[0] as f64, grid_n[1] as f64, grid_n[2] as f64];
+        let inv_dx = 1.0 / units.dx_m;
+        let ncells = psm.cells.len();
+        // Chunks are ranges of cells with about equal entry counts, fixed by the entry count.
+        let nchunks = (nentries / FORCE_CHUNK_MIN).clamp(1, FORCE_CHUNKS);
+        self.partial.clear();
+        self.partial.resize(nchunks * np, [0.0; 6]);
+        let per_chunk = nentries.div_ceil(nchunks);
+        let entry_start = &psm.entry_start;
+        let cell_bound = |c: usize| -> usize {
+            // First cell whose entries start at or after c * per_chunk.
+            let target = (c * per_chunk).min(nentries) as u32;
+            entry_start[..ncells].partition_point(|&s| s < target)
+        };
+        self.partial
+            .par_chunks_mut(np)
+            .enumerate()
+            .for_each(|(c, part)| {
+                let k0 = if c == 0 { 0 } else { cell_bound(c) };
+                let k1 = if c + 1 == nchunks {
+                    ncells
+                } else {
+                    cell_bound(c + 1)
+                };
+                for k in k0..k1 {
+                    let cell = psm.cells[k] as usize;
+                    let i = cell % nx;
+                    let j = (cell / nx) % ny;
+                    let kz = cell / (nx * ny);
+                    let x = [i as f64 + 0.5, j as f64 + 0.5, kz as f64 + 0.5];
+                    for e in psm.entries(k) {
+                        let p = psm.entry_particle[e] as usize;
+                        if p >= np {
+                            continue;
+                        }
+                        let m = psm.entry_momentum[e];
+                        let f = [-m[0], -m[1], -m[2]];
+                        let mut r = [0.0; 3];
+                        for a in 0..3 {
+                            r[a] = min_image(x[a] - pos_m[p][a] * inv_dx, nf[a], periodic[a]);
+                        }
+                        let acc = &mut part[p];
+                        acc[0] += f[0];
+                        acc[1] += f[1];
+                        acc[2] += f[2];
+                        acc[3] += r[1] * f[2] - r[2] * f[1];
+                        acc[4] += r[2] * f[0] - r[0] * f[2];
+                        acc[5] += r[0] * f[1] - r[1] * f[0];
+                    }
+                }
+            });
+        let fs = units.force_scale_n();
+        let ts = units.torque_scale_nm();
+        let partial = &self.partial;
+        force_n[..np]
+            .par_iter_mut()
+            .zip(torque_nm[..np].par_iter_mut())
+            .enumerate()
+            .for_each(|(p, (f, t))| {
+                let mut s = [0.0; 6];
+                for c in 0..nchunks {
+                    let q = &partial[c * np + p];
+                    for a in 0..6 {
+                        s[a] += q[a];
+                    }
+                }
+                *f = Vector3::new(s[0], s[1], s[2]) * fs;
+                *t = Vector3::new(s[3], s[4], s[5]) * ts;
+            });
+    }
+}
+
+/// What every row needs besides the particles.
+struct Geometry {
+    n: [usize; 3],
+    periodic: [bool; 3],
+    params: CouplingParams,
+}
+
+/// Call `f(row)` for every row (y + ny z) whose cell squares the sphere reaches.
+fn for_each_row(
+    lp: &LatticeParticle,
+    n: [usize; 2],
+    periodic: [bool; 2],
+    mut f: impl FnMut(usize),
+) {
+    let r = lp.radius;
+    if !r.is_finite() || r <= 0.0 || !lp.centre.iter().all(|c| c.is_finite()) {
+        return;
+    }
+    let range = |c: f64, n: usize, per: bool| -> (i64, i64) {
+        // Cells [j, j+1] that intersect (c - r, c + r).
+        let mut lo = (c - r).floor() as i64;
+        let mut hi = (c + r).ceil() as i64 - 1;
+        if per {
+            if hi - lo + 1 > n as i64 {
+                hi = lo + n as i64 - 1;
+            }
+        } else {
+            lo = lo.max(0);
+            hi = hi.min(n as i64 - 1);
+        }
+        (lo, hi)
+    };
+    let (y0, y1) = range(lp.centre[1], n[0], periodic[0]);
+    let (z0, z1) = range(lp.centre[2], n[1], periodic[1]);
+    let r2 = r * r;
+    for z in z0..=z1 {
+        let dz = interval_distance(z as f64 + 0.5 - lp.centre[2]);
+        let rz = r2 - dz * dz;
+        if rz <= 0.0 {
+            continue;
+        }
+        let zw = z.rem_euclid(n[1] as i64) as usize;
+        for y in y0..=y1 {
+            let dy = interval_distance(y as f64 + 0.5 - lp.centre[1]);
+            if dy * dy >= rz {
+                continue;
+            }
+            let yw = y.rem_euclid(n[0] as i64) as usize;
+            f(yw + n[0] * zw);
+        }
+    }
+}
+
+impl ChunkOut {
+    fn clear_out(&mut self) {
+        self.cells.clear();
+        self.counts.clear();
+        self.particle.clear();
+        self.b.clear();
+        self.us.clear();
+    }
+
+    /// Emit the entries of one row, cells increasing, each cell's entries by particle index.
+    fn process_row(
+        &mut self,
+        row: usize,
+        list: &[u32],
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+    ) {
+        let [nx, ny, nz] = geo.n;
+        let j = row % ny;
+        let k = row / ny;
+        self.pieces.clear();
+        for &p in list {
+            let lp = &particles[p as usize];
+            let dy = min_image(j as f64 + 0.5 - lp.centre[1], ny as f64, geo.periodic[1]);
+            let dz = min_image(k as f64 + 0.5 - lp.centre[2], nz as f64, geo.periodic[2]);
+            let dyz = interval_distance(dy).powi(2) + interval_distance(dz).powi(2);
+            let r2 = lp.radius * lp.radius;
+            if dyz >= r2 {
+                continue;
+            }
+            let hw = (r2 - dyz).sqrt();
+            let xc = lp.centre[0];
+            let mut lo = (xc - hw).floor() as i64;
+            let mut hi = (xc + hw).ceil() as i64 - 1;
+            let n = nx as i64;
+            if geo.periodic[0] {
+                if hi - lo + 1 > n {
+                    hi = lo + n - 1;
+                }
+                // Split at the box edges into wrapped pieces; each keeps its centre image.
+                let mut a = lo;
+                while a <= hi {
+                    let shift = a.div_euclid(n);
+                    let end = hi.min((shift + 1) * n - 1);
+                    self.pieces.push(Piece {
+                        x0: (a - shift * n) as u32,
+                        len: (end - a + 1) as u32,
+                        particle: p,
+                        xc: xc - (shift * n) as f64,
+                        dy,
+                        dz,
+                    });
+                    a = end + 1;
+                }
+            } else {
+                lo = lo.max(0);
+                hi = hi.min(n - 1);
+                if hi >= lo {
+                    self.pieces.push(Piece {
+                        x0: lo as u32,
+                        len: (hi - lo + 1) as u32,
+                        particle: p,
+                        xc,
+                        dy,
+                        dz,
+                    });
+                }
+            }
+        }
+        if self.pieces.is_empty() {
+            return;
+        }
+        // Sort by start, then particle (a few pieces per row: insertion sort, no allocation).
+        insertion_sort_by_key(&mut self.pieces, |q| {
+            ((q.x0 as u64) << 32) | q.particle as u64
+        });
+        let base = (nx * row) as u32;
+        let mut g0 = 0;
+        while g0 < self.pieces.len() {
+            let mut end = self.pieces[g0].x0 + self.pieces[g0].len;
+            let mut g1 = g0 + 1;
+            while g1 < self.pieces.len() && self.pieces[g1].x0 < end {
+                end = end.max(self.pieces[g1].x0 + self.pieces[g1].len);
+                g1 += 1;
+            }
+            let start = self.pieces[g0].x0;
+            self.group.clear();
+            self.group.extend_from_slice(&self.pieces[g0..g1]);
+            insertion_sort_by_key(&mut self.group, |q| {
+                ((q.particle as u64) << 32) | q.x0 as u64
+            });
+            for x in start..end {
+                let first_entry = self.particle.len();
+                let mut bsum = 0.0;
+                for gi in 0..self.group.len() {
+                    let q = self.group[gi];
+                    if x < q.x0 || x >= q.x0 + q.len {
+                        continue;
+                    }
+                    let lp = &particles[q.particle as usize];
+                    let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
+                    let eps = cell_solid_fraction(d, lp.radius, geo.params.method);
+                    if eps <= 0.0 {
+                        continue;
+                    }
+                    let b = b_weight(eps, geo.params.tau, geo.params.b_weight);
+                    bsum += b;
+                    let w = lp.omega;
+                    self.particle.push(q.particle);
+                    self.b.push(b);
+                    self.us.push([
+                        lp.vel[0] + w[1] * d[2] - w[2] * d[1],
+                        lp.vel[1] + w[2] * d[0] - w[0] * d[2],
+                        lp.vel[2] + w[0] * d[1] - w[1] * d[0],
+                    ]);
+                }
+                let count = self.particle.len() - first_entry;
+                if count > 0 {
+                    if bsum > 1.0 {
+                        let s = 1.0 / bsum;
+                        for b in &mut self.b[first_entry..] {
+                            *b *= s;
+                        }
+                    }
+                    self.cells.push(base + x);
+                    self.counts.push(count as u32);
+                }
+            }
+            g0 = g1;
+        }
+    }
+}
+
+fn insertion_sort_by_key<T: Copy>(v: &mut [T], key: impl Fn(&T) -> u64) {
+    for i in 1..v.len() {
+        let x = v[i];
+        let kx = key(&x);
+        let mut j = i;
+        while j > 0 && key(&v[j - 1]) > kx {
+            v[j] = v[j - 1];
+            j -= 1;
+        }
+        v[j] = x;
+    }
+}
+
+/// Destination slices of the CSR for a run of chunks.
+struct Dst<'a> {
+    cells: &'a mut [u32],
+    start: &'a mut [u32],
+    particle: &'a mut [u32],
+    b: &'a mut [f64],
+    us: &'a mut [[f64; 3]],
+}
+
+/// Copy `chunks` into `dst` (whose entries begin at global entry `entry_base`), splitting in
+/// halves with `rayon::join` (no allocation).
+fn copy_chunks(chunks: &[ChunkOut], dst: Dst<'_>, entry_base: usize) {
+    if chunks.len() == 1 {
+        let c = &chunks[0];
+        dst.cells.copy_from_slice(&c.cells);
+        let mut acc = entry_base as u32;
+        for (s, &n) in dst.start.iter_mut().zip(&c.counts) {
+            *s = acc;
+            acc += n;
+        }
+        dst.particle.copy_from_slice(&c.particle);
+        dst.b.copy_from_slice(&c.b);
+        dst.us.copy_from_slice(&c.us);
+        return;
+    }
+    if chunks.is_empty() {
+        return;
+    }
+    let mid = chunks.len() / 2;
+    let (left, right) = chunks.split_at(mid);
+    let nc: usize = left.iter().map(|c| c.cells.len()).sum();
+    let ne: usize = left.iter().map(|c| c.particle.len()).sum();
+    let (c0, c1) = dst.cells.split_at_mut(nc);
+    let (s0, s1) = dst.start.split_at_mut(nc);
+    let (p0, p1) = dst.particle.split_at_mut(ne);
+    let (b0, b1) = dst.b.split_at_mut(ne);
+    let (u0, u1) = dst.us.split_at_mut(ne);
+    rayon::join(
+        || {
+            copy_chunks(
+                left,
+                Dst {
+                    cells: c0,
+                    start: s0,
+                    particle: p0,
+                    b: b0,
+                    us: u0,
+                },
+                entry_base,
+            )
+        },
+        || {
+            copy_chunks(
+                right,
+                Dst {
+                    cells: c1,
+                    start: s1,
+                    particle: p1,
+                    b: b1,
+                    us: u1,
+                },
+                entry_base + ne,
+            )
+        },
+    );
+}

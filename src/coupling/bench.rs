@@ -1,0 +1,1 @@
+//! Timing of the coupling (placeholder, filled once the fluid kernel lands).
