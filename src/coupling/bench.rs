@@ -1,1 +1,239 @@
-//! Timing of the coupling (placeholder, filled once the fluid kernel lands).
+//! Benchmarks of the coupling: accuracy versus cost of the solid-fraction estimates, and the
+//! time of one coupling pass (build + forces) per fluid step for a paper-like packing,
+//! relative to a plain fluid step on the same lattice (issue 5, "Performance").
+//!
+//! The packing imitates the paper's column (validation.md §5): grains of diameter d on a simple
+//! cubic arrangement at spacing d (touching) fill a column whose footprint keeps the paper's
+//! proportions (25 x 20 mm of an 80 x 30 mm tank, 8 mm = 10 d periodic depth); for fewer grains
+//! than the paper's ~9,000 the column and the tank shrink together in x and y, so the
+//! fraction of the lattice the particles cover, which sets the coupling-to-fluid ratio, stays
+//! the paper's. All quantities are in lattice units (dx = 1 m, dt = 1 s).
+
+use super::{cell_solid_fraction, Coupling, CouplingParams, SolidFractionMethod};
+use crate::lbm::PartialSolid;
+use crate::units::FluidUnits;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+/// Grains in the paper's column: phi 0.6 of 25 x 20 x 8 mm in grains of 0.8 mm.
+pub const PAPER_GRAINS: usize = 8952;
+
+/// A static packing on a lattice, in lattice units.
+#[derive(Clone, Debug)]
+pub struct BenchScene {
+    /// Lattice size.
+    pub grid_n: [usize; 3],
+    /// Periodic axes (the paper's tank: z only).
+    pub periodic: [bool; 3],
+    /// Centres (lattice units).
+    pub pos: Vec<Vector3<f64>>,
+    /// Velocities (lattice units), small random values so u_s is exercised.
+    pub vel: Vec<Vector3<f64>>,
+    /// Angular velocities (rad per step).
+    pub omega: Vec<Vector3<f64>>,
+    /// Radii (lattice units).
+    pub radius: Vec<f64>,
+}
+
+/// Lattice units as SI with dx = 1 m, dt = 1 s, rho = 1 (what the benches and tests use).
+pub fn unit_lattice(tau: f64) -> FluidUnits {
+    FluidUnits {
+        dx_m: 1.0,
+        dt_s: 1.0,
+        rho_kg_m3: 1.0,
+        nu_m2_s: (tau - 0.5) / 3.0,
+        tau,
+    }
+}
+
+/// A paper-like column of about `grains` grains at `cells_per_diameter` (module docs).
+pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> BenchScene {
+    let d = cells_per_diameter;
+    let depth = 10usize; // 8 mm / 0.8 mm
+    let per_layer = (grains as f64 / depth as f64).max(1.0);
+    // Column width : height = 25 : 20 in grains.
+    let ny_g = (per_layer / 1.25).sqrt().round().max(1.0) as usize;
+    let nx_g = (per_layer / ny_g as f64).round().max(1.0) as usize;
+    // Tank: 80/25 of the column length, 30/20 of its height.
+    let nx = ((nx_g as f64 * d) * 80.0 / 25.0).ceil() as usize;
+    let ny = ((ny_g as f64 * d) * 30.0 / 20.0).ceil() as usize;
+    let nz = (depth as f64 * d).round() as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut s = BenchScene {
+        grid_n: [nx, ny, nz],
+        periodic: [false, false, true],
+        pos: Vec::new(),
+        vel: Vec::new(),
+        omega: Vec::new(),
+        radius: Vec::new(),
+    };
+    for k in 0..depth {
+        for j in 0..ny_g {
+            for i in 0..nx_g {
+                // Sub-cell jitter so the grains sample different offsets against the lattice.
+                let jitter = Vector3::new(
+                    rng.random::<f64>(),
+                    rng.random::<f64>(),
+                    rng.random::<f64>(),
+                ) * 0.02
+                    * d;
+                s.pos.push(
+                    Vector3::new(
+                        (i as f64 + 0.5) * d,
+                        (j as f64 + 0.5) * d,
+                        (k as f64 + 0.5) * d,
+                    ) + jitter,
+                );
+                s.vel.push(
+                    Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0) * 0.02,
+                );
+                s.omega
+                    .push(Vector3::new(0.0, 0.0, rng.random::<f64>() - 0.5) * 0.01);
+                s.radius.push(0.5 * d * 0.98);
+            }
+        }
+    }
+    s
+}
+
+/// Wall-clock time of the coupling pass on one scene.
+#[derive(Clone, Copy, Debug)]
+pub struct CouplingTiming {
+    /// Grains.
+    pub grains: usize,
+    /// Lattice cells.
+    pub lattice_cells: usize,
+    /// Covered cells (PSM cells) and entries.
+    pub covered_cells: usize,
+    /// Entries (cell, particle) pairs.
+    pub entries: usize,
+    /// Median seconds of one `build`.
+    pub build_s: f64,
+    /// Median seconds of one `forces`.
+    pub forces_s: f64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Time `build` and `forces` (median of `reps` after one warm-up pass). The psm is returned
+/// too so a caller can time a fluid step with it.
+pub fn time_coupling(
+    scene: &BenchScene,
+    params: &CouplingParams,
+    reps: usize,
+) -> (CouplingTiming, PartialSolid) {
+    let units = unit_lattice(params.tau);
+    let mut c = Coupling::new();
+    let mut psm = PartialSolid::new();
+    let np = scene.pos.len();
+    let mut f = vec![Vector3::zeros(); np];
+    let mut t = vec![Vector3::zeros(); np];
+    let mut tb = Vec::new();
+    let mut tf = Vec::new();
+    for rep in 0..reps.max(1) + 1 {
+        let t0 = Instant::now();
+        c.build(
+            scene.grid_n,
+            scene.periodic,
+            &units,
+            params,
+            &scene.pos,
+            &scene.vel,
+            &scene.omega,
+            &scene.radius,
+            &mut psm,
+        );
+        let t1 = Instant::now();
+        c.forces(
+            &psm,
+            &units,
+            &scene.pos,
+            scene.grid_n,
+            scene.periodic,
+            &mut f,
+            &mut t,
+        );
+        let t2 = Instant::now();
+        if rep > 0 {
+            tb.push((t1 - t0).as_secs_f64());
+            tf.push((t2 - t1).as_secs_f64());
+        }
+    }
+    let timing = CouplingTiming {
+        grains: np,
+        lattice_cells: scene.grid_n.iter().product(),
+        covered_cells: psm.len(),
+        entries: psm.entry_particle.len(),
+        build_s: median(&mut tb),
+        forces_s: median(&mut tf),
+    };
+    (timing, psm)
+}
+
+/// Accuracy and cost of a solid-fraction method for one sphere size.
+#[derive(Clone, Copy, Debug)]
+pub struct FractionCost {
+    /// Radius in cells.
+    pub radius_cells: f64,
+    /// Mean of (sum eps / (4/3 pi R^3) - 1) over random centres.
+    pub mean_rel_error: f64,
+    /// Root mean square of the same.
+    pub rms_rel_error: f64,
+    /// Largest |relative error|.
+    pub worst_rel_error: f64,
+    /// Nanoseconds to evaluate eps over one sphere's bounding box (single thread).
+    pub ns_per_sphere: f64,
+}
+
+/// Volume sum of eps over the bounding box of a sphere at `samples` random centres (one
+/// thread, the bare per-cell function, so the timings compare the estimates themselves).
+pub fn solid_fraction_cost(
+    method: SolidFractionMethod,
+    radius_cells: f64,
+    samples: usize,
+    seed: u64,
+) -> FractionCost {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let exact = 4.0 / 3.0 * std::f64::consts::PI * radius_cells.powi(3);
+    let (mut sum, mut sum2, mut worst) = (0.0, 0.0, 0.0f64);
+    let t0 = Instant::now();
+    let reach = (radius_cells + 1.0).ceil() as i64;
+    for _ in 0..samples {
+        let c = [
+            rng.random::<f64>(),
+            rng.random::<f64>(),
+            rng.random::<f64>(),
+        ];
+        let mut v = 0.0;
+        for k in -reach..=reach {
+            for j in -reach..=reach {
+                for i in -reach..=reach {
+                    let d = [
+                        i as f64 + 0.5 - c[0],
+                        j as f64 + 0.5 - c[1],
+                        k as f64 + 0.5 - c[2],
+                    ];
+                    v += cell_solid_fraction(d, radius_cells, method);
+                }
+            }
+        }
+        let rel = v / exact - 1.0;
+        sum += rel;
+        sum2 += rel * rel;
+        worst = worst.max(rel.abs());
+    }
+    let ns = t0.elapsed().as_secs_f64() * 1e9 / samples.max(1) as f64;
+    let n = samples.max(1) as f64;
+    FractionCost {
+        radius_cells,
+        mean_rel_error: sum / n,
+        rms_rel_error: (sum2 / n).sqrt(),
+        worst_rel_error: worst,
+        ns_per_sphere: ns,
+    }
+}

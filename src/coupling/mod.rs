@@ -158,6 +158,10 @@ pub fn cell_solid_fraction(d: [f64; 3], r_lattice: f64, method: SolidFractionMet
         SolidFractionMethod::Analytic => {
             // Strack & Cook (2007) linear estimate with the bias-free radius (module docs).
             let r_eff = r_lattice - 1.0 / (12.0 * r_lattice);
+            let inner = r_eff - 0.5;
+            if inner > 0.0 && r2 <= inner * inner {
+                return 1.0;
+            }
             (r_eff + 0.5 - r2.sqrt()).clamp(0.0, 1.0)
         }
     }
@@ -171,28 +175,56 @@ fn subsampled_fraction(d: [f64; 3], r: f64, n: u32) -> f64 {
     let inv_n = 1.0 / nf;
     let r2 = r * r;
     let mut count: i64 = 0;
+    // The first and last x sub-sample of a line, and the squares that decide a whole line.
+    let x_first = d[0] - 0.5 + 0.5 * inv_n;
+    let x_last = d[0] + 0.5 - 0.5 * inv_n;
+    let far2 = x_first.abs().max(x_last.abs()).powi(2);
+    let near2 = if x_first <= 0.0 && x_last >= 0.0 {
+        0.0
+    } else {
+        x_first.abs().min(x_last.abs()).powi(2)
+    };
     for b in 0..n {
         let pz = d[2] - 0.5 + (b as f64 + 0.5) * inv_n;
         let rz = r2 - pz * pz;
-        if rz < 0.0 {
+        if rz < near2 {
             continue;
         }
         for a in 0..n {
             let py = d[1] - 0.5 + (a as f64 + 0.5) * inv_n;
             let h2 = rz - py * py;
-            if h2 < 0.0 {
+            if h2 < near2 {
+                continue; // no point of the line inside
+            }
+            if h2 >= far2 {
+                count += n as i64; // every point inside
                 continue;
             }
             let h = h2.sqrt();
             // x_k = d0 - 1/2 + (k + 1/2)/n; -h <= x_k <= h  <=>  lo <= k <= hi.
-            let lo = ((-h - d[0] + 0.5) * nf - 0.5).ceil().max(0.0);
-            let hi = ((h - d[0] + 0.5) * nf - 0.5).floor().min(nf - 1.0);
+            let lo = ceil_i64((-h - d[0] + 0.5) * nf - 0.5).max(0);
+            let hi = floor_i64((h - d[0] + 0.5) * nf - 0.5).min(n as i64 - 1);
             if hi >= lo {
-                count += (hi - lo) as i64 + 1;
+                count += hi - lo + 1;
             }
         }
     }
     count as f64 / (nf * nf * nf)
+}
+
+/// floor(v) for |v| well inside the i64 range, without the libm call that `f64::floor` is on
+/// baseline x86-64 (truncation, then one correction).
+#[inline]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    t - ((t as f64) > v) as i64
+}
+
+/// ceil(v), as [`floor_i64`].
+#[inline]
+fn ceil_i64(v: f64) -> i64 {
+    let t = v as i64;
+    t + ((t as f64) < v) as i64
 }
 
 /// DEM sub-steps per fluid step for `auto`: the smallest count whose DEM step
@@ -321,8 +353,8 @@ impl Coupling {
             .min(radius_m.len());
         let [nx, ny, nz] = grid_n;
         let nrows = ny * nz;
-        psm.clear();
         if np == 0 || nx == 0 || nrows == 0 {
+            psm.clear();
             self.chunks.iter_mut().for_each(|c| c.clear_out());
             return;
         }
@@ -416,6 +448,8 @@ impl Coupling {
         let chunks = &self.chunks[..nchunks];
         let ncells: usize = chunks.iter().map(|c| c.cells.len()).sum();
         let nentries: usize = chunks.iter().map(|c| c.particle.len()).sum();
+        // Resize without clearing first: every element below the new lengths is overwritten by
+        // the copy, so only a growing tail is written twice.
         psm.cells.resize(ncells, 0);
         psm.entry_start.resize(ncells + 1, 0);
         psm.entry_particle.resize(nentries, 0);
@@ -486,12 +520,17 @@ impl Coupling {
                 } else {
                     cell_bound(c + 1)
                 };
+                // Cells increase, so the row (and its y, z) changes rarely: divide only then.
+                let mut row_base = usize::MAX / 2;
+                let mut yz = [0.0; 2];
                 for k in k0..k1 {
                     let cell = psm.cells[k] as usize;
-                    let i = cell % nx;
-                    let j = (cell / nx) % ny;
-                    let kz = cell / (nx * ny);
-                    let x = [i as f64 + 0.5, j as f64 + 0.5, kz as f64 + 0.5];
+                    if cell < row_base || cell >= row_base + nx {
+                        let row = cell / nx;
+                        row_base = row * nx;
+                        yz = [(row % ny) as f64 + 0.5, (row / ny) as f64 + 0.5];
+                    }
+                    let x = [(cell - row_base) as f64 + 0.5, yz[0], yz[1]];
                     for e in psm.entries(k) {
                         let p = psm.entry_particle[e] as usize;
                         if p >= np {

@@ -1,0 +1,77 @@
+//! Accuracy versus cost of the solid-fraction estimates, and the coupling's time per fluid
+//! step on a paper-like packing. The quick tests assert the accuracy claims of the module
+//! docs; the `#[ignore]`d ones print the timing tables (run with
+//! `cargo test --release --test coupling_bench -- --ignored --nocapture`).
+
+use lbdem::coupling::bench::{paper_like_packing, solid_fraction_cost, time_coupling};
+use lbdem::coupling::{BWeight, CouplingParams, SolidFractionMethod};
+
+#[test]
+fn fraction_estimates_accuracy() {
+    for r in [4.0, 8.0] {
+        let cd = solid_fraction_cost(
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            r,
+            30,
+            1,
+        );
+        let an = solid_fraction_cost(SolidFractionMethod::Analytic, r, 30, 1);
+        println!("R = {r}: cell decomposition n=8 {cd:?}\n        analytic {an:?}");
+        assert!(cd.worst_rel_error < 2e-3 && an.worst_rel_error < 1e-2);
+        // Both are (nearly) unbiased on average.
+        assert!(cd.mean_rel_error.abs() < 5e-4 && an.mean_rel_error.abs() < 2e-3);
+    }
+}
+
+#[test]
+fn packing_builds() {
+    let s = paper_like_packing(200, 6.0, 1);
+    assert!((180..=220).contains(&s.pos.len()), "{}", s.pos.len());
+    let (t, psm) = time_coupling(&s, &CouplingParams::paper(0.8), 1);
+    // Every grain covers about its volume in cells (eps-weighted sum is checked elsewhere).
+    let per = t.entries as f64 / t.grains as f64;
+    let vol = std::f64::consts::PI / 6.0 * (6.0f64 * 0.98).powi(3);
+    assert!(per > vol && per < 2.5 * vol, "{per} {vol}");
+    assert_eq!(psm.len(), t.covered_cells);
+}
+
+#[test]
+#[ignore]
+fn fraction_cost_table() {
+    for r in [2.0, 4.0, 6.0, 8.0, 10.0] {
+        for m in [
+            SolidFractionMethod::CellDecomposition { subsamples: 4 },
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            SolidFractionMethod::Analytic,
+        ] {
+            let c = solid_fraction_cost(m, r, 200, 7);
+            println!(
+                "R {r:4.1} {m:?}: mean {:+.2e} rms {:.2e} worst {:.2e}  {:.1} us/sphere",
+                c.mean_rel_error,
+                c.rms_rel_error,
+                c.worst_rel_error,
+                c.ns_per_sphere * 1e-3
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn coupling_time_table() {
+    for (grains, cpd) in [(8952usize, 8.0), (1000, 20.0)] {
+        for m in [
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            SolidFractionMethod::Analytic,
+        ] {
+            let s = paper_like_packing(grains, cpd, 3);
+            let p = CouplingParams {
+                method: m,
+                b_weight: BWeight::NobleTorczynski,
+                tau: 0.875,
+            };
+            let (t, _) = time_coupling(&s, &p, 3);
+            println!("{grains} grains, {cpd} cells/d, {m:?}: {t:?}");
+        }
+    }
+}
