@@ -94,7 +94,9 @@ pub fn main() -> i32 {
         Err(e) => {
             let _ = e.print();
             return match e.kind() {
-                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => exit::OK,
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => {
+                    exit::OK
+                }
                 _ => exit::INVALID,
             };
         }
@@ -103,7 +105,11 @@ pub fn main() -> i32 {
     match cli.command {
         Command::Run(args) => crate::job::runner::run_jobs(&args),
         Command::Check { job } => crate::job::commands::check(&job),
-        Command::Inspect { path, json, particles } => crate::job::commands::inspect(&path, json, particles),
+        Command::Inspect {
+            path,
+            json,
+            particles,
+        } => crate::job::commands::inspect(&path, json, particles),
         Command::Plot { run_dirs } => crate::job::commands::plot(&run_dirs),
         Command::Bench(args) => crate::job::bench::run(&args),
     }

@@ -211,9 +211,11 @@ impl Model {
     /// Derive every kernel parameter from the scene.
     pub fn from_scene(scene: &Scene) -> Result<Self, StateError> {
         use crate::scene::description as sd;
-        let dt_s = scene
-            .step_s()
-            .ok_or_else(|| StateError::Scene("the job has neither a fluid nor particles: nothing to simulate".into()))?;
+        let dt_s = scene.step_s().ok_or_else(|| {
+            StateError::Scene(
+                "the job has neither a fluid nor particles: nothing to simulate".into(),
+            )
+        })?;
         let dom = &scene.domain;
         let fluid = scene.fluid.as_ref().map(|f| {
             let u = f.units;
@@ -244,7 +246,9 @@ impl Model {
                 sd::Precision::F64 => crate::lbm::Precision::F64,
             };
             let method = match f.solid_fraction {
-                sd::SolidFraction::Cells { subsamples } => crate::coupling::SolidFractionMethod::CellDecomposition { subsamples },
+                sd::SolidFraction::Cells { subsamples } => {
+                    crate::coupling::SolidFractionMethod::CellDecomposition { subsamples }
+                }
                 sd::SolidFraction::Analytic => crate::coupling::SolidFractionMethod::Analytic,
             };
             let b_weight = match f.b_weight {
@@ -253,13 +257,20 @@ impl Model {
             };
             FluidModel {
                 units: u,
-                grid: Grid { n: f.grid, periodic: dom.periodic },
+                grid: Grid {
+                    n: f.grid,
+                    periodic: dom.periodic,
+                },
                 precision,
                 params,
                 limits,
                 probes_lattice: f.probes_m.iter().map(|p| p.map(|x| x / u.dx_m)).collect(),
                 probes_m: f.probes_m.clone(),
-                coupling: CouplingParams { method, b_weight, tau: u.tau },
+                coupling: CouplingParams {
+                    method,
+                    b_weight,
+                    tau: u.tau,
+                },
             }
         });
         let dem = match (&scene.particles, &scene.dem) {
@@ -280,12 +291,19 @@ impl Model {
                     params: DemParams {
                         dt_s: t.dt_s,
                         gravity_m_s2: Vector3::from(dom.gravity_m_s2),
-                        fluid_density_kg_m3: scene.fluid.as_ref().map_or(0.0, |f| f.units.rho_kg_m3),
+                        fluid_density_kg_m3: scene
+                            .fluid
+                            .as_ref()
+                            .map_or(0.0, |f| f.units.rho_kg_m3),
                         materials,
                         skin_m: p.skin_m,
                         max_overlap_fraction: scene.stability.max_overlap_fraction,
                     },
-                    substeps: if scene.fluid.is_some() { t.substeps.max(1) as usize } else { 1 },
+                    substeps: if scene.fluid.is_some() {
+                        t.substeps.max(1) as usize
+                    } else {
+                        1
+                    },
                     rayleigh_time_s: t.rayleigh_time_s,
                     mean_diameter_m: 0.5 * (d.min_m() + d.max_m()),
                 })
@@ -319,7 +337,10 @@ impl Model {
             dt_s,
             fluid,
             dem,
-            domain: DemDomain { size_m: dom.size_m, periodic: dom.periodic },
+            domain: DemDomain {
+                size_m: dom.size_m,
+                periodic: dom.periodic,
+            },
             wall_removals,
             end_step,
             deposition,
@@ -343,18 +364,24 @@ impl Model {
 
     /// Memory the run will need (bytes): lattice, particles, contacts and buffers.
     pub fn memory_estimate_bytes(&self, scene: &Scene) -> u64 {
-        let fluid = self.fluid.as_ref().map_or(0, |f| Fluid::memory_bytes(&f.grid, f.precision));
-        let n_particles = scene
-            .particles
+        let fluid = self
+            .fluid
             .as_ref()
-            .map_or(0, |p| p.insertion.as_ref().map_or(0, |i| i.count) + p.placed.len()) as u64;
+            .map_or(0, |f| Fluid::memory_bytes(&f.grid, f.precision));
+        let n_particles = scene.particles.as_ref().map_or(0, |p| {
+            p.insertion.as_ref().map_or(0, |i| i.count) + p.placed.len()
+        }) as u64;
         // ~30 f64 per particle in the SoA, ~8 neighbour pairs of ~40 bytes, wall springs.
         let dem = n_particles * (30 * 8 + 8 * 40 + 6 * 24);
         // Partially saturated cells: about (d + 2)^3 cells per particle, ~64 bytes per entry.
-        let psm = self.fluid.as_ref().zip(self.dem.as_ref()).map_or(0, |(f, d)| {
-            let c = d.mean_diameter_m / f.units.dx_m + 2.0;
-            (n_particles as f64 * c * c * c * 64.0) as u64
-        });
+        let psm = self
+            .fluid
+            .as_ref()
+            .zip(self.dem.as_ref())
+            .map_or(0, |(f, d)| {
+                let c = d.mean_diameter_m / f.units.dx_m + 2.0;
+                (n_particles as f64 * c * c * c * 64.0) as u64
+            });
         fluid + dem + psm + (64 << 20)
     }
 
@@ -363,13 +390,19 @@ impl Model {
         let wall_s = wall_s.max(1e-9);
         let mut parts = Vec::new();
         if let Some(f) = &self.fluid {
-            parts.push(format!("{:.1} MLUPS", steps as f64 * f.grid.cells() as f64 / wall_s / 1e6));
+            parts.push(format!(
+                "{:.1} MLUPS",
+                steps as f64 * f.grid.cells() as f64 / wall_s / 1e6
+            ));
         }
         if let (Some(d), Some(dem)) = (&self.dem, &state.dem) {
             let ps = steps as f64 * d.substeps as f64 * dem.particles.len() as f64 / wall_s;
             parts.push(format!("{:.2} M particle-steps/s", ps / 1e6));
         }
-        parts.push(format!("{:.3e} s simulated per wall second", steps as f64 * self.dt_s / wall_s));
+        parts.push(format!(
+            "{:.3e} s simulated per wall second",
+            steps as f64 * self.dt_s / wall_s
+        ));
         parts.join(", ")
     }
 }
@@ -390,7 +423,13 @@ fn scene_walls(scene: &Scene) -> Vec<Wall> {
 }
 
 impl State {
-    fn assemble(clock: Clock, stage: Stage, dem: Option<Dem>, fluid: Option<Fluid>, observers: ObserverState) -> Self {
+    fn assemble(
+        clock: Clock,
+        stage: Stage,
+        dem: Option<Dem>,
+        fluid: Option<Fluid>,
+        observers: ObserverState,
+    ) -> Self {
         Self {
             clock,
             stage,
@@ -414,9 +453,14 @@ impl State {
                 let probe_dem = Dem::new(model.domain, Particles::default(), walls.clone());
                 if let Some(ins) = &p.insertion {
                     let diameter = match p.diameter {
-                        crate::scene::description::DiameterDistribution::Mono(d) => crate::scene::insert::Diameter::Mono(d),
+                        crate::scene::description::DiameterDistribution::Mono(d) => {
+                            crate::scene::insert::Diameter::Mono(d)
+                        }
                         crate::scene::description::DiameterDistribution::Uniform { min, max } => {
-                            crate::scene::insert::Diameter::Uniform { min_m: min, max_m: max }
+                            crate::scene::insert::Diameter::Uniform {
+                                min_m: min,
+                                max_m: max,
+                            }
                         }
                     };
                     let spec = crate::scene::insert::InsertSpec {
@@ -430,12 +474,19 @@ impl State {
                         first_id: 0,
                         max_attempts_per_grain: 10_000,
                     };
-                    particles = crate::scene::insert::insert_random(&spec, &model.domain, &probe_dem.walls)
-                        .map_err(|e| StateError::Scene(e.to_string()))?;
+                    particles =
+                        crate::scene::insert::insert_random(&spec, &model.domain, &probe_dem.walls)
+                            .map_err(|e| StateError::Scene(e.to_string()))?;
                 }
                 let mut next_id = particles.id.iter().max().map_or(0, |m| m + 1);
                 for pl in &p.placed {
-                    particles.push_sphere(next_id, Vector3::from(pl.position_m), 0.5 * pl.diameter_m, density, 0);
+                    particles.push_sphere(
+                        next_id,
+                        Vector3::from(pl.position_m),
+                        0.5 * pl.diameter_m,
+                        density,
+                        0,
+                    );
                     let k = particles.len() - 1;
                     particles.vel[k] = Vector3::from(pl.velocity_m_s);
                     particles.omega[k] = Vector3::from(pl.angular_velocity_rad_s);
@@ -447,11 +498,21 @@ impl State {
             _ => None,
         };
         let fluid = match &model.fluid {
-            Some(f) => Some(Fluid::new(f.grid, f.precision).map_err(|e| StateError::Scene(e.to_string()))?),
+            Some(f) => Some(
+                Fluid::new(f.grid, f.precision).map_err(|e| StateError::Scene(e.to_string()))?,
+            ),
             None => None,
         };
-        let clock = Clock { step: 0, dt_s: model.dt_s, lineage_offset_s: 0.0 };
-        let stage = if model.deposition.is_some() { Stage::Settle } else { Stage::Run };
+        let clock = Clock {
+            step: 0,
+            dt_s: model.dt_s,
+            lineage_offset_s: 0.0,
+        };
+        let stage = if model.deposition.is_some() {
+            Stage::Settle
+        } else {
+            Stage::Run
+        };
         let mut s = Self::assemble(clock, stage, dem, fluid, ObserverState::default());
         s.reset_observers();
         s.apply_wall_removals(model);
@@ -475,7 +536,11 @@ impl State {
             // deactivate parent user walls this job does not name.
             let faces = ["x-", "x+", "y-", "y+", "z-", "z+"];
             let new_walls = scene_walls(scene);
-            for w in d.walls.iter_mut().filter(|w| !faces.contains(&w.name.as_str())) {
+            for w in d
+                .walls
+                .iter_mut()
+                .filter(|w| !faces.contains(&w.name.as_str()))
+            {
                 if !new_walls.iter().any(|n| n.name == w.name) {
                     w.active = false;
                 }
@@ -488,7 +553,9 @@ impl State {
             }
             d.invalidate_neighbours();
         } else if model.dem.is_some() {
-            return Err(StateError::Scene("the job has particles but its parent has none".into()));
+            return Err(StateError::Scene(
+                "the job has particles but its parent has none".into(),
+            ));
         }
         let fluid = match (&model.fluid, parent.fluid) {
             (Some(fm), Some(pf)) => {
@@ -503,11 +570,21 @@ impl State {
                 }
                 Some(pf)
             }
-            (Some(fm), None) => Some(Fluid::new(fm.grid, fm.precision).map_err(|e| StateError::Scene(e.to_string()))?),
+            (Some(fm), None) => Some(
+                Fluid::new(fm.grid, fm.precision).map_err(|e| StateError::Scene(e.to_string()))?,
+            ),
             (None, _) => None,
         };
-        let clock = Clock { step: 0, dt_s: model.dt_s, lineage_offset_s };
-        let stage = if model.deposition.is_some() { Stage::Settle } else { Stage::Run };
+        let clock = Clock {
+            step: 0,
+            dt_s: model.dt_s,
+            lineage_offset_s,
+        };
+        let stage = if model.deposition.is_some() {
+            Stage::Settle
+        } else {
+            Stage::Run
+        };
         let mut s = Self::assemble(clock, stage, dem, fluid, ObserverState::default());
         s.reset_observers();
         s.apply_wall_removals(model);
@@ -515,8 +592,9 @@ impl State {
     }
 
     fn reset_observers(&mut self) {
-        self.observers.reference_pos_m =
-            self.dem.as_ref().map_or(Vec::new(), |d| d.particles.pos.iter().map(|p| [p.x, p.y, p.z]).collect());
+        self.observers.reference_pos_m = self.dem.as_ref().map_or(Vec::new(), |d| {
+            d.particles.pos.iter().map(|p| [p.x, p.y, p.z]).collect()
+        });
         self.observers.initial_fluid_mass = self.fluid.as_ref().map(|f| f.total_mass());
     }
 
@@ -528,7 +606,11 @@ impl State {
                     if d.walls[k].active {
                         d.walls[k].active = false;
                         d.invalidate_neighbours();
-                        tracing::info!("wall '{name}' removed at step {} (t = {:.6} s)", self.clock.step, self.clock.time_s());
+                        tracing::info!(
+                            "wall '{name}' removed at step {} (t = {:.6} s)",
+                            self.clock.step,
+                            self.clock.time_s()
+                        );
                     }
                 }
             }
@@ -537,7 +619,12 @@ impl State {
 
     /// The next step at which a wall is removed (the runner stops there in dry runs).
     pub fn next_wall_removal(&self, model: &Model) -> Option<u64> {
-        model.wall_removals.iter().map(|(_, s)| *s).filter(|s| *s > self.clock.step).min()
+        model
+            .wall_removals
+            .iter()
+            .map(|(_, s)| *s)
+            .filter(|s| *s > self.clock.step)
+            .min()
     }
 
     /// Advance `n` runner steps: coupled (IMB, fluid, DEM sub-steps), fluid-only or dry.
@@ -546,7 +633,9 @@ impl State {
             (Some(fm), Some(dm)) => {
                 for _ in 0..n {
                     self.apply_wall_removals(model);
-                    let (Some(fluid), Some(dem)) = (self.fluid.as_mut(), self.dem.as_mut()) else { break };
+                    let (Some(fluid), Some(dem)) = (self.fluid.as_mut(), self.dem.as_mut()) else {
+                        break;
+                    };
                     let p = &mut dem.particles;
                     self.coupling.build(
                         fm.grid.n,
@@ -577,7 +666,10 @@ impl State {
                 }
             }
             (Some(fm), None) => {
-                let fluid = self.fluid.as_mut().expect("fluid model without fluid state");
+                let fluid = self
+                    .fluid
+                    .as_mut()
+                    .expect("fluid model without fluid state");
                 for _ in 0..n {
                     fluid.step(&fm.params, &mut self.psm);
                     self.clock.step += 1;
@@ -590,7 +682,9 @@ impl State {
                 let mut left = n;
                 while left > 0 {
                     self.apply_wall_removals(model);
-                    let until = self.next_wall_removal(model).map_or(left, |s| (s - self.clock.step).min(left));
+                    let until = self
+                        .next_wall_removal(model)
+                        .map_or(left, |s| (s - self.clock.step).min(left));
                     let dem = self.dem.as_mut().expect("DEM model without particles");
                     dem.step(&dm.params, until as usize)?;
                     self.clock.step += until;
@@ -632,16 +726,24 @@ impl State {
                         self.clock.time_s(),
                         self.kinetic_energy_j()
                     );
-                    self.stage = Stage::FinalSettle { trimmed_at_step: step };
+                    self.stage = Stage::FinalSettle {
+                        trimmed_at_step: step,
+                    };
                     self.stage_changed = true;
                 }
             }
             (Stage::FinalSettle { trimmed_at_step }, Some(dep)) => {
                 let since = step - trimmed_at_step;
                 let min = (dep.min_settle_steps / 4).max(1);
-                let settled = since >= min && step % check_every == 0 && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
+                let settled = since >= min
+                    && step % check_every == 0
+                    && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
                 if settled || since >= dep.final_settle_steps {
-                    tracing::info!("deposition: final settling done at t = {:.4} s (KE = {:.3e} J)", self.clock.time_s(), self.kinetic_energy_j());
+                    tracing::info!(
+                        "deposition: final settling done at t = {:.4} s (KE = {:.3e} J)",
+                        self.clock.time_s(),
+                        self.kinetic_energy_j()
+                    );
                     self.stage = Stage::Done;
                     self.stage_changed = true;
                 }
@@ -654,7 +756,9 @@ impl State {
     /// The step at which the current stage must be looked at at the latest.
     pub fn stage_end_step(&self, model: &Model) -> u64 {
         match (self.stage, &model.deposition) {
-            (Stage::FinalSettle { trimmed_at_step }, Some(dep)) => trimmed_at_step + dep.final_settle_steps,
+            (Stage::FinalSettle { trimmed_at_step }, Some(dep)) => {
+                trimmed_at_step + dep.final_settle_steps
+            }
             _ => model.end_step,
         }
     }
@@ -682,12 +786,18 @@ impl State {
     /// Full soundness check before anything is written: fluid guard and finite particles.
     pub fn check_sound(&self, model: &Model) -> Result<(), String> {
         if let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) {
-            f.check_stability(&fm.params, &fm.limits).map_err(|e| e.to_string())?;
+            f.check_stability(&fm.params, &fm.limits)
+                .map_err(|e| e.to_string())?;
         }
         if let Some(d) = &self.dem {
             let p = &d.particles;
-            if let Some(k) = (0..p.len()).find(|&k| !(p.pos[k].iter().all(|v| v.is_finite()) && p.vel[k].iter().all(|v| v.is_finite()))) {
-                return Err(format!("particle {} has a non-finite position or velocity", p.id[k]));
+            if let Some(k) = (0..p.len()).find(|&k| {
+                !(p.pos[k].iter().all(|v| v.is_finite()) && p.vel[k].iter().all(|v| v.is_finite()))
+            }) {
+                return Err(format!(
+                    "particle {} has a non-finite position or velocity",
+                    p.id[k]
+                ));
             }
         }
         Ok(())
@@ -747,14 +857,26 @@ impl State {
         header.job_text = job_text.to_string();
         header.state_hash = self.state_hash();
         if let Some(f) = &self.fluid {
-            header.extra.push(("grid".into(), format!("{} x {} x {}", f.grid().n[0], f.grid().n[1], f.grid().n[2])));
-            header.extra.push(("precision".into(), format!("{:?}", f.precision()).to_lowercase()));
+            header.extra.push((
+                "grid".into(),
+                format!("{} x {} x {}", f.grid().n[0], f.grid().n[1], f.grid().n[2]),
+            ));
+            header.extra.push((
+                "precision".into(),
+                format!("{:?}", f.precision()).to_lowercase(),
+            ));
         }
         if let Some(d) = &self.dem {
-            header.extra.push(("particles".into(), d.particles.len().to_string()));
-            header.extra.push(("contacts".into(), d.contacts.pairs.len().to_string()));
+            header
+                .extra
+                .push(("particles".into(), d.particles.len().to_string()));
+            header
+                .extra
+                .push(("contacts".into(), d.contacts.pairs.len().to_string()));
         }
-        header.extra.push(("stage".into(), format!("{:?}", self.stage)));
+        header
+            .extra
+            .push(("stage".into(), format!("{:?}", self.stage)));
         let mut w = CheckpointWriter::new(header);
         w.add_serde(section::CLOCK, &self.clock)?;
         w.add_serde(section::STAGE, &self.stage)?;
@@ -780,7 +902,8 @@ impl State {
         let clock: Clock = ck.read_serde(section::CLOCK).map_err(err)?;
         let stage: Stage = ck.read_serde(section::STAGE).map_err(err)?;
         let observers: ObserverState = ck.read_serde(section::OBSERVERS).map_err(err)?;
-        let lineage: Option<crate::checkpoint::Lineage> = ck.read_serde(section::LINEAGE).map_err(err)?;
+        let lineage: Option<crate::checkpoint::Lineage> =
+            ck.read_serde(section::LINEAGE).map_err(err)?;
         let dem: Option<Dem> = match ck.section(section::DEM) {
             Some(_) => Some(ck.read_serde(section::DEM).map_err(err)?),
             None => None,
@@ -789,12 +912,22 @@ impl State {
             Some(_) => {
                 let meta: FluidMeta = ck.read_serde(section::FLUID_META).map_err(err)?;
                 let raw = match meta.precision {
-                    crate::lbm::Precision::F32 => crate::lbm::RawOwned::F32(ck.read_f32(section::FLUID_F32).map_err(err)?),
-                    crate::lbm::Precision::F64 => crate::lbm::RawOwned::F64(ck.read_f64(section::FLUID_F64).map_err(err)?),
+                    crate::lbm::Precision::F32 => {
+                        crate::lbm::RawOwned::F32(ck.read_f32(section::FLUID_F32).map_err(err)?)
+                    }
+                    crate::lbm::Precision::F64 => {
+                        crate::lbm::RawOwned::F64(ck.read_f64(section::FLUID_F64).map_err(err)?)
+                    }
                 };
                 Some(
-                    Fluid::from_raw(meta.grid, meta.precision, meta.steps_done, meta.obstacles, raw)
-                        .map_err(|e| StateError::Checkpoint(e.to_string()))?,
+                    Fluid::from_raw(
+                        meta.grid,
+                        meta.precision,
+                        meta.steps_done,
+                        meta.obstacles,
+                        raw,
+                    )
+                    .map_err(|e| StateError::Checkpoint(e.to_string()))?,
                 )
             }
             None => None,
@@ -805,7 +938,10 @@ impl State {
     }
 
     /// Restore a state for this job's model, checking that it fits (same lattice, same step).
-    pub fn from_checkpoint(ck: &crate::checkpoint::Checkpoint, model: &Model) -> Result<Self, StateError> {
+    pub fn from_checkpoint(
+        ck: &crate::checkpoint::Checkpoint,
+        model: &Model,
+    ) -> Result<Self, StateError> {
         let mut s = Self::from_checkpoint_any(ck)?;
         if (s.clock.dt_s - model.dt_s).abs() > 1e-12 * model.dt_s {
             return Err(StateError::Checkpoint(format!(
@@ -817,10 +953,16 @@ impl State {
         match (&s.fluid, &model.fluid) {
             (Some(f), Some(fm)) if *f.grid() == fm.grid && f.precision() == fm.precision => {}
             (None, None) => {}
-            _ => return Err(StateError::Checkpoint("the checkpoint's fluid does not match the job's".into())),
+            _ => {
+                return Err(StateError::Checkpoint(
+                    "the checkpoint's fluid does not match the job's".into(),
+                ))
+            }
         }
         if s.dem.is_some() != model.dem.is_some() {
-            return Err(StateError::Checkpoint("the checkpoint's particles do not match the job's".into()));
+            return Err(StateError::Checkpoint(
+                "the checkpoint's particles do not match the job's".into(),
+            ));
         }
         Ok(s)
     }

@@ -15,32 +15,66 @@ fn check_bad(job_text: &str, key: &str) {
     assert!(t.contains(key), "message must name `{key}`: {t}");
     assert!(t.contains("bad.toml"), "message must name the file: {t}");
     assert!(!t.contains("panicked"), "{t}");
-    assert!(!runs.exists(), "{key}: nothing may be written for an invalid job");
-    let o = std::process::Command::new(bin()).arg("check").arg(&job).output().unwrap();
+    assert!(
+        !runs.exists(),
+        "{key}: nothing may be written for an invalid job"
+    );
+    let o = std::process::Command::new(bin())
+        .arg("check")
+        .arg(&job)
+        .output()
+        .unwrap();
     assert_eq!(code(&o), 2, "check {key}: {}", text(&o));
 }
 
 #[test]
 fn malformed_jobs_exit_2_naming_the_key() {
     let good = dry_job("good", 0.01, 0.005, 50);
-    check_bad(&good.replace("restitution = 0.65", "restitution = 0.0"), "restitution");
-    check_bad(&good.replace("poisson_ratio = 0.24", "poisson_ratio = 0.5"), "poisson_ratio");
-    check_bad(&good.replace("density = 2500.0", "density = -1.0"), "density");
+    check_bad(
+        &good.replace("restitution = 0.65", "restitution = 0.0"),
+        "restitution",
+    );
+    check_bad(
+        &good.replace("poisson_ratio = 0.24", "poisson_ratio = 0.5"),
+        "poisson_ratio",
+    );
+    check_bad(
+        &good.replace("density = 2500.0", "density = -1.0"),
+        "density",
+    );
     check_bad(&good.replace("count = 50", "count = \"many\""), "count");
     check_bad(&good.replace("[time]", "[time]\nbogus = 1"), "bogus");
     check_bad(&good.replace("end = 0.01", "end = 0.0"), "end");
     let fluid = fluid_job("f", 0.01, 0.005);
     check_bad(&fluid.replace("tau = 0.8", "tau = 0.5"), "tau");
-    check_bad(&fluid.replace("probes = [[0.0008, 0.0012, 0.0008]]", "probes = [[0.0008, 0.0112, 0.0008]]"), "probes");
-    check_bad(&good.replace("[time]", "[start]\nfrom = \"missing.toml\"\n[time]"), "from");
+    check_bad(
+        &fluid.replace(
+            "probes = [[0.0008, 0.0012, 0.0008]]",
+            "probes = [[0.0008, 0.0112, 0.0008]]",
+        ),
+        "probes",
+    );
+    check_bad(
+        &good.replace("[time]", "[start]\nfrom = \"missing.toml\"\n[time]"),
+        "from",
+    );
 }
 
 #[test]
 fn usage_errors_exit_2() {
-    let o = std::process::Command::new(bin()).arg("run").output().unwrap();
+    let o = std::process::Command::new(bin())
+        .arg("run")
+        .output()
+        .unwrap();
     assert_eq!(code(&o), 2);
-    let o = std::process::Command::new(bin()).arg("frobnicate").output().unwrap();
+    let o = std::process::Command::new(bin())
+        .arg("frobnicate")
+        .output()
+        .unwrap();
     assert_eq!(code(&o), 2);
-    let o = std::process::Command::new(bin()).args(["run", "nonexistent.toml"]).output().unwrap();
+    let o = std::process::Command::new(bin())
+        .args(["run", "nonexistent.toml"])
+        .output()
+        .unwrap();
     assert_eq!(code(&o), 2, "{}", text(&o));
 }

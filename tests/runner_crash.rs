@@ -34,10 +34,17 @@ fn kill_nine_at_random_moments() {
         }
         let o = run(&job, &runs, &[]);
         assert_eq!(code(&o), 0, "trial {trial}: {}", text(&o));
-        assert_eq!(state_hash(&runs.join("dry-kill")), reference, "trial {trial}: resumed state differs");
+        assert_eq!(
+            state_hash(&runs.join("dry-kill")),
+            reference,
+            "trial {trial}: resumed state differs"
+        );
         let times = series_times(&runs.join("dry-kill"));
         for w in times.windows(2) {
-            assert!(w[1] > w[0], "trial {trial}: duplicated or unordered series rows");
+            assert!(
+                w[1] > w[0],
+                "trial {trial}: duplicated or unordered series rows"
+            );
         }
     }
 }
@@ -47,7 +54,12 @@ fn newest_periodic(dir: &std::path::Path) -> std::path::PathBuf {
         .unwrap()
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("ckpt-"))
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("ckpt-")
+        })
         .collect();
     v.sort();
     v.pop().expect("a periodic checkpoint")
@@ -84,7 +96,11 @@ fn corrupt_and_truncated_checkpoints_are_skipped() {
             err.contains(&newest.file_name().unwrap().to_string_lossy().to_string()),
             "{damage}: the skipped checkpoint must be named: {err}"
         );
-        assert_eq!(state_hash(&runs.join("dry-corrupt")), reference, "{damage}: resumed from the older checkpoint must match");
+        assert_eq!(
+            state_hash(&runs.join("dry-corrupt")),
+            reference,
+            "{damage}: resumed from the older checkpoint must match"
+        );
     }
 }
 
@@ -107,9 +123,18 @@ fn no_valid_checkpoint_is_a_clear_error_and_nothing_is_overwritten() {
     }
     let o = run(&job, &runs, &[]);
     assert_eq!(code(&o), 1, "{}", text(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("none is valid"), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("none is valid"),
+        "{}",
+        text(&o)
+    );
     for (p, b) in before {
-        assert_eq!(std::fs::read(&p).unwrap(), b, "{} was modified", p.display());
+        assert_eq!(
+            std::fs::read(&p).unwrap(),
+            b,
+            "{} was modified",
+            p.display()
+        );
     }
 }
 
@@ -138,9 +163,17 @@ fn second_runner_on_a_busy_folder_exits_at_once() {
     let second = run(&job, &runs, &[]);
     let second_wall = t1.elapsed();
     let out = first.wait_with_output().unwrap();
-    assert_eq!(out.status.code(), Some(0), "first runner must be unaffected: {}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "first runner must be unaffected: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_ne!(code(&second), 0);
     assert!(text(&second).contains("lock"), "{}", text(&second));
-    assert!(second_wall < Duration::from_secs(5), "the second runner must exit at once");
+    assert!(
+        second_wall < Duration::from_secs(5),
+        "the second runner must exit at once"
+    );
     assert_eq!(state_hash(&runs.join("dry-lock")), reference);
 }

@@ -23,7 +23,7 @@ friction = 0.3
 time_step = "auto"
 
 [[particles.place]]
-position = [0.005, 0.000499, 0.005]
+position = [0.005, 0.0005, 0.005]
 velocity = [0.05, 0.0, 0.0]
 
 [time]
@@ -55,7 +55,11 @@ fn sliding_contact_spring_survives_a_checkpoint() {
     assert_eq!(code(&o), 75, "{}", text(&o));
     let o = run(&job2, &runs2, &[]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(state_hash(&runs2.join("slider")), reference, "the spring history must resume bitwise");
+    assert_eq!(
+        state_hash(&runs2.join("slider")),
+        reference,
+        "the spring history must resume bitwise"
+    );
 }
 
 fn parent_job(name: &str, friction: f64) -> String {
@@ -97,11 +101,20 @@ series_every = 0.002
     let runs = dir.path().join("runs");
     let o = run(&a, &runs, &[]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert!(runs.join("parent/checkpoints/final.lbdem").exists(), "the parent ran first");
-    let parent_final = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem")).unwrap().modified().unwrap();
+    assert!(
+        runs.join("parent/checkpoints/final.lbdem").exists(),
+        "the parent ran first"
+    );
+    let parent_final = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem"))
+        .unwrap()
+        .modified()
+        .unwrap();
     let o = run(&b, &runs, &[]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    let again = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem")).unwrap().modified().unwrap();
+    let again = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem"))
+        .unwrap()
+        .modified()
+        .unwrap();
     assert_eq!(parent_final, again, "the shared parent must not run twice");
     for c in ["child-a", "child-b"] {
         let info = inspect_json(&runs.join(c));
@@ -110,10 +123,20 @@ series_every = 0.002
         assert_eq!(lin["parent_job_name"], "parent");
         let t = info["time_s"].as_f64().unwrap();
         let lt = info["lineage_time_s"].as_f64().unwrap();
-        assert!((t - 0.01).abs() < 1e-6, "{c}: time restarts at 0 in a fork: {t}");
-        assert!(lt > t + 0.029, "{c}: lineage time includes the parent's: {lt}");
+        assert!(
+            (t - 0.01).abs() < 1e-5,
+            "{c}: time restarts at 0 in a fork (within one DEM step): {t}"
+        );
+        assert!(
+            lt > t + 0.029,
+            "{c}: lineage time includes the parent's: {lt}"
+        );
     }
-    assert_ne!(state_hash(&runs.join("child-a")), state_hash(&runs.join("child-b")), "different friction, different state");
+    assert_ne!(
+        state_hash(&runs.join("child-a")),
+        state_hash(&runs.join("child-b")),
+        "different friction, different state"
+    );
 }
 
 #[test]
@@ -138,5 +161,8 @@ end = 0.01
     let o = run(&bad, &runs, &[]);
     assert_eq!(code(&o), 2, "{}", text(&o));
     assert!(text(&o).contains("domain"), "{}", text(&o));
-    assert!(!runs.join("bad").exists(), "nothing written for an invalid job");
+    assert!(
+        !runs.join("bad").exists(),
+        "nothing written for an invalid job"
+    );
 }

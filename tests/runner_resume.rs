@@ -12,13 +12,24 @@ fn straight_hash(job_text: &str, extra: &[&str]) -> (String, Vec<f64>) {
     let runs = dir.path().join("runs");
     let o = run(&job, &runs, extra);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    let name = toml::from_str::<toml::Value>(job_text).unwrap()["name"].as_str().unwrap().to_string();
-    (state_hash(&runs.join(&name)), series_times(&runs.join(&name)))
+    let name = toml::from_str::<toml::Value>(job_text).unwrap()["name"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    (
+        state_hash(&runs.join(&name)),
+        series_times(&runs.join(&name)),
+    )
 }
 
 fn assert_unique_sorted(times: &[f64]) {
     for w in times.windows(2) {
-        assert!(w[1] > w[0], "series times not strictly increasing: {} then {}", w[0], w[1]);
+        assert!(
+            w[1] > w[0],
+            "series times not strictly increasing: {} then {}",
+            w[0],
+            w[1]
+        );
     }
 }
 
@@ -32,16 +43,32 @@ fn dry_until_and_resume_is_bitwise() {
     let runs = dir.path().join("runs");
     for until in ["0.02", "0.04"] {
         let o = run(&job, &runs, &["--until", until, "--threads", "2"]);
-        assert_eq!(code(&o), 75, "--until {until} must stop with 75: {}", text(&o));
+        assert_eq!(
+            code(&o),
+            75,
+            "--until {until} must stop with 75: {}",
+            text(&o)
+        );
     }
     let o = run(&job, &runs, &["--threads", "2"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("resum"), "must say it resumes: {}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("resum"),
+        "must say it resumes: {}",
+        text(&o)
+    );
     let run_dir = runs.join("dry-until");
-    assert_eq!(state_hash(&run_dir), reference, "resumed run differs from the uninterrupted one");
+    assert_eq!(
+        state_hash(&run_dir),
+        reference,
+        "resumed run differs from the uninterrupted one"
+    );
     let times = series_times(&run_dir);
     assert_unique_sorted(&times);
-    assert_eq!(times, ref_times, "series.csv must hold each time exactly once");
+    assert_eq!(
+        times, ref_times,
+        "series.csv must hold each time exactly once"
+    );
 }
 
 #[test]

@@ -28,7 +28,11 @@ pub fn check(path: &Path) -> i32 {
 /// Resolve PATH to a checkpoint file: itself, or a run folder's newest valid checkpoint.
 fn checkpoint_of(path: &Path) -> Result<PathBuf, String> {
     if path.is_dir() {
-        let dir = if path.join("checkpoints").is_dir() { path.join("checkpoints") } else { path.to_path_buf() };
+        let dir = if path.join("checkpoints").is_dir() {
+            path.join("checkpoints")
+        } else {
+            path.to_path_buf()
+        };
         match crate::checkpoint::newest_valid(&dir) {
             Ok(Some((p, _))) => Ok(p),
             Ok(None) => Err(format!("{}: no valid checkpoint", dir.display())),
@@ -75,14 +79,28 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
                 let (x, v, w) = (p.pos[k], p.vel[k], p.omega[k]);
                 println!(
                     "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
-                    p.id[k], x.x, x.y, x.z, v.x, v.y, v.z, w.x, w.y, w.z, 2.0 * p.radius[k]
+                    p.id[k],
+                    x.x,
+                    x.y,
+                    x.z,
+                    v.x,
+                    v.y,
+                    v.z,
+                    w.x,
+                    w.y,
+                    w.z,
+                    2.0 * p.radius[k]
                 );
             }
         }
         return exit::OK;
     }
     // Recompute the state hash from the sections, as an end-to-end check of the content.
-    let recomputed = verify.as_ref().ok().and_then(|_| crate::state::State::from_checkpoint_any(&ck).ok()).map(|s| s.state_hash());
+    let recomputed = verify
+        .as_ref()
+        .ok()
+        .and_then(|_| crate::state::State::from_checkpoint_any(&ck).ok())
+        .map(|s| s.state_hash());
     let h = ck.header();
     if json {
         let sections: Vec<_> = ck
@@ -120,15 +138,24 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
         println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         println!("file            {}", file.display());
-        println!("format version  {} (lbdem {})", h.format_version, h.software_version);
+        println!(
+            "format version  {} (lbdem {})",
+            h.format_version, h.software_version
+        );
         println!("job             {}", h.job_name);
         println!("step            {}", h.step);
-        println!("time            {:.9} s (lineage {:.9} s)", h.time_s, h.lineage_time_s);
+        println!(
+            "time            {:.9} s (lineage {:.9} s)",
+            h.time_s, h.lineage_time_s
+        );
         for (k, v) in &h.extra {
             println!("{k:<15} {v}");
         }
         match &h.lineage {
-            Some(l) => println!("lineage         forked from {} ({}, step {}, hash {:016x})", l.parent_path, l.parent_job_name, l.parent_step, l.parent_hash),
+            Some(l) => println!(
+                "lineage         forked from {} ({}, step {}, hash {:016x})",
+                l.parent_path, l.parent_job_name, l.parent_step, l.parent_hash
+            ),
             None => println!("lineage         (fresh scene)"),
         }
         println!("sections:");
@@ -146,14 +173,24 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
                 if s.shuffled { "  (byte-shuffled)" } else { "" }
             );
         }
-        println!("  total        {raw:>12} B raw {stored:>12} B stored  ratio {:>6.2}", raw as f64 / stored.max(1) as f64);
+        println!(
+            "  total        {raw:>12} B raw {stored:>12} B stored  ratio {:>6.2}",
+            raw as f64 / stored.max(1) as f64
+        );
         match &verify {
             Ok(()) => println!("checksums       ok"),
             Err(e) => println!("checksums       FAILED: {e}"),
         }
         println!("state_hash      {:016x}", h.state_hash);
         if let Some(r) = recomputed {
-            println!("recomputed      {r:016x} ({})", if r == h.state_hash { "matches" } else { "MISMATCH" });
+            println!(
+                "recomputed      {r:016x} ({})",
+                if r == h.state_hash {
+                    "matches"
+                } else {
+                    "MISMATCH"
+                }
+            );
         }
     }
     if verify.is_ok() && recomputed.is_some_and(|r| r == h.state_hash) {
@@ -168,7 +205,10 @@ pub fn plot(run_dirs: &[PathBuf]) -> i32 {
     let mut code = exit::OK;
     for d in run_dirs {
         let folder = RunFolder::at(d);
-        let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = d
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         if let Err(e) = crate::job::outputs::plots_for_run(&folder, &name) {
             eprintln!("error: {}: {e}", d.display());
             code = exit::FAILURE;
@@ -190,7 +230,14 @@ pub fn plot(run_dirs: &[PathBuf]) -> i32 {
 pub fn comparison_plots(runs_dir: &Path, run_dirs: &[PathBuf]) -> Result<(), String> {
     let runs: Vec<(String, RunFolder)> = run_dirs
         .iter()
-        .map(|d| (d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), RunFolder::at(d)))
+        .map(|d| {
+            (
+                d.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                RunFolder::at(d),
+            )
+        })
         .collect();
     let out = runs_dir.join("compare");
     crate::job::outputs::comparison(&out, &runs).map_err(|e| e.to_string())?;

@@ -6,7 +6,8 @@ use std::time::Duration;
 /// seconds). Returns a message saying what is allowed on failure.
 pub fn parse_duration(text: &str) -> Result<Duration, String> {
     let t = text.trim();
-    let allowed = "a duration such as \"90s\", \"30m\", \"2h\", \"23h50m\" or \"1d\" (units d, h, m, s)";
+    let allowed =
+        "a duration such as \"90s\", \"30m\", \"2h\", \"23h50m\" or \"1d\" (units d, h, m, s)";
     if t.is_empty() {
         return Err(format!("empty duration; expected {allowed}"));
     }
@@ -29,16 +30,24 @@ pub fn parse_duration(text: &str) -> Result<Duration, String> {
                 'h' => 3600.0,
                 'm' => 60.0,
                 's' => 1.0,
-                _ => return Err(format!("\"{text}\": unknown unit '{ch}'; expected {allowed}")),
+                _ => {
+                    return Err(format!(
+                        "\"{text}\": unknown unit '{ch}'; expected {allowed}"
+                    ))
+                }
             };
-            let v: f64 = num.parse().map_err(|_| format!("\"{text}\": missing number before '{ch}'; expected {allowed}"))?;
+            let v: f64 = num.parse().map_err(|_| {
+                format!("\"{text}\": missing number before '{ch}'; expected {allowed}")
+            })?;
             total += v * scale;
             num.clear();
             seen_unit = true;
         }
     }
     if !num.is_empty() || !seen_unit {
-        return Err(format!("\"{text}\": a number without a unit; expected {allowed}"));
+        return Err(format!(
+            "\"{text}\": a number without a unit; expected {allowed}"
+        ));
     }
     if total <= 0.0 {
         return Err(format!("\"{text}\" is not positive; expected {allowed}"));
@@ -56,7 +65,10 @@ mod tests {
     use super::*;
     #[test]
     fn durations() {
-        assert_eq!(parse_duration("23h50m").unwrap(), Duration::from_secs(23 * 3600 + 50 * 60));
+        assert_eq!(
+            parse_duration("23h50m").unwrap(),
+            Duration::from_secs(23 * 3600 + 50 * 60)
+        );
         assert_eq!(parse_duration("90s").unwrap(), Duration::from_secs(90));
         assert_eq!(parse_duration("1.5h").unwrap(), Duration::from_secs(5400));
         assert_eq!(parse_duration("30").unwrap(), Duration::from_secs(30));

@@ -13,11 +13,15 @@ pub struct RunFolder {
 impl RunFolder {
     /// `runs_dir/name`.
     pub fn new(runs_dir: &Path, name: &str) -> Self {
-        Self { dir: runs_dir.join(name) }
+        Self {
+            dir: runs_dir.join(name),
+        }
     }
     /// An existing run folder given by path.
     pub fn at(dir: &Path) -> Self {
-        Self { dir: dir.to_path_buf() }
+        Self {
+            dir: dir.to_path_buf(),
+        }
     }
     /// The folder itself.
     pub fn dir(&self) -> &Path {
@@ -66,7 +70,10 @@ impl RunFolder {
     /// Whether checkpoints/ holds any `.lbdem` file (valid or not).
     pub fn has_checkpoint_files(&self) -> bool {
         std::fs::read_dir(self.checkpoints())
-            .map(|rd| rd.flatten().any(|e| e.path().extension().is_some_and(|x| x == "lbdem")))
+            .map(|rd| {
+                rd.flatten()
+                    .any(|e| e.path().extension().is_some_and(|x| x == "lbdem"))
+            })
             .unwrap_or(false)
     }
 

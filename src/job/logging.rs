@@ -48,15 +48,31 @@ impl<'a> MakeWriter<'a> for RunLogWriter {
 /// Install the global subscriber: stderr at `LBDEM_LOG` (default info), run.log in JSON.
 pub fn init_stderr() {
     let filter = EnvFilter::try_from_env("LBDEM_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).compact();
-    let file = tracing_subscriber::fmt::layer().json().with_writer(RunLogWriter).with_ansi(false);
-    let _ = tracing_subscriber::registry().with(filter).with(stderr).with(file).try_init();
+    let stderr = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .compact();
+    let file = tracing_subscriber::fmt::layer()
+        .json()
+        .with_writer(RunLogWriter)
+        .with_ansi(false);
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(stderr)
+        .with(file)
+        .try_init();
 }
 
 /// Direct structured log lines to `path` (appending), or stop writing them with `None`.
 pub fn set_run_log(path: Option<&Path>) -> std::io::Result<()> {
     let file = match path {
-        Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p)?),
+        Some(p) => Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)?,
+        ),
         None => None,
     };
     if let Ok(mut g) = run_log_slot().lock() {

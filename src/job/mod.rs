@@ -77,22 +77,34 @@ pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
     merged.name = Some(own.name());
     merged.origin = own.origin.clone();
     let name = own.name();
-    Ok(LoadedJob { own, spec: merged, path: path.to_path_buf(), name })
+    Ok(LoadedJob {
+        own,
+        spec: merged,
+        path: path.to_path_buf(),
+        name,
+    })
 }
 
 /// The resolved job text inside a run folder's final checkpoint or a checkpoint file.
 fn parent_job_text(src: &StartSource) -> Option<String> {
     let file = match src {
-        StartSource::RunFolder(d) => d.join("checkpoints").join(crate::checkpoint::FINAL_FILE_NAME),
+        StartSource::RunFolder(d) => d
+            .join("checkpoints")
+            .join(crate::checkpoint::FINAL_FILE_NAME),
         StartSource::Checkpoint(f) => f.clone(),
         StartSource::ParentJob(_) => return None,
     };
-    crate::checkpoint::Checkpoint::open(&file).ok().map(|c| c.header().job_text.clone())
+    crate::checkpoint::Checkpoint::open(&file)
+        .ok()
+        .map(|c| c.header().job_text.clone())
 }
 
 /// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;
 /// `[time]`, `[checkpoint]` and `[output]` may change between sessions (e.g. a longer end time).
-pub fn check_resume_compatible(job: &LoadedJob, ck: &crate::checkpoint::Checkpoint) -> Result<(), String> {
+pub fn check_resume_compatible(
+    job: &LoadedJob,
+    ck: &crate::checkpoint::Checkpoint,
+) -> Result<(), String> {
     fn physics(text: &str) -> Option<toml::Table> {
         let mut t: toml::Table = toml::from_str(text).ok()?;
         for k in ["time", "checkpoint", "output", "name", "stability"] {

@@ -37,7 +37,14 @@ pub type Result<T> = std::result::Result<T, crate::output::OutputError>;
 impl Outputs {
     /// Open the run's outputs: fresh (truncating) or for a resume (dropping rows after the
     /// resume time, so each output time appears exactly once).
-    pub fn open(folder: &RunFolder, spec: &crate::job::spec::JobSpec, scene: &Scene, model: &Model, state: &State, resumed: bool) -> Result<Self> {
+    pub fn open(
+        folder: &RunFolder,
+        spec: &crate::job::spec::JobSpec,
+        scene: &Scene,
+        model: &Model,
+        state: &State,
+        resumed: bool,
+    ) -> Result<Self> {
         let has_particles = state.dem.is_some();
         let has_fluid = state.fluid.is_some();
         let runout_length_m = spec.output.runout_length;
@@ -48,7 +55,11 @@ impl Outputs {
             packing_fraction: has_particles,
             probes,
             fluid: has_fluid,
-            extra: if has_particles { vec!["max_x".into(), "coordination_number".into()] } else { vec![] },
+            extra: if has_particles {
+                vec!["max_x".into(), "coordination_number".into()]
+            } else {
+                vec![]
+            },
         };
         let cols = layout.columns();
         let series = if resumed {
@@ -58,16 +69,34 @@ impl Outputs {
         };
         let pvd_path = folder.vtk().join("series.pvd");
         let pvd = if spec.output.vtk_every.is_some() {
-            std::fs::create_dir_all(folder.vtk()).map_err(|e| crate::output::OutputError::Io { path: folder.vtk(), source: e })?;
-            Some(if resumed && pvd_path.exists() { PvdCollection::open_for_resume(&pvd_path, state.clock.time_s())? } else { PvdCollection::create(&pvd_path) })
+            std::fs::create_dir_all(folder.vtk()).map_err(|e| crate::output::OutputError::Io {
+                path: folder.vtk(),
+                source: e,
+            })?;
+            Some(if resumed && pvd_path.exists() {
+                PvdCollection::open_for_resume(&pvd_path, state.clock.time_s())?
+            } else {
+                PvdCollection::create(&pvd_path)
+            })
         } else {
             None
         };
         // The column's x extent: from the rear wall to the gate (a wall named "gate"), else L_i.
-        let gate_x = scene.walls.iter().find(|w| w.name == "gate").map(|w| w.point_m[0]);
-        let column_x_range_m = [0.0, gate_x.or(runout_length_m).unwrap_or(scene.domain.size_m[0])];
+        let gate_x = scene
+            .walls
+            .iter()
+            .find(|w| w.name == "gate")
+            .map(|w| w.point_m[0]);
+        let column_x_range_m = [
+            0.0,
+            gate_x.or(runout_length_m).unwrap_or(scene.domain.size_m[0]),
+        ];
         let snapshot_steps = if runout_length_m.is_some() && has_particles {
-            SNAPSHOT_TIMES_S.iter().filter(|&&t| t <= scene.end_time_s + 1e-12).map(|&t| model.steps_for(t)).collect()
+            SNAPSHOT_TIMES_S
+                .iter()
+                .filter(|&&t| t <= scene.end_time_s + 1e-12)
+                .map(|&t| model.steps_for(t))
+                .collect()
         } else {
             Vec::new()
         };
@@ -104,20 +133,30 @@ impl Outputs {
                 max_x = f.map_or(f64::NAN, |f| f.max_x_m);
                 self.row.push(fx / l);
                 self.row.push(fx);
-            } else if let Some(f) = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch) {
+            } else if let Some(f) = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch)
+            {
                 max_x = f.max_x_m;
             }
             self.row.push(d.kinetic_energy_j());
             self.row.push(observe::max_speed(&p.vel));
-            let phi = observe::column_measuring_box(&p.pos, self.column_x_range_m, model.domain.size_m[2], 2.0 * diam, &mut self.scratch)
-                .map_or(f64::NAN, |bx| observe::packing_fraction_in_box(&p.pos, &p.radius, &bx));
+            let phi = observe::column_measuring_box(
+                &p.pos,
+                self.column_x_range_m,
+                model.domain.size_m[2],
+                2.0 * diam,
+                &mut self.scratch,
+            )
+            .map_or(f64::NAN, |bx| {
+                observe::packing_fraction_in_box(&p.pos, &p.radius, &bx)
+            });
             self.row.push(phi);
             coord = d.coordination_number();
         }
         if let (Some(f), Some(fm)) = (&state.fluid, &model.fluid) {
             for pr in &fm.probes_lattice {
                 let rho = f.density_trilinear(*pr);
-                self.row.push(crate::lbm::excess_pressure_pa(rho, &fm.units));
+                self.row
+                    .push(crate::lbm::excess_pressure_pa(rho, &fm.units));
             }
             let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
             self.row.push((f.total_mass() - m0) / m0);
@@ -145,7 +184,12 @@ impl Outputs {
             let fh: Vec<[f64; 3]> = p.force_ext.iter().map(|v| [v.x, v.y, v.z]).collect();
             let fc: Vec<[f64; 3]> = p.force_contact.iter().map(|v| [v.x, v.y, v.z]).collect();
             let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
-            let reference: Vec<nalgebra::Vector3<f64>> = state.observers.reference_pos_m.iter().map(|r| nalgebra::Vector3::from(*r)).collect();
+            let reference: Vec<nalgebra::Vector3<f64>> = state
+                .observers
+                .reference_pos_m
+                .iter()
+                .map(|r| nalgebra::Vector3::from(*r))
+                .collect();
             let mut disp = Vec::new();
             observe::displacement_xy(&p.pos, &reference, &mut disp);
             disp.resize(p.len(), f64::NAN);
@@ -163,7 +207,12 @@ impl Outputs {
                     DataArray::vec3_f64("contact_force", &fc),
                 ],
             )?;
-            entries.push(PvdEntry { time_s: t, part: 0, name: "particles".into(), file });
+            entries.push(PvdEntry {
+                time_s: t,
+                part: 0,
+                name: "particles".into(),
+                file,
+            });
         }
         if let (Some(f), Some(fm)) = (&state.fluid, &model.fluid) {
             // Keep a frame below about 2 million samples: every k-th cell along each axis.
@@ -211,7 +260,12 @@ impl Outputs {
                     DataArray::scalar("solid_fraction", Values::F64(&solid)),
                 ],
             )?;
-            entries.push(PvdEntry { time_s: t, part: 1, name: "fluid".into(), file });
+            entries.push(PvdEntry {
+                time_s: t,
+                part: 1,
+                name: "fluid".into(),
+                file,
+            });
         }
         if let Some(pvd) = self.pvd.as_mut() {
             for e in entries {
@@ -226,23 +280,39 @@ impl Outputs {
         if !self.snapshot_steps.contains(&state.clock.step) || !self.plots {
             return Ok(());
         }
-        self.snapshot(state, model, &format!("snapshot_{:.3}.png", state.clock.time_s()))
+        self.snapshot(
+            state,
+            model,
+            &format!("snapshot_{:.3}.png", state.clock.time_s()),
+        )
     }
 
     fn snapshot(&mut self, state: &State, model: &Model, file: &str) -> Result<()> {
-        let (Some(d), Some(dm)) = (&state.dem, &model.dem) else { return Ok(()) };
+        let (Some(d), Some(dm)) = (&state.dem, &model.dem) else {
+            return Ok(());
+        };
         let p = &d.particles;
         let x: Vec<f64> = p.pos.iter().map(|v| v.x).collect();
         let y: Vec<f64> = p.pos.iter().map(|v| v.y).collect();
         let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
-        let reference: Vec<nalgebra::Vector3<f64>> = state.observers.reference_pos_m.iter().map(|r| nalgebra::Vector3::from(*r)).collect();
+        let reference: Vec<nalgebra::Vector3<f64>> = state
+            .observers
+            .reference_pos_m
+            .iter()
+            .map(|r| nalgebra::Vector3::from(*r))
+            .collect();
         let mut disp = Vec::new();
         observe::displacement_xy(&p.pos, &reference, &mut disp);
         disp.resize(p.len(), 0.0);
         let size = model.domain.size_m;
         crate::output::plot::plot_snapshot(
             &self.folder.plots().join(file),
-            &crate::output::plot::Grains { x_m: &x, y_m: &y, diameter_m: &diam, displacement_xy_m: &disp },
+            &crate::output::plot::Grains {
+                x_m: &x,
+                y_m: &y,
+                diameter_m: &diam,
+                displacement_xy_m: &disp,
+            },
             &crate::output::plot::Snapshot {
                 name: &self.name,
                 time_s: state.clock.time_s(),
@@ -284,13 +354,31 @@ fn eps_from_b(b: f64, fm: &crate::state::FluidModel) -> f64 {
 /// runout.png and pore_pressure.png of one run from its series.csv.
 pub fn plots_for_run(folder: &RunFolder, name: &str) -> Result<()> {
     let s = crate::output::series::read_series(&folder.series())?;
-    let Some(t) = s.column("time") else { return Ok(()) };
+    let Some(t) = s.column("time") else {
+        return Ok(());
+    };
     if let Some(r) = s.column("runout") {
-        crate::output::plot::plot_runout(&folder.plots().join("runout.png"), &[crate::output::plot::Curve { label: name, x: &t, y: &r }], &[])?;
+        crate::output::plot::plot_runout(
+            &folder.plots().join("runout.png"),
+            &[crate::output::plot::Curve {
+                label: name,
+                x: &t,
+                y: &r,
+            }],
+            &[],
+        )?;
     }
     if let Some(col) = s.pore_pressure_columns().first() {
         if let Some(p) = s.column(col) {
-            crate::output::plot::plot_pore_pressure(&folder.plots().join("pore_pressure.png"), &[crate::output::plot::Curve { label: name, x: &t, y: &p }], col)?;
+            crate::output::plot::plot_pore_pressure(
+                &folder.plots().join("pore_pressure.png"),
+                &[crate::output::plot::Curve {
+                    label: name,
+                    x: &t,
+                    y: &p,
+                }],
+                col,
+            )?;
         }
     }
     Ok(())
@@ -300,7 +388,9 @@ pub fn plots_for_run(folder: &RunFolder, name: &str) -> Result<()> {
 pub fn write_summary(folder: &RunFolder, name: &str, state: &State, model: &Model) -> Result<()> {
     use crate::output::summary as sm;
     let s = crate::output::series::read_series(&folder.series())?;
-    let (Some(t), Some(r)) = (s.column("time"), s.column("runout")) else { return Ok(()) };
+    let (Some(t), Some(r)) = (s.column("time"), s.column("runout")) else {
+        return Ok(());
+    };
     let fx = s.column("front_x");
     let pp = s.pore_pressure_columns().first().and_then(|c| s.column(c));
     let (x, y, dm): (Vec<f64>, Vec<f64>, Vec<f64>) = match &state.dem {
@@ -312,9 +402,20 @@ pub fn write_summary(folder: &RunFolder, name: &str, state: &State, model: &Mode
         None => (vec![], vec![], vec![]),
     };
     let bin = model.dem.as_ref().map_or(1e-3, |d| 2.0 * d.mean_diameter_m);
-    let deposit = sm::Deposit { x_m: &x, y_m: &y, diameter_m: &dm, wall_x_m: 0.0, bin_width_m: bin };
+    let deposit = sm::Deposit {
+        x_m: &x,
+        y_m: &y,
+        diameter_m: &dm,
+        wall_x_m: 0.0,
+        bin_width_m: bin,
+    };
     let summary = sm::summarize(
-        &sm::CollapseSeries { time_s: &t, runout: &r, front_x_m: fx.as_deref(), pore_pressure_pa: pp.as_deref() },
+        &sm::CollapseSeries {
+            time_s: &t,
+            runout: &r,
+            front_x_m: fx.as_deref(),
+            pore_pressure_pa: pp.as_deref(),
+        },
         Some(&deposit),
         0.4,
     );
@@ -344,24 +445,51 @@ pub fn comparison(out_dir: &Path, runs: &[(String, RunFolder)]) -> Result<()> {
             }
         }
     }
-    std::fs::create_dir_all(out_dir).map_err(|e| crate::output::OutputError::Io { path: out_dir.to_path_buf(), source: e })?;
+    std::fs::create_dir_all(out_dir).map_err(|e| crate::output::OutputError::Io {
+        path: out_dir.to_path_buf(),
+        source: e,
+    })?;
     let curves: Vec<_> = data
         .iter()
-        .filter_map(|(n, t, r, _)| r.as_ref().map(|r| crate::output::plot::Curve { label: n, x: t, y: r }))
+        .filter_map(|(n, t, r, _)| {
+            r.as_ref().map(|r| crate::output::plot::Curve {
+                label: n,
+                x: t,
+                y: r,
+            })
+        })
         .collect();
     if curves.len() >= 2 {
         let refs = [
-            crate::output::plot::RefLine { label: "paper, loose (1.45)", y: 1.45, color_of: None },
-            crate::output::plot::RefLine { label: "paper, dense (1.19)", y: 1.19, color_of: None },
+            crate::output::plot::RefLine {
+                label: "paper, loose (1.45)",
+                y: 1.45,
+                color_of: None,
+            },
+            crate::output::plot::RefLine {
+                label: "paper, dense (1.19)",
+                y: 1.19,
+                color_of: None,
+            },
         ];
         crate::output::plot::plot_runout(&out_dir.join("runout.png"), &curves, &refs)?;
     }
     let pcurves: Vec<_> = data
         .iter()
-        .filter_map(|(n, t, _, p)| p.as_ref().map(|p| crate::output::plot::Curve { label: n, x: t, y: p }))
+        .filter_map(|(n, t, _, p)| {
+            p.as_ref().map(|p| crate::output::plot::Curve {
+                label: n,
+                x: t,
+                y: p,
+            })
+        })
         .collect();
     if pcurves.len() >= 2 {
-        crate::output::plot::plot_pore_pressure(&out_dir.join("pore_pressure.png"), &pcurves, "probe 0")?;
+        crate::output::plot::plot_pore_pressure(
+            &out_dir.join("pore_pressure.png"),
+            &pcurves,
+            "probe 0",
+        )?;
     }
     Ok(())
 }

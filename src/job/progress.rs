@@ -55,8 +55,18 @@ impl Progress {
         } else if self.last_line.elapsed() >= self.every {
             self.last_line = Instant::now();
             let frac = step as f64 / self.end_step.max(1) as f64;
-            let eta = if done > 0 { (self.end_step.saturating_sub(step)) as f64 * wall / done as f64 } else { f64::NAN };
-            tracing::info!("{}: step {step}/{} ({:.1}%), {msg}, ETA {:.0} s", self.name, self.end_step, 100.0 * frac, eta);
+            let eta = if done > 0 {
+                (self.end_step.saturating_sub(step)) as f64 * wall / done as f64
+            } else {
+                f64::NAN
+            };
+            tracing::info!(
+                "{}: step {step}/{} ({:.1}%), {msg}, ETA {:.0} s",
+                self.name,
+                self.end_step,
+                100.0 * frac,
+                eta
+            );
         }
     }
 

@@ -65,7 +65,10 @@ pub struct RunContext {
 /// `lbdem run JOB...`: run each job in order; returns the exit code.
 pub fn run_jobs(args: &RunArgs) -> i32 {
     if let Some(n) = args.threads {
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global() {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build_global()
+        {
             warn!("could not set {n} threads: {e}");
         }
     }
@@ -78,10 +81,27 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
     };
     let start = Instant::now();
     let mut deadline = args.max_wall.map(|d| start + d);
-    if let Some(slurm) = crate::job::signals::slurm_deadline(Duration::from_secs(120)) {
-        deadline = Some(deadline.map_or(slurm, |d| d.min(slurm)));
+    match crate::job::signals::slurm_deadline(Duration::from_secs(120)) {
+        Ok(Some(end)) => {
+            let left = end
+                .duration_since(std::time::SystemTime::now())
+                .unwrap_or(Duration::ZERO);
+            let slurm = start + left;
+            info!(
+                "SLURM_JOB_END_TIME: stopping with a checkpoint {:.0} s from now",
+                left.as_secs_f64()
+            );
+            deadline = Some(deadline.map_or(slurm, |d| d.min(slurm)));
+        }
+        Ok(None) => {}
+        Err(e) => warn!("ignoring SLURM_JOB_END_TIME: {e}"),
     }
-    let ctx = RunContext { runs_dir: args.runs.clone(), signals, deadline, force: args.force };
+    let ctx = RunContext {
+        runs_dir: args.runs.clone(),
+        signals,
+        deadline,
+        force: args.force,
+    };
     let mut finished_runs = Vec::new();
     for job in &args.jobs {
         match run_job(job, &ctx, args.fresh, args.until, &mut Vec::new()) {
@@ -119,18 +139,28 @@ pub fn run_job(
     let folder = RunFolder::new(&ctx.runs_dir, &name);
 
     // The parent, when this is a fork: a checkpoint to start from.
-    let parent_ckpt = match job.start_source().map_err(|e| RunError::Invalid(e.to_string()))? {
+    let parent_ckpt = match job
+        .start_source()
+        .map_err(|e| RunError::Invalid(e.to_string()))?
+    {
         None => None,
         Some(crate::job::StartSource::ParentJob(parent)) => {
             let canon = parent.canonicalize().unwrap_or(parent.clone());
             if chain.contains(&canon) {
-                return Err(RunError::Invalid(format!("cycle of parent jobs through {}", canon.display())));
+                return Err(RunError::Invalid(format!(
+                    "cycle of parent jobs through {}",
+                    canon.display()
+                )));
             }
-            let parent_job = crate::job::load_job(&parent).map_err(|e| RunError::Invalid(e.to_string()))?;
+            let parent_job =
+                crate::job::load_job(&parent).map_err(|e| RunError::Invalid(e.to_string()))?;
             let parent_folder = RunFolder::new(&ctx.runs_dir, parent_job.name());
             let final_ckpt = parent_folder.final_checkpoint();
             if !final_ckpt.exists() {
-                info!("{name}: parent job {} has no final checkpoint yet; running it first", parent.display());
+                info!(
+                    "{name}: parent job {} has no final checkpoint yet; running it first",
+                    parent.display()
+                );
                 chain.push(canon);
                 let (outcome, _) = run_job(&parent, ctx, false, None, chain)?;
                 chain.pop();
@@ -140,11 +170,15 @@ pub fn run_job(
             }
             Some(final_ckpt)
         }
-        Some(crate::job::StartSource::RunFolder(dir)) => Some(RunFolder::at(&dir).final_checkpoint()),
+        Some(crate::job::StartSource::RunFolder(dir)) => {
+            Some(RunFolder::at(&dir).final_checkpoint())
+        }
         Some(crate::job::StartSource::Checkpoint(file)) => Some(file),
     };
 
-    let scene = job.to_scene().map_err(|e| RunError::Invalid(e.to_string()))?;
+    let scene = job
+        .to_scene()
+        .map_err(|e| RunError::Invalid(e.to_string()))?;
     let model = Model::from_scene(&scene).map_err(|e| RunError::Invalid(e.to_string()))?;
 
     // Memory: refuse before allocating anything if it cannot fit.
@@ -159,10 +193,23 @@ pub fn run_job(
         }
     }
 
-    folder.create().map_err(|e| RunError::Failed(format!("{}: {e}", folder.dir().display())))?;
-    let _lock = crate::job::lock::RunLock::acquire(folder.dir()).map_err(|e| RunError::Failed(e.to_string()))?;
-    crate::job::logging::set_run_log(Some(&folder.run_log())).map_err(|e| RunError::Failed(format!("run.log: {e}")))?;
-    let result = run_locked(&job, &scene, &model, &folder, parent_ckpt.as_deref(), ctx, fresh, until_s);
+    folder
+        .create()
+        .map_err(|e| RunError::Failed(format!("{}: {e}", folder.dir().display())))?;
+    let _lock = crate::job::lock::RunLock::acquire(folder.dir())
+        .map_err(|e| RunError::Failed(e.to_string()))?;
+    crate::job::logging::set_run_log(Some(&folder.run_log()))
+        .map_err(|e| RunError::Failed(format!("run.log: {e}")))?;
+    let result = run_locked(
+        &job,
+        &scene,
+        &model,
+        &folder,
+        parent_ckpt.as_deref(),
+        ctx,
+        fresh,
+        until_s,
+    );
     let _ = crate::job::logging::set_run_log(None);
     result.map(|o| (o, folder.dir().to_path_buf()))
 }
@@ -180,16 +227,20 @@ fn run_locked(
 ) -> Result<Outcome, RunError> {
     let name = job.name();
     if fresh {
-        folder.clear_outputs().map_err(|e| RunError::Failed(format!("--fresh: {e}")))?;
+        folder
+            .clear_outputs()
+            .map_err(|e| RunError::Failed(format!("--fresh: {e}")))?;
         info!("{name}: --fresh: previous checkpoints and outputs removed");
     }
 
     // Resume from the newest valid checkpoint, or start (fresh scene or fork of the parent).
-    let newest = checkpoint::newest_valid(&folder.checkpoints()).map_err(|e| RunError::Failed(e.to_string()))?;
+    let newest = checkpoint::newest_valid(&folder.checkpoints())
+        .map_err(|e| RunError::Failed(e.to_string()))?;
     let (mut state, resumed) = match newest {
         Some((path, ck)) => {
             crate::job::check_resume_compatible(job, &ck).map_err(RunError::Invalid)?;
-            let state = State::from_checkpoint(&ck, model).map_err(|e| RunError::Failed(format!("{}: {e}", path.display())))?;
+            let state = State::from_checkpoint(&ck, model)
+                .map_err(|e| RunError::Failed(format!("{}: {e}", path.display())))?;
             info!(
                 "{name}: resuming from {} (step {}, t = {:.6} s)",
                 path.display(),
@@ -206,13 +257,25 @@ fn run_locked(
                 )));
             }
             let state = match parent_ckpt {
-                None => State::from_scene(scene, model).map_err(|e| RunError::Invalid(format!("{name}: {e}")))?,
+                None => State::from_scene(scene, model)
+                    .map_err(|e| RunError::Invalid(format!("{name}: {e}")))?,
                 Some(p) => {
-                    let ck = checkpoint::Checkpoint::open(p).and_then(|c| c.verify().map(|_| c)).map_err(|e| {
-                        RunError::Failed(format!("{name}: parent checkpoint {}: {e}", p.display()))
-                    })?;
-                    let parent = State::from_checkpoint_any(&ck).map_err(|e| RunError::Failed(format!("{}: {e}", p.display())))?;
-                    info!("{name}: forking {} (parent step {}, lineage t = {:.6} s)", p.display(), parent.clock.step, parent.clock.lineage_time_s());
+                    let ck = checkpoint::Checkpoint::open(p)
+                        .and_then(|c| c.verify().map(|_| c))
+                        .map_err(|e| {
+                            RunError::Failed(format!(
+                                "{name}: parent checkpoint {}: {e}",
+                                p.display()
+                            ))
+                        })?;
+                    let parent = State::from_checkpoint_any(&ck)
+                        .map_err(|e| RunError::Failed(format!("{}: {e}", p.display())))?;
+                    info!(
+                        "{name}: forking {} (parent step {}, lineage t = {:.6} s)",
+                        p.display(),
+                        parent.clock.step,
+                        parent.clock.lineage_time_s()
+                    );
                     let lineage = checkpoint::Lineage {
                         parent_hash: ck.file_hash(),
                         parent_path: p.display().to_string(),
@@ -220,17 +283,29 @@ fn run_locked(
                         parent_step: ck.header().step,
                         parent_time_s: ck.header().time_s,
                     };
-                    let mut st = State::fork(parent, scene, model).map_err(|e| RunError::Invalid(format!("{name}: {e}")))?;
+                    let mut st = State::fork(parent, scene, model)
+                        .map_err(|e| RunError::Invalid(format!("{name}: {e}")))?;
                     st.lineage = Some(lineage);
                     st
                 }
             };
-            info!("{name}: starting fresh ({})", if parent_ckpt.is_some() { "fork" } else { "new scene" });
-            folder.write_job_toml(&job.resolved_text()).map_err(|e| RunError::Failed(e.to_string()))?;
+            info!(
+                "{name}: starting fresh ({})",
+                if parent_ckpt.is_some() {
+                    "fork"
+                } else {
+                    "new scene"
+                }
+            );
+            folder
+                .write_job_toml(&job.resolved_text())
+                .map_err(|e| RunError::Failed(e.to_string()))?;
             (state, false)
         }
     };
-    let mut writer = crate::job::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed).map_err(|e| RunError::Failed(e.to_string()))?;
+    let mut writer =
+        crate::job::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)
+            .map_err(|e| RunError::Failed(e.to_string()))?;
     let sched = crate::job::schedule::Schedule::from_job(&job.spec, model);
     let until_step = until_s.map(|t| model.steps_for(t));
     let wall_start = Instant::now();
@@ -240,7 +315,9 @@ fn run_locked(
 
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
-        writer.observe(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
+        writer
+            .observe(&state, model)
+            .map_err(|e| RunError::Failed(e.to_string()))?;
     }
 
     loop {
@@ -253,13 +330,22 @@ fn run_locked(
         if model.deposition.is_some() {
             next = next.min((now / sched.settle_check_every + 1) * sched.settle_check_every);
         }
-        if let Some(s) = writer.snapshot_steps.iter().copied().filter(|&s| s > now).min() {
+        if let Some(s) = writer
+            .snapshot_steps
+            .iter()
+            .copied()
+            .filter(|&s| s > now)
+            .min()
+        {
             next = next.min(s);
         }
         if let Some(u) = until_step {
             if now >= u {
                 write_checkpoint(&state, model, folder, job, &sched, false)?;
-                info!("{name}: reached --until at t = {:.6} s", state.clock.time_s());
+                info!(
+                    "{name}: reached --until at t = {:.6} s",
+                    state.clock.time_s()
+                );
                 return Ok(Outcome::Stopped);
             }
             next = next.min(u);
@@ -268,7 +354,10 @@ fn run_locked(
         let chunk = model.chunk_steps().max(1);
         let target = next.min(now + chunk);
         state.advance(model, target - now).map_err(|e| {
-            let msg = format!("{name}: {e}; the last good checkpoint in {} is kept", folder.checkpoints().display());
+            let msg = format!(
+                "{name}: {e}; the last good checkpoint in {} is kept",
+                folder.checkpoints().display()
+            );
             error!("{msg}");
             RunError::Unstable(msg)
         })?;
@@ -277,21 +366,35 @@ fn run_locked(
 
         let step = state.clock.step;
         if sched.is_series_step(step) || state.stage_just_changed() {
-            writer.observe(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
+            writer
+                .observe(&state, model)
+                .map_err(|e| RunError::Failed(e.to_string()))?;
         }
         if sched.is_vtk_step(step) {
-            writer.vtk(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
+            writer
+                .vtk(&state, model)
+                .map_err(|e| RunError::Failed(e.to_string()))?;
         }
-        writer.snapshot_if_due(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
-        let wall_due = sched.every_wall.is_some_and(|w| last_ckpt_wall.elapsed() >= w);
+        writer
+            .snapshot_if_due(&state, model)
+            .map_err(|e| RunError::Failed(e.to_string()))?;
+        let wall_due = sched
+            .every_wall
+            .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
         if sched.is_checkpoint_step(step) || wall_due {
             write_checkpoint(&state, model, folder, job, &sched, false)?;
             last_ckpt_wall = Instant::now();
         }
         // Stop requests: signals, --max-wall, SLURM end time.
-        let reason = ctx.signals.stop_requested().map(|r| r.to_string()).or_else(|| {
-            ctx.deadline.filter(|d| Instant::now() >= *d).map(|_| "the wall-clock limit".to_string())
-        });
+        let reason = ctx
+            .signals
+            .stop_requested()
+            .map(|r| r.to_string())
+            .or_else(|| {
+                ctx.deadline
+                    .filter(|d| Instant::now() >= *d)
+                    .map(|_| "the wall-clock limit".to_string())
+            });
         if let Some(reason) = reason {
             if !state.is_done() {
                 write_checkpoint(&state, model, folder, job, &sched, false)?;
@@ -303,7 +406,9 @@ fn run_locked(
     }
     progress.finish();
     write_checkpoint(&state, model, folder, job, &sched, true)?;
-    writer.finish(&state, model).map_err(|e| RunError::Failed(e.to_string()))?;
+    writer
+        .finish(&state, model)
+        .map_err(|e| RunError::Failed(e.to_string()))?;
     let wall = wall_start.elapsed().as_secs_f64();
     let steps = state.clock.step - first_step;
     info!(
@@ -325,10 +430,20 @@ fn write_checkpoint(
     sched: &crate::job::schedule::Schedule,
     final_: bool,
 ) -> Result<(), RunError> {
-    state.check_sound(model).map_err(|e| RunError::Unstable(format!("{e}; no checkpoint written from this state")))?;
-    let path = if final_ { folder.final_checkpoint() } else { folder.checkpoints().join(checkpoint::checkpoint_file_name(state.clock.step)) };
+    state
+        .check_sound(model)
+        .map_err(|e| RunError::Unstable(format!("{e}; no checkpoint written from this state")))?;
+    let path = if final_ {
+        folder.final_checkpoint()
+    } else {
+        folder
+            .checkpoints()
+            .join(checkpoint::checkpoint_file_name(state.clock.step))
+    };
     let t0 = Instant::now();
-    let stats = state.write_checkpoint(&path, job.name(), &job.resolved_text()).map_err(|e| RunError::Failed(format!("checkpoint {}: {e}", path.display())))?;
+    let stats = state
+        .write_checkpoint(&path, job.name(), &job.resolved_text())
+        .map_err(|e| RunError::Failed(format!("checkpoint {}: {e}", path.display())))?;
     info!(
         "checkpoint {} ({:.1} MB raw -> {:.1} MB, {:.2} s)",
         path.display(),
@@ -336,6 +451,7 @@ fn write_checkpoint(
         stats.stored_bytes as f64 / 1e6,
         t0.elapsed().as_secs_f64()
     );
-    checkpoint::prune(&folder.checkpoints(), sched.keep).map_err(|e| RunError::Failed(e.to_string()))?;
+    checkpoint::prune(&folder.checkpoints(), sched.keep)
+        .map_err(|e| RunError::Failed(e.to_string()))?;
     Ok(())
 }

@@ -97,10 +97,17 @@ impl Schedule {
             series_every,
             vtk_every: spec.output.vtk_every.map(|v| steps_of(v, dt)),
             checkpoint_every: spec.checkpoint.every.map(|v| steps_of(v, dt)),
-            every_wall: spec.checkpoint.every_wall.as_ref().map(|w| Duration::from_secs_f64(w.seconds)),
+            every_wall: spec
+                .checkpoint
+                .every_wall
+                .as_ref()
+                .map(|w| Duration::from_secs_f64(w.seconds)),
             keep: spec.checkpoint.keep.max(1) as usize,
             end_step: model.end_step,
-            final_settle_steps: model.deposition.as_ref().map_or(0, |d| d.final_settle_steps),
+            final_settle_steps: model
+                .deposition
+                .as_ref()
+                .map_or(0, |d| d.final_settle_steps),
             settle_check_every: series_every,
         }
     }

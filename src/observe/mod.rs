@@ -25,7 +25,12 @@ pub struct Front {
 /// body is — a projected-gap version of "the foremost grain still in contact with the deposit"
 /// that needs no contact graph and is insensitive to a single outlier. The runner uses
 /// `gap_m = 2 d` (two mean diameters). `scratch` is reused to avoid allocation.
-pub fn front(pos_m: &[Vector3<f64>], radius_m: &[f64], gap_m: f64, scratch: &mut Vec<f64>) -> Option<Front> {
+pub fn front(
+    pos_m: &[Vector3<f64>],
+    radius_m: &[f64],
+    gap_m: f64,
+    scratch: &mut Vec<f64>,
+) -> Option<Front> {
     if pos_m.is_empty() {
         return None;
     }
@@ -39,7 +44,10 @@ pub fn front(pos_m: &[Vector3<f64>], radius_m: &[f64], gap_m: f64, scratch: &mut
         }
         front_x = w[1];
     }
-    Some(Front { front_x_m: front_x, max_x_m: *scratch.last().unwrap() })
+    Some(Front {
+        front_x_m: front_x,
+        max_x_m: *scratch.last().unwrap(),
+    })
 }
 
 /// An axis-aligned box (m).
@@ -54,7 +62,9 @@ pub struct Aabb {
 impl Aabb {
     /// Volume (m^3).
     pub fn volume(&self) -> f64 {
-        (0..3).map(|a| (self.max[a] - self.min[a]).max(0.0)).product()
+        (0..3)
+            .map(|a| (self.max[a] - self.min[a]).max(0.0))
+            .product()
     }
     /// Whether a point lies inside (closed on the lower faces, open on the upper).
     pub fn contains(&self, p: &Vector3<f64>) -> bool {
@@ -120,7 +130,12 @@ pub fn max_speed(vel_m_s: &[Vector3<f64>]) -> f64 {
 /// Fig. 2 colouring. Periodic z is irrelevant; x and y are walled in the paper's tank.
 pub fn displacement_xy(pos_m: &[Vector3<f64>], reference_m: &[Vector3<f64>], out: &mut Vec<f64>) {
     out.clear();
-    out.extend(pos_m.iter().zip(reference_m).map(|(p, r)| ((p.x - r.x).powi(2) + (p.y - r.y).powi(2)).sqrt()));
+    out.extend(
+        pos_m
+            .iter()
+            .zip(reference_m)
+            .map(|(p, r)| ((p.x - r.x).powi(2) + (p.y - r.y).powi(2)).sqrt()),
+    );
 }
 
 #[cfg(test)]
@@ -130,7 +145,9 @@ mod tests {
     #[test]
     fn front_ignores_a_flying_grain() {
         let r = 0.5e-3;
-        let mut pos: Vec<Vector3<f64>> = (0..20).map(|i| Vector3::new(i as f64 * 1e-3, 0.0, 0.0)).collect();
+        let mut pos: Vec<Vector3<f64>> = (0..20)
+            .map(|i| Vector3::new(i as f64 * 1e-3, 0.0, 0.0))
+            .collect();
         pos.push(Vector3::new(0.05, 0.0, 0.0));
         let rad = vec![r; pos.len()];
         let f = front(&pos, &rad, 2e-3, &mut Vec::new()).unwrap();
@@ -146,12 +163,19 @@ mod tests {
         for i in 0..20 {
             for j in 0..20 {
                 for k in 0..20 {
-                    pos.push(Vector3::new((i as f64 + 0.5) * a, (j as f64 + 0.5) * a, (k as f64 + 0.5) * a));
+                    pos.push(Vector3::new(
+                        (i as f64 + 0.5) * a,
+                        (j as f64 + 0.5) * a,
+                        (k as f64 + 0.5) * a,
+                    ));
                 }
             }
         }
         let rad = vec![a / 2.0; pos.len()];
-        let bx = Aabb { min: [2.0 * a; 3], max: [18.0 * a; 3] };
+        let bx = Aabb {
+            min: [2.0 * a; 3],
+            max: [18.0 * a; 3],
+        };
         let phi = packing_fraction_in_box(&pos, &rad, &bx);
         assert!((phi - std::f64::consts::PI / 6.0).abs() < 1e-12, "{phi}");
     }

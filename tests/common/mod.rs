@@ -52,12 +52,21 @@ pub fn code(o: &Output) -> i32 {
 
 /// Both streams, for assertion messages.
 pub fn text(o: &Output) -> String {
-    format!("stdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 /// `lbdem inspect PATH --json`, parsed.
 pub fn inspect_json(path: &Path) -> serde_json::Value {
-    let o = Command::new(bin()).arg("inspect").arg(path).arg("--json").output().unwrap();
+    let o = Command::new(bin())
+        .arg("inspect")
+        .arg(path)
+        .arg("--json")
+        .output()
+        .unwrap();
     assert_eq!(code(&o), 0, "inspect failed: {}", text(&o));
     serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("inspect json: {e}: {}", text(&o)))
 }
@@ -65,7 +74,10 @@ pub fn inspect_json(path: &Path) -> serde_json::Value {
 /// The `state_hash` of a run folder's newest valid checkpoint (final when finished).
 pub fn state_hash(run_dir: &Path) -> String {
     let v = inspect_json(run_dir);
-    v["state_hash"].as_str().map(str::to_string).unwrap_or_else(|| v["state_hash"].to_string())
+    v["state_hash"]
+        .as_str()
+        .map(str::to_string)
+        .unwrap_or_else(|| v["state_hash"].to_string())
 }
 
 /// Send a signal to a child.
@@ -78,7 +90,10 @@ pub fn signal(child: &std::process::Child, sig: i32) {
 /// Number of data rows of series.csv whose first column (time) parses, and those times.
 pub fn series_times(run_dir: &Path) -> Vec<f64> {
     let text = std::fs::read_to_string(run_dir.join("series.csv")).unwrap_or_default();
-    text.lines().skip(1).filter_map(|l| l.split(',').next()?.trim().parse().ok()).collect()
+    text.lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next()?.trim().parse().ok())
+        .collect()
 }
 
 /// A small dry DEM job: `count` paper-like grains (softened, E = 1e7) settling in a 10 x 10 x 4 mm

@@ -1,0 +1,219 @@
+//! `lbdem bench`: speed benchmarks of each kernel, measured on this machine, printed as a
+//! table and written as CSV under `bench-results/`. Long accuracy-versus-cost studies live here
+//! too (not in the test suite).
+
+use crate::cli::exit;
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Arguments of `lbdem bench`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Which benchmark.
+    #[command(subcommand)]
+    pub which: BenchWhich,
+    /// Folder for the CSV results.
+    #[arg(long, default_value = "bench-results", global = true)]
+    pub out: PathBuf,
+}
+
+/// The benchmarks.
+#[derive(clap::Subcommand, Debug, Clone)]
+pub enum BenchWhich {
+    /// Fluid kernel MLUPS (periodic 128^3, walls 256x128x64; f32, f64) next to the measured
+    /// read-modify-write bandwidth roofline.
+    Lbm {
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Timed steps per repeat.
+        #[arg(long, default_value_t = 20)]
+        steps: u64,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+    },
+    /// Checkpoint write/read MB/s and compression ratio, with and without byte shuffle, on a
+    /// fluid at rest and in motion.
+    Checkpoint {
+        /// Lattice size per axis of the synthetic state.
+        #[arg(long, default_value_t = 96)]
+        n: usize,
+    },
+    /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
+    /// paper's grains at a given resolution, relative to a plain fluid step.
+    Coupling {
+        /// Cells per grain diameter.
+        #[arg(long, value_delimiter = ',', default_value = "8,20")]
+        cells_per_diameter: Vec<f64>,
+        /// Number of grains.
+        #[arg(long, default_value_t = crate::coupling::bench::PAPER_GRAINS)]
+        grains: usize,
+    },
+}
+
+fn write_csv(out: &std::path::Path, name: &str, header: &str, rows: &[String]) {
+    if std::fs::create_dir_all(out).is_err() {
+        return;
+    }
+    let path = out.join(name);
+    if let Ok(mut f) = std::fs::File::create(&path) {
+        let _ = writeln!(f, "{header}");
+        for r in rows {
+            let _ = writeln!(f, "{r}");
+        }
+        println!("(written to {})", path.display());
+    }
+}
+
+/// Run a benchmark; returns the exit code.
+pub fn run(args: &BenchArgs) -> i32 {
+    match &args.which {
+        BenchWhich::Lbm {
+            threads,
+            steps,
+            reps,
+        } => {
+            let mut rows = Vec::new();
+            println!(
+                "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9}",
+                "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
+            );
+            for &t in threads {
+                let bw = crate::lbm::bench::update_bandwidth_gbs(t, 1 << 28, 3);
+                for r in crate::lbm::bench::standard(&[t], *steps, *reps) {
+                    let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
+                    let roof = bw * 1e9 / bytes / 1e6;
+                    println!(
+                        "{:<22} {:>5} {:>7} {:>9.1} {:>8.1} {:>10.1} {:>8.0}%",
+                        r.case,
+                        format!("{:?}", r.precision).to_lowercase(),
+                        r.threads,
+                        r.mlups,
+                        r.gbytes_s,
+                        roof,
+                        100.0 * r.mlups / roof
+                    );
+                    rows.push(format!(
+                        "{},{:?},{},{},{},{},{}",
+                        r.case, r.precision, r.threads, r.mlups, r.gbytes_s, bw, roof
+                    ));
+                }
+            }
+            write_csv(
+                &args.out,
+                "lbm.csv",
+                "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups",
+                &rows,
+            );
+            exit::OK
+        }
+        BenchWhich::Checkpoint { n } => {
+            let dims = [*n, *n, *n];
+            let dir = match tempfile_dir() {
+                Ok(d) => d,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return exit::FAILURE;
+                }
+            };
+            let mut rows = Vec::new();
+            for (label, data) in [
+                (
+                    "fluid at rest",
+                    crate::checkpoint::bench::fluid_at_rest(dims, 1),
+                ),
+                (
+                    "fluid in motion",
+                    crate::checkpoint::bench::fluid_in_motion(dims, 1),
+                ),
+            ] {
+                let f32s = crate::checkpoint::bench::to_f32(&data);
+                let arrays = [(
+                    "fluid_f32",
+                    crate::checkpoint::bench::BenchArray::F32(&f32s),
+                )];
+                match crate::checkpoint::bench::run(&dir, &arrays, 3, 2, 3) {
+                    Ok(res) => {
+                        println!("{label} ({} cells, f32):", n * n * n);
+                        println!("{}", crate::checkpoint::bench::format_results(&res));
+                        for r in res {
+                            rows.push(format!(
+                                "{label},{},{},{},{},{},{}",
+                                r.shuffle,
+                                r.raw_bytes,
+                                r.stored_bytes,
+                                r.ratio,
+                                r.write_mb_s,
+                                r.read_mb_s
+                            ));
+                        }
+                    }
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return exit::FAILURE;
+                    }
+                }
+            }
+            let _ = std::fs::remove_dir_all(&dir);
+            write_csv(
+                &args.out,
+                "checkpoint.csv",
+                "state,shuffle,raw_bytes,stored_bytes,ratio,write_mb_s,read_mb_s",
+                &rows,
+            );
+            exit::OK
+        }
+        BenchWhich::Coupling {
+            cells_per_diameter,
+            grains,
+        } => {
+            let mut rows = Vec::new();
+            for &c in cells_per_diameter {
+                let scene = crate::coupling::bench::paper_like_packing(*grains, c, 1);
+                let params = crate::coupling::CouplingParams::paper(1.0);
+                let (t, _) = crate::coupling::bench::time_coupling(&scene, &params, 3);
+                let grid = crate::lbm::Grid {
+                    n: scene.grid_n,
+                    periodic: scene.periodic,
+                };
+                let fluid = crate::lbm::bench::measure(
+                    grid,
+                    crate::lbm::Precision::F32,
+                    rayon::current_num_threads(),
+                    3,
+                    1,
+                );
+                let fluid_step_s = t.lattice_cells as f64 / (fluid.mlups * 1e6);
+                let ratio = (t.build_s + t.forces_s) / fluid_step_s;
+                println!(
+                    "{c} cells/d: {} grains, {} cells, {} covered, build {:.4} s + forces {:.4} s per step; plain fluid step {:.4} s; coupling / fluid = {:.2}",
+                    t.grains, t.lattice_cells, t.covered_cells, t.build_s, t.forces_s, fluid_step_s, ratio
+                );
+                rows.push(format!(
+                    "{c},{},{},{},{},{},{},{}",
+                    t.grains,
+                    t.lattice_cells,
+                    t.covered_cells,
+                    t.build_s,
+                    t.forces_s,
+                    fluid_step_s,
+                    ratio
+                ));
+            }
+            write_csv(
+                &args.out,
+                "coupling.csv",
+                "cells_per_diameter,grains,cells,covered_cells,build_s,forces_s,fluid_step_s,ratio",
+                &rows,
+            );
+            exit::OK
+        }
+    }
+}
+
+fn tempfile_dir() -> std::io::Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("lbdem-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
