@@ -496,9 +496,15 @@ pub(crate) fn step<T: Real>(
         rows,
         n_blocks,
     };
-    let avx2 = has_avx2();
+    let level = simd_level();
     (0..n_blocks).into_par_iter().for_each(|b| {
-        if avx2 {
+        if level == 2 {
+            // SAFETY: the CPU supports AVX-512F (checked at run time).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                run_block_avx512(&ctx, b)
+            }
+        } else if level == 1 {
             // SAFETY: the CPU supports AVX2 (checked at run time).
             #[cfg(target_arch = "x86_64")]
             unsafe {
@@ -527,15 +533,51 @@ struct Ctx<'a, T> {
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
 unsafe impl<T: Send> Sync for Ctx<'_, T> {}
 
-fn has_avx2() -> bool {
+/// 2 with AVX-512F, 1 with AVX2, 0 otherwise. Vector width changes no result (no FMA
+/// contraction, IEEE division), so every level gives bitwise the same lattice.
+fn simd_level() -> u8 {
+    #[cfg(test)]
+    {
+        let forced = tests::FORCE_LEVEL.load(std::sync::atomic::Ordering::Relaxed);
+        if forced != u8::MAX {
+            return forced;
+        }
+    }
     #[cfg(target_arch = "x86_64")]
     {
-        std::is_x86_feature_detected!("avx2")
+        if std::is_x86_feature_detected!("avx512f") {
+            2
+        } else if std::is_x86_feature_detected!("avx2") {
+            1
+        } else {
+            0
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        0
     }
+}
+
+#[cfg(test)]
+fn simd_level_detected() -> u8 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return 2;
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            return 1;
+        }
+    }
+    0
+}
+
+/// [`run_block`] compiled for AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_block_avx512<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
+    run_block(ctx, b)
 }
 
 /// [`run_block`] compiled for AVX2 (wider vectors; no FMA, so results are bitwise those of
@@ -715,4 +757,48 @@ fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = (usize
     let first = (x0 == 0).then_some((0, 0));
     let last = (x0 + len == nx).then_some((nx - 1, 1));
     first.into_iter().chain(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Fluid, FluidParams, Grid, PartialSolid, Precision, RawDistributions};
+    use std::sync::atomic::{AtomicU8, Ordering};
+
+    /// Test-only override of the SIMD level (u8::MAX: detect).
+    pub(super) static FORCE_LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
+
+    #[test]
+    fn simd_levels_give_bitwise_identical_lattices() {
+        let run = |level: u8| {
+            FORCE_LEVEL.store(level, Ordering::Relaxed);
+            let grid = Grid {
+                n: [70, 9, 6],
+                periodic: [false, true, false],
+            };
+            let mut f = Fluid::new(grid, Precision::F32).unwrap();
+            f.set_equilibrium(|[x, y, z]| {
+                (
+                    1.0 + 0.001 * (x as f64).sin(),
+                    [0.01 * (y as f64).cos(), 0.0, 0.003 * z as f64],
+                )
+            });
+            let mut p = FluidParams::bgk(0.57);
+            p.body_force = [1e-5, 2e-6, 0.0];
+            p.face_velocity[0][1] = [0.0, 0.02, 0.01];
+            let mut psm = PartialSolid::new();
+            for _ in 0..9 {
+                f.step(&p, &mut psm);
+            }
+            let RawDistributions::F32(d) = f.raw() else {
+                unreachable!()
+            };
+            d.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let levels: Vec<u8> = (0..=super::simd_level_detected()).collect();
+        let base = run(0);
+        for l in levels {
+            assert!(run(l) == base, "level {l} differs");
+        }
+        FORCE_LEVEL.store(u8::MAX, Ordering::Relaxed);
+    }
 }
