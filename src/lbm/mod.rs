@@ -15,6 +15,34 @@
 //!
 //! [`Fluid`] holds state only; the physical parameters come in a [`FluidParams`] on every
 //! step, so a checkpoint needs only [`Fluid::raw`], [`Fluid::steps_done`] and the obstacles.
+//!
+//! Choices made here (the contract is silent on them):
+//! - Both precisions store g_i = f_i - w_i (not only f32), so the code is one generic kernel;
+//!   arithmetic runs in the storage precision, the partially saturated cells in f64.
+//! - BGK is run as TRT with omega- = omega+. Guo forcing is split into its even and odd parts,
+//!   relaxed with omega+ and omega- respectively (Seta 2013), which gives the Poiseuille slip
+//!   F (16 Lambda - 3) / (24 nu) of validation.md §1.1 exactly.
+//! - Moving walls use rho_w = 1 in the bounce-back term 6 w_i c_i . u_w (exact mass
+//!   conservation for tangential motion); a link crossing two walls (an edge) adds both faces'
+//!   terms. Only the tangential part of a face velocity is used.
+//! - In a partially saturated cell the whole plain-fluid update, forcing included, is scaled by
+//!   1 - B_tot (paper eq. 2.9 with the Guo term inside Omega^fluid); the cells must be fluid
+//!   cells (not obstacles).
+//! - The kernel is compiled three times (baseline, AVX2, AVX-512F) and picked at run time; no
+//!   FMA contraction, so every level gives bitwise the same result.
+//!
+//! ```
+//! use lbdem::lbm::{Fluid, FluidParams, Grid, PartialSolid, Precision};
+//! let grid = Grid { n: [8, 6, 4], periodic: [true, false, true] };
+//! let mut fluid = Fluid::new(grid, Precision::F32).unwrap();
+//! let params = FluidParams { body_force: [1e-6, 0.0, 0.0], ..FluidParams::bgk(0.8) };
+//! let mut psm = PartialSolid::new();
+//! for _ in 0..10 {
+//!     fluid.step(&params, &mut psm);
+//! }
+//! let (rho, u) = fluid.density_velocity(grid.index(3, 2, 1), &params);
+//! assert!(u[0] > 0.0 && (rho - 1.0).abs() < 1e-6);
+//! ```
 
 pub mod bench;
 mod fluid;
