@@ -153,14 +153,14 @@ fn all_finite(f: &Fluid) -> bool {
 /// A box with walls, a moving lid, a body force, an obstacle and partially saturated cells.
 fn busy_case(precision: Precision) -> (Fluid, FluidParams, PartialSolid) {
     let grid = Grid {
-        n: [37, 10, 9],
+        n: [100, 10, 9],
         periodic: [true, false, false],
     };
     let mut fluid = Fluid::new(grid, precision).unwrap();
     let mut solid = vec![false; grid.cells()];
     for z in 3..6 {
         for y in 2..5 {
-            solid[grid.index(20, y, z)] = true;
+            solid[grid.index(50, y, z)] = true;
         }
     }
     fluid.set_obstacles(&solid).unwrap();
@@ -168,6 +168,7 @@ fn busy_case(precision: Precision) -> (Fluid, FluidParams, PartialSolid) {
     p.body_force = [1e-5, 0.0, 0.0];
     let mut psm = PartialSolid::new();
     for (n, cell) in [
+        grid.index(70, 3, 3),
         grid.index(5, 5, 5),
         grid.index(6, 5, 5),
         grid.index(36, 9, 8),
@@ -281,13 +282,15 @@ fn obstacle_channel_matches_wall_channel() {
         ..FluidParams::bgk(0.8)
     };
     let mut psm = PartialSolid::new();
+    // nx = 100: the wall channel runs interior chunks on the direct path, the solid one the
+    // per-cell path.
     let walls = Grid {
-        n: [5, h, 3],
+        n: [100, h, 3],
         periodic: [true, false, true],
     };
     let mut a = Fluid::new(walls, Precision::F64).unwrap();
     let solids = Grid {
-        n: [5, h + 2, 3],
+        n: [100, h + 2, 3],
         periodic: [true; 3],
     };
     let mut b = Fluid::new(solids, Precision::F64).unwrap();
@@ -304,13 +307,13 @@ fn obstacle_channel_matches_wall_channel() {
         b.step(&p, &mut psm);
     }
     for y in 0..h {
-        for x in 0..5 {
+        for x in 0..100 {
             let (_, ua) = a.density_velocity(walls.index(x, y, 1), &p);
             let (_, ub) = b.density_velocity(solids.index(x, y + 1, 1), &p);
             assert!(ua[0] > 1e-6);
             assert!(
                 (ua[0] - ub[0]).abs() < 1e-13 * ua[0].abs().max(1e-3),
-                "y {y}: {} vs {}",
+                "x {x} y {y}: {} vs {}",
                 ua[0],
                 ub[0]
             );

@@ -373,6 +373,27 @@ fn collide_chunk<T: Real, const FORCE: bool>(buf: &mut [[T; CH]; Q], k: &Consts<
     }
 }
 
+/// [`collide_chunk`] reading the pre-collision populations straight from the lattice
+/// (`src[i]` points at CH consecutive values of direction i) and writing the post-collision
+/// ones to `buf`, which cannot alias the lattice.
+///
+/// # Safety
+/// Each `src[i]` must be valid for CH reads.
+#[inline(always)]
+unsafe fn collide_direct<T: Real, const FORCE: bool>(
+    src: &[*const T; Q],
+    buf: &mut [[T; CH]; Q],
+    k: &Consts<T>,
+) {
+    for c in 0..CH {
+        let g: [T; Q] = std::array::from_fn(|i| unsafe { *src[i].add(c) });
+        let out = collide_cell::<T, FORCE>(&g, k);
+        for i in 0..Q {
+            buf[i][c] = out[i];
+        }
+    }
+}
+
 /// Shifted equilibrium g_i^eq = f_i^eq - w_i (f64), for the solid collision.
 #[inline]
 fn geq(i: usize, drho: f64, rho: f64, u: [f64; 3]) -> f64 {
@@ -478,6 +499,10 @@ pub(crate) fn step<T: Real>(
             "PartialSolid cell out of range"
         );
     }
+    assert!(
+        psm.cells.windows(2).all(|w| w[0] < w[1]),
+        "PartialSolid cells must be strictly increasing"
+    );
     let consts = Consts::<T>::new(params);
     let hf = params.body_force.map(|v| 0.5 * v);
     let ptr = SyncPtr(data.as_mut_ptr());
@@ -618,10 +643,36 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         } else {
             [[(0, 0.0); 5]; 2]
         };
+        let any_k = desc.iter().any(|d| d.k != 0.0);
         let mut x0 = 0;
         while x0 < nx {
             let len = CH.min(nx - x0);
             let cell0 = row * nx + x0;
+            let no_psm_here =
+                cursor >= psm_ref.cells.len() || psm_ref.cells[cursor] as usize >= cell0 + len;
+            if !slow && !any_k && len == CH && x0 > 0 && x0 + len < nx && no_psm_here {
+                // ---- interior chunk: collide straight from the 19 source runs ----
+                // SAFETY: 0 < x0 and x0 + CH < nx, so every run base + x + shift lies in this
+                // row's source rows (lo <= 1, hi >= nx - 1).
+                let src: [*const T; Q] = std::array::from_fn(|i| unsafe {
+                    ptr.get()
+                        .add((desc[i].base as isize + x0 as isize + desc[i].shift) as usize)
+                        as *const T
+                });
+                unsafe {
+                    if consts.force {
+                        collide_direct::<T, true>(&src, &mut buf, consts);
+                    } else {
+                        collide_direct::<T, false>(&src, &mut buf, consts);
+                    }
+                    for i in 0..Q {
+                        let dst = src[i] as *mut T;
+                        copy_run(buf[OPP[i]].as_ptr(), dst, CH);
+                    }
+                }
+                x0 += len;
+                continue;
+            }
             // ---- load ----
             // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
             // loc return in-range cells) and belongs to this chunk's cells only.
