@@ -373,6 +373,27 @@ fn collide_chunk<T: Real, const FORCE: bool>(buf: &mut [[T; CH]; Q], k: &Consts<
     }
 }
 
+/// [`collide_chunk`] reading the pre-collision populations straight from the lattice
+/// (`src[i]` points at CH consecutive values of direction i) and writing the post-collision
+/// ones to `buf`, which cannot alias the lattice.
+///
+/// # Safety
+/// Each `src[i]` must be valid for CH reads.
+#[inline(always)]
+unsafe fn collide_direct<T: Real, const FORCE: bool>(
+    src: &[*const T; Q],
+    buf: &mut [[T; CH]; Q],
+    k: &Consts<T>,
+) {
+    for c in 0..CH {
+        let g: [T; Q] = std::array::from_fn(|i| unsafe { *src[i].add(c) });
+        let out = collide_cell::<T, FORCE>(&g, k);
+        for i in 0..Q {
+            buf[i][c] = out[i];
+        }
+    }
+}
+
 /// Shifted equilibrium g_i^eq = f_i^eq - w_i (f64), for the solid collision.
 #[inline]
 fn geq(i: usize, drho: f64, rho: f64, u: [f64; 3]) -> f64 {
@@ -478,6 +499,10 @@ pub(crate) fn step<T: Real>(
             "PartialSolid cell out of range"
         );
     }
+    assert!(
+        psm.cells.windows(2).all(|w| w[0] < w[1]),
+        "PartialSolid cells must be strictly increasing"
+    );
     let consts = Consts::<T>::new(params);
     let hf = params.body_force.map(|v| 0.5 * v);
     let ptr = SyncPtr(data.as_mut_ptr());
@@ -496,9 +521,15 @@ pub(crate) fn step<T: Real>(
         rows,
         n_blocks,
     };
-    let avx2 = has_avx2();
+    let level = simd_level();
     (0..n_blocks).into_par_iter().for_each(|b| {
-        if avx2 {
+        if level == 2 {
+            // SAFETY: the CPU supports AVX-512F (checked at run time).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                run_block_avx512(&ctx, b)
+            }
+        } else if level == 1 {
             // SAFETY: the CPU supports AVX2 (checked at run time).
             #[cfg(target_arch = "x86_64")]
             unsafe {
@@ -527,15 +558,51 @@ struct Ctx<'a, T> {
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
 unsafe impl<T: Send> Sync for Ctx<'_, T> {}
 
-fn has_avx2() -> bool {
+/// 2 with AVX-512F, 1 with AVX2, 0 otherwise. Vector width changes no result (no FMA
+/// contraction, IEEE division), so every level gives bitwise the same lattice.
+fn simd_level() -> u8 {
+    #[cfg(test)]
+    {
+        let forced = tests::FORCE_LEVEL.load(std::sync::atomic::Ordering::Relaxed);
+        if forced != u8::MAX {
+            return forced;
+        }
+    }
     #[cfg(target_arch = "x86_64")]
     {
-        std::is_x86_feature_detected!("avx2")
+        if std::is_x86_feature_detected!("avx512f") {
+            2
+        } else if std::is_x86_feature_detected!("avx2") {
+            1
+        } else {
+            0
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        false
+        0
     }
+}
+
+#[cfg(test)]
+fn simd_level_detected() -> u8 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return 2;
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            return 1;
+        }
+    }
+    0
+}
+
+/// [`run_block`] compiled for AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_block_avx512<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
+    run_block(ctx, b)
 }
 
 /// [`run_block`] compiled for AVX2 (wider vectors; no FMA, so results are bitwise those of
@@ -576,10 +643,36 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         } else {
             [[(0, 0.0); 5]; 2]
         };
+        let any_k = desc.iter().any(|d| d.k != 0.0);
         let mut x0 = 0;
         while x0 < nx {
             let len = CH.min(nx - x0);
             let cell0 = row * nx + x0;
+            let no_psm_here =
+                cursor >= psm_ref.cells.len() || psm_ref.cells[cursor] as usize >= cell0 + len;
+            if !slow && !any_k && len == CH && x0 > 0 && x0 + len < nx && no_psm_here {
+                // ---- interior chunk: collide straight from the 19 source runs ----
+                // SAFETY: 0 < x0 and x0 + CH < nx, so every run base + x + shift lies in this
+                // row's source rows (lo <= 1, hi >= nx - 1).
+                let src: [*const T; Q] = std::array::from_fn(|i| unsafe {
+                    ptr.get()
+                        .add((desc[i].base as isize + x0 as isize + desc[i].shift) as usize)
+                        as *const T
+                });
+                unsafe {
+                    if consts.force {
+                        collide_direct::<T, true>(&src, &mut buf, consts);
+                    } else {
+                        collide_direct::<T, false>(&src, &mut buf, consts);
+                    }
+                    for i in 0..Q {
+                        let dst = src[i] as *mut T;
+                        copy_run(buf[OPP[i]].as_ptr(), dst, CH);
+                    }
+                }
+                x0 += len;
+                continue;
+            }
             // ---- load ----
             // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
             // loc return in-range cells) and belongs to this chunk's cells only.
@@ -715,4 +808,48 @@ fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = (usize
     let first = (x0 == 0).then_some((0, 0));
     let last = (x0 + len == nx).then_some((nx - 1, 1));
     first.into_iter().chain(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Fluid, FluidParams, Grid, PartialSolid, Precision, RawDistributions};
+    use std::sync::atomic::{AtomicU8, Ordering};
+
+    /// Test-only override of the SIMD level (u8::MAX: detect).
+    pub(super) static FORCE_LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
+
+    #[test]
+    fn simd_levels_give_bitwise_identical_lattices() {
+        let run = |level: u8| {
+            FORCE_LEVEL.store(level, Ordering::Relaxed);
+            let grid = Grid {
+                n: [70, 9, 6],
+                periodic: [false, true, false],
+            };
+            let mut f = Fluid::new(grid, Precision::F32).unwrap();
+            f.set_equilibrium(|[x, y, z]| {
+                (
+                    1.0 + 0.001 * (x as f64).sin(),
+                    [0.01 * (y as f64).cos(), 0.0, 0.003 * z as f64],
+                )
+            });
+            let mut p = FluidParams::bgk(0.57);
+            p.body_force = [1e-5, 2e-6, 0.0];
+            p.face_velocity[0][1] = [0.0, 0.02, 0.01];
+            let mut psm = PartialSolid::new();
+            for _ in 0..9 {
+                f.step(&p, &mut psm);
+            }
+            let RawDistributions::F32(d) = f.raw() else {
+                unreachable!()
+            };
+            d.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let levels: Vec<u8> = (0..=super::simd_level_detected()).collect();
+        let base = run(0);
+        for l in levels {
+            assert!(run(l) == base, "level {l} differs");
+        }
+        FORCE_LEVEL.store(u8::MAX, Ordering::Relaxed);
+    }
 }
