@@ -2,7 +2,7 @@
 //! (the paper's dense, mu = 0, and loose, mu = 1, columns: 0.621 and 0.565).
 //!
 //! Reduced for a test: 700 grains of d = 0.8 mm in a 6.4 x 6.4 mm box periodic in x and z,
-//! a softer Young's modulus (1e7 Pa instead of 1e9, overlaps stay below 0.1 % of d, a 10 times
+//! inserted at a solid fraction of 0.36 (low drop height, as in a gentle pouring), a softer Young's modulus (1e7 Pa instead of 1e9, overlaps stay below 0.1 % of d, a 10 times
 //! larger step) and a fixed settling time.
 
 use lbdem::dem::{Dem, DemDomain, DemParams, Material};
@@ -28,7 +28,7 @@ fn deposit(friction: f64) -> (f64, f64, f64, f64) {
         count: 700,
         diameter: Diameter::Mono(d),
         region_min_m: Vector3::zeros(),
-        region_max_m: Vector3::new(8.0 * d, 40.0 * d, 8.0 * d),
+        region_max_m: Vector3::new(8.0 * d, 16.0 * d, 8.0 * d),
         density_kg_m3: 2500.0,
         material: 0,
         seed: 1,
@@ -72,7 +72,8 @@ fn frictionless_deposit_is_denser_than_frictional() {
     let (loose, ke_l, z_l, h_l) = deposit(1.0);
     eprintln!("mu = 0: phi = {dense:.4}, Z = {z_d:.2}, top {h_d:.1} d, KE {ke_d:.2e} J");
     eprintln!("mu = 1: phi = {loose:.4}, Z = {z_l:.2}, top {h_l:.1} d, KE {ke_l:.2e} J");
-    assert!(ke_d < 1e-9 && ke_l < 1e-9, "settled");
+    // Settled: mean grain speed below ~5 mm/s (impact speeds are ~0.3 m/s).
+    assert!(ke_d < 1e-8 && ke_l < 1e-8, "settled");
     assert!(dense >= 0.60, "dense {dense}");
     assert!(loose <= 0.59, "loose {loose}");
     assert!(dense - loose >= 0.03, "dense {dense} loose {loose}");

@@ -1,0 +1,69 @@
+//! DEM speed: particle-steps per second on a settled packing of the paper's grains with 1 and
+//! 2 threads (issue 3). `cargo bench --bench dem`; environment: `DEM_BENCH_N` (grains, default
+//! 9000), `DEM_BENCH_STEPS` (timed steps, default 3000), `DEM_BENCH_THREADS` (default "1,2"),
+//! `DEM_BENCH_CACHE` (a file to keep the settled packing in between runs).
+
+use lbdem::dem::{bench, Dem};
+
+fn env<T: std::str::FromStr>(k: &str, default: T) -> T {
+    std::env::var(k)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() -> anyhow::Result<()> {
+    let n: usize = env("DEM_BENCH_N", 9000);
+    let steps: usize = env("DEM_BENCH_STEPS", 3000);
+    let threads: Vec<usize> = std::env::var("DEM_BENCH_THREADS")
+        .unwrap_or_else(|_| "1,2".into())
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    let cache = std::env::var("DEM_BENCH_CACHE").ok();
+    let cfg = bincode::config::standard();
+    let cached: Option<Dem> = cache
+        .as_ref()
+        .and_then(|c| std::fs::read(c).ok())
+        .and_then(|b| {
+            bincode::serde::decode_from_slice::<Dem, _>(&b, cfg)
+                .ok()
+                .map(|x| x.0)
+        })
+        .filter(|d| d.particles.len() == n);
+    let dem = match cached {
+        Some(d) => d,
+        None => {
+            let t = std::time::Instant::now();
+            let d = bench::settled_packing(n, 1)?;
+            eprintln!("settled {n} grains in {:.1} s", t.elapsed().as_secs_f64());
+            if let Some(c) = &cache {
+                std::fs::write(c, bincode::serde::encode_to_vec(&d, cfg)?)?;
+            }
+            d
+        }
+    };
+    let top = dem.particles.pos.iter().map(|x| x.y).fold(0.0, f64::max);
+    eprintln!(
+        "packing: {} grains, top at {:.2} mm, KE {:.3e} J",
+        dem.particles.len(),
+        top * 1e3,
+        dem.kinetic_energy_j()
+    );
+    let r = bench::measure(&dem, &bench::paper_params(), steps, &threads)?;
+    println!(
+        "particles {}  coordination {:.2}  listed pairs {}",
+        r.particles, r.coordination, r.listed_pairs
+    );
+    for run in &r.runs {
+        println!(
+            "threads {}  steps {}  wall {:.2} s  {:.3} M particle-steps/s  list builds {}",
+            run.threads,
+            run.steps,
+            run.wall_s,
+            run.particle_steps_per_s / 1e6,
+            run.neighbour_builds
+        );
+    }
+    Ok(())
+}
