@@ -10,7 +10,7 @@
 //!   since the last build exceeds half the skin ([`neighbour`]).
 //! - Integration: symplectic Euler (kick then drift) for translation and rotation,
 //!   v_{n+1} = v_n + F(x_n, v_n)/m dt, x_{n+1} = x_n + v_{n+1} dt, the same for omega with the
-//!   torque, and q_{n+1} = exp(omega_{n+1} dt) q_n for the orientation. Forces are recomputed
+//!   torque, and q_{n+1} = normalise(q_n + dt/2 (0, omega_{n+1}) q_n) for the orientation. Forces are recomputed
 //!   from the state at the start of each step, so the state needs no stored forces.
 //!
 //! **Determinism.** Each pair's force is computed once (in parallel over pairs, each pair reading
@@ -424,7 +424,8 @@ impl Dem {
     }
 
     /// Drops the neighbour list, so that the next step rebuilds it from [`Contacts`] (what a
-    /// resumed run does). The trajectory does not change.
+    /// resumed run does). The trajectory does not change. Call it after editing particle
+    /// positions or radii by hand (a change of the particle count is detected).
     pub fn invalidate_neighbours(&mut self) {
         self.nlist = None;
     }
@@ -451,13 +452,13 @@ impl Dem {
         if !(params.skin_m > 0.0 && params.skin_m.is_finite()) {
             return bad(format!("skin_m must be positive, got {}", params.skin_m));
         }
-        if !(params.max_overlap_fraction > 0.0) {
+        if !positive(params.max_overlap_fraction) {
             return bad(format!(
                 "max_overlap_fraction must be positive, got {}",
                 params.max_overlap_fraction
             ));
         }
-        if !(params.fluid_density_kg_m3 >= 0.0) {
+        if params.fluid_density_kg_m3.is_nan() || params.fluid_density_kg_m3 < 0.0 {
             return bad(format!(
                 "fluid density must be >= 0, got {}",
                 params.fluid_density_kg_m3
@@ -509,7 +510,7 @@ impl Dem {
             )));
         }
         for a in 0..3 {
-            if !(self.domain.size_m[a] > 0.0) {
+            if !positive(self.domain.size_m[a]) {
                 return bad(format!(
                     "domain size must be positive, got {:?}",
                     self.domain.size_m
@@ -545,8 +546,15 @@ impl Dem {
     /// last good checkpoint rather than continuing.
     pub fn step(&mut self, params: &DemParams, n_steps: usize) -> Result<(), DemError> {
         self.validate(params)?;
+        if n_steps == 0 {
+            return Ok(());
+        }
         self.prepare(params);
-        if self.nlist.is_none() {
+        let stale = self
+            .nlist
+            .as_ref()
+            .is_some_and(|l| l.pos_at_build.len() != self.particles.len());
+        if self.nlist.is_none() || stale {
             let mut l = NeighbourList::default();
             l.build(
                 &self.particles.pos,
@@ -797,10 +805,11 @@ impl Dem {
                         }
                     }
                     x[k] = xn;
-                    let rot = w[k] * dt;
-                    if rot != Vector3::zeros() {
-                        q[k] = UnitQuaternion::from_scaled_axis(rot) * q[k];
-                    }
+                    // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
+                    // trigonometry; orientation does not feed back into sphere dynamics.
+                    let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
+                    let qq = q[k].into_inner();
+                    q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
                     let d2 = min_image(xn - pos_at_build[i], size, periodic).norm_squared();
                     if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
                     {
@@ -918,6 +927,11 @@ impl Dem {
             .collect();
         self.nlist = None;
     }
+}
+
+/// `x > 0` (false for NaN).
+pub(crate) fn positive(x: f64) -> bool {
+    x > 0.0
 }
 
 /// Deterministic reduction of overlap-guard violations: largest fraction, then lowest index.

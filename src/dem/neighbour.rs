@@ -74,8 +74,8 @@ impl Grid {
         let total = (n[0] * n[1] * n[2]) as f64;
         if total > cap {
             let f = (cap / total).cbrt();
-            for a in 0..3 {
-                n[a] = ((n[a] as f64 * f).floor() as usize).max(1);
+            for v in n.iter_mut() {
+                *v = ((*v as f64 * f).floor() as usize).max(1);
             }
         }
         let mut inv_cell = [0.0; 3];
@@ -254,10 +254,9 @@ impl NeighbourList {
         let mut lower_fill: Vec<u32> = self.row_start[..n].to_vec();
         let mut k = 0u32;
         for (p, row) in rows.iter().enumerate() {
-            let mut upper = self.row_start[p] + n_lower[p];
-            for &j in row {
+            let upper0 = self.row_start[p] + n_lower[p];
+            for (upper, &j) in (upper0..).zip(row.iter()) {
                 self.entry[upper as usize] = k << 1;
-                upper += 1;
                 let slot = &mut lower_fill[j as usize];
                 self.entry[*slot as usize] = (k << 1) | 1;
                 *slot += 1;

@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::dem::{min_image, DemDomain, Particles, Wall};
+use crate::dem::{min_image, positive, DemDomain, Particles, Wall};
 
 /// Grain diameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -100,20 +100,20 @@ pub fn insert_random(
             spec.diameter
         )));
     }
-    if !(spec.density_kg_m3 > 0.0) {
+    if !positive(spec.density_kg_m3) {
         return Err(InsertError::Invalid(format!(
             "density must be positive, got {}",
             spec.density_kg_m3
         )));
     }
     for a in 0..3 {
-        if !(spec.region_max_m[a] > spec.region_min_m[a]) {
+        if !positive(spec.region_max_m[a] - spec.region_min_m[a]) {
             return Err(InsertError::Invalid(format!(
                 "region min {:?} must be below max {:?}",
                 spec.region_min_m, spec.region_max_m
             )));
         }
-        if !(domain.size_m[a] > 0.0) {
+        if !positive(domain.size_m[a]) {
             return Err(InsertError::Invalid(format!(
                 "domain size must be positive, got {:?}",
                 domain.size_m
