@@ -57,11 +57,13 @@ fn main() -> anyhow::Result<()> {
     );
     for run in &r.runs {
         println!(
-            "threads {}  steps {}  wall {:.2} s  {:.3} M particle-steps/s  list builds {}",
+            "threads {}  steps {}  wall {:.2} s  {:.3} M particle-steps/s (wall)  cpu {:.2} s  {:.3} M particle-steps per cpu-s  list builds {}",
             run.threads,
             run.steps,
             run.wall_s,
             run.particle_steps_per_s / 1e6,
+            run.cpu_s,
+            (r.particles * run.steps) as f64 / run.cpu_s / 1e6,
             run.neighbour_builds
         );
     }

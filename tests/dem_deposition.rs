@@ -5,17 +5,18 @@
 //! inserted at a solid fraction of 0.36 (low drop height, as in a gentle pouring), a softer Young's modulus (1e7 Pa instead of 1e9, overlaps stay below 0.1 % of d, a 10 times
 //! larger step) and a fixed settling time.
 
-use lbdem::dem::{Dem, DemDomain, DemParams, Material};
+use lbdem::dem::{solid_fraction_in_box, Dem, DemDomain, DemParams, Material};
 use lbdem::scene::insert::{insert_random, Diameter, InsertSpec};
 use nalgebra::Vector3;
 
 /// Packing fraction from the centres inside y in [y0, y1] (whole periodic cross-section).
 fn packing_fraction(dem: &Dem, y0: f64, y1: f64) -> f64 {
-    let vol: f64 = (0..dem.particles.len())
-        .filter(|&k| (y0..y1).contains(&dem.particles.pos[k].y))
-        .map(|k| 4.0 / 3.0 * std::f64::consts::PI * dem.particles.radius[k].powi(3))
-        .sum();
-    vol / ((y1 - y0) * dem.domain.size_m[0] * dem.domain.size_m[2])
+    let l = dem.domain.size_m;
+    solid_fraction_in_box(
+        &dem.particles,
+        Vector3::new(0.0, y0, 0.0),
+        Vector3::new(l[0], y1, l[2]),
+    )
 }
 
 fn deposit(friction: f64) -> (f64, f64, f64, f64) {

@@ -89,6 +89,9 @@ pub struct BenchRun {
     pub wall_s: f64,
     /// Particle-steps per second.
     pub particle_steps_per_s: f64,
+    /// CPU seconds of the process (user + system) during the run: on a shared machine,
+    /// particle-steps per CPU second x threads is a fairer speed than the wall clock.
+    pub cpu_s: f64,
     /// Verlet-list builds during the run.
     pub neighbour_builds: u64,
 }
@@ -128,13 +131,16 @@ pub fn measure(
             listed_pairs = d.neighbour_pairs();
             let b0 = d.neighbour_builds();
             let start = Instant::now();
+            let cpu0 = process_cpu_s();
             d.step(params, steps)?;
             let wall_s = start.elapsed().as_secs_f64();
+            let cpu_s = process_cpu_s() - cpu0;
             Ok(BenchRun {
                 threads: t,
                 steps,
                 wall_s,
                 particle_steps_per_s: (d.particles.len() * steps) as f64 / wall_s,
+                cpu_s,
                 neighbour_builds: d.neighbour_builds() - b0,
             })
         })?;
@@ -146,4 +152,13 @@ pub fn measure(
         listed_pairs,
         runs,
     })
+}
+
+/// User plus system CPU time of this process (s), from getrusage.
+fn process_cpu_s() -> f64 {
+    // SAFETY: getrusage writes into the zeroed struct we own.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
+    t(u.ru_utime) + t(u.ru_stime)
 }

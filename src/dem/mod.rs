@@ -929,6 +929,24 @@ impl Dem {
     }
 }
 
+/// Solid fraction in the axis-aligned box [`min_m`, `max_m`): the volume of the spheres whose
+/// centres lie in the box over the box volume. Unbiased on average for a homogeneous packing
+/// (spheres cut by a face count wholly or not at all, in balance); use boxes several
+/// diameters wide, away from walls and the free surface.
+pub fn solid_fraction_in_box(
+    particles: &Particles,
+    min_m: Vector3<f64>,
+    max_m: Vector3<f64>,
+) -> f64 {
+    let inside = |x: &Vector3<f64>| (0..3).all(|a| x[a] >= min_m[a] && x[a] < max_m[a]);
+    let solid: f64 = (0..particles.len())
+        .filter(|&k| inside(&particles.pos[k]))
+        .map(|k| 4.0 / 3.0 * std::f64::consts::PI * particles.radius[k].powi(3))
+        .sum();
+    let d = max_m - min_m;
+    solid / (d.x * d.y * d.z)
+}
+
 /// `x > 0` (false for NaN).
 pub(crate) fn positive(x: f64) -> bool {
     x > 0.0
