@@ -36,13 +36,7 @@ impl FluidUnits {
     pub fn from_tau(dx_m: f64, rho_kg_m3: f64, dynamic_viscosity_pa_s: f64, tau: f64) -> Self {
         let nu_m2_s = dynamic_viscosity_pa_s / rho_kg_m3;
         let dt_s = (tau - 0.5) * CS2 * dx_m * dx_m / nu_m2_s;
-        Self {
-            dx_m,
-            dt_s,
-            rho_kg_m3,
-            nu_m2_s,
-            tau,
-        }
+        Self { dx_m, dt_s, rho_kg_m3, nu_m2_s, tau }
     }
 
     /// Units from the largest expected velocity: dt = u_lattice dx / u_max, so that
@@ -57,13 +51,7 @@ impl FluidUnits {
         let nu_m2_s = dynamic_viscosity_pa_s / rho_kg_m3;
         let dt_s = lattice_speed * dx_m / max_velocity_m_s;
         let tau = 0.5 + nu_m2_s * dt_s / (CS2 * dx_m * dx_m);
-        Self {
-            dx_m,
-            dt_s,
-            rho_kg_m3,
-            nu_m2_s,
-            tau,
-        }
+        Self { dx_m, dt_s, rho_kg_m3, nu_m2_s, tau }
     }
 
     /// Lattice kinematic viscosity, (tau - 1/2)/3.
@@ -115,12 +103,7 @@ pub fn shear_modulus_pa(youngs_modulus_pa: f64, poisson_ratio: f64) -> f64 {
 
 /// Rayleigh critical time step of a sphere, dt_R = pi R sqrt(rho / G) / (0.1631 nu + 0.8766)
 /// (validation.md §4; Li, Xu & Thornton 2005).
-pub fn rayleigh_time_s(
-    radius_m: f64,
-    density_kg_m3: f64,
-    youngs_modulus_pa: f64,
-    poisson_ratio: f64,
-) -> f64 {
+pub fn rayleigh_time_s(radius_m: f64, density_kg_m3: f64, youngs_modulus_pa: f64, poisson_ratio: f64) -> f64 {
     let g = shear_modulus_pa(youngs_modulus_pa, poisson_ratio);
     std::f64::consts::PI * radius_m * (density_kg_m3 / g).sqrt() / (0.1631 * poisson_ratio + 0.8766)
 }

@@ -29,10 +29,7 @@ pub struct PartialSolid {
 impl PartialSolid {
     /// Empty set: every cell takes the plain fluid path.
     pub fn new() -> Self {
-        Self {
-            entry_start: vec![0],
-            ..Default::default()
-        }
+        Self { entry_start: vec![0], ..Default::default() }
     }
 
     /// Remove every cell and entry, keeping the allocations (no allocation inside a time step).
