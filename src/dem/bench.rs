@@ -5,7 +5,7 @@
 //! The packing is the paper's column: N grains inserted at random in a 25 mm x 8 mm (periodic)
 //! footprint, settled under gravity with a softer modulus (1e7 Pa, so that a 0.25 s settling
 //! takes ~40k steps instead of ~2.5M), then brought to the paper's stiffness in two stages
-//! (1e8 Pa for 20 ms, 1e9 Pa for 5 ms) so that the overlaps relax to the stiff ones without
+//! (1e8 Pa for 20 ms, 1e9 Pa for 20 ms) so that the overlaps relax to the stiff ones without
 //! blowing the packing apart. Preparing 9,000 grains costs a few 1e8 particle-steps; the timed
 //! part is [`measure`].
 //!
@@ -69,7 +69,7 @@ pub fn settled_packing(n: usize, seed: u64) -> Result<Dem, DemError> {
         insert_random(&spec, &domain, &[]).map_err(|e| DemError::InvalidParams(e.to_string()))?;
     let mut dem = Dem::new(domain, parts, vec![]);
     let mut p = paper_params();
-    for (e_pa, duration_s) in [(1e7, 0.25), (1e8, 0.02), (1e9, 5e-3)] {
+    for (e_pa, duration_s) in [(1e7, 0.25), (1e8, 0.02), (1e9, 0.02)] {
         p.materials = vec![paper_material(e_pa, 0.4)];
         p.dt_s = 0.2 * critical_time_step_s(&dem.particles, &p.materials);
         p.skin_m = 0.1 * d;
