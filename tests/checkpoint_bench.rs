@@ -4,7 +4,7 @@
 
 use lbdem::checkpoint::bench::{self, BenchArray};
 
-fn measure(n: [usize; 3], repeats: usize, threads: u32) {
+fn measure(n: [usize; 3], repeats: usize, threads: u32, level: i32) {
     let dir = tempfile::tempdir().unwrap();
     for (label, f64s) in [
         ("at rest", bench::fluid_at_rest(n, 1)),
@@ -15,9 +15,9 @@ fn measure(n: [usize; 3], repeats: usize, threads: u32) {
             ("f32", vec![("f", BenchArray::F32(&f32s))]),
             ("f64", vec![("f", BenchArray::F64(&f64s))]),
         ] {
-            let r = bench::run(dir.path(), &arrays, 3, threads, repeats).unwrap();
+            let r = bench::run(dir.path(), &arrays, level, threads, repeats).unwrap();
             println!(
-                "fluid {label}, {precision}, grid {n:?}, zstd 3, {threads} threads:\n{}",
+                "fluid {label}, {precision}, grid {n:?}, zstd {level}, {threads} threads:\n{}",
                 bench::format_results(&r)
             );
             let (plain, shuffled) = (r[0], r[1]);
@@ -41,7 +41,7 @@ fn measure(n: [usize; 3], repeats: usize, threads: u32) {
 
 #[test]
 fn shuffle_pays_on_small_lattice() {
-    measure([24, 16, 12], 1, 1);
+    measure([24, 16, 12], 1, 1, 3);
 }
 
 #[test]
@@ -49,5 +49,7 @@ fn shuffle_pays_on_small_lattice() {
 fn full_size_measurement() {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get() as u32);
     // 128 x 64 x 32 cells x 19 directions: 19.9 MB in f32, 39.8 MB in f64.
-    measure([128, 64, 32], 3, threads);
+    for (t, level) in [(1, 3), (threads, 3), (threads, 1)] {
+        measure([128, 64, 32], 3, t, level);
+    }
 }

@@ -48,12 +48,14 @@
 
 pub mod bench;
 mod folder;
+mod hash;
 pub mod shuffle;
 
 pub use folder::{
     checkpoint_file_name, is_temp_file_name, list_checkpoints, newest_valid, newest_valid_report,
     parse_checkpoint_file_name, prune, CheckpointSlot, NewestValid, PruneReport, FINAL_FILE_NAME,
 };
+pub use hash::StateHasher;
 
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::borrow::Cow;

@@ -1,0 +1,127 @@
+//! `state_hash`: a fast hash of all evolving state in a fixed order (DESIGN.md §7).
+//!
+//! Bitwise resume and thread-count independence are checked by comparing one number, so the
+//! hash must see every bit of every float (no tolerance, `-0.0 != 0.0`, NaN payloads count)
+//! and must not depend on the machine: values are fed as little-endian bytes, in the order the
+//! caller feeds them, with each piece's length mixed in so that moving a value from one array
+//! to the next changes the hash. xxh3-64 runs at memory bandwidth, so hashing a lattice costs
+//! about as much as one read of it.
+
+use serde::Serialize;
+use xxhash_rust::xxh3::Xxh3;
+
+/// Streaming xxh3-64 over typed pieces of state.
+pub struct StateHasher {
+    h: Xxh3,
+    buf: Vec<u8>,
+}
+
+impl Default for StateHasher {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl StateHasher {
+    /// An empty hasher.
+    pub fn new() -> Self {
+        StateHasher {
+            h: Xxh3::new(),
+            buf: Vec::new(),
+        }
+    }
+
+    fn len_tag(&mut self, tag: u8, len: usize) {
+        self.h.update(&[tag]);
+        self.h.update(&(len as u64).to_le_bytes());
+    }
+
+    /// Adds an f32 array (bits, little-endian).
+    pub fn f32s(&mut self, v: &[f32]) {
+        self.len_tag(4, v.len());
+        for chunk in v.chunks(1 << 14) {
+            self.buf.clear();
+            self.buf
+                .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+            self.h.update(&self.buf);
+        }
+    }
+
+    /// Adds an f64 array (bits, little-endian).
+    pub fn f64s(&mut self, v: &[f64]) {
+        self.len_tag(8, v.len());
+        for chunk in v.chunks(1 << 13) {
+            self.buf.clear();
+            self.buf
+                .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+            self.h.update(&self.buf);
+        }
+    }
+
+    /// Adds a u64.
+    pub fn u64(&mut self, x: u64) {
+        self.len_tag(1, 1);
+        self.h.update(&x.to_le_bytes());
+    }
+
+    /// Adds raw bytes.
+    pub fn bytes(&mut self, b: &[u8]) {
+        self.len_tag(0, b.len());
+        self.h.update(b);
+    }
+
+    /// Adds a serde value through its bincode-2 encoding (as stored in checkpoints).
+    pub fn serde<T: Serialize + ?Sized>(&mut self, value: &T) -> Result<(), String> {
+        let b = bincode::serde::encode_to_vec(value, bincode::config::standard())
+            .map_err(|e| e.to_string())?;
+        self.bytes(&b);
+        Ok(())
+    }
+
+    /// The hash of everything added.
+    pub fn finish(&self) -> u64 {
+        self.h.digest()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hash(f: impl FnOnce(&mut StateHasher)) -> u64 {
+        let mut h = StateHasher::new();
+        f(&mut h);
+        h.finish()
+    }
+
+    #[test]
+    fn sees_every_bit_and_the_split_between_pieces() {
+        let a = hash(|h| h.f32s(&[1.0, 2.0, 0.0]));
+        assert_eq!(a, hash(|h| h.f32s(&[1.0, 2.0, 0.0])));
+        assert_ne!(a, hash(|h| h.f32s(&[1.0, 2.0, -0.0])));
+        assert_ne!(
+            a,
+            hash(|h| h.f32s(&[1.0, f32::from_bits(2.0f32.to_bits() ^ 1), 0.0]))
+        );
+        assert_ne!(
+            hash(|h| {
+                h.f64s(&[1.0]);
+                h.f64s(&[2.0, 3.0])
+            }),
+            hash(|h| {
+                h.f64s(&[1.0, 2.0]);
+                h.f64s(&[3.0])
+            })
+        );
+        // A long array crosses the internal chunking.
+        let v: Vec<f64> = (0..50_000).map(|i| i as f64).collect();
+        let mut w = v.clone();
+        w[49_999] = -1.0;
+        assert_ne!(hash(|h| h.f64s(&v)), hash(|h| h.f64s(&w)));
+        assert_ne!(hash(|h| h.u64(1)), hash(|h| h.u64(2)));
+        assert_ne!(
+            hash(|h| h.serde(&(1u32, "a")).unwrap()),
+            hash(|h| h.serde(&(1u32, "b")).unwrap())
+        );
+    }
+}
