@@ -49,7 +49,7 @@ fn shuffle_pays_on_small_lattice() {
 fn full_size_measurement() {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get() as u32);
     // 128 x 64 x 32 cells x 19 directions: 19.9 MB in f32, 39.8 MB in f64.
-    for (t, level) in [(1, 3), (threads, 3), (threads, 1)] {
+    for (t, level) in [(1, 3), (threads, 3), (threads, 1), (threads, -3)] {
         measure([128, 64, 32], 3, t, level);
     }
 }

@@ -41,10 +41,34 @@
 //! current rayon pool. Peak memory is the state itself plus the compressed bytes of one
 //! section plus a block per worker. Since frames are compressed independently with fixed
 //! parameters, the file is byte-identical for any thread count, and reads decompress frames
-//! in parallel as well. The write is atomic
-//! (temporary file in the same folder, fsync, rename, fsync of the folder): a crash at any
+//! in parallel as well. The write is atomic (temporary file in the same folder, fsync, rename, fsync of the folder): a crash at any
 //! instant leaves the previous checkpoint in place, and a failed write removes its temporary
 //! file and returns the path and the OS error.
+//!
+//! # Example
+//!
+//! ```
+//! use lbdem::checkpoint::{checkpoint_file_name, newest_valid, prune, Checkpoint,
+//!     CheckpointWriter, Header, WriteOptions};
+//! # let dir = tempfile::tempdir().unwrap();
+//! # let dir = dir.path();
+//! let f = vec![0.0f32; 19 * 1000]; // distributions
+//! let mut header = Header::new("demo", 10, 0.5);
+//! header.job_text = "name = \"demo\"".into();
+//! let mut w = CheckpointWriter::new(header);
+//! w.add_f32("lbm.f", &f);
+//! w.add_serde("clock", &(10u64, 0.5f64))?;
+//! let stats = w.write_atomic(&dir.join(checkpoint_file_name(10)), &WriteOptions::default())?;
+//! prune(dir, 3)?;
+//!
+//! let (path, c) = newest_valid(dir)?.expect("just written");
+//! assert_eq!(c.file_hash(), stats.file_hash);
+//! assert_eq!(c.read_f32("lbm.f")?, f);
+//! let clock: (u64, f64) = c.read_serde("clock")?;
+//! # assert_eq!(clock, (10, 0.5));
+//! # let _ = (path, Checkpoint::open);
+//! # Ok::<(), lbdem::checkpoint::CheckpointError>(())
+//! ```
 
 pub mod bench;
 mod folder;
@@ -291,7 +315,8 @@ pub enum CheckpointError {
 /// Compression settings for [`CheckpointWriter::write_atomic`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WriteOptions {
-    /// zstd level (1..=19; 3 is zstd's default and a good speed/size balance).
+    /// zstd level: 1..=19 (3, zstd's default, balances speed and size); negative levels are
+    /// zstd's fast mode (faster, larger files); 0 means 3.
     pub zstd_level: i32,
     /// 0 or 1: compress in the calling thread; more: compress the frames of a section in
     /// parallel on the current rayon pool (size it with `ThreadPool::install`). The output is
