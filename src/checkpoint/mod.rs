@@ -968,12 +968,12 @@ impl Checkpoint {
         let shuffled = s.shuffled;
         self.decode_frames(s, &stored, &mut out, |frame, dst| {
             let mut dec = zstd::stream::read::Decoder::with_buffer(frame)?;
-            let (mut block, mut scratch) = (Vec::new(), Vec::new());
+            let mut block = Vec::new();
             for chunk in dst.chunks_mut(shuffle::BLOCK_ELEMS) {
                 block.clear();
                 block.resize(chunk.len() * T::WIDTH, 0);
                 dec.read_exact(&mut block)?;
-                shuffle::decode_block(&block, shuffled, chunk, &mut scratch);
+                shuffle::decode_block(&block, shuffled, chunk);
             }
             expect_end(&mut dec)
         })?;

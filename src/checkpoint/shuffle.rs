@@ -84,20 +84,26 @@ pub fn encode_block<T: Element>(src: &[T], shuffled: bool, dst: &mut [u8]) {
     }
 }
 
-/// Inverse of [`encode_block`]; `scratch` is reused between calls.
-pub fn decode_block<T: Element>(src: &[u8], shuffled: bool, dst: &mut [T], scratch: &mut Vec<u64>) {
+/// Inverse of [`encode_block`].
+pub fn decode_block<T: Element>(src: &[u8], shuffled: bool, dst: &mut [T]) {
     let n = dst.len();
     debug_assert_eq!(src.len(), n * T::WIDTH);
     if shuffled {
-        scratch.clear();
-        scratch.resize(n, 0);
-        for (b, plane) in src.chunks_exact(n.max(1)).take(T::WIDTH).enumerate() {
-            for (acc, &p) in scratch.iter_mut().zip(plane) {
-                *acc |= (p as u64) << (8 * b);
+        // Gather in sub-blocks of SUB elements so the accumulators stay in L1.
+        const SUB: usize = 512;
+        for (k, out) in dst.chunks_mut(SUB).enumerate() {
+            let base = k * SUB;
+            let m = out.len();
+            let mut acc = [0u64; SUB];
+            for b in 0..T::WIDTH {
+                let plane = &src[b * n + base..b * n + base + m];
+                for (a, &p) in acc.iter_mut().zip(plane) {
+                    *a |= (p as u64) << (8 * b);
+                }
             }
-        }
-        for (o, &bits) in dst.iter_mut().zip(scratch.iter()) {
-            *o = T::from_bits64(bits);
+            for (o, &bits) in out.iter_mut().zip(acc.iter()) {
+                *o = T::from_bits64(bits);
+            }
         }
     } else {
         for (o, bytes) in dst.iter_mut().zip(src.chunks_exact(T::WIDTH)) {
@@ -123,7 +129,7 @@ mod tests {
             encode_block(&v, shuffled, &mut enc);
             assert_eq!(&enc, if shuffled { &reference } else { &bytes });
             let mut back = vec![0.0f64; v.len()];
-            decode_block(&enc, shuffled, &mut back, &mut Vec::new());
+            decode_block(&enc, shuffled, &mut back);
             assert_eq!(back, v);
         }
         let w: Vec<f32> = v.iter().map(|&x| x as f32).collect();
@@ -134,7 +140,7 @@ mod tests {
         encode_block(&w, true, &mut enc);
         assert_eq!(enc, r32);
         let mut back = vec![0.0f32; w.len()];
-        decode_block(&enc, true, &mut back, &mut Vec::new());
+        decode_block(&enc, true, &mut back);
         assert_eq!(back, w);
     }
 
