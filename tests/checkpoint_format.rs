@@ -50,6 +50,8 @@ fn clock() -> Clock {
 
 fn header() -> Header {
     let mut h = Header::new("deposition-loose", 1234, 0.125);
+    // Fixed, so that headers built at different instants compare equal.
+    h.created_unix_s = 1_700_000_000;
     h.lineage_time_s = 2.125;
     h.job_text = "name = \"deposition-loose\"\n[time]\nend = 1.0\n".into();
     h.state_hash = 0xdead_beef_1234_5678;
