@@ -646,3 +646,13 @@ fn unreadable_file() {
     assert!(matches!(e, JobError::Io { .. }));
     assert!(e.to_string().contains("/nonexistent/dir/job.toml"));
 }
+
+#[test]
+fn insert_region_across_the_gate() {
+    let t = mutate("max = [0.005, 0.008, 0.004]", "max = [0.007, 0.008, 0.004]");
+    // Allowed while the gate is removed at t = 0; rejected once the gate stands.
+    assert!(JobSpec::parse(&t, "ok.toml").is_ok());
+    let t = t.replacen("remove_at = 0.0\n", "", 1);
+    let e = expect_at(&t, "particles.insert.region", "region");
+    assert!(e.to_string().contains("gate"));
+}

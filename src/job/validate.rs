@@ -403,6 +403,42 @@ pub fn validate(spec: &JobSpec, map: &SourceMap<'_>) -> Vec<Issue> {
                     );
                 }
             }
+            // The region must lie on the particles' side of every wall present at t = 0 (a
+            // region that straddles the gate would put grains in front of it).
+            if ok {
+                for (j, w) in spec.walls.iter().enumerate() {
+                    let n2 = dot(&w.normal, &w.normal);
+                    if !(n2 > 0.0 && n2.is_finite()) || w.remove_at.is_some_and(|t| t <= 0.0) {
+                        continue;
+                    }
+                    let n = n2.sqrt();
+                    let worst = (0..8)
+                        .map(|c| {
+                            let corner = [
+                                if c & 1 == 0 { lo[0] } else { hi[0] },
+                                if c & 2 == 0 { lo[1] } else { hi[1] },
+                                if c & 4 == 0 { lo[2] } else { hi[2] },
+                            ];
+                            let rel = [
+                                corner[0] - w.point[0],
+                                corner[1] - w.point[1],
+                                corner[2] - w.point[2],
+                            ];
+                            dot(&rel, &w.normal) / n
+                        })
+                        .fold(f64::INFINITY, f64::min);
+                    if worst < -1e-12 {
+                        v.err(
+                            "particles.insert.region",
+                            None,
+                            format!(
+                                "the region reaches {:.3e} m behind wall `{}` (walls[{j}]): it must lie on the wall's particle side",
+                                -worst, w.name
+                            ),
+                        );
+                    }
+                }
+            }
             if let Some(t) = ins.trim_above {
                 if v.finite("particles.insert.trim_above", t) {
                     let top = size.map(|s| s[1]).unwrap_or(f64::INFINITY);
