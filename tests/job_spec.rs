@@ -240,7 +240,7 @@ fn dem_substeps_in_dry_job_is_rejected() {
 #[test]
 fn fork_walls_merge_by_name() {
     let dir = tempfile::tempdir().unwrap();
-    let parent = DRY.replace("STEP", "\"auto\"")
+    let parent = DRY.replace("STEP", "\"auto\"").replace("max = [0.01, 0.01, 0.01]", "max = [0.005, 0.01, 0.01]")
         + "[[walls]]\nname = \"gate\"\npoint = [0.005, 0.0, 0.0]\nnormal = [-1.0, 0.0, 0.0]\n[[walls]]\nname = \"lid\"\npoint = [0.0, 0.01, 0.0]\nnormal = [0.0, -1.0, 0.0]\n";
     std::fs::write(dir.path().join("p.toml"), parent).unwrap();
     let child = "[start]\nfrom = \"p.toml\"\n[[walls]]\nname = \"gate\"\npoint = [0.005, 0.0, 0.0]\nnormal = [-2.0, 0.0, 0.0]\nremove_at = 0.0\n[[walls]]\nname = \"ramp\"\npoint = [0.0, 0.0, 0.0]\nnormal = [0.0, 1.0, 1.0]\n[time]\nend = 0.5\n";
