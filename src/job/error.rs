@@ -75,7 +75,8 @@ fn render_invalid(file: &std::path::Path, issues: &[Issue]) -> String {
         if i > 0 {
             s.push('\n');
         }
-        s.push_str(&format!("{}:{issue}", file.display()));
+        let sep = if issue.line.is_some() { "" } else { " " };
+        s.push_str(&format!("{}:{sep}{issue}", file.display()));
     }
     if issues.len() > 1 {
         s.push_str(&format!(
