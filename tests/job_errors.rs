@@ -656,3 +656,17 @@ fn insert_region_across_the_gate() {
     let e = expect_at(&t, "particles.insert.region", "region");
     assert!(e.to_string().contains("gate"));
 }
+
+#[test]
+fn fork_that_resizes_the_grains() {
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), "parent.toml", &parent_text());
+    let text = child_text("parent.toml").replacen("diameter = 0.8e-3", "diameter = 1.0e-3", 1);
+    let child = write(dir.path(), "child.toml", &text);
+    let e = load_merged(&child).unwrap_err();
+    assert_eq!(e.issues()[0].key, "particles.diameter");
+    assert_eq!(
+        e.issues()[0].line,
+        Some(line_of(&text, "diameter = 1.0e-3"))
+    );
+}

@@ -10,8 +10,8 @@
 //! table it gives as a whole; `[[walls]]` merge by name (a wall named like a parent wall
 //! replaces it, others are added); `[time]`, `[checkpoint]`, `[output]`, `[stability]` are the
 //! fork's own. A fork may change materials, walls, add a fluid, outputs and end time; it may not
-//! change `[domain]`, nor the lattice (dx, precision) of a parent that has a fluid, nor insert or
-//! place particles.
+//! change `[domain]`, nor the lattice (dx, precision) of a parent that has a fluid, nor the grain
+//! diameters, nor insert or place particles.
 
 use std::path::{Path, PathBuf};
 
@@ -187,6 +187,19 @@ pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
             ));
         }
         _ => {}
+    }
+    if let (Some(pp), Some(cp)) = (&parent.particles, &child.particles) {
+        // Diameters are state carried by the checkpoint, not a material: a fork cannot resize.
+        if pp.diameter != cp.diameter {
+            issues.push(map.issue(
+                "particles.diameter",
+                None,
+                format!(
+                    "a fork may not change the grain diameters (they come from the parent's checkpoint): the parent {parent_name} has {:?}",
+                    pp.diameter
+                ),
+            ));
+        }
     }
     if let (Some(pf), Some(cf)) = (&parent.fluid, &child.fluid) {
         // The child's particles, if it gives none, are the parent's (for cells_per_diameter).
