@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use lbdem::job::check::{report, report_job, Speeds};
 use lbdem::job::resolve::{load_merged, resolve_start, StartSource};
+use lbdem::job::spec::JobSpec;
 
 fn job_files() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("jobs");
@@ -43,6 +44,11 @@ fn every_job_file_parses_validates_and_converts() {
             "{}",
             f.display()
         );
+        // The resolved job (written into the run folder and checkpoints) parses back to the
+        // same scene.
+        let again = JobSpec::parse(&merged.to_toml(), f)
+            .unwrap_or_else(|e| panic!("{}:\n{e}", f.display()));
+        assert_eq!(again.to_scene().unwrap(), scene, "{}", f.display());
         if merged.is_fork() {
             assert_eq!(lineage.jobs.len(), 2, "{}", f.display());
             assert!(matches!(

@@ -261,3 +261,16 @@ fn fork_walls_merge_by_name() {
     assert!(scene.particles.as_ref().unwrap().insertion.is_none());
     assert_eq!(scene.end_time_s, 0.5);
 }
+
+#[test]
+fn face_velocity_round_trips() {
+    let text = DRY.replace("STEP", "\"auto\"").replace(
+        "gravity = [0.0, -9.81, 0.0]",
+        "gravity = [0.0, -9.81, 0.0]\nface_velocity = { \"y+\" = [0.1, 0.0, 0.0] }",
+    );
+    let spec = JobSpec::parse(&text, "shear.toml").unwrap();
+    let scene = spec.to_scene().unwrap();
+    assert_eq!(scene.domain.face_velocity_m_s[3], [0.1, 0.0, 0.0]);
+    let again = JobSpec::parse(&spec.to_toml(), "shear.toml").unwrap();
+    assert_eq!(again.domain, spec.domain);
+}
