@@ -303,7 +303,8 @@ pub fn report_with(
     if let Some(h) = particle_hint {
         particles = h;
     }
-    let n_run = after_trim.unwrap_or(particles);
+    // A deposition runs mostly before trimming: its full count; a fork: the hint (post-trim).
+    let n_run = particles;
 
     // Steps and run time.
     let end = scene.end_time_s;
