@@ -646,3 +646,27 @@ fn unreadable_file() {
     assert!(matches!(e, JobError::Io { .. }));
     assert!(e.to_string().contains("/nonexistent/dir/job.toml"));
 }
+
+#[test]
+fn insert_region_across_the_gate() {
+    let t = mutate("max = [0.005, 0.008, 0.004]", "max = [0.007, 0.008, 0.004]");
+    // Allowed while the gate is removed at t = 0; rejected once the gate stands.
+    assert!(JobSpec::parse(&t, "ok.toml").is_ok());
+    let t = t.replacen("remove_at = 0.0\n", "", 1);
+    let e = expect_at(&t, "particles.insert.region", "region");
+    assert!(e.to_string().contains("gate"));
+}
+
+#[test]
+fn fork_that_resizes_the_grains() {
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), "parent.toml", &parent_text());
+    let text = child_text("parent.toml").replacen("diameter = 0.8e-3", "diameter = 1.0e-3", 1);
+    let child = write(dir.path(), "child.toml", &text);
+    let e = load_merged(&child).unwrap_err();
+    assert_eq!(e.issues()[0].key, "particles.diameter");
+    assert_eq!(
+        e.issues()[0].line,
+        Some(line_of(&text, "diameter = 1.0e-3"))
+    );
+}
