@@ -271,6 +271,7 @@ fn pareto_front_and_log_log_plot() {
         markers: true,
         lines: false,
         pareto: true,
+        legend_bottom: false,
     };
     plot_xy(
         &path,
@@ -293,4 +294,56 @@ fn pareto_front_and_log_log_plot() {
     assert!(count(&img, |p| p.0 == [31, 119, 180]) > 200);
     assert!(count(&img, |p| p.0 == [214, 39, 40]) > 200);
     assert!(title_ink(&img) > 200);
+}
+
+#[test]
+fn run_series_figures_from_series_files() {
+    use lbdem::output::plot::{paper_runout_lines, plot_run_series};
+    use lbdem::output::series::{read_series, SeriesLayout, SeriesWriter};
+    let (_keep, dir) = out_dir();
+    let layout = SeriesLayout {
+        runout: true,
+        probes: 2,
+        ..Default::default()
+    };
+    let cols = layout.columns();
+    let mut series = Vec::new();
+    for (name, final_r, p) in [("dense", 1.19, -20.0), ("loose", 1.45, 15.0)] {
+        let path = dir.join(format!("series_{name}.csv"));
+        let mut w = SeriesWriter::create(&path, &cols).unwrap();
+        for k in 0..200 {
+            let t = k as f64 * 0.01;
+            let r = final_r - (final_r - 1.0) * (-t / 0.3).exp();
+            w.write_row(&[t, k as f64, r, r * 0.025, p * (1.0 - (-t).exp()), 0.5 * p])
+                .unwrap();
+        }
+        drop(w);
+        series.push((name, read_series(&path).unwrap()));
+    }
+    let runs: Vec<(&str, &lbdem::output::series::Series)> =
+        series.iter().map(|(n, s)| (*n, s)).collect();
+    let plots = dir.join("plots");
+    let written = plot_run_series(
+        &plots,
+        &runs,
+        &paper_runout_lines(Some(0), Some(1)),
+        &["at (4, 3.8, 4) mm"],
+    )
+    .unwrap();
+    let names: Vec<String> = written
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        ["runout.png", "pore_pressure.png", "pore_pressure_1.png"]
+    );
+    for p in &written {
+        let img = load(p);
+        assert!(
+            count(&img, |q| q.0 == [214, 39, 40]) > 500,
+            "{}",
+            p.display()
+        );
+    }
 }

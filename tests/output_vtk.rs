@@ -373,3 +373,77 @@ fn pvd_collection_append_replace_and_resume() {
     let c = PvdCollection::open_for_resume(&dir.path().join("none.pvd"), 1.0).unwrap();
     assert!(c.entries().is_empty());
 }
+
+#[test]
+fn vti_file_is_the_string_written_atomically() {
+    use lbdem::output::vtk::write_vti;
+    let l = Lattice {
+        cells: [8, 5, 4],
+        spacing_m: [1e-4; 3],
+        origin_m: [1e-3, 0.0, 0.0],
+        order: MemoryOrder::XFastest,
+    };
+    let p = field(&l);
+    let fields = [DataArray::scalar("solid_fraction", Values::F32(&p))];
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(lbdem::output::fluid_vti_name(1200));
+    assert!(path.ends_with("fluid_0000001200.vti"));
+    write_vti(&path, &l, &Sampling::strided(3), &fields).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(&path).unwrap(),
+        vti_string(&l, &Sampling::strided(3), &fields).unwrap()
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no temporary left"
+    );
+    // A refused write leaves nothing behind.
+    let bad = [DataArray::scalar("short", Values::F32(&p[1..]))];
+    assert!(write_vti(&dir.path().join("bad.vti"), &l, &Sampling::full(), &bad).is_err());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+}
+
+/// Throughput of the .vti writer (run with --ignored --nocapture); a measurement, not a check.
+#[test]
+#[ignore]
+fn vti_write_throughput() {
+    use lbdem::output::vtk::write_vti;
+    let l = Lattice {
+        cells: [160, 120, 32],
+        spacing_m: [4e-5; 3],
+        origin_m: [0.0; 3],
+        order: MemoryOrder::XFastest,
+    };
+    let n = l.cells.iter().product::<usize>();
+    let p: Vec<f32> = (0..n).map(|i| i as f32 * 1e-3).collect();
+    let fields = [
+        DataArray::scalar("excess_pressure_pa", Values::F32(&p)),
+        DataArray::soa(
+            "velocity",
+            vec![Values::F32(&p), Values::F32(&p), Values::F32(&p)],
+        ),
+        DataArray::scalar("solid_fraction", Values::F32(&p)),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    for (label, s) in [
+        ("full", Sampling::full()),
+        ("stride 2 points", Sampling::strided(2)),
+        (
+            "stride 2 block means",
+            Sampling {
+                region: None,
+                stride: 2,
+                centering: Centering::Cell,
+            },
+        ),
+    ] {
+        let path = dir.path().join("f.vti");
+        let t0 = std::time::Instant::now();
+        write_vti(&path, &l, &s, &fields).unwrap();
+        let dt = t0.elapsed().as_secs_f64();
+        let raw_mb = (n * 5 * 4) as f64 / 1e6;
+        let file_mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
+        eprintln!("{label}: {n} cells, {raw_mb:.1} MB of lattice fields read in {dt:.3} s = {:.0} MB/s, file {file_mb:.1} MB", raw_mb / dt);
+    }
+}

@@ -22,7 +22,7 @@ pub mod summary;
 pub mod vtk;
 
 use std::fs::{self, File};
-use std::io::Write;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// Errors of the output writers and readers.
@@ -80,35 +80,96 @@ pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError 
     }
 }
 
+/// A file written through a temporary next to its final path and renamed over it on
+/// [`AtomicFile::commit`] (after fsync; the folder is fsynced after the rename). Dropped without
+/// commit, the temporary is removed and the old file stays.
+#[derive(Debug)]
+pub struct AtomicFile {
+    path: PathBuf,
+    tmp: PathBuf,
+    writer: Option<BufWriter<File>>,
+}
+
+impl AtomicFile {
+    /// Open the temporary file for `path`.
+    pub fn create(path: &Path) -> Result<Self> {
+        let file_name = path
+            .file_name()
+            .ok_or_else(|| OutputError::Invalid(format!("{} has no file name", path.display())))?;
+        let mut tmp_name = std::ffi::OsString::from(".");
+        tmp_name.push(file_name);
+        tmp_name.push(format!(".tmp-{}", std::process::id()));
+        let tmp = parent_dir(path).join(tmp_name);
+        let f = File::create(&tmp).map_err(io_err(&tmp))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+            writer: Some(BufWriter::with_capacity(1 << 20, f)),
+        })
+    }
+
+    /// The buffered writer of the temporary file.
+    pub fn writer(&mut self) -> &mut BufWriter<File> {
+        self.writer.as_mut().expect("writer present until commit")
+    }
+
+    /// The final path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Flush, fsync, rename over the final path, fsync the folder.
+    pub fn commit(mut self) -> Result<()> {
+        let w = self.writer.take().expect("writer present until commit");
+        let f = w.into_inner().map_err(|e| OutputError::Io {
+            path: self.tmp.clone(),
+            source: e.into_error(),
+        })?;
+        f.sync_all().map_err(io_err(&self.tmp))?;
+        drop(f);
+        fs::rename(&self.tmp, &self.path).map_err(io_err(&self.path))?;
+        // fsync of the folder makes the rename durable; some filesystems refuse it, ignore that.
+        if let Ok(d) = File::open(parent_dir(&self.path)) {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.writer.take().is_some() {
+            let _ = fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+fn parent_dir(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
 /// Write `bytes` to `path` atomically: a temporary file next to it, fsync, rename over
 /// `path`, fsync of the folder. A crash at any instant leaves the old or the new content.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| OutputError::Invalid(format!("{} has no file name", path.display())))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(file_name);
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = dir.join(tmp_name);
-    {
-        let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
-        f.write_all(bytes).map_err(io_err(&tmp))?;
-        f.sync_all().map_err(io_err(&tmp))?;
-    }
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        OutputError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        }
-    })?;
-    // fsync of the folder makes the rename durable; some filesystems refuse it, ignore that.
-    if let Ok(d) = File::open(&dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    let mut f = AtomicFile::create(path)?;
+    f.writer().write_all(bytes).map_err(io_err(path))?;
+    f.commit()
+}
+
+/// `particles_<step, 10 digits>.vtp` (DESIGN §5).
+pub fn particles_vtp_name(step: u64) -> String {
+    format!("particles_{step:010}.vtp")
+}
+
+/// `fluid_<step, 10 digits>.vti` (DESIGN §5).
+pub fn fluid_vti_name(step: u64) -> String {
+    format!("fluid_{step:010}.vti")
+}
+
+/// `snapshot_<time in s, 3 decimals>.png` (DESIGN §5), e.g. `snapshot_0.224.png`.
+pub fn snapshot_png_name(time_s: f64) -> String {
+    format!("snapshot_{time_s:.3}.png")
 }

@@ -100,6 +100,8 @@ pub struct XyPlot<'a> {
     pub lines: bool,
     /// Mark the Pareto front (smallest y for a given x and smaller) over all curves' points.
     pub pareto: bool,
+    /// Legend in the lower right corner instead of the upper right.
+    pub legend_bottom: bool,
 }
 
 impl Default for XyPlot<'_> {
@@ -113,6 +115,7 @@ impl Default for XyPlot<'_> {
             markers: false,
             lines: true,
             pareto: false,
+            legend_bottom: false,
         }
     }
 }
@@ -267,7 +270,11 @@ where
         .label_font(("sans-serif", 18))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
+        .position(if opt.legend_bottom {
+            SeriesLabelPosition::LowerRight
+        } else {
+            SeriesLabelPosition::UpperRight
+        })
         .draw()
         .map_err(|x| e(&x))?;
     Ok(())
@@ -358,6 +365,7 @@ pub fn plot_runout(path: &Path, runs: &[Curve<'_>], refs: &[RefLine<'_>]) -> Res
         title: "Runout",
         x_label: "time (s)",
         y_label: "runout L/L\u{1d62}",
+        legend_bottom: true,
         ..Default::default()
     };
     line_figure(path, &opt, runs, refs)
@@ -521,4 +529,81 @@ pub fn plot_snapshot(path: &Path, g: &Grains<'_>, s: &Snapshot<'_>) -> Result<()
         .map_err(|x| e(&x))?;
     root.present().map_err(|x| e(&x))?;
     Ok(())
+}
+
+/// The paper's final runouts as reference lines, coloured like the dense and loose curves
+/// at the given indices (Yang et al., Fig. 3a: 1.19 dense, 1.45 loose).
+pub fn paper_runout_lines(dense: Option<usize>, loose: Option<usize>) -> Vec<RefLine<'static>> {
+    vec![
+        RefLine {
+            label: "paper, dense (1.19)",
+            y: 1.19,
+            color_of: dense,
+        },
+        RefLine {
+            label: "paper, loose (1.45)",
+            y: 1.45,
+            color_of: loose,
+        },
+    ]
+}
+
+/// The time-series figures of one or more runs (for example the dense and the loose collapse)
+/// into `plots_dir`: `runout.png` from the `runout` column with `refs`, `pore_pressure.png`
+/// from `pore_pressure_0`, and `pore_pressure_<k>.png` for further probes. A figure is skipped
+/// when no run has its column. `probe_labels[k]` names probe k in the title, e.g.
+/// "at (4, 3.8, 4) mm". Returns the files written.
+pub fn plot_run_series(
+    plots_dir: &Path,
+    runs: &[(&str, &super::series::Series)],
+    refs: &[RefLine<'_>],
+    probe_labels: &[&str],
+) -> Result<Vec<std::path::PathBuf>> {
+    use super::series::{PORE_PRESSURE_PREFIX, RUNOUT, TIME};
+    std::fs::create_dir_all(plots_dir).map_err(super::io_err(plots_dir))?;
+    let mut written = Vec::new();
+    // Owned columns per run: (label, time, values) for a column name.
+    let columns = |name: &str| -> Vec<(String, Vec<f64>, Vec<f64>)> {
+        runs.iter()
+            .filter_map(|(label, s)| Some((label.to_string(), s.column(TIME)?, s.column(name)?)))
+            .collect()
+    };
+    let runout = columns(RUNOUT);
+    if !runout.is_empty() {
+        let c: Vec<Curve<'_>> = runout
+            .iter()
+            .map(|(l, t, y)| Curve { label: l, x: t, y })
+            .collect();
+        let path = plots_dir.join("runout.png");
+        plot_runout(&path, &c, refs)?;
+        written.push(path);
+    }
+    let probes = runs
+        .iter()
+        .map(|(_, s)| s.pore_pressure_columns().len())
+        .max()
+        .unwrap_or(0);
+    for k in 0..probes {
+        let cols = columns(&format!("{PORE_PRESSURE_PREFIX}{k}"));
+        if cols.is_empty() {
+            continue;
+        }
+        let c: Vec<Curve<'_>> = cols
+            .iter()
+            .map(|(l, t, y)| Curve { label: l, x: t, y })
+            .collect();
+        let name = if k == 0 {
+            "pore_pressure.png".to_string()
+        } else {
+            format!("pore_pressure_{k}.png")
+        };
+        let path = plots_dir.join(name);
+        let where_ = probe_labels
+            .get(k)
+            .map(|s| s.to_string())
+            .unwrap_or_else(|| format!("(probe {k})"));
+        plot_pore_pressure(&path, &c, &where_)?;
+        written.push(path);
+    }
+    Ok(written)
 }

@@ -15,9 +15,9 @@
 //! x_i = origin + (i + 1/2) dx); with cell data and stride k each output cell is the mean over
 //! a k x k x k block of lattice cells, so the picture keeps the true geometry.
 
-use super::{write_atomic, OutputError, Result};
-use base64::Engine as _;
+use super::{io_err, write_atomic, AtomicFile, OutputError, Result};
 use std::fmt::Write as _;
+use std::io::{self, Write};
 use std::path::Path;
 
 /// Values of one array: a borrowed slice of one element type.
@@ -198,44 +198,68 @@ impl<'a> DataArray<'a> {
     }
 }
 
-/// Appends `<DataArray ...>base64</DataArray>` for the given raw little-endian bytes.
-fn push_data_array(xml: &mut String, vtk_type: &str, name: &str, ncomp: usize, raw: &[u8]) {
-    let _ = write!(
-        xml,
+/// Writes `<DataArray ...>base64</DataArray>` for the given raw little-endian bytes: base64 of
+/// the UInt64 byte count followed by the bytes, as one stream.
+fn push_data_array<W: Write>(
+    w: &mut W,
+    vtk_type: &str,
+    name: &str,
+    ncomp: usize,
+    raw: &[u8],
+) -> io::Result<()> {
+    write!(
+        w,
         "        <DataArray type=\"{vtk_type}\" Name=\"{name}\" NumberOfComponents=\"{ncomp}\" format=\"binary\">"
-    );
-    let mut buf = Vec::with_capacity(8 + raw.len());
-    buf.extend_from_slice(&(raw.len() as u64).to_le_bytes());
-    buf.extend_from_slice(raw);
-    base64::engine::general_purpose::STANDARD.encode_string(&buf, xml);
-    xml.push_str("</DataArray>\n");
+    )?;
+    {
+        let mut enc =
+            base64::write::EncoderWriter::new(&mut *w, &base64::engine::general_purpose::STANDARD);
+        enc.write_all(&(raw.len() as u64).to_le_bytes())?;
+        enc.write_all(raw)?;
+        enc.finish()?;
+    }
+    w.write_all(b"</DataArray>\n")
 }
 
 /// All tuples of `a`, in order, as a data array.
-fn push_full(xml: &mut String, a: &DataArray<'_>, n: usize) {
+fn push_full<W: Write>(w: &mut W, a: &DataArray<'_>, n: usize) -> io::Result<()> {
     let v = a.first_values();
     let mut raw = Vec::with_capacity(n * a.components() * v.elem_bytes());
     (0..n).for_each(|t| a.push_tuple_le(t, &mut raw));
-    push_data_array(xml, v.vtk_type(), a.name, a.components(), &raw);
+    push_data_array(w, v.vtk_type(), a.name, a.components(), &raw)
+}
+
+fn to_string(bytes: Vec<u8>) -> String {
+    String::from_utf8(bytes).expect("VTK XML is ASCII")
 }
 
 const HEADER: &str = "<?xml version=\"1.0\"?>\n";
 
 /// Write particles (or any point cloud) as a VTK PolyData file: one vertex per particle,
-/// `positions` interleaved x y z (m), and point-data arrays with one tuple per particle
+/// `positions` with 3 components (m), and point-data arrays with one tuple per particle
 /// (id, diameter, velocity, angular_velocity, displacement_xy, hydro_force, contact_force...).
-/// In ParaView, a Glyph filter (sphere, scale by `diameter`) draws the grains.
+/// In ParaView, a Glyph filter (sphere, scale by `diameter`) draws the grains. Written
+/// atomically, streamed (one array's raw bytes in memory at a time).
 pub fn write_vtp(
     path: &Path,
     positions: &DataArray<'_>,
     point_data: &[DataArray<'_>],
 ) -> Result<()> {
-    let xml = vtp_string(positions, point_data)?;
-    write_atomic(path, xml.as_bytes())
+    let n = check_vtp(positions, point_data)?;
+    let mut f = AtomicFile::create(path)?;
+    emit_vtp(f.writer(), n, positions, point_data).map_err(io_err(path))?;
+    f.commit()
 }
 
 /// The `.vtp` document as a string (see [`write_vtp`]).
 pub fn vtp_string(positions: &DataArray<'_>, point_data: &[DataArray<'_>]) -> Result<String> {
+    let n = check_vtp(positions, point_data)?;
+    let mut out = Vec::new();
+    emit_vtp(&mut out, n, positions, point_data).expect("writing to memory");
+    Ok(to_string(out))
+}
+
+fn check_vtp(positions: &DataArray<'_>, point_data: &[DataArray<'_>]) -> Result<usize> {
     let n = positions.tuples()?;
     if positions.components() != 3 {
         return Err(OutputError::Invalid("positions need 3 components".into()));
@@ -249,38 +273,38 @@ pub fn vtp_string(positions: &DataArray<'_>, point_data: &[DataArray<'_>]) -> Re
             )));
         }
     }
-    let mut xml = String::from(HEADER);
-    xml.push_str("<VTKFile type=\"PolyData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n");
-    xml.push_str("  <PolyData>\n");
-    let _ = writeln!(xml, "    <Piece NumberOfPoints=\"{n}\" NumberOfVerts=\"{n}\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"0\">");
-    xml.push_str("      <PointData>\n");
+    Ok(n)
+}
+
+fn emit_vtp<W: Write>(
+    w: &mut W,
+    n: usize,
+    positions: &DataArray<'_>,
+    point_data: &[DataArray<'_>],
+) -> io::Result<()> {
+    w.write_all(HEADER.as_bytes())?;
+    w.write_all(b"<VTKFile type=\"PolyData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n")?;
+    w.write_all(b"  <PolyData>\n")?;
+    writeln!(w, "    <Piece NumberOfPoints=\"{n}\" NumberOfVerts=\"{n}\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"0\">")?;
+    w.write_all(b"      <PointData>\n")?;
     for a in point_data {
-        push_full(&mut xml, a, n);
+        push_full(w, a, n)?;
     }
-    xml.push_str("      </PointData>\n      <Points>\n");
+    w.write_all(b"      </PointData>\n      <Points>\n")?;
     push_full(
-        &mut xml,
+        w,
         &DataArray {
             name: "Points",
             storage: positions.storage.clone(),
         },
         n,
-    );
-    xml.push_str("      </Points>\n      <Verts>\n");
+    )?;
+    w.write_all(b"      </Points>\n      <Verts>\n")?;
     let conn: Vec<i64> = (0..n as i64).collect();
     let offs: Vec<i64> = (1..=n as i64).collect();
-    push_full(
-        &mut xml,
-        &DataArray::scalar("connectivity", Values::I64(&conn)),
-        n,
-    );
-    push_full(
-        &mut xml,
-        &DataArray::scalar("offsets", Values::I64(&offs)),
-        n,
-    );
-    xml.push_str("      </Verts>\n    </Piece>\n  </PolyData>\n</VTKFile>\n");
-    Ok(xml)
+    push_full(w, &DataArray::scalar("connectivity", Values::I64(&conn)), n)?;
+    push_full(w, &DataArray::scalar("offsets", Values::I64(&offs)), n)?;
+    w.write_all(b"      </Verts>\n    </Piece>\n  </PolyData>\n</VTKFile>\n")
 }
 
 /// Memory order of a lattice field given to [`write_vti`].
@@ -428,15 +452,17 @@ fn out_grid(l: &Lattice, s: &Sampling) -> Result<OutGrid> {
 
 /// Write lattice fields as VTK ImageData (`.vti`), for example `excess_pressure_pa`,
 /// `velocity` (m/s) and `solid_fraction`. Each field has one tuple per lattice cell in
-/// `lattice.order`.
+/// `lattice.order`. Written atomically, streamed (one sampled array in memory at a time).
 pub fn write_vti(
     path: &Path,
     lattice: &Lattice,
     sampling: &Sampling,
     fields: &[DataArray<'_>],
 ) -> Result<()> {
-    let xml = vti_string(lattice, sampling, fields)?;
-    write_atomic(path, xml.as_bytes())
+    let g = check_vti(lattice, sampling, fields)?;
+    let mut f = AtomicFile::create(path)?;
+    emit_vti(f.writer(), &g, lattice, sampling, fields).map_err(io_err(path))?;
+    f.commit()
 }
 
 /// The `.vti` document as a string (see [`write_vti`]).
@@ -445,6 +471,13 @@ pub fn vti_string(
     sampling: &Sampling,
     fields: &[DataArray<'_>],
 ) -> Result<String> {
+    let g = check_vti(lattice, sampling, fields)?;
+    let mut out = Vec::new();
+    emit_vti(&mut out, &g, lattice, sampling, fields).expect("writing to memory");
+    Ok(to_string(out))
+}
+
+fn check_vti(lattice: &Lattice, sampling: &Sampling, fields: &[DataArray<'_>]) -> Result<OutGrid> {
     let g = out_grid(lattice, sampling)?;
     let n = lattice.len();
     for f in fields {
@@ -456,29 +489,40 @@ pub fn vti_string(
             )));
         }
     }
+    Ok(g)
+}
+
+fn emit_vti<W: Write>(
+    w: &mut W,
+    g: &OutGrid,
+    lattice: &Lattice,
+    sampling: &Sampling,
+    fields: &[DataArray<'_>],
+) -> io::Result<()> {
     let [ex, ey, ez] = g.extent;
     let extent = format!("0 {ex} 0 {ey} 0 {ez}");
-    let mut xml = String::from(HEADER);
-    xml.push_str("<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n");
-    let _ = writeln!(
-        xml,
+    w.write_all(HEADER.as_bytes())?;
+    w.write_all(b"<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n")?;
+    writeln!(
+        w,
         "  <ImageData WholeExtent=\"{extent}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{:e} {:e} {:e}\">",
         g.origin[0], g.origin[1], g.origin[2], g.spacing[0], g.spacing[1], g.spacing[2]
-    );
-    let _ = writeln!(xml, "    <Piece Extent=\"{extent}\">");
+    )?;
+    writeln!(w, "    <Piece Extent=\"{extent}\">")?;
     let (open, close) = match sampling.centering {
         Centering::Point => ("      <PointData>\n", "      </PointData>\n"),
         Centering::Cell => ("      <CellData>\n", "      </CellData>\n"),
     };
-    xml.push_str(open);
+    w.write_all(open.as_bytes())?;
     let k = sampling.stride;
     let nout = g.starts.iter().map(Vec::len).product::<usize>();
+    let block_mean = sampling.centering == Centering::Cell && k > 1;
+    let inv = 1.0 / (k * k * k) as f64;
     for f in fields {
         let v = f.first_values();
         let nc = f.components();
-        let mut raw = Vec::with_capacity(nout * nc * v.elem_bytes());
-        let block_mean = sampling.centering == Centering::Cell && k > 1;
         let vtk_type = if block_mean { "Float64" } else { v.vtk_type() };
+        let mut raw = Vec::with_capacity(nout * nc * if block_mean { 8 } else { v.elem_bytes() });
         let mut acc = vec![0.0f64; nc];
         for &k0 in &g.starts[2] {
             for &j0 in &g.starts[1] {
@@ -498,17 +542,15 @@ pub fn vti_string(
                             }
                         }
                     }
-                    let inv = 1.0 / (k * k * k) as f64;
                     acc.iter()
                         .for_each(|a| raw.extend_from_slice(&(a * inv).to_le_bytes()));
                 }
             }
         }
-        push_data_array(&mut xml, vtk_type, f.name, nc, &raw);
+        push_data_array(w, vtk_type, f.name, nc, &raw)?;
     }
-    xml.push_str(close);
-    xml.push_str("    </Piece>\n  </ImageData>\n</VTKFile>\n");
-    Ok(xml)
+    w.write_all(close.as_bytes())?;
+    w.write_all(b"    </Piece>\n  </ImageData>\n</VTKFile>\n")
 }
 
 /// One dataset of a `.pvd` collection.
