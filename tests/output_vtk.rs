@@ -447,3 +447,70 @@ fn vti_write_throughput() {
         eprintln!("{label}: {n} cells, {raw_mb:.1} MB of lattice fields read in {dt:.3} s = {:.0} MB/s, file {file_mb:.1} MB", raw_mb / dt);
     }
 }
+
+/// Writes a small particle file, fluid files and their collection; with LBDEM_VTK_DIR set they
+/// are kept there, so an external reader (ParaView, VTK's Python readers) can open them.
+#[test]
+fn sample_files_for_external_readers() {
+    use lbdem::output::vtk::{write_vti, write_vtp};
+    let keep = std::env::var_os("LBDEM_VTK_DIR").map(std::path::PathBuf::from);
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = keep.unwrap_or_else(|| tmp.path().to_path_buf());
+    std::fs::create_dir_all(&dir).unwrap();
+    let pos: Vec<[f64; 3]> = (0..4).map(|i| [i as f64 * 1e-3, 1e-3, 2e-3]).collect();
+    let id: Vec<u64> = (0..4).collect();
+    let vel: Vec<[f64; 3]> = (0..4).map(|i| [i as f64, 0.0, -1.0]).collect();
+    write_vtp(
+        &dir.join("particles_0000000010.vtp"),
+        &DataArray::vec3_f64("p", &pos),
+        &[
+            DataArray::scalar("id", Values::U64(&id)),
+            DataArray::vec3_f64("velocity", &vel),
+        ],
+    )
+    .unwrap();
+    let l = Lattice {
+        cells: [6, 4, 3],
+        spacing_m: [1e-3; 3],
+        origin_m: [0.0; 3],
+        order: MemoryOrder::ZFastest,
+    };
+    let p = field(&l);
+    let fields = [
+        DataArray::scalar("excess_pressure_pa", Values::F32(&p)),
+        DataArray::soa(
+            "velocity",
+            vec![Values::F32(&p), Values::F32(&p), Values::F32(&p)],
+        ),
+    ];
+    write_vti(&dir.join("fluid_full.vti"), &l, &Sampling::full(), &fields).unwrap();
+    write_vti(
+        &dir.join("fluid_stride2.vti"),
+        &l,
+        &Sampling::strided(2),
+        &fields,
+    )
+    .unwrap();
+    let blocks = Sampling {
+        region: None,
+        stride: 2,
+        centering: Centering::Cell,
+    };
+    write_vti(&dir.join("fluid_blocks2.vti"), &l, &blocks, &fields).unwrap();
+    let mut c = PvdCollection::create(&dir.join("series.pvd"));
+    c.add(PvdEntry {
+        time_s: 0.0,
+        part: 0,
+        name: "particles".into(),
+        file: "particles_0000000010.vtp".into(),
+    })
+    .unwrap();
+    c.add(PvdEntry {
+        time_s: 0.0,
+        part: 1,
+        name: "fluid".into(),
+        file: "fluid_full.vti".into(),
+    })
+    .unwrap();
+    assert!(std::fs::read_dir(&dir).unwrap().count() >= 5);
+}
