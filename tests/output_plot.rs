@@ -347,3 +347,38 @@ fn run_series_figures_from_series_files() {
         );
     }
 }
+
+/// Time to draw a snapshot of the paper's 12000 grains (run with --ignored --nocapture).
+#[test]
+#[ignore]
+fn snapshot_timing_paper_size() {
+    let (_keep, dir) = out_dir();
+    let d = 0.8e-3;
+    // 12000 grains, 31 per row: a 25 mm wide column (overlapping rows, only drawing is timed).
+    let x: Vec<f64> = (0..12000).map(|k| ((k % 31) as f64 + 0.5) * d).collect();
+    let y: Vec<f64> = (0..12000)
+        .map(|k| ((k / 31) as f64 * 0.05 + 0.5) * d)
+        .collect();
+    let dm = vec![d; 12000];
+    let disp: Vec<f64> = (0..12000).map(|k| k as f64 / 12000.0 * 30.0 * d).collect();
+    let g = Grains {
+        x_m: &x,
+        y_m: &y,
+        diameter_m: &dm,
+        displacement_xy_m: &disp,
+    };
+    let s = Snapshot {
+        name: "timing",
+        time_s: 1.904,
+        d_m: d,
+        x_range_m: (0.0, 0.08),
+        y_range_m: (0.0, 0.03),
+        width_px: 1600,
+    };
+    let t0 = std::time::Instant::now();
+    plot_snapshot(&dir.join("snapshot_timing.png"), &g, &s).unwrap();
+    eprintln!(
+        "snapshot of 12000 grains: {:.3} s",
+        t0.elapsed().as_secs_f64()
+    );
+}
