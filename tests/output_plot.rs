@@ -271,6 +271,7 @@ fn pareto_front_and_log_log_plot() {
         markers: true,
         lines: false,
         pareto: true,
+        legend_bottom: false,
     };
     plot_xy(
         &path,
@@ -293,4 +294,91 @@ fn pareto_front_and_log_log_plot() {
     assert!(count(&img, |p| p.0 == [31, 119, 180]) > 200);
     assert!(count(&img, |p| p.0 == [214, 39, 40]) > 200);
     assert!(title_ink(&img) > 200);
+}
+
+#[test]
+fn run_series_figures_from_series_files() {
+    use lbdem::output::plot::{paper_runout_lines, plot_run_series};
+    use lbdem::output::series::{read_series, SeriesLayout, SeriesWriter};
+    let (_keep, dir) = out_dir();
+    let layout = SeriesLayout {
+        runout: true,
+        probes: 2,
+        ..Default::default()
+    };
+    let cols = layout.columns();
+    let mut series = Vec::new();
+    for (name, final_r, p) in [("dense", 1.19, -20.0), ("loose", 1.45, 15.0)] {
+        let path = dir.join(format!("series_{name}.csv"));
+        let mut w = SeriesWriter::create(&path, &cols).unwrap();
+        for k in 0..200 {
+            let t = k as f64 * 0.01;
+            let r = final_r - (final_r - 1.0) * (-t / 0.3).exp();
+            w.write_row(&[t, k as f64, r, r * 0.025, p * (1.0 - (-t).exp()), 0.5 * p])
+                .unwrap();
+        }
+        drop(w);
+        series.push((name, read_series(&path).unwrap()));
+    }
+    let runs: Vec<(&str, &lbdem::output::series::Series)> =
+        series.iter().map(|(n, s)| (*n, s)).collect();
+    let plots = dir.join("plots");
+    let written = plot_run_series(
+        &plots,
+        &runs,
+        &paper_runout_lines(Some(0), Some(1)),
+        &["at (4, 3.8, 4) mm"],
+    )
+    .unwrap();
+    let names: Vec<String> = written
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        ["runout.png", "pore_pressure.png", "pore_pressure_1.png"]
+    );
+    for p in &written {
+        let img = load(p);
+        assert!(
+            count(&img, |q| q.0 == [214, 39, 40]) > 500,
+            "{}",
+            p.display()
+        );
+    }
+}
+
+/// Time to draw a snapshot of the paper's 12000 grains (run with --ignored --nocapture).
+#[test]
+#[ignore]
+fn snapshot_timing_paper_size() {
+    let (_keep, dir) = out_dir();
+    let d = 0.8e-3;
+    // 12000 grains, 31 per row: a 25 mm wide column (overlapping rows, only drawing is timed).
+    let x: Vec<f64> = (0..12000).map(|k| ((k % 31) as f64 + 0.5) * d).collect();
+    let y: Vec<f64> = (0..12000)
+        .map(|k| ((k / 31) as f64 * 0.05 + 0.5) * d)
+        .collect();
+    let dm = vec![d; 12000];
+    let disp: Vec<f64> = (0..12000).map(|k| k as f64 / 12000.0 * 30.0 * d).collect();
+    let g = Grains {
+        x_m: &x,
+        y_m: &y,
+        diameter_m: &dm,
+        displacement_xy_m: &disp,
+    };
+    let s = Snapshot {
+        name: "timing",
+        time_s: 1.904,
+        d_m: d,
+        x_range_m: (0.0, 0.08),
+        y_range_m: (0.0, 0.03),
+        width_px: 1600,
+    };
+    let t0 = std::time::Instant::now();
+    plot_snapshot(&dir.join("snapshot_timing.png"), &g, &s).unwrap();
+    eprintln!(
+        "snapshot of 12000 grains: {:.3} s",
+        t0.elapsed().as_secs_f64()
+    );
 }
