@@ -10,7 +10,7 @@
 //! the paper's. All quantities are in lattice units (dx = 1 m, dt = 1 s).
 
 use super::{cell_solid_fraction, Coupling, CouplingParams, SolidFractionMethod};
-use crate::lbm::PartialSolid;
+use crate::lbm::{Fluid, FluidParams, Grid, PartialSolid, Precision};
 use crate::units::FluidUnits;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -236,4 +236,50 @@ pub fn solid_fraction_cost(
         worst_rel_error: worst,
         ns_per_sphere: ns,
     }
+}
+
+/// One fluid step with and without the coupling, on the same lattice.
+#[derive(Clone, Copy, Debug)]
+pub struct StepTiming {
+    /// The coupling pass alone.
+    pub coupling: CouplingTiming,
+    /// Median seconds of a plain fluid step (no covered cells).
+    pub plain_step_s: f64,
+    /// Median seconds of a fluid step with the covered cells (solid collision included).
+    pub psm_step_s: f64,
+}
+
+impl StepTiming {
+    /// (build + forces + extra cost of the solid collision) / plain fluid step.
+    pub fn overhead(&self) -> f64 {
+        (self.coupling.build_s + self.coupling.forces_s + self.psm_step_s - self.plain_step_s) / self.plain_step_s
+    }
+}
+
+/// Time a plain fluid step, a fluid step with the scene's covered cells, and the coupling pass
+/// (median of `reps` each, interleaved so that machine load affects both alike).
+pub fn time_step_with_coupling(
+    scene: &BenchScene,
+    params: &CouplingParams,
+    precision: Precision,
+    reps: usize,
+) -> StepTiming {
+    let (coupling, mut psm) = time_coupling(scene, params, reps);
+    let grid = Grid { n: scene.grid_n, periodic: scene.periodic };
+    let mut fluid = Fluid::new(grid, precision).expect("bench grid");
+    let fp = FluidParams::bgk(params.tau);
+    let mut empty = PartialSolid::new();
+    let (mut tp, mut ts) = (Vec::new(), Vec::new());
+    for rep in 0..reps.max(1) + 1 {
+        let t0 = Instant::now();
+        fluid.step(&fp, &mut empty);
+        let t1 = Instant::now();
+        fluid.step(&fp, &mut psm);
+        let t2 = Instant::now();
+        if rep > 0 {
+            tp.push((t1 - t0).as_secs_f64());
+            ts.push((t2 - t1).as_secs_f64());
+        }
+    }
+    StepTiming { coupling, plain_step_s: median(&mut tp), psm_step_s: median(&mut ts) }
 }
