@@ -3,9 +3,11 @@
 //! docs; the `#[ignore]`d ones print the timing tables (run with
 //! `cargo test --release --test coupling_bench -- --ignored --nocapture`).
 
-use lbdem::coupling::bench::{paper_like_packing, solid_fraction_cost, time_coupling, time_step_with_coupling};
-use lbdem::lbm::Precision;
+use lbdem::coupling::bench::{
+    paper_like_packing, solid_fraction_cost, time_coupling, time_step_with_coupling,
+};
 use lbdem::coupling::{BWeight, CouplingParams, SolidFractionMethod};
+use lbdem::lbm::Precision;
 
 #[test]
 fn fraction_estimates_accuracy() {
@@ -64,9 +66,16 @@ fn coupling_time_table() {
     // tank (300 M cells, 23 GB in f32) does not fit this machine, so 1,000 grains in a tank
     // scaled with them (same covered fraction of the lattice).
     for (grains, cpd) in [(8952usize, 8.0), (1000, 20.0)] {
-        for m in [SolidFractionMethod::CellDecomposition { subsamples: 8 }, SolidFractionMethod::Analytic] {
+        for m in [
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            SolidFractionMethod::Analytic,
+        ] {
             let s = paper_like_packing(grains, cpd, 3);
-            let p = CouplingParams { method: m, b_weight: BWeight::NobleTorczynski, tau: 0.875 };
+            let p = CouplingParams {
+                method: m,
+                b_weight: BWeight::NobleTorczynski,
+                tau: 0.875,
+            };
             let t = time_step_with_coupling(&s, &p, Precision::F32, 3);
             println!(
                 "{grains} grains, {cpd} cells/d, {m:?}: lattice {} cells, {} covered, build {:.3} s, forces {:.3} s, plain step {:.3} s, PSM step {:.3} s, overhead {:.0}%",

@@ -252,7 +252,8 @@ pub struct StepTiming {
 impl StepTiming {
     /// (build + forces + extra cost of the solid collision) / plain fluid step.
     pub fn overhead(&self) -> f64 {
-        (self.coupling.build_s + self.coupling.forces_s + self.psm_step_s - self.plain_step_s) / self.plain_step_s
+        (self.coupling.build_s + self.coupling.forces_s + self.psm_step_s - self.plain_step_s)
+            / self.plain_step_s
     }
 }
 
@@ -265,7 +266,10 @@ pub fn time_step_with_coupling(
     reps: usize,
 ) -> StepTiming {
     let (coupling, mut psm) = time_coupling(scene, params, reps);
-    let grid = Grid { n: scene.grid_n, periodic: scene.periodic };
+    let grid = Grid {
+        n: scene.grid_n,
+        periodic: scene.periodic,
+    };
     let mut fluid = Fluid::new(grid, precision).expect("bench grid");
     let fp = FluidParams::bgk(params.tau);
     let mut empty = PartialSolid::new();
@@ -281,5 +285,9 @@ pub fn time_step_with_coupling(
             ts.push((t2 - t1).as_secs_f64());
         }
     }
-    StepTiming { coupling, plain_step_s: median(&mut tp), psm_step_s: median(&mut ts) }
+    StepTiming {
+        coupling,
+        plain_step_s: median(&mut tp),
+        psm_step_s: median(&mut ts),
+    }
 }

@@ -169,12 +169,15 @@ pub fn cell_solid_fraction(d: [f64; 3], r_lattice: f64, method: SolidFractionMet
 
 /// Fraction of the n^3 sub-sample points of the cell centred at `d` that lie in the sphere
 /// (|p| <= R). Points sit at d + ((a + 1/2)/n - 1/2) per axis. The x count on each (y, z) line
-/// is computed from the chord half-length h: points with -h <= x_a <= h.
+/// is computed from the chord half-length h: points with -h <= x_a <= h. On each z plane of
+/// sub-samples the lines that are wholly inside or wholly outside form intervals in y, found
+/// with one square root each; only the lines at their edges (with one line of margin, so
+/// round-off cannot misclassify a line) are counted one by one.
 fn subsampled_fraction(d: [f64; 3], r: f64, n: u32) -> f64 {
     let nf = n as f64;
     let inv_n = 1.0 / nf;
+    let ni = n as i64;
     let r2 = r * r;
-    let mut count: i64 = 0;
     // The first and last x sub-sample of a line, and the squares that decide a whole line.
     let x_first = d[0] - 0.5 + 0.5 * inv_n;
     let x_last = d[0] + 0.5 - 0.5 * inv_n;
@@ -184,28 +187,55 @@ fn subsampled_fraction(d: [f64; 3], r: f64, n: u32) -> f64 {
     } else {
         x_first.abs().min(x_last.abs()).powi(2)
     };
+    // Sub-sample indices a with |py_a| <= s, py_a = d1 - 1/2 + (a + 1/2)/n, clamped to 0..n.
+    let y_range = |s: f64| -> (i64, i64) {
+        let lo = ceil_i64((-s - d[1] + 0.5) * nf - 0.5).max(0);
+        let hi = floor_i64((s - d[1] + 0.5) * nf - 0.5).min(ni - 1);
+        (lo, hi)
+    };
+    let line = |a: i64, rz: f64| -> i64 {
+        let py = d[1] - 0.5 + (a as f64 + 0.5) * inv_n;
+        let h2 = rz - py * py;
+        if h2 < near2 {
+            return 0; // no point of the line inside
+        }
+        if h2 >= far2 {
+            return ni; // every point inside
+        }
+        let h = h2.sqrt();
+        // x_k = d0 - 1/2 + (k + 1/2)/n; -h <= x_k <= h  <=>  lo <= k <= hi.
+        let lo = ceil_i64((-h - d[0] + 0.5) * nf - 0.5).max(0);
+        let hi = floor_i64((h - d[0] + 0.5) * nf - 0.5).min(ni - 1);
+        (hi - lo + 1).max(0)
+    };
+    let mut count: i64 = 0;
     for b in 0..n {
         let pz = d[2] - 0.5 + (b as f64 + 0.5) * inv_n;
         let rz = r2 - pz * pz;
         if rz < near2 {
             continue;
         }
-        for a in 0..n {
-            let py = d[1] - 0.5 + (a as f64 + 0.5) * inv_n;
-            let h2 = rz - py * py;
-            if h2 < near2 {
-                continue; // no point of the line inside
+        // Lines that may hold a point: |py| <= sqrt(rz - near2), widened by one line.
+        let (a0, a1) = y_range((rz - near2).sqrt());
+        let (a0, a1) = ((a0 - 1).max(0), (a1 + 1).min(ni - 1));
+        // Lines wholly inside: |py| <= sqrt(rz - far2), narrowed by one line.
+        let (f0, f1) = if rz > far2 {
+            let (f0, f1) = y_range((rz - far2).sqrt());
+            (f0 + 1, f1 - 1)
+        } else {
+            (a1 + 1, a1) // empty
+        };
+        if f0 <= f1 {
+            count += ni * (f1 - f0 + 1);
+            for a in a0..f0.min(a1 + 1) {
+                count += line(a, rz);
             }
-            if h2 >= far2 {
-                count += n as i64; // every point inside
-                continue;
+            for a in (f1 + 1).max(a0)..=a1 {
+                count += line(a, rz);
             }
-            let h = h2.sqrt();
-            // x_k = d0 - 1/2 + (k + 1/2)/n; -h <= x_k <= h  <=>  lo <= k <= hi.
-            let lo = ceil_i64((-h - d[0] + 0.5) * nf - 0.5).max(0);
-            let hi = floor_i64((h - d[0] + 0.5) * nf - 0.5).min(n as i64 - 1);
-            if hi >= lo {
-                count += hi - lo + 1;
+        } else {
+            for a in a0..=a1 {
+                count += line(a, rz);
             }
         }
     }
@@ -837,4 +867,49 @@ fn copy_chunks(chunks: &[ChunkOut], dst: Dst<'_>, entry_base: usize) {
             )
         },
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The n^3 points counted one by one.
+    fn brute_force(d: [f64; 3], r: f64, n: u32) -> f64 {
+        let inv = 1.0 / n as f64;
+        let mut c = 0;
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let p = [i, j, k].map(|m| (m as f64 + 0.5) * inv - 0.5);
+                    let q = [d[0] + p[0], d[1] + p[1], d[2] + p[2]];
+                    if q[0] * q[0] + q[1] * q[1] + q[2] * q[2] <= r * r {
+                        c += 1;
+                    }
+                }
+            }
+        }
+        c as f64 / (n as f64).powi(3)
+    }
+
+    #[test]
+    fn subsampling_matches_point_counting() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..20_000 {
+            let r = 0.3 + 9.0 * rng.random::<f64>();
+            let n = 1 + (rng.random::<u32>() % 12);
+            // Centres near the surface (where the cell is cut), in every octant.
+            let dir = [0; 3].map(|_| rng.random::<f64>() * 2.0 - 1.0);
+            let norm = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2])
+                .sqrt()
+                .max(1e-9);
+            let dist = r + (rng.random::<f64>() * 2.0 - 1.0) * HALF_DIAGONAL;
+            let d = dir.map(|x| x / norm * dist);
+            assert_eq!(
+                subsampled_fraction(d, r, n),
+                brute_force(d, r, n),
+                "d {d:?} r {r} n {n}"
+            );
+        }
+    }
 }
