@@ -45,6 +45,20 @@
 //! of two touching spheres both reaching a cell), they are scaled down proportionally so that
 //! the sum is exactly 1; the split between the particles then follows their own solid fractions.
 //!
+//! # What it achieves (measured, `tests/coupling_*.rs`)
+//! * Volume: sum_cells eps within 0.06% (cell decomposition, n = 8) and 0.4% (linear
+//!   estimate) of 4/3 pi R^3 at R = 4-8 cells, for random centres; both unbiased on average.
+//!   Per sphere the linear estimate is one to two orders of magnitude cheaper, so it is kept as
+//!   [`SolidFractionMethod::Analytic`]; the paper's cell decomposition stays the default.
+//! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells:
+//!   eq. 2.10 gives K = 2.630 (BGK, tau = 0.8), 2.572 (TRT, tau = 0.8), 2.470 (BGK, tau = 1;
+//!   2.663 at d = 12), 2.800 (BGK, tau = 0.6); B = eps gives 2.730 (BGK, tau = 1; 2.846 at
+//!   d = 12). The IMB sphere acts a little smaller than its nominal radius, more so for
+//!   eq. 2.10 at large tau; the error falls with resolution.
+//! * Torque on a sphere of radius 5 cells spinning in a periodic box of 40: 0.958 of
+//!   8 pi mu a^3 omega (BGK, tau = 0.8).
+//! * Fluid plus particle momentum conserved to 1.6e-14 relative over 300 coupled steps (f64).
+//!
 //! # Geometry
 //! Positions are in SI with the domain's corner at the origin; cell (i, j, k) has its centre at
 //! ((i + 1/2) dx, (j + 1/2) dx, (k + 1/2) dx) and linear index i + nx (j + ny k). On a periodic
@@ -507,6 +521,7 @@ impl Coupling {
     /// periodic axes. The entries are split into a fixed number of chunks that depends only on
     /// the entry count; each chunk sums in entry order and the chunks are added in order, so
     /// the result is bitwise the same for any thread count. Particles no cell lists get zero.
+    /// Takes `&mut self` because the per-chunk partial sums live in the scratch buffers.
     #[allow(clippy::too_many_arguments)]
     pub fn forces(
         &mut self,
