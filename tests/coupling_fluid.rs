@@ -107,7 +107,9 @@ fn array_drag(d: f64, chi: f64, collision: Collision, tau: f64, cp: CouplingPara
 fn drag_on_simple_cubic_array() {
     // Measured with this code (d = cells per diameter, chi = 0.5, K_ref = 2.8420):
     //   eq. 2.10, BGK tau = 1:   d = 6: 2.233, d = 8: 2.470, d = 12: 2.663
-    //   eq. 2.10, BGK tau = 0.8: d = 8: 2.630;  TRT tau = 0.8: 2.572;  BGK tau = 0.6: 2.800
+    //   eq. 2.10, BGK tau = 0.8: d = 8: 2.630, d = 12: 2.754, d = 16: 2.800 (drag_table)
+    //   eq. 2.10, TRT tau = 0.8: d = 8: 2.572, d = 12: 2.719, d = 16: 2.777 (drag_table)
+    //   eq. 2.10, BGK tau = 0.6: d = 8: 2.800
     //   B = eps,  BGK tau = 1:   d = 8: 2.730, d = 12: 2.846
     // The IMB sphere acts slightly smaller than its nominal radius, more so at larger tau for
     // eq. 2.10; the error falls with resolution.
@@ -324,4 +326,44 @@ fn momentum_of_fluid_plus_particle_is_conserved() {
         "the fluid should have slowed the particle: {moved}"
     );
     assert!(worst < 1e-10, "{worst}");
+}
+
+#[test]
+#[ignore]
+fn drag_table() {
+    // The full resolution table (minutes): `cargo test --release --test coupling_fluid
+    // drag_table -- --ignored --nocapture`. DRAG_D selects the diameters (default 6,8,12,16).
+    let k_ref = sangani_acrivos(0.5);
+    let ds: Vec<f64> = std::env::var("DRAG_D")
+        .ok()
+        .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![6.0, 8.0, 12.0, 16.0]);
+    let cd = SolidFractionMethod::CellDecomposition { subsamples: 8 };
+    for &d in &ds {
+        for (collision, tau, b_weight) in [
+            (Collision::Bgk, 0.8, BWeight::NobleTorczynski),
+            (
+                Collision::Trt { magic: 3.0 / 16.0 },
+                0.8,
+                BWeight::NobleTorczynski,
+            ),
+        ] {
+            let r = array_drag(
+                d,
+                0.5,
+                collision,
+                tau,
+                CouplingParams {
+                    method: cd,
+                    b_weight,
+                    tau,
+                },
+            );
+            println!(
+                "d = {d}, {collision:?}, tau = {tau}, {b_weight:?}: K = {:.4} ({:+.2}%)",
+                r.k,
+                (r.k / k_ref - 1.0) * 100.0
+            );
+        }
+    }
 }

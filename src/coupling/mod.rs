@@ -51,7 +51,8 @@
 //!   Per sphere the linear estimate is one to two orders of magnitude cheaper, so it is kept as
 //!   [`SolidFractionMethod::Analytic`]; the paper's cell decomposition stays the default.
 //! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells:
-//!   eq. 2.10 gives K = 2.630 (BGK, tau = 0.8), 2.572 (TRT, tau = 0.8), 2.470 (BGK, tau = 1;
+//!   eq. 2.10 gives K = 2.630 (BGK, tau = 0.8; 2.754 at d = 12, 2.800 at d = 16, -1.5%),
+//!   2.572 (TRT, tau = 0.8; 2.719 at d = 12, 2.777 at d = 16, -2.3%), 2.470 (BGK, tau = 1;
 //!   2.663 at d = 12), 2.800 (BGK, tau = 0.6); B = eps gives 2.730 (BGK, tau = 1; 2.846 at
 //!   d = 12). The IMB sphere acts a little smaller than its nominal radius, more so for
 //!   eq. 2.10 at large tau; the error falls with resolution.
