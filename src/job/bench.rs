@@ -40,6 +40,13 @@ pub enum BenchWhich {
         #[arg(long, default_value_t = 96)]
         n: usize,
     },
+    /// Accuracy against cost (issue 7): drag on a simple-cubic array against Sangani & Acrivos
+    /// for several resolutions, collision operators, precisions and solid-fraction methods; f32
+    /// against f64 over long runs.
+    Accuracy(crate::job::bench_accuracy::Args),
+    /// Stability maps (issue 7): fluid (tau x lattice speed, BGK/TRT) and DEM (time step in
+    /// Rayleigh times).
+    Stability(crate::job::bench_stability::Args),
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
     Coupling {

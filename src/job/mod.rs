@@ -5,6 +5,8 @@
 //! [`crate::scene::Scene`] and hands the physics plain data.
 
 pub mod bench;
+pub mod bench_accuracy;
+pub mod bench_stability;
 pub mod check;
 pub mod commands;
 pub mod duration;
