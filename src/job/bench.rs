@@ -171,6 +171,8 @@ pub fn run(args: &BenchArgs) -> i32 {
             );
             exit::OK
         }
+        BenchWhich::Accuracy(a) => crate::job::bench_accuracy::run(a, &args.out),
+        BenchWhich::Stability(a) => crate::job::bench_stability::run(a, &args.out),
         BenchWhich::Coupling {
             cells_per_diameter,
             grains,
