@@ -110,6 +110,46 @@ pub struct DepositionModel {
     pub final_settle_steps: u64,
 }
 
+/// Grains still to be poured in a deposition (random sequential insertion stalls near a solid
+/// fraction of 0.38, so a column denser than that is poured in waves, each into the free space
+/// above the grains already there, as LIGGGHTS' `fix pour` does).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PendingInsert {
+    /// Grains not yet inserted.
+    pub remaining: usize,
+    /// Waves inserted so far.
+    pub waves: u32,
+    /// The next wave is not inserted before this step (the previous one must have fallen).
+    pub next_wave_step: u64,
+    /// Id of the next grain.
+    pub next_id: u64,
+}
+
+/// The insertion of a fresh deposition, kept for its later waves.
+#[derive(Clone, Debug)]
+pub struct InsertionModel {
+    /// Lower corner of the insertion region (m).
+    pub min_m: [f64; 3],
+    /// Upper corner (m).
+    pub max_m: [f64; 3],
+    /// Grain diameters.
+    pub diameter: crate::scene::insert::Diameter,
+    /// Largest diameter (m).
+    pub d_max_m: f64,
+    /// Mean grain volume (m^3).
+    pub mean_volume_m3: f64,
+    /// Grain density (kg/m^3).
+    pub density_kg_m3: f64,
+    /// Seed of the first wave (wave k uses seed + k).
+    pub seed: u64,
+    /// Grains to insert in all.
+    pub count: usize,
+}
+
+/// Solid fraction a wave fills its region to: below the random-sequential-addition stall (0.38)
+/// so that insertion always succeeds quickly.
+pub const WAVE_SOLID_FRACTION: f64 = 0.30;
+
 /// Everything derived from the scene that does not evolve: parameters of every kernel, in the
 /// units each kernel works in. Built once per run; never checkpointed (it is re-derived from the
 /// job, which the checkpoint carries).
@@ -131,6 +171,8 @@ pub struct Model {
     pub deposition: Option<DepositionModel>,
     /// Steps between stability checks of the fluid.
     pub guard_every: u64,
+    /// Insertion of a fresh scene (None for forks and scenes without insertion).
+    pub insertion: Option<InsertionModel>,
 }
 
 /// Everything that evolves.
@@ -147,6 +189,10 @@ pub struct State {
     pub observers: ObserverState,
     /// The checkpoint this job was forked from, if any (written into every checkpoint header).
     pub lineage: Option<crate::checkpoint::Lineage>,
+    /// Grains still to be poured (depositions).
+    pub pending: Option<PendingInsert>,
+    /// Settling of a deposition is judged from this step on (after the last wave).
+    pub settle_from_step: u64,
     // Derived scratch (not state).
     coupling: Coupling,
     psm: PartialSolid,
@@ -190,6 +236,7 @@ mod section {
     pub const STAGE: &str = "stage";
     pub const OBSERVERS: &str = "observers";
     pub const LINEAGE: &str = "lineage";
+    pub const DEPOSITION: &str = "deposition";
     pub const DEM: &str = "dem";
     pub const FLUID_META: &str = "fluid_meta";
     pub const FLUID_F32: &str = "fluid_f32";
@@ -345,6 +392,36 @@ impl Model {
             end_step,
             deposition,
             guard_every: 100,
+            insertion: (!scene.forked)
+                .then(|| {
+                    scene.particles.as_ref().and_then(|p| {
+                        p.insertion.as_ref().map(|i| {
+                            use crate::scene::description::DiameterDistribution as DD;
+                            InsertionModel {
+                                min_m: i.min_m,
+                                max_m: i.max_m,
+                                diameter: match p.diameter {
+                                    DD::Mono(d) => crate::scene::insert::Diameter::Mono(d),
+                                    DD::Uniform { min, max } => {
+                                        crate::scene::insert::Diameter::Uniform {
+                                            min_m: min,
+                                            max_m: max,
+                                        }
+                                    }
+                                },
+                                d_max_m: p.diameter.max_m(),
+                                mean_volume_m3: p.diameter.mean_volume_m3(),
+                                density_kg_m3: p
+                                    .materials
+                                    .first()
+                                    .map_or(2500.0, |m| m.density_kg_m3),
+                                seed: i.seed,
+                                count: i.count,
+                            }
+                        })
+                    })
+                })
+                .flatten(),
         })
     }
 
@@ -407,6 +484,52 @@ impl Model {
     }
 }
 
+/// Insert one wave of at most `count` grains into the insertion region above `floor_y_m`,
+/// filled to [`WAVE_SOLID_FRACTION`]. Returns the grains and how many are left for later waves.
+fn insert_wave(
+    im: &InsertionModel,
+    floor_y_m: f64,
+    count: usize,
+    wave: u32,
+    first_id: u64,
+    model: &Model,
+    walls: &[Wall],
+) -> Result<(Particles, usize), StateError> {
+    let mut min = im.min_m;
+    min[1] = floor_y_m.max(im.min_m[1]);
+    let vol: f64 = (0..3).map(|a| (im.max_m[a] - min[a]).max(0.0)).product();
+    let cap = (WAVE_SOLID_FRACTION * vol / im.mean_volume_m3).floor() as usize;
+    let n = count.min(cap);
+    if n == 0 || im.max_m[1] - min[1] < 1.5 * im.d_max_m {
+        return Ok((Particles::default(), count));
+    }
+    let spec = crate::scene::insert::InsertSpec {
+        count: n,
+        diameter: im.diameter,
+        region_min_m: Vector3::from(min),
+        region_max_m: Vector3::from(im.max_m),
+        density_kg_m3: im.density_kg_m3,
+        material: 0,
+        seed: im.seed.wrapping_add(wave as u64),
+        first_id,
+        max_attempts_per_grain: 10_000,
+    };
+    let p = crate::scene::insert::insert_random(&spec, &model.domain, walls)
+        .map_err(|e| StateError::Scene(e.to_string()))?;
+    Ok((p, count - n))
+}
+
+/// Time for a wave to fall through the region above `floor_y_m` under gravity, sqrt(2 h / g).
+fn wave_fall_time_s(im: &InsertionModel, floor_y_m: f64, model: &Model) -> f64 {
+    let g = model
+        .dem
+        .as_ref()
+        .map_or(9.81, |d| d.params.gravity_m_s2.norm())
+        .max(1e-9);
+    let h = (im.max_m[1] - floor_y_m.max(im.min_m[1])).max(0.0);
+    (2.0 * h / g).sqrt()
+}
+
 fn scene_walls(scene: &Scene) -> Vec<Wall> {
     scene
         .walls
@@ -437,6 +560,8 @@ impl State {
             fluid,
             observers,
             lineage: None,
+            pending: None,
+            settle_from_step: 0,
             coupling: Coupling::new(),
             psm: PartialSolid::new(),
             stage_changed: false,
@@ -451,33 +576,24 @@ impl State {
                 let mut particles = Particles::default();
                 let density = p.materials.first().map_or(2500.0, |m| m.density_kg_m3);
                 let probe_dem = Dem::new(model.domain, Particles::default(), walls.clone());
-                if let Some(ins) = &p.insertion {
-                    let diameter = match p.diameter {
-                        crate::scene::description::DiameterDistribution::Mono(d) => {
-                            crate::scene::insert::Diameter::Mono(d)
-                        }
-                        crate::scene::description::DiameterDistribution::Uniform { min, max } => {
-                            crate::scene::insert::Diameter::Uniform {
-                                min_m: min,
-                                max_m: max,
-                            }
-                        }
-                    };
-                    let spec = crate::scene::insert::InsertSpec {
-                        count: ins.count,
-                        diameter,
-                        region_min_m: Vector3::from(ins.min_m),
-                        region_max_m: Vector3::from(ins.max_m),
-                        density_kg_m3: density,
-                        material: 0,
-                        seed: ins.seed,
-                        first_id: 0,
-                        max_attempts_per_grain: 10_000,
-                    };
-                    particles =
-                        crate::scene::insert::insert_random(&spec, &model.domain, &probe_dem.walls)
-                            .map_err(|e| StateError::Scene(e.to_string()))?;
+                let mut pending = None;
+                if let Some(im) = &model.insertion {
+                    let (wave, left) =
+                        insert_wave(im, im.min_m[1], im.count, 0, 0, model, &probe_dem.walls)?;
+                    if left > 0 {
+                        pending = Some(PendingInsert {
+                            remaining: left,
+                            waves: 1,
+                            next_wave_step: ceil_steps(
+                                wave_fall_time_s(im, im.min_m[1], model),
+                                model.dt_s,
+                            ),
+                            next_id: wave.len() as u64,
+                        });
+                    }
+                    particles = wave;
                 }
+                let _ = density;
                 let mut next_id = particles.id.iter().max().map_or(0, |m| m + 1);
                 for pl in &p.placed {
                     particles.push_sphere(
@@ -493,9 +609,13 @@ impl State {
                     particles.fixed[k] = pl.fixed;
                     next_id += 1;
                 }
-                Some(Dem::new(model.domain, particles, walls))
+                Some((Dem::new(model.domain, particles, walls), pending))
             }
             _ => None,
+        };
+        let (dem, pending) = match dem {
+            Some((d, p)) => (Some(d), p),
+            None => (None, None),
         };
         let fluid = match &model.fluid {
             Some(f) => Some(
@@ -514,6 +634,7 @@ impl State {
             Stage::Run
         };
         let mut s = Self::assemble(clock, stage, dem, fluid, ObserverState::default());
+        s.pending = pending;
         s.reset_observers();
         s.apply_wall_removals(model);
         Ok(s)
@@ -707,8 +828,75 @@ impl State {
                     self.stage = Stage::Done;
                 }
             }
+            (Stage::Settle, Some(_)) if self.pending.is_some() => {
+                let pend = self.pending.clone().expect("checked");
+                if step >= pend.next_wave_step && step % check_every == 0 {
+                    if let (Some(im), Some(d)) = (&model.insertion, self.dem.as_mut()) {
+                        // Pour the next wave into the free space above the grains already there.
+                        let top = d
+                            .particles
+                            .pos
+                            .iter()
+                            .zip(&d.particles.radius)
+                            .map(|(p, r)| p.y + r)
+                            .fold(im.min_m[1], f64::max);
+                        let floor = top + 0.5 * im.d_max_m;
+                        let walls = d.walls.clone();
+                        match insert_wave(
+                            im,
+                            floor,
+                            pend.remaining,
+                            pend.waves,
+                            pend.next_id,
+                            model,
+                            &walls,
+                        ) {
+                            Ok((wave, left)) => {
+                                let n = wave.len();
+                                if n > 0 {
+                                    d.append_particles(wave);
+                                }
+                                tracing::info!(
+                                    "deposition: wave {} poured {n} grains above y = {:.2} mm at t = {:.4} s; {left} to go",
+                                    pend.waves + 1,
+                                    floor * 1e3,
+                                    self.clock.time_s()
+                                );
+                                let next_wave_step = step
+                                    + ceil_steps(wave_fall_time_s(im, floor, model), model.dt_s)
+                                        .max(check_every);
+                                self.pending = (left > 0).then_some(PendingInsert {
+                                    remaining: left,
+                                    waves: pend.waves + 1,
+                                    next_wave_step,
+                                    next_id: pend.next_id + n as u64,
+                                });
+                                if left == 0 {
+                                    // Settling is judged from here on.
+                                    self.settle_from_step = step;
+                                }
+                                self.reset_observers();
+                            }
+                            Err(e) => {
+                                tracing::warn!("deposition: pouring stopped: {e}");
+                                self.pending = None;
+                            }
+                        }
+                    }
+                }
+                if step >= model.end_step {
+                    tracing::warn!(
+                        "deposition: end time reached with {} grains not poured",
+                        pend.remaining
+                    );
+                    self.pending = None;
+                }
+            }
             (Stage::Settle, Some(dep)) => {
-                let settled = step >= dep.min_settle_steps
+                let settled = step
+                    >= dep
+                        .min_settle_steps
+                        .max(self.settle_from_step + dep.min_settle_steps)
                     && step % check_every == 0
                     && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
                 if settled || step >= model.end_step {
@@ -815,6 +1003,10 @@ impl State {
         put(&bincode::serde::encode_to_vec(self.clock, cfg).unwrap_or_default());
         put(&bincode::serde::encode_to_vec(self.stage, cfg).unwrap_or_default());
         put(&bincode::serde::encode_to_vec(&self.observers, cfg).unwrap_or_default());
+        put(
+            &bincode::serde::encode_to_vec((&self.pending, self.settle_from_step), cfg)
+                .unwrap_or_default(),
+        );
         if let Some(d) = &self.dem {
             put(&bincode::serde::encode_to_vec(d, cfg).unwrap_or_default());
         }
@@ -882,6 +1074,7 @@ impl State {
         w.add_serde(section::STAGE, &self.stage)?;
         w.add_serde(section::OBSERVERS, &self.observers)?;
         w.add_serde(section::LINEAGE, &self.lineage)?;
+        w.add_serde(section::DEPOSITION, &(&self.pending, self.settle_from_step))?;
         if let Some(d) = &self.dem {
             w.add_serde(section::DEM, d)?;
         }
@@ -932,8 +1125,12 @@ impl State {
             }
             None => None,
         };
+        let (pending, settle_from_step): (Option<PendingInsert>, u64) =
+            ck.read_serde(section::DEPOSITION).map_err(err)?;
         let mut s = Self::assemble(clock, stage, dem, fluid, observers);
         s.lineage = lineage;
+        s.pending = pending;
+        s.settle_from_step = settle_from_step;
         Ok(s)
     }
 

@@ -19,6 +19,7 @@
 //! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 
+pub mod append;
 pub mod bench;
 pub mod contact;
 pub mod neighbour;
