@@ -324,6 +324,83 @@ impl Outputs {
         )
     }
 
+    /// deposition.md: packing fraction in the measuring box and over the whole column, mean
+    /// coordination number, grain count and column height (issue 3).
+    fn write_deposition_summary(&mut self, state: &State, model: &Model) -> Result<()> {
+        let (Some(d), Some(dm)) = (&state.dem, &model.dem) else {
+            return Ok(());
+        };
+        let p = &d.particles;
+        let diam = dm.mean_diameter_m;
+        let depth = model.domain.size_m[2];
+        let bx = observe::column_measuring_box(
+            &p.pos,
+            self.column_x_range_m,
+            depth,
+            2.0 * diam,
+            &mut self.scratch,
+        );
+        let phi_box = bx.map_or(f64::NAN, |b| {
+            observe::packing_fraction_in_box(&p.pos, &p.radius, &b)
+        });
+        let trim = model.deposition.as_ref().and_then(|d| d.trim_above_m);
+        // Whole column: all grains over L x H x depth, H the trim height (or the highest grain top).
+        let top = p
+            .pos
+            .iter()
+            .zip(&p.radius)
+            .map(|(x, r)| x.y + r)
+            .fold(0.0, f64::max);
+        let h = trim.unwrap_or(top);
+        let len = self.column_x_range_m[1] - self.column_x_range_m[0];
+        let solid: f64 = p.radius.iter().map(|r| observe::sphere_volume(*r)).sum();
+        let phi_col = solid / (len * h * depth);
+        let mut md = String::new();
+        md.push_str(&format!("# Deposition summary: {}\n\n", self.name));
+        md.push_str("| quantity | value |\n|---|---|\n");
+        md.push_str(&format!("| grains | {} |\n", p.len()));
+        md.push_str(&format!(
+            "| settled at (s) | {:.4} |\n",
+            state.clock.time_s()
+        ));
+        md.push_str(&format!(
+            "| kinetic energy (J) | {:.3e} |\n",
+            d.kinetic_energy_j()
+        ));
+        md.push_str(&format!("| highest grain top (mm) | {:.3} |\n", top * 1e3));
+        if let Some(b) = bx {
+            md.push_str(&format!(
+                "| packing fraction, measuring box x {:.1}-{:.1} mm, y {:.1}-{:.1} mm | {:.4} |\n",
+                b.min[0] * 1e3,
+                b.max[0] * 1e3,
+                b.min[1] * 1e3,
+                b.max[1] * 1e3,
+                phi_box
+            ));
+        }
+        md.push_str(&format!(
+            "| packing fraction, whole column ({:.1} x {:.1} x {:.1} mm) | {:.4} |\n",
+            len * 1e3,
+            h * 1e3,
+            depth * 1e3,
+            phi_col
+        ));
+        md.push_str(&format!(
+            "| mean coordination number (pairs) | {:.3} |\n",
+            d.coordination_number()
+        ));
+        md.push_str("\nThe paper's columns: 0.621 (dense, deposited with friction 0.0) and 0.565 (loose, friction 1.0).\n");
+        crate::output::write_atomic(&self.folder.dir().join("deposition.md"), md.as_bytes())?;
+        tracing::info!(
+            "{}: packing fraction {:.4} (measuring box), {:.4} (whole column), coordination {:.3}",
+            self.name,
+            phi_box,
+            phi_col,
+            d.coordination_number()
+        );
+        Ok(())
+    }
+
     /// End of the run: plots from series.csv and the collapse summary.
     pub fn finish(&mut self, state: &State, model: &Model) -> Result<()> {
         if self.plots {
@@ -334,6 +411,9 @@ impl Outputs {
         }
         if self.runout_length_m.is_some() && self.has_particles {
             write_summary(&self.folder, &self.name, state, model)?;
+        }
+        if model.deposition.is_some() {
+            self.write_deposition_summary(state, model)?;
         }
         let _ = self.has_fluid;
         Ok(())
