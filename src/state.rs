@@ -594,8 +594,8 @@ impl State {
                     particles = wave;
                 }
                 let _ = density;
-                let mut next_id = particles.id.iter().max().map_or(0, |m| m + 1);
-                for pl in &p.placed {
+                let first_id = particles.id.iter().max().map_or(0, |m| m + 1);
+                for (next_id, pl) in (first_id..).zip(p.placed.iter()) {
                     particles.push_sphere(
                         next_id,
                         Vector3::from(pl.position_m),
@@ -607,7 +607,6 @@ impl State {
                     particles.vel[k] = Vector3::from(pl.velocity_m_s);
                     particles.omega[k] = Vector3::from(pl.angular_velocity_rad_s);
                     particles.fixed[k] = pl.fixed;
-                    next_id += 1;
                 }
                 Some((Dem::new(model.domain, particles, walls), pending))
             }

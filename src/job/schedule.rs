@@ -62,30 +62,6 @@ impl Schedule {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    #[test]
-    fn events_in_steps() {
-        let s = Schedule {
-            series_every: 10,
-            vtk_every: Some(25),
-            checkpoint_every: Some(40),
-            every_wall: None,
-            keep: 3,
-            end_step: 100,
-            final_settle_steps: 0,
-            settle_check_every: 10,
-        };
-        assert_eq!(s.next_event(0, 100), 10);
-        assert_eq!(s.next_event(20, 100), 25);
-        assert_eq!(s.next_event(38, 100), 40);
-        assert_eq!(s.next_event(99, 100), 100);
-        assert_eq!(steps_of(0.004, 2e-5), 200);
-        assert_eq!(steps_of(1e-9, 1.0), 1);
-    }
-}
-
 impl Schedule {
     /// The schedule of a job: its `[checkpoint]` and `[output]` tables over the model's step.
     pub fn from_job(spec: &crate::job::spec::JobSpec, model: &crate::state::Model) -> Self {
@@ -110,5 +86,29 @@ impl Schedule {
                 .map_or(0, |d| d.final_settle_steps),
             settle_check_every: series_every,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn events_in_steps() {
+        let s = Schedule {
+            series_every: 10,
+            vtk_every: Some(25),
+            checkpoint_every: Some(40),
+            every_wall: None,
+            keep: 3,
+            end_step: 100,
+            final_settle_steps: 0,
+            settle_check_every: 10,
+        };
+        assert_eq!(s.next_event(0, 100), 10);
+        assert_eq!(s.next_event(20, 100), 25);
+        assert_eq!(s.next_event(38, 100), 40);
+        assert_eq!(s.next_event(99, 100), 100);
+        assert_eq!(steps_of(0.004, 2e-5), 200);
+        assert_eq!(steps_of(1e-9, 1.0), 1);
     }
 }
