@@ -212,8 +212,12 @@ pub struct DragResult {
     pub last_change: f64,
     /// Lattice steps per viscous time d^2 / nu.
     pub steps_per_viscous_time: f64,
-    /// Wall seconds per coupled step (build + fluid step + forces), median over the windows.
+    /// Wall seconds per coupled step (build + fluid step + forces): the fastest window's mean.
+    /// The minimum, not the median, because the machine is shared and a window slowed by
+    /// other work says nothing about the solver; the median is kept in `wall_per_step_median_s`.
     pub wall_per_step_s: f64,
+    /// Median over the windows of the mean wall seconds per coupled step.
+    pub wall_per_step_median_s: f64,
     /// Wall seconds per viscous time: `wall_per_step_s * steps_per_viscous_time` (the cost).
     pub wall_per_viscous_time_s: f64,
     /// Total wall seconds of the case (including the convergence checks).
@@ -236,7 +240,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// Run one drag case to steady state (module docs) and measure K and the cost.
 pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyError> {
     let d = case.d_cells;
-    if !(d.is_finite() && d >= 2.0 && d <= 64.0) {
+    if !(2.0..=64.0).contains(&d) {
         return Err(AccuracyError::Invalid(format!(
             "diameter {d} cells (2 to 64)"
         )));
@@ -345,7 +349,8 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
     let wall_total_s = start.elapsed().as_secs_f64();
     let k = f[0].x / ((1.0 - phi) * 6.0 * PI * nu * a * u_now);
     let k_ref = sangani_acrivos(chi);
-    let wall_per_step_s = median(&mut per_step);
+    let wall_per_step_s = per_step.iter().copied().fold(f64::INFINITY, f64::min);
+    let wall_per_step_median_s = median(&mut per_step);
     Ok(DragResult {
         case: *case,
         l_cells: l,
@@ -359,6 +364,7 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
         last_change,
         steps_per_viscous_time: steps_per_tnu,
         wall_per_step_s,
+        wall_per_step_median_s,
         wall_per_viscous_time_s: wall_per_step_s * steps_per_tnu,
         wall_total_s,
     })
@@ -369,6 +375,8 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
 pub struct PrecisionResult {
     /// Storage precision.
     pub precision: Precision,
+    /// Whether the fixed sphere was in the channel (false: the plain-channel control).
+    pub sphere: bool,
     /// Fluid steps run.
     pub steps: u64,
     /// Lattice cells.
@@ -383,9 +391,16 @@ pub struct PrecisionResult {
     pub probe_mean: f64,
     /// Standard deviation of the probe pressure over the last fifth of the samples.
     pub probe_std: f64,
+    /// Slope of a least-squares line through the probe pressure over the last fifth, per step.
+    pub probe_trend_per_step: f64,
+    /// Standard deviation about that line (the noise once the drift is taken out).
+    pub probe_std_detrended: f64,
     /// The driving pressure drop per period G L_x (lattice), the scale of the pressure field.
     pub pressure_scale: f64,
-    /// Force on the sphere along x at the end (lattice).
+    /// Mean lattice density over the cells the sphere covers with B = 1 (its interior) at the
+    /// end, minus 1 (0 without a sphere).
+    pub interior_excess_density: f64,
+    /// Force on the sphere along x at the end (lattice; 0 without a sphere).
     pub force_x: f64,
     /// Probe samples: (step, excess pressure), every `sample_every` steps.
     pub samples: Vec<(u64, f64)>,
@@ -393,20 +408,47 @@ pub struct PrecisionResult {
     pub wall_s: f64,
 }
 
+/// Least-squares slope and standard deviation about the line of (x, y) samples.
+pub fn linear_fit(points: &[(u64, f64)]) -> (f64, f64, f64) {
+    let n = points.len() as f64;
+    if points.len() < 2 {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let mx = points.iter().map(|p| p.0 as f64).sum::<f64>() / n;
+    let my = points.iter().map(|p| p.1).sum::<f64>() / n;
+    let sxx = points
+        .iter()
+        .map(|p| (p.0 as f64 - mx).powi(2))
+        .sum::<f64>();
+    let sxy = points
+        .iter()
+        .map(|p| (p.0 as f64 - mx) * (p.1 - my))
+        .sum::<f64>();
+    let slope = sxy / sxx;
+    let var = points
+        .iter()
+        .map(|p| (p.1 - my - slope * (p.0 as f64 - mx)).powi(2))
+        .sum::<f64>()
+        / n;
+    (my, slope, var.sqrt())
+}
+
 /// Long run of a channel (walls at y = 0 and y = ny, periodic x and z) driven by a body force
-/// along x past a fixed sphere of diameter 8 cells, 32 x 18 x 16 cells, BGK tau = 0.8, in one
-/// precision. The probe sits 1.5 diameters upstream of the sphere centre on its axis (the
-/// stagnation region, where the pressure deviates most from the mean). Samples every
-/// `sample_every` steps. The flow is steady after a few viscous times ny^2 / nu (about 3,000
-/// steps), so the spread over the last fifth of a 1e5-step run is round-off noise.
+/// along x past a fixed sphere of diameter 8 cells (or, with `sphere = false`, the plain
+/// channel as a control), 32 x 18 x 16 cells, BGK tau = 0.8, in one precision. The probe sits
+/// 1.5 diameters upstream of the sphere centre on its axis (the stagnation region). Samples
+/// every `sample_every` steps. The flow itself is steady after a few viscous times ny^2 / nu
+/// (about 3,000 steps), so over the last fifth of a 1e5-step run the spread about a fitted
+/// line is noise and the line's slope is a drift.
 pub fn precision_run(
     precision: Precision,
     steps: u64,
     sample_every: u64,
+    sphere: bool,
 ) -> Result<PrecisionResult, AccuracyError> {
-    if steps < 10 || sample_every == 0 || sample_every > steps / 5 {
+    if steps < 10 || sample_every == 0 || sample_every > steps / 10 {
         return Err(AccuracyError::Invalid(format!(
-            "{steps} steps sampled every {sample_every} (need at least 5 samples in the last fifth)"
+            "{steps} steps sampled every {sample_every} (need at least 2 samples in the last fifth)"
         )));
     }
     let tau = 0.8;
@@ -429,17 +471,19 @@ pub fn precision_run(
     let probe = [16.0 - 12.0, 9.0, 8.0];
     let mut coupling = Coupling::new();
     let mut psm = PartialSolid::new();
-    coupling.build(
-        grid.n,
-        grid.periodic,
-        &units,
-        &cp,
-        &centre,
-        &zero,
-        &zero,
-        &radius,
-        &mut psm,
-    );
+    if sphere {
+        coupling.build(
+            grid.n,
+            grid.periodic,
+            &units,
+            &cp,
+            &centre,
+            &zero,
+            &zero,
+            &radius,
+            &mut psm,
+        );
+    }
     let mass_initial = fluid.total_mass();
     let mut samples = Vec::new();
     let mut drift_max = 0.0f64;
@@ -457,14 +501,31 @@ pub fn precision_run(
     fluid.check_stability(&params, &StabilityLimits::default())?;
     let mut f = [Vector3::zeros()];
     let mut t = [Vector3::zeros()];
-    coupling.forces(&psm, &units, &centre, grid.n, grid.periodic, &mut f, &mut t);
+    let mut interior = 0.0;
+    if sphere {
+        coupling.forces(&psm, &units, &centre, grid.n, grid.periodic, &mut f, &mut t);
+        let mut rho = vec![0.0; grid.cells()];
+        let mut u = vec![[0.0; 3]; grid.cells()];
+        fluid.macroscopic(&params, &mut rho, &mut u);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (k, &cell) in psm.cells.iter().enumerate() {
+            let b: f64 = psm.entries(k).map(|e| psm.entry_b[e]).sum();
+            if b >= 1.0 {
+                sum += rho[cell as usize] - 1.0;
+                n += 1;
+            }
+        }
+        interior = sum / n.max(1) as f64;
+    }
     let tail = &samples[samples.len() - samples.len() / 5..];
     let n = tail.len() as f64;
     let mean = tail.iter().map(|s| s.1).sum::<f64>() / n;
     let var = tail.iter().map(|s| (s.1 - mean).powi(2)).sum::<f64>() / n;
+    let (_, slope, std_fit) = linear_fit(tail);
     let mass_end = fluid.total_mass();
     Ok(PrecisionResult {
         precision,
+        sphere,
         steps,
         cells: grid.cells(),
         mass_initial,
@@ -472,7 +533,10 @@ pub fn precision_run(
         mass_drift_max_rel: drift_max,
         probe_mean: mean,
         probe_std: var.sqrt(),
+        probe_trend_per_step: slope,
+        probe_std_detrended: std_fit,
         pressure_scale: g * grid.n[0] as f64,
+        interior_excess_density: interior,
         force_x: f[0].x,
         samples,
         wall_s,
@@ -621,13 +685,13 @@ pub fn drag_cases(args: &DragArgs, d_given: bool) -> Result<Vec<DragCase>, Accur
 }
 
 /// CSV header of drag.csv.
-pub const DRAG_CSV_HEADER: &str = "d_cells,l_cells,chi,phi,tau,collision,precision,method,b_weight,k,k_ref,rel_error,reynolds,steps,converged,last_change,steps_per_viscous_time,wall_per_step_s,wall_per_viscous_time_s,wall_total_s,threads";
+pub const DRAG_CSV_HEADER: &str = "d_cells,l_cells,chi,phi,tau,collision,precision,method,b_weight,k,k_ref,rel_error,reynolds,steps,converged,last_change,steps_per_viscous_time,wall_per_step_s,wall_per_step_median_s,wall_per_viscous_time_s,wall_total_s,threads";
 
 /// One CSV row of drag.csv.
 pub fn drag_csv_row(r: &DragResult) -> String {
     let c = &r.case;
     format!(
-        "{},{},{:.6},{:.6},{},{},{},{},{},{:.6},{:.6},{:.6},{:.4e},{},{},{:.3e},{:.1},{:.4e},{:.4e},{:.3},{}",
+        "{},{},{:.6},{:.6},{},{},{},{},{},{:.6},{:.6},{:.6},{:.4e},{},{},{:.3e},{:.1},{:.4e},{:.4e},{:.4e},{:.3},{}",
         c.d_cells,
         r.l_cells,
         c.d_cells / r.l_cells as f64,
@@ -646,6 +710,7 @@ pub fn drag_csv_row(r: &DragResult) -> String {
         r.last_change,
         r.steps_per_viscous_time,
         r.wall_per_step_s,
+        r.wall_per_step_median_s,
         r.wall_per_viscous_time_s,
         r.wall_total_s,
         rayon::current_num_threads()
@@ -744,37 +809,48 @@ pub fn write_drag(out: &Path, results: &[DragResult]) -> Result<(), AccuracyErro
     Ok(())
 }
 
+fn precision_label(r: &PrecisionResult) -> String {
+    format!(
+        "{}{}",
+        precision_name(r.precision),
+        if r.sphere { "" } else { " no sphere" }
+    )
+}
+
 /// Write precision.csv (probe series), precision.md (summary) and precision.png into `out`.
 pub fn write_precision(out: &Path, results: &[PrecisionResult]) -> Result<(), AccuracyError> {
     std::fs::create_dir_all(out).map_err(|source| AccuracyError::Io {
         path: out.to_path_buf(),
         source,
     })?;
-    let mut csv = String::from("precision,step,probe_excess_pressure_lattice\n");
+    let mut csv = String::from("run,step,probe_excess_pressure_lattice\n");
     for r in results {
         for (s, p) in &r.samples {
-            let _ = writeln!(csv, "{},{s},{p:.9e}", precision_name(r.precision));
+            let _ = writeln!(csv, "{},{s},{p:.9e}", precision_label(r));
         }
     }
     write_file(&out.join("precision.csv"), &csv)?;
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "| precision | steps | cells | mass drift (end) | max mass drift | probe mean p (lattice) | probe std (last fifth) | std / (G Lx) | F_x | wall s |"
+        "| run | steps | cells | mass drift (end) | max mass drift | probe mean p | probe std | trend per step | std about trend | std about trend / (G Lx) | interior rho - 1 | F_x | wall s |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in results {
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {:.2e} | {:.2e} | {:.6e} | {:.2e} | {:.2e} | {:.6e} | {:.1} |",
-            precision_name(r.precision),
+            "| {} | {} | {} | {:.2e} | {:.2e} | {:.6e} | {:.2e} | {:.3e} | {:.2e} | {:.2e} | {:.3e} | {:.6e} | {:.1} |",
+            precision_label(r),
             r.steps,
             r.cells,
             r.mass_drift_rel,
             r.mass_drift_max_rel,
             r.probe_mean,
             r.probe_std,
-            r.probe_std / r.pressure_scale,
+            r.probe_trend_per_step,
+            r.probe_std_detrended,
+            r.probe_std_detrended / r.pressure_scale,
+            r.interior_excess_density,
             r.force_x,
             r.wall_s
         );
@@ -784,7 +860,7 @@ pub fn write_precision(out: &Path, results: &[PrecisionResult]) -> Result<(), Ac
         .iter()
         .map(|r| {
             (
-                precision_name(r.precision).to_string(),
+                precision_label(r),
                 r.samples.iter().map(|s| s.0 as f64).collect(),
                 r.samples.iter().map(|s| s.1).collect(),
             )
@@ -875,11 +951,15 @@ fn run_drag(a: &DragArgs, out: &Path) -> Result<(), AccuracyError> {
 
 fn run_precision(a: &PrecisionArgs, out: &Path) -> Result<(), AccuracyError> {
     let mut results = Vec::new();
-    for p in [Precision::F32, Precision::F64] {
-        let r = precision_run(p, a.steps, a.sample_every)?;
+    for (p, sphere) in [
+        (Precision::F32, true),
+        (Precision::F64, true),
+        (Precision::F64, false),
+    ] {
+        let r = precision_run(p, a.steps, a.sample_every, sphere)?;
         println!(
-            "{}: {} steps on {} cells in {:.1} s; mass drift {:.2e} (max {:.2e}); probe p = {:.6e} +- {:.2e} (std over the last fifth, {:.2e} of G Lx); F_x = {:.6e}",
-            precision_name(p),
+            "{}: {} steps on {} cells in {:.1} s; mass drift {:.2e} (max {:.2e}); probe p = {:.6e}, std {:.2e}, trend {:.3e} per step, std about the trend {:.2e} ({:.2e} of G Lx); interior rho - 1 = {:.3e}; F_x = {:.6e}",
+            precision_label(&r),
             r.steps,
             r.cells,
             r.wall_s,
@@ -887,12 +967,15 @@ fn run_precision(a: &PrecisionArgs, out: &Path) -> Result<(), AccuracyError> {
             r.mass_drift_max_rel,
             r.probe_mean,
             r.probe_std,
-            r.probe_std / r.pressure_scale,
+            r.probe_trend_per_step,
+            r.probe_std_detrended,
+            r.probe_std_detrended / r.pressure_scale,
+            r.interior_excess_density,
             r.force_x
         );
         results.push(r);
     }
-    if let [a32, a64] = &results[..] {
+    if let [a32, a64, ..] = &results[..] {
         println!(
             "f32 - f64: probe mean {:.2e} relative, force {:.2e} relative",
             (a32.probe_mean - a64.probe_mean) / a64.probe_mean,
