@@ -114,3 +114,24 @@ fn bad_cases_are_refused_not_run() {
     let quick = DragArgs { quick: true, ..ok };
     assert_eq!(drag_cases(&quick, true).unwrap().len(), 2);
 }
+
+#[test]
+fn precision_run_conserves_mass_and_f32_tracks_f64() {
+    use lbdem::job::bench_accuracy::{linear_fit, precision_run};
+    // The fit recovers an exact line with no scatter.
+    let line: Vec<(u64, f64)> = (0..10).map(|s| (s * 100, 3.0 - 2e-3 * s as f64)).collect();
+    let (_, slope, std) = linear_fit(&line);
+    assert!((slope + 2e-5).abs() < 1e-15 && std < 1e-12, "{slope} {std}");
+    // A short run (2,000 steps, 2 viscous times): mass conserved to round-off in each precision,
+    // and f32 follows f64 at the probe and in the sphere's force.
+    let r64 = precision_run(Precision::F64, 2000, 100, true).unwrap();
+    let r32 = precision_run(Precision::F32, 2000, 100, true).unwrap();
+    println!("{:?}\n{:?}", r64.mass_drift_max_rel, r32.mass_drift_max_rel);
+    assert!(r64.mass_drift_max_rel < 1e-13, "{}", r64.mass_drift_max_rel);
+    assert!(r32.mass_drift_max_rel < 1e-8, "{}", r32.mass_drift_max_rel);
+    assert!(r64.force_x > 0.0 && r64.probe_mean > 0.0);
+    assert!(((r32.force_x - r64.force_x) / r64.force_x).abs() < 1e-4);
+    assert!(((r32.probe_mean - r64.probe_mean) / r64.probe_mean).abs() < 1e-3);
+    // Bad sampling is refused.
+    assert!(precision_run(Precision::F64, 100, 0, true).is_err());
+}
