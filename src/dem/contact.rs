@@ -37,6 +37,15 @@ pub struct PairCoeffs {
     pub damping: f64,
     /// Coulomb friction coefficient, the smaller of the two materials'.
     pub mu: f64,
+    /// 4/3 E*: k_n = this x sqrt(R* delta) (Pa).
+    pub kn_per_sq: f64,
+    /// 2 E*: S_n = this x sqrt(R* delta) (Pa).
+    pub sn_per_sq: f64,
+    /// 8 G*: S_t = k_t = this x sqrt(R* delta) (Pa).
+    pub st_per_sq: f64,
+    /// sqrt(S_t / S_n) = sqrt(4 G* / E*): gamma_t = gamma_n x this, which saves a square root
+    /// per contact (gamma_{n,t} = damping sqrt(S_{n,t} m*)).
+    pub gt_over_gn: f64,
 }
 
 impl PairCoeffs {
@@ -55,11 +64,22 @@ impl PairCoeffs {
             let ln_e = e.ln();
             ln_e / (ln_e * ln_e + std::f64::consts::PI * std::f64::consts::PI).sqrt()
         };
+        let e_star_pa = 1.0 / (compliance(a) + compliance(b));
+        let g_star_pa = 1.0 / (shear_compliance(a) + shear_compliance(b));
         Self {
-            e_star_pa: 1.0 / (compliance(a) + compliance(b)),
-            g_star_pa: 1.0 / (shear_compliance(a) + shear_compliance(b)),
+            e_star_pa,
+            g_star_pa,
             damping: -DAMPING_PREFACTOR * beta,
             mu: a.friction.min(b.friction),
+            kn_per_sq: (4.0 / 3.0) * e_star_pa,
+            sn_per_sq: 2.0 * e_star_pa,
+            st_per_sq: 8.0 * g_star_pa,
+            // Two rigid materials (E* = G* = inf) never touch in practice; keep it finite.
+            gt_over_gn: if e_star_pa.is_finite() {
+                (4.0 * g_star_pa / e_star_pa).sqrt()
+            } else {
+                1.0
+            },
         }
     }
 }
@@ -105,8 +125,8 @@ pub fn hertz_mindlin(
 ) -> ContactForce {
     let n = c.normal;
     let sq = (c.r_eff_m * c.delta_m).sqrt();
-    let kn = (4.0 / 3.0) * k.e_star_pa * sq;
-    let sn = 2.0 * k.e_star_pa * sq;
+    let kn = k.kn_per_sq * sq;
+    let sn = k.sn_per_sq * sq;
     let gamma_n = k.damping * (sn * c.m_eff_kg).sqrt();
     let u = c.rel_vel_m_s;
     let un = u.dot(&n); // > 0 when approaching
@@ -115,9 +135,9 @@ pub fn hertz_mindlin(
     let mut force = n * (-fn_mag);
     if k.mu > 0.0 {
         let ut = u - n * un;
-        let st = 8.0 * k.g_star_pa * sq;
-        let kt = st;
-        let gamma_t = k.damping * (st * c.m_eff_kg).sqrt();
+        let kt = k.st_per_sq * sq;
+        // gamma_t = damping sqrt(S_t m*) = gamma_n sqrt(S_t / S_n) (round-off level change).
+        let gamma_t = gamma_n * k.gt_over_gn;
         // Turn the spring into the current tangent plane, then integrate the slip.
         let mut xi = *spring_m;
         xi -= n * xi.dot(&n);

@@ -28,12 +28,14 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
-use neighbour::NeighbourList;
+use neighbour::{NeighbourList, PairOut, SpringSource, WallOut};
 
 /// Particles per rayon task in the per-particle passes.
 const PARTICLE_CHUNK: usize = 512;
 /// Pairs per rayon task in the pair pass.
 const PAIR_CHUNK: usize = 2048;
+/// (Particle, wall) candidates per rayon task.
+const WALL_CHUNK: usize = 1024;
 
 /// A particle material (SI).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -550,19 +552,24 @@ impl Dem {
             return Ok(());
         }
         self.prepare(params);
-        let stale = self
-            .nlist
-            .as_ref()
-            .is_some_and(|l| l.pos_at_build.len() != self.particles.len());
+        let stale = self.nlist.as_ref().is_some_and(|l| {
+            l.pos_at_build.len() != self.particles.len() || l.walls_changed(&self.walls)
+        });
         if self.nlist.is_none() || stale {
             let mut l = NeighbourList::default();
             l.build(
                 &self.particles.pos,
                 &self.particles.radius,
+                &self.particles.mass,
+                &self.walls,
                 self.domain.size_m,
                 self.domain.periodic,
                 params.skin_m,
-                Some(&self.contacts.pairs),
+                SpringSource::Contacts(
+                    &self.contacts.pairs,
+                    &self.contacts.wall_spring,
+                    self.contacts.wall_stride,
+                ),
             );
             self.nlist = Some(l);
             self.max_disp2 = 0.0;
@@ -574,10 +581,12 @@ impl Dem {
                 l.build(
                     &self.particles.pos,
                     &self.particles.radius,
+                    &self.particles.mass,
+                    &self.walls,
                     self.domain.size_m,
                     self.domain.periodic,
                     params.skin_m,
-                    None,
+                    SpringSource::Previous,
                 );
                 self.max_disp2 = 0.0;
             }
@@ -585,6 +594,7 @@ impl Dem {
         }
         let l = self.nlist.as_ref().expect("list exists");
         l.export(&mut self.contacts.pairs);
+        l.export_walls(&mut self.contacts.wall_spring, self.contacts.wall_stride);
         Ok(())
     }
 
@@ -595,64 +605,90 @@ impl Dem {
         let periodic = self.domain.periodic;
         let limit = params.max_overlap_fraction;
         let step = self.step_count;
+        let stride = self.contacts.wall_stride;
+        let walls = &self.walls[..];
         let p = &mut self.particles;
         let l = self.nlist.as_mut().expect("list exists");
         let coeffs = &self.coeffs[..];
 
         // Pass A: pair forces, once per pair.
         {
-            let (pos, vel, omega, radius, mass, material) =
-                (&p.pos, &p.vel, &p.omega, &p.radius, &p.mass, &p.material);
+            let (pos, vel, omega, radius, material) =
+                (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
             let worst = (
                 l.pi.par_chunks(PAIR_CHUNK),
                 l.pj.par_chunks(PAIR_CHUNK),
+                l.stat.par_chunks(PAIR_CHUNK),
                 l.spring.par_chunks_mut(PAIR_CHUNK),
                 l.active.par_chunks_mut(PAIR_CHUNK),
-                l.force.par_chunks_mut(PAIR_CHUNK),
-                l.torque_i.par_chunks_mut(PAIR_CHUNK),
-                l.torque_j.par_chunks_mut(PAIR_CHUNK),
+                l.out.par_chunks_mut(PAIR_CHUNK),
             )
                 .into_par_iter()
                 .enumerate()
-                .map(|(c, (pi, pj, spring, active, force, ti, tj))| {
+                .map(|(c, (pi, pj, stat, spring, active, out))| {
                     let mut worst: Option<(f64, usize, f64)> = None;
-                    for k in 0..pi.len() {
-                        let (i, j) = (pi[k] as usize, pj[k] as usize);
-                        let d = min_image(pos[j] - pos[i], size, periodic);
-                        let (ri, rj) = (radius[i], radius[j]);
+                    let iter = pi
+                        .iter()
+                        .zip(pj)
+                        .zip(stat)
+                        .zip(spring.iter_mut().zip(active.iter_mut().zip(out.iter_mut())));
+                    for (k, (((&i, &j), st), (spring, (active, out)))) in iter.enumerate() {
+                        let (i, j) = (i as usize, j as usize);
+                        // SAFETY: the list was built for these particles (same count, checked in
+                        // `step`), so i, j < n, and every per-particle array has length n
+                        // (`check_lengths`); materials were checked against `nm` (`validate`).
+                        let (xi, xj, ri, rj) =
+                            unsafe { (at(pos, i), at(pos, j), at(radius, i), at(radius, j)) };
+                        let d = min_image(xj - xi, size, periodic);
                         let sum = ri + rj;
                         let r2 = d.norm_squared();
                         if r2 >= sum * sum {
-                            active[k] = false;
-                            spring[k] = Vector3::zeros();
+                            *active = false;
+                            *spring = Vector3::zeros();
                             continue;
                         }
                         let r = r2.sqrt();
-                        let n = d / r;
+                        // One division instead of three (round-off level change, see module docs).
+                        let n = d * (1.0 / r);
                         let delta = sum - r;
-                        let frac = delta / ri.min(rj);
-                        if frac > limit && worst.is_none_or(|w| frac > w.0) {
-                            worst = Some((frac, c * PAIR_CHUNK + k, delta));
+                        let r_min = ri.min(rj);
+                        if delta > limit * r_min {
+                            let frac = delta / r_min;
+                            if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                                worst = Some((frac, c * PAIR_CHUNK + k, delta));
+                            }
                         }
                         let arm_i = ri - 0.5 * delta;
                         let arm_j = rj - 0.5 * delta;
-                        let u = vel[i] - vel[j] + (omega[i] * arm_i + omega[j] * arm_j).cross(&n);
-                        let (mi, mj) = (mass[i], mass[j]);
+                        // SAFETY: as above.
+                        let (vi, vj, wi, wj, kc) = unsafe {
+                            (
+                                at(vel, i),
+                                at(vel, j),
+                                at(omega, i),
+                                at(omega, j),
+                                &*coeffs
+                                    .as_ptr()
+                                    .add(at(material, i) as usize * nm + at(material, j) as usize),
+                            )
+                        };
+                        let u = vi - vj + (wi * arm_i + wj * arm_j).cross(&n);
                         let input = ContactInput {
                             normal: n,
                             delta_m: delta,
-                            r_eff_m: ri * rj / sum,
-                            m_eff_kg: mi * mj / (mi + mj),
+                            r_eff_m: st.r_eff_m,
+                            m_eff_kg: st.m_eff_kg,
                             arm_i_m: arm_i,
                             arm_j_m: arm_j,
                             rel_vel_m_s: u,
                         };
-                        let kc = &coeffs[material[i] as usize * nm + material[j] as usize];
-                        let out = hertz_mindlin(&input, kc, dt, &mut spring[k]);
-                        active[k] = true;
-                        force[k] = out.force;
-                        ti[k] = out.torque_i;
-                        tj[k] = out.torque_j;
+                        let o = hertz_mindlin(&input, kc, dt, spring);
+                        *active = true;
+                        *out = PairOut {
+                            force: o.force,
+                            torque_i: o.torque_i,
+                            torque_j: o.torque_j,
+                        };
                     }
                     worst
                 })
@@ -669,79 +705,52 @@ impl Dem {
             }
         }
 
-        // Pass B: per particle, gather pairs (ascending partner) then walls (in order).
-        let walls = &self.walls[..];
-        let stride = self.contacts.wall_stride;
+        // Pass W: the (particle, wall) candidates of the list, each once.
         {
             let (pos, vel, omega, radius, mass, material) =
                 (&p.pos, &p.vel, &p.omega, &p.radius, &p.mass, &p.material);
-            let (row_start, entry, active, pforce, ti, tj) = (
-                &l.row_start,
-                &l.entry,
-                &l.active,
-                &l.force,
-                &l.torque_i,
-                &l.torque_j,
-            );
             let worst = (
-                p.force_contact.par_chunks_mut(PARTICLE_CHUNK),
-                p.torque_contact.par_chunks_mut(PARTICLE_CHUNK),
-                self.contacts
-                    .wall_spring
-                    .par_chunks_mut(PARTICLE_CHUNK * stride),
+                l.wall_particle.par_chunks(WALL_CHUNK),
+                l.wall_index.par_chunks(WALL_CHUNK),
+                l.wall_spring.par_chunks_mut(WALL_CHUNK),
+                l.wall_out.par_chunks_mut(WALL_CHUNK),
             )
                 .into_par_iter()
-                .enumerate()
-                .map(|(c, (fc, tc, ws))| {
+                .map(|(wp, wi, ws, wo)| {
                     let mut worst: Option<(f64, usize, f64)> = None;
-                    for k in 0..fc.len() {
-                        let i = c * PARTICLE_CHUNK + k;
-                        let mut f = Vector3::zeros();
-                        let mut t = Vector3::zeros();
-                        for &e in &entry[row_start[i] as usize..row_start[i + 1] as usize] {
-                            let q = (e >> 1) as usize;
-                            if !active[q] {
-                                continue;
-                            }
-                            if e & 1 == 0 {
-                                f += pforce[q];
-                                t += ti[q];
-                            } else {
-                                f -= pforce[q];
-                                t += tj[q];
-                            }
-                        }
+                    for k in 0..wp.len() {
+                        let (i, w) = (wp[k] as usize, wi[k] as usize);
+                        let wall = &walls[w];
                         let ri = radius[i];
-                        for (w, wall) in walls.iter().enumerate() {
-                            let spring = &mut ws[k * stride + w];
-                            let dist = (pos[i] - wall.point).dot(&wall.normal);
-                            let delta = ri - dist;
-                            if !wall.active || delta <= 0.0 {
-                                *spring = Vector3::zeros();
-                                continue;
-                            }
-                            let frac = delta / ri;
-                            if frac > limit && worst.is_none_or(|x| frac > x.0) {
-                                worst = Some((frac, i * stride + w, delta));
-                            }
-                            let n = -wall.normal;
-                            let u = vel[i] - wall.velocity + (omega[i] * dist).cross(&n);
-                            let input = ContactInput {
-                                normal: n,
-                                delta_m: delta,
-                                r_eff_m: ri,
-                                m_eff_kg: mass[i],
-                                arm_i_m: dist,
-                                arm_j_m: 0.0,
-                                rel_vel_m_s: u,
-                            };
-                            let kc = &coeffs[material[i] as usize * nm + wall.material as usize];
-                            let out = hertz_mindlin(&input, kc, dt, spring);
-                            f += out.force;
-                            t += out.torque_i;
+                        let dist = (pos[i] - wall.point).dot(&wall.normal);
+                        let delta = ri - dist;
+                        if !wall.active || delta <= 0.0 {
+                            ws[k] = Vector3::zeros();
+                            wo[k].touching = false;
+                            continue;
                         }
-                        fc[k] = f;
-                        tc[k] = t;
+                        let frac = delta / ri;
+                        if frac > limit && worst.is_none_or(|x| frac > x.0) {
+                            worst = Some((frac, i * stride + w, delta));
+                        }
+                        let n = -wall.normal;
+                        let u = vel[i] - wall.velocity + (omega[i] * dist).cross(&n);
+                        let input = ContactInput {
+                            normal: n,
+                            delta_m: delta,
+                            r_eff_m: ri,
+                            m_eff_kg: mass[i],
+                            arm_i_m: dist,
+                            arm_j_m: 0.0,
+                            rel_vel_m_s: u,
+                        };
+                        let kc = &coeffs[material[i] as usize * nm + wall.material as usize];
+                        let o = hertz_mindlin(&input, kc, dt, &mut ws[k]);
+                        wo[k] = WallOut {
+                            force: o.force,
+                            torque: o.torque_i,
+                            touching: true,
+                        };
                     }
                     worst
                 })
@@ -758,36 +767,90 @@ impl Dem {
             }
         }
 
-        // Pass C: symplectic Euler, wrap, displacement since the last build.
+        // Pass B: per particle, gather pairs (ascending partner) then walls (in order), and
+        // integrate at once (symplectic Euler, wrap, displacement since the last build). Each
+        // particle reads only its own state and the pass-A/W outputs, so fusing is exact.
         let g = params.gravity_m_s2;
         let buoyancy = &self.buoyancy[..];
-        let (radius, mass, inertia, material, fixed) =
-            (&p.radius, &p.mass, &p.inertia, &p.material, &p.fixed);
-        let (fc, tc, fe, te) = (
-            &p.force_contact,
-            &p.torque_contact,
-            &p.force_ext,
-            &p.torque_ext,
+        let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
+        let (fe, te) = (&p.force_ext, &p.torque_ext);
+        let (row_start, entry, active, pout, wrow, wout, pos_at_build) = (
+            &l.row_start,
+            &l.entry,
+            &l.active,
+            &l.out,
+            &l.wall_row,
+            &l.wall_out,
+            &l.pos_at_build,
         );
-        let pos_at_build = &l.pos_at_build;
-        let _ = radius;
         let (max_disp2, bad) = (
             p.pos.par_chunks_mut(PARTICLE_CHUNK),
             p.vel.par_chunks_mut(PARTICLE_CHUNK),
             p.omega.par_chunks_mut(PARTICLE_CHUNK),
             p.orient.par_chunks_mut(PARTICLE_CHUNK),
+            p.force_contact.par_chunks_mut(PARTICLE_CHUNK),
+            p.torque_contact.par_chunks_mut(PARTICLE_CHUNK),
         )
             .into_par_iter()
             .enumerate()
-            .map(|(c, (x, v, w, q))| {
+            .map(|(c, (x, v, w, q, fc, tc))| {
                 let mut md2 = 0.0f64;
                 let mut bad = usize::MAX;
                 for k in 0..x.len() {
                     let i = c * PARTICLE_CHUNK + k;
-                    if !fixed[i] {
-                        let weight = g * (mass[i] * buoyancy[material[i] as usize]);
-                        v[k] += (fc[i] + fe[i] + weight) * (dt / mass[i]);
-                        w[k] += (tc[i] + te[i]) * (dt / inertia[i]);
+                    let mut f = Vector3::zeros();
+                    let mut t = Vector3::zeros();
+                    // SAFETY: the CSR rows were built for these n particles, and every entry
+                    // names a pair of the list (< n_pairs = active.len() = pout.len()).
+                    let (r0, r1, w0, w1) = unsafe {
+                        (
+                            at(row_start, i) as usize,
+                            at(row_start, i + 1) as usize,
+                            at(wrow, i) as usize,
+                            at(wrow, i + 1) as usize,
+                        )
+                    };
+                    for &e in &entry[r0..r1] {
+                        let pq = (e >> 1) as usize;
+                        // SAFETY: as above.
+                        let (on, o) = unsafe { (at(active, pq), &*pout.as_ptr().add(pq)) };
+                        if !on {
+                            continue;
+                        }
+                        if e & 1 == 0 {
+                            f += o.force;
+                            t += o.torque_i;
+                        } else {
+                            f -= o.force;
+                            t += o.torque_j;
+                        }
+                    }
+                    for o in &wout[w0..w1] {
+                        if o.touching {
+                            f += o.force;
+                            t += o.torque;
+                        }
+                    }
+                    fc[k] = f;
+                    tc[k] = t;
+                    // SAFETY: i < n and all per-particle arrays have length n; materials were
+                    // checked against the buoyancy table's length in `validate`.
+                    let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
+                        (
+                            at(fixed, i),
+                            at(mass, i),
+                            at(material, i) as usize,
+                            at(fe, i),
+                            at(te, i),
+                            at(inertia, i),
+                            at(pos_at_build, i),
+                        )
+                    };
+                    if !fixed_i {
+                        // SAFETY: as above.
+                        let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
+                        v[k] += (f + fe_i + weight) * (dt / m_i);
+                        w[k] += (t + te_i) * (dt / inertia_i);
                     }
                     let mut xn = x[k] + v[k] * dt;
                     for a in 0..3 {
@@ -810,7 +873,7 @@ impl Dem {
                     let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
                     let qq = q[k].into_inner();
                     q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
-                    let d2 = min_image(xn - pos_at_build[i], size, periodic).norm_squared();
+                    let d2 = min_image(xn - x0, size, periodic).norm_squared();
                     if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
                     {
                         bad = i;
@@ -828,7 +891,6 @@ impl Dem {
             });
         }
         self.max_disp2 = max_disp2;
-        let _ = stride;
         Ok(())
     }
 
@@ -945,6 +1007,17 @@ pub fn solid_fraction_in_box(
         .sum();
     let d = max_m - min_m;
     solid / (d.x * d.y * d.z)
+}
+
+/// `s[i]` without the bounds check, for the hot loops.
+///
+/// # Safety
+/// `i < s.len()`.
+#[inline(always)]
+unsafe fn at<T: Copy>(s: &[T], i: usize) -> T {
+    debug_assert!(i < s.len());
+    // SAFETY: the caller guarantees i < s.len().
+    unsafe { *s.get_unchecked(i) }
 }
 
 /// `x > 0` (false for NaN).

@@ -10,7 +10,41 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::{min_image, PairContact};
+use super::{min_image, PairContact, Wall};
+
+/// What one pair's force evaluation leaves for the gather: force on i, torques on i and j.
+/// One 72-byte record per pair, so that the gather touches one place per contact.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PairOut {
+    /// Force on i (N); j receives its negative.
+    pub force: Vector3<f64>,
+    /// Torque on i (N m).
+    pub torque_i: Vector3<f64>,
+    /// Torque on j (N m).
+    pub torque_j: Vector3<f64>,
+}
+
+/// Per-pair constants fixed between builds: the effective radius and mass of the contact law
+/// (computed once per build with the same arithmetic as per step, so bitwise the same).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PairStatic {
+    /// R* = R_i R_j / (R_i + R_j) (m).
+    pub r_eff_m: f64,
+    /// m* = m_i m_j / (m_i + m_j) (kg).
+    pub m_eff_kg: f64,
+}
+
+/// A (particle, wall) candidate's output: force and torque on the particle, and whether it
+/// touched.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct WallOut {
+    /// Force on the particle (N).
+    pub force: Vector3<f64>,
+    /// Torque on the particle (N m).
+    pub torque: Vector3<f64>,
+    /// Whether the wall was active and overlapped.
+    pub touching: bool,
+}
 
 /// The derived neighbour structure (not checkpointed: rebuilt from [`super::Contacts`]).
 #[derive(Clone, Debug, Default)]
@@ -19,24 +53,45 @@ pub struct NeighbourList {
     pub pi: Vec<u32>,
     /// Second particle of each pair.
     pub pj: Vec<u32>,
+    /// Per-pair constants.
+    pub stat: Vec<PairStatic>,
     /// Tangential spring of each pair (m), zero when not touching.
     pub spring: Vec<Vector3<f64>>,
     /// Whether the pair touched in the last force evaluation.
     pub active: Vec<bool>,
-    /// Force on i from the last evaluation (N).
-    pub force: Vec<Vector3<f64>>,
-    /// Torque on i (N m).
-    pub torque_i: Vec<Vector3<f64>>,
-    /// Torque on j (N m).
-    pub torque_j: Vec<Vector3<f64>>,
+    /// Force and torques of the last evaluation.
+    pub out: Vec<PairOut>,
     /// CSR row starts per particle (len n + 1).
     pub row_start: Vec<u32>,
     /// CSR entries: pair index << 1 | side (0: the particle is i, 1: it is j), ascending partner.
     pub entry: Vec<u32>,
+    /// Wall candidates, sorted by (particle, wall): the particles whose centre was within
+    /// R + skin of a wall's plane (or behind it) at the build. Between builds no particle moves
+    /// more than skin / 2, so no other (particle, wall) can touch.
+    pub wall_particle: Vec<u32>,
+    /// Wall index of each candidate.
+    pub wall_index: Vec<u32>,
+    /// Tangential spring of each candidate (m).
+    pub wall_spring: Vec<Vector3<f64>>,
+    /// Output of each candidate's last evaluation.
+    pub wall_out: Vec<WallOut>,
+    /// CSR row starts per particle into the candidates (len n + 1).
+    pub wall_row: Vec<u32>,
+    /// The walls' planes (point, normal) at the build; a change forces a rebuild.
+    pub wall_planes: Vec<(Vector3<f64>, Vector3<f64>)>,
     /// Positions at the last build.
     pub pos_at_build: Vec<Vector3<f64>>,
     /// Number of builds so far (diagnostic).
     pub builds: u64,
+}
+
+/// Where a build takes the springs from.
+pub enum SpringSource<'a> {
+    /// The checkpointed contacts: pairs sorted by (i, j), and the wall springs
+    /// `[particle * stride + wall]` with their stride.
+    Contacts(&'a [PairContact], &'a [Vector3<f64>], usize),
+    /// This list's previous pairs and candidates (a rebuild during a run).
+    Previous,
 }
 
 /// Cell-list grid: periodic axes span [0, L); non-periodic axes span the particles' extent.
@@ -139,10 +194,12 @@ impl NeighbourList {
         &mut self,
         pos: &[Vector3<f64>],
         radius: &[f64],
+        mass: &[f64],
+        walls: &[Wall],
         size_m: [f64; 3],
         periodic: [bool; 3],
         skin_m: f64,
-        from_contacts: Option<&[PairContact]>,
+        from: SpringSource<'_>,
     ) {
         let n = pos.len();
         let r_max = radius.iter().cloned().fold(0.0, f64::max);
@@ -215,14 +272,14 @@ impl NeighbourList {
         }
         self.spring.resize(n_pairs, Vector3::zeros());
         // Source of springs: the previous list if it exists, else the checkpointed contacts.
-        match from_contacts {
-            Some(old) => merge_springs(
+        match from {
+            SpringSource::Contacts(old, _, _) => merge_springs(
                 &self.pi,
                 &self.pj,
                 &mut self.spring,
                 old.iter().map(|c| (c.i, c.j, c.spring_m)),
             ),
-            None => merge_springs(
+            SpringSource::Previous => merge_springs(
                 &self.pi,
                 &self.pj,
                 &mut self.spring,
@@ -235,10 +292,19 @@ impl NeighbourList {
         }
         self.active.clear();
         self.active.resize(n_pairs, false);
-        for v in [&mut self.force, &mut self.torque_i, &mut self.torque_j] {
-            v.clear();
-            v.resize(n_pairs, Vector3::zeros());
-        }
+        self.out.clear();
+        self.out.resize(n_pairs, PairOut::default());
+        self.stat.clear();
+        self.stat
+            .extend(self.pi.iter().zip(&self.pj).map(|(&i, &j)| {
+                let (i, j) = (i as usize, j as usize);
+                let (ri, rj, mi, mj) = (radius[i], radius[j], mass[i], mass[j]);
+                PairStatic {
+                    r_eff_m: ri * rj / (ri + rj),
+                    m_eff_kg: mi * mj / (mi + mj),
+                }
+            }));
+        self.build_walls(pos, radius, walls, skin_m, &from);
         // CSR, partners ascending: first the pairs (k, p) with k < p (in pair order), then p's row.
         let mut n_lower = vec![0u32; n];
         for &j in &self.pj {
@@ -266,6 +332,81 @@ impl NeighbourList {
         self.pos_at_build.clear();
         self.pos_at_build.extend_from_slice(pos);
         self.builds += 1;
+    }
+
+    /// Lists the (particle, wall) candidates and carries their springs over.
+    fn build_walls(
+        &mut self,
+        pos: &[Vector3<f64>],
+        radius: &[f64],
+        walls: &[Wall],
+        skin_m: f64,
+        from: &SpringSource<'_>,
+    ) {
+        let n = pos.len();
+        let old_p = std::mem::take(&mut self.wall_particle);
+        let old_w = std::mem::take(&mut self.wall_index);
+        let old_s = std::mem::take(&mut self.wall_spring);
+        self.wall_row.clear();
+        self.wall_row.push(0);
+        for i in 0..n {
+            for (w, wall) in walls.iter().enumerate() {
+                let dist = (pos[i] - wall.point).dot(&wall.normal);
+                if dist < radius[i] + skin_m {
+                    self.wall_particle.push(i as u32);
+                    self.wall_index.push(w as u32);
+                }
+            }
+            self.wall_row.push(self.wall_particle.len() as u32);
+        }
+        let m = self.wall_particle.len();
+        self.wall_spring.clear();
+        self.wall_spring.resize(m, Vector3::zeros());
+        match *from {
+            SpringSource::Contacts(_, springs, stride) => {
+                for k in 0..m {
+                    let idx = self.wall_particle[k] as usize * stride + self.wall_index[k] as usize;
+                    if let Some(s) = springs.get(idx) {
+                        self.wall_spring[k] = *s;
+                    }
+                }
+            }
+            SpringSource::Previous => merge_springs(
+                &self.wall_particle,
+                &self.wall_index,
+                &mut self.wall_spring,
+                old_p
+                    .iter()
+                    .zip(&old_w)
+                    .zip(&old_s)
+                    .map(|((&a, &b), s)| (a, b, *s)),
+            ),
+        }
+        self.wall_out.clear();
+        self.wall_out.resize(m, WallOut::default());
+        self.wall_planes.clear();
+        self.wall_planes
+            .extend(walls.iter().map(|w| (w.point, w.normal)));
+    }
+
+    /// Whether the walls' planes differ from those the list was built with.
+    pub fn walls_changed(&self, walls: &[Wall]) -> bool {
+        self.wall_planes.len() != walls.len()
+            || self
+                .wall_planes
+                .iter()
+                .zip(walls)
+                .any(|(&(p, n), w)| p != w.point || n != w.normal)
+    }
+
+    /// Writes the candidates' springs into `springs` (`[particle * stride + wall]`, all other
+    /// entries zeroed: they do not touch).
+    pub fn export_walls(&self, springs: &mut [Vector3<f64>], stride: usize) {
+        springs.fill(Vector3::zeros());
+        for k in 0..self.wall_particle.len() {
+            let idx = self.wall_particle[k] as usize * stride + self.wall_index[k] as usize;
+            springs[idx] = self.wall_spring[k];
+        }
     }
 
     /// Writes the touching pairs with their springs into `out` (cleared first).
