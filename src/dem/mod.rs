@@ -18,6 +18,15 @@
 //! then its walls in wall order. Neither the thread count nor the moment the Verlet list was
 //! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
+//!
+//! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R* and m*
+//! are fixed at the list build); pass W evaluates the (particle, wall) candidates the list
+//! keeps (particles within R + skin of a plane at the build), so far-away particles never
+//! look at the walls; pass B gathers each particle's pairs and walls and integrates it in the
+//! same sweep (it reads only its own state and the pass A/W outputs, so the fusion is exact).
+//! Errors of passes A and W are raised before any particle moves. Two round-off level changes
+//! against the first version (2026-12-13), both deterministic: the contact normal is d (1/r)
+//! rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead of its own square root.
 
 pub mod bench;
 pub mod contact;
