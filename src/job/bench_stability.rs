@@ -541,6 +541,8 @@ pub fn dem_case(packing: &Dem, args: &DemArgs, fraction: f64) -> DemCase {
     let dt_s = fraction * dt_r;
     let steps = (args.duration_rayleigh / fraction).ceil() as u64;
     let mut start = packing.clone();
+    // Count steps from the start of the case, so the guard's step is the case's step.
+    start.step_count = 0;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     for v in start.particles.vel.iter_mut() {
         *v = Vector3::new(

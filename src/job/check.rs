@@ -46,6 +46,42 @@ pub const NEIGHBOURS_PER_PARTICLE: usize = 24;
 /// Packing fraction assumed when estimating how many grains survive `trim_above`.
 pub const ASSUMED_SETTLED_PACKING: f64 = 0.6;
 
+/// Relaxation times (rows) of the measured fluid stability map (docs/stability.md, measured with
+/// `lbdem bench stability fluid`: Taylor-Green vortex N = 32 and double shear layer, f32 and
+/// f64 alike).
+pub const MAP_TAUS: [f64; 7] = [0.501, 0.51, 0.55, 0.6, 0.8, 1.0, 1.5];
+/// Peak lattice speeds (columns) of the measured map.
+pub const MAP_SPEEDS: [f64; 6] = [0.01, 0.05, 0.1, 0.2, 0.3, 0.4];
+/// The measured BGK map, worst of the two flows per cell: S stable (kinetic-energy decay rate
+/// within 5 %), I inaccurate, G stopped by the guard (docs/stability.md). At U0 = 0.3 the guard
+/// stops the low-tau runs on the speed limit |u| <= 0.3 (compressible overshoot), at 0.4 every run.
+pub const MAP_BGK: [&str; 7] = [
+    "SSSSGG", "SSSSGG", "SSSSGG", "SSSSGG", "SSSSSG", "SSSSSG", "SSSSSG",
+];
+/// The measured TRT map (Lambda = 3/16), same layout: at tau = 0.501 the vortex grows and is
+/// stopped by the guard from U0 = 0.05 on, at tau = 0.51 U0 = 0.2 is 20 % off.
+pub const MAP_TRT: [&str; 7] = [
+    "IGGGGG", "SSSIGG", "SSSSGG", "SSSSGG", "SSSSSG", "SSSSSG", "SSSSSG",
+];
+/// Largest DEM step (fraction of the Rayleigh time) at which the measured elastic, frictionless
+/// packing kept its energy within 4 % over 1000 Rayleigh times (docs/stability.md).
+pub const MEASURED_DEM_STABLE_FRACTION: f64 = 1.0;
+/// Smallest measured DEM step (fraction of the Rayleigh time) at which the packing blew up and
+/// the overlap guard stopped the run (docs/stability.md).
+pub const MEASURED_DEM_BLOWUP_FRACTION: f64 = 2.0;
+
+/// The measured map's letter for (tau, peak lattice speed), read conservatively: the row of the
+/// largest measured tau at or below `tau`, the column of the smallest measured speed at or above
+/// `speed`. `None` below the smallest measured tau; speeds above 0.4 read as 'G'.
+pub fn measured_class(trt: bool, tau: f64, speed: f64) -> Option<char> {
+    let row = MAP_TAUS.iter().rposition(|&t| t <= tau)?;
+    let Some(col) = MAP_SPEEDS.iter().position(|&u| u >= speed) else {
+        return Some('G');
+    };
+    let map = if trt { &MAP_TRT } else { &MAP_BGK };
+    map[row].as_bytes().get(col).map(|&b| b as char)
+}
+
 /// Memory estimate in bytes.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct MemoryEstimate {
@@ -211,6 +247,31 @@ pub fn report_with(
             ));
         }
     }
+    if let (Some(m), Some(un), Some(f)) = (expected_mach, units, fluid) {
+        let speed = m * CS2.sqrt();
+        let trt = matches!(
+            f.collision,
+            crate::scene::description::Collision::Trt { .. }
+        );
+        let op = if trt { "TRT" } else { "BGK" };
+        match measured_class(trt, un.tau, speed) {
+            None => warnings.push(format!(
+                "tau = {:.4} is below the measured stability map (tau >= 0.501, docs/stability.md): raise tau",
+                un.tau
+            )),
+            Some('G') => warnings.push(format!(
+                "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map stops the run (docs/stability.md): lower max_velocity (smaller dt) or raise tau{}",
+                un.tau,
+                if trt && un.tau < 0.51 { ", or use BGK (TRT with Lambda = 3/16 grows at tau = 0.501)" } else { "" }
+            )),
+            Some('I') => warnings.push(format!(
+                "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map finds errors above 5 % in the viscous decay (docs/stability.md): raise tau or lower max_velocity{}",
+                un.tau,
+                if trt { ", or use BGK" } else { ", or use TRT" }
+            )),
+            _ => {}
+        }
+    }
     if let Some(m) = expected_mach {
         if m > scene.stability.max_lattice_mach {
             warnings.push(format!(
@@ -237,9 +298,13 @@ pub fn report_with(
     }
     if let Some(dem) = &scene.dem {
         let fr = dem.fraction_of_rayleigh();
-        if fr > 1.0 {
+        if fr >= MEASURED_DEM_BLOWUP_FRACTION {
             warnings.push(format!(
-                "DEM step is {fr:.2} of the Rayleigh time: contacts will be unstable (use 0.1-0.3)"
+                "DEM step is {fr:.2} of the Rayleigh time: the measured packing blows up from {MEASURED_DEM_BLOWUP_FRACTION} and the overlap guard stops the run (docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
+            ));
+        } else if fr > MEASURED_DEM_STABLE_FRACTION {
+            warnings.push(format!(
+                "DEM step is {fr:.2} of the Rayleigh time, beyond the measured stable {MEASURED_DEM_STABLE_FRACTION} (energy drift 46 % at 1.5, docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
             ));
         } else if fr > WARN_RAYLEIGH_FRACTION {
             warnings.push(format!("DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (validation.md §4)"));

@@ -1,0 +1,108 @@
+//! `lbdem check` warns from the measured stability maps (docs/stability.md): a fluid job whose
+//! (tau, expected lattice speed) lies in the measured guard-stopped or inaccurate region for its
+//! collision operator, and a DEM step beyond the measured stable fraction of the Rayleigh time.
+//! The paper-like point (BGK, tau 0.875, lattice speed 0.1) must stay free of these warnings.
+
+mod common;
+
+use lbdem::job::check::measured_class;
+use std::process::Command;
+
+/// A channel job at `tau` with `collision`, driven by `force` N/m^3: `lbdem check` estimates the
+/// speed as F H^2 / (8 mu). With dx = 1e-4 m, nu = 1e-5 m^2/s, H = 2.4 mm, the lattice speed is
+/// F H^2/(8 mu) * dt/dx with dt = (tau - 1/2)/3 dx^2/nu.
+fn channel(tau: f64, collision: &str, force: f64) -> String {
+    format!(
+        r#"name = "c"
+[domain]
+size = [0.0016, 0.0024, 0.0016]
+periodic = [true, false, true]
+gravity = [0.0, 0.0, 0.0]
+
+[fluid]
+density = 1000.0
+viscosity = 0.01
+cell_size = 1.0e-4
+tau = {tau}
+collision = "{collision}"
+body_force = [{force}, 0.0, 0.0]
+
+[time]
+end = 0.001
+"#
+    )
+}
+
+/// Body force giving lattice speed `u` in [`channel`] at `tau`.
+fn force_for(tau: f64, u: f64) -> f64 {
+    let (dx, nu, mu, h) = (1e-4, 1e-5, 0.01, 0.0024);
+    let dt = (tau - 0.5) / 3.0 * dx * dx / nu;
+    let u_si = u * dx / dt;
+    8.0 * mu * u_si / (h * h)
+}
+
+fn check(text: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let job = common::write(dir.path(), "job.toml", text);
+    let o = Command::new(common::bin())
+        .arg("check")
+        .arg(&job)
+        .output()
+        .unwrap();
+    assert_eq!(common::code(&o), 0, "check failed: {}", common::text(&o));
+    common::text(&o)
+}
+
+#[test]
+fn measured_map_lookup_is_conservative() {
+    // Paper: BGK, tau 0.875 at lattice speed 0.1 reads the (0.8, 0.1) cell: stable.
+    assert_eq!(measured_class(false, 0.875, 0.1), Some('S'));
+    // Between measured speeds the next higher column is read: 0.15 -> 0.2.
+    assert_eq!(measured_class(true, 0.52, 0.15), Some('I'));
+    assert_eq!(measured_class(true, 0.505, 0.02), Some('G'));
+    assert_eq!(measured_class(false, 0.505, 0.02), Some('S'));
+    assert_eq!(measured_class(false, 0.9, 0.5), Some('G'));
+    assert_eq!(measured_class(false, 0.5005, 0.01), None);
+}
+
+#[test]
+fn fluid_warnings_follow_the_map() {
+    // TRT at tau 0.505, lattice speed 0.04: the measured map stops it (read at 0.501, 0.05).
+    let out = check(&channel(0.505, "trt", force_for(0.505, 0.04)));
+    assert!(
+        out.contains("measured stability map stops the run") && out.contains("use BGK"),
+        "{out}"
+    );
+    // The same point with BGK is stable: no map warning.
+    let out = check(&channel(0.505, "bgk", force_for(0.505, 0.04)));
+    assert!(!out.contains("measured stability map"), "{out}");
+    // TRT at tau 0.52, lattice speed 0.15: inaccurate (read at 0.51, 0.2).
+    let out = check(&channel(0.52, "trt", force_for(0.52, 0.15)));
+    assert!(out.contains("errors above 5 %"), "{out}");
+    // The paper's point: BGK, tau 0.875, lattice speed 0.1.
+    let out = check(&channel(0.875, "bgk", force_for(0.875, 0.1)));
+    assert!(!out.contains("measured stability map"), "{out}");
+}
+
+/// A dry job of paper grains softened to E = 1e7 Pa (Rayleigh time 3.417e-5 s) at `dt_s`.
+fn dry(dt_s: f64) -> String {
+    common::dry_job("d", 0.001, 0.001, 50)
+        .replace("time_step = \"auto\"", &format!("time_step = {dt_s:e}"))
+}
+
+#[test]
+fn dem_warnings_follow_the_measured_fraction() {
+    let t_r = 3.4169e-5;
+    let out = check(&dry(0.2 * t_r));
+    assert!(!out.contains("docs/stability.md"), "{out}");
+    let out = check(&dry(1.5 * t_r));
+    assert!(
+        out.contains("beyond the measured stable") && out.contains("lower time_step"),
+        "{out}"
+    );
+    let out = check(&dry(5.0 * t_r));
+    assert!(
+        out.contains("blows up") && out.contains("lower time_step"),
+        "{out}"
+    );
+}
