@@ -365,7 +365,20 @@ fn run_locked(
         progress.update(&state, model);
 
         let step = state.clock.step;
-        if sched.is_series_step(step) || state.stage_just_changed() {
+        let series_due = sched.is_series_step(step) || state.stage_just_changed();
+        if series_due || sched.is_vtk_step(step) {
+            // The guard runs before every output, not only every `guard_every` steps, so no
+            // non-finite or out-of-limit value reaches series.csv or a VTK file (issue 7).
+            state.check_sound(model).map_err(|e| {
+                let msg = format!(
+                    "{name}: {e}; the last good checkpoint in {} is kept",
+                    folder.checkpoints().display()
+                );
+                error!("{msg}");
+                RunError::Unstable(msg)
+            })?;
+        }
+        if series_due {
             writer
                 .observe(&state, model)
                 .map_err(|e| RunError::Failed(e.to_string()))?;
