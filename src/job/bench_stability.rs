@@ -680,22 +680,27 @@ fn fluid_png(path: &Path, cases: &[FluidCase], taus: &[f64], speeds: &[f64]) -> 
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(50)
-            .build_cartesian_2d(0.0..speeds.len() as f64, 0.0..taus.len() as f64)
+            .build_cartesian_2d(
+                -0.5..speeds.len() as f64 - 0.5,
+                -0.5..taus.len() as f64 - 0.5,
+            )
             .map_err(|e| e.to_string())?;
         let sp = speeds.to_vec();
         let ta = taus.to_vec();
         chart
             .configure_mesh()
             .disable_mesh()
-            .x_labels(speeds.len() + 1)
-            .y_labels(taus.len() + 1)
+            .x_labels(speeds.len())
+            .y_labels(taus.len())
             .x_label_formatter(&move |x| {
-                sp.get(x.floor() as usize)
+                sp.get(x.round().max(0.0) as usize)
+                    .filter(|_| (x - x.round()).abs() < 1e-6)
                     .map(|v| format!("{v}"))
                     .unwrap_or_default()
             })
             .y_label_formatter(&move |y| {
-                ta.get(y.floor() as usize)
+                ta.get(y.round().max(0.0) as usize)
+                    .filter(|_| (y - y.round()).abs() < 1e-6)
                     .map(|v| format!("{v}"))
                     .unwrap_or_default()
             })
@@ -716,7 +721,7 @@ fn fluid_png(path: &Path, cases: &[FluidCase], taus: &[f64], speeds: &[f64]) -> 
                     Class::Inaccurate => RGBColor(240, 170, 60),
                     Class::Guard { .. } => RGBColor(210, 60, 60),
                 };
-                let (x0, y0) = (ix as f64 + 0.03, iy as f64 + 0.03);
+                let (x0, y0) = (ix as f64 - 0.47, iy as f64 - 0.47);
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
                         [(x0, y0), (x0 + 0.94, y0 + 0.94)],
@@ -726,7 +731,7 @@ fn fluid_png(path: &Path, cases: &[FluidCase], taus: &[f64], speeds: &[f64]) -> 
                 chart
                     .draw_series(std::iter::once(Text::new(
                         c.class.letter().to_string(),
-                        (ix as f64 + 0.42, iy as f64 + 0.65),
+                        (ix as f64 - 0.08, iy as f64 + 0.15),
                         ("sans-serif", 18),
                     )))
                     .map_err(|e| e.to_string())?;
