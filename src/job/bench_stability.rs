@@ -246,17 +246,27 @@ fn shear_energy_exact(coeffs: &[(f64, f64)], nu: f64, t: f64) -> f64 {
         .sum()
 }
 
+/// How a fluid case is run: lattice size, precision, step range and guard interval.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CaseRun {
+    /// Cells per vortex wavelength (shear-layer period 2n).
+    pub n: usize,
+    /// Storage precision.
+    pub precision: Precision,
+    /// Fewest and most steps.
+    pub steps_range: (u64, u64),
+    /// Steps between guard checks.
+    pub guard_every: u64,
+}
+
 /// Runs one fluid case (see the module docs).
-pub fn fluid_case(
-    flow: Flow,
-    trt: bool,
-    tau: f64,
-    speed: f64,
-    n: usize,
-    precision: Precision,
-    steps_range: (u64, u64),
-    guard_every: u64,
-) -> FluidCase {
+pub fn fluid_case(flow: Flow, trt: bool, tau: f64, speed: f64, run: &CaseRun) -> FluidCase {
+    let CaseRun {
+        n,
+        precision,
+        steps_range,
+        guard_every,
+    } = *run;
     let collision = if trt {
         Collision::Trt {
             magic: TRT_MAGIC_DEFAULT,
@@ -750,6 +760,12 @@ fn run_fluid(a: &FluidArgs, out: &Path) -> i32 {
             return exit::INVALID;
         }
     };
+    let run = CaseRun {
+        n: a.n,
+        precision,
+        steps_range: (a.min_steps, a.max_steps),
+        guard_every: a.guard_every,
+    };
     let mut cases = Vec::new();
     println!(
         "{:<13} {:>4} {:>6} {:>5} {:>6} {:>11} {:>11} {:>8} {:>6} {:>6}  class",
@@ -759,16 +775,7 @@ fn run_fluid(a: &FluidArgs, out: &Path) -> i32 {
         for trt in [false, true] {
             for &tau in &a.tau {
                 for &u0 in &a.speed {
-                    let c = fluid_case(
-                        flow,
-                        trt,
-                        tau,
-                        u0,
-                        a.n,
-                        precision,
-                        (a.min_steps, a.max_steps),
-                        a.guard_every,
-                    );
+                    let c = fluid_case(flow, trt, tau, u0, &run);
                     let detail = match &c.class {
                         Class::Guard { message, .. } => format!(" ({message})"),
                         _ => String::new(),
