@@ -90,3 +90,53 @@ fn coupling_time_table() {
         }
     }
 }
+
+/// Per-step times on the quick-collapse-like packing and the 8 and 20 cells per
+/// diameter (fewer grains than the paper's at 8 and 20 cells/d, in a tank scaled with them, so
+/// the lattice fits this machine; the covered fraction stays the paper's).
+#[test]
+#[ignore]
+fn psm_step_table() {
+    use lbdem::coupling::bench::quick_like_packing;
+    let reps: usize = std::env::var("PSM_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let scenes = [
+        ("quick-like 5 c/d", quick_like_packing(5)),
+        (
+            "paper-like 2000 grains 8 c/d",
+            paper_like_packing(2000, 8.0, 3),
+        ),
+        (
+            "paper-like 250 grains 20 c/d",
+            paper_like_packing(250, 20.0, 3),
+        ),
+    ];
+    for (name, s) in scenes {
+        for m in [
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            SolidFractionMethod::Analytic,
+        ] {
+            let p = CouplingParams {
+                method: m,
+                b_weight: BWeight::NobleTorczynski,
+                tau: 0.6875,
+            };
+            let t = time_step_with_coupling(&s, &p, Precision::F32, reps);
+            let multi = t.coupling.entries - t.coupling.covered_cells;
+            println!(
+                "{name}, {m:?}: {} grains, lattice {} cells, {} covered ({} extra entries), build {:.4} s, forces {:.4} s, plain step {:.4} s, PSM step {:.4} s, overhead {:.0}%",
+                t.coupling.grains,
+                t.coupling.lattice_cells,
+                t.coupling.covered_cells,
+                multi,
+                t.coupling.build_s,
+                t.coupling.forces_s,
+                t.plain_step_s,
+                t.psm_step_s,
+                100.0 * t.overhead()
+            );
+        }
+    }
+}

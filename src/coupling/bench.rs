@@ -291,3 +291,49 @@ pub fn time_step_with_coupling(
         psm_step_s: median(&mut ts),
     }
 }
+
+/// A packing like the quick collapse job's (jobs/quick/collapse-*.toml) at its start: grains of
+/// d = 5 cells (0.8 mm at dx = 0.16 mm) filling the 25 x 20 x 4 mm column (156 x 125 x 25 cells)
+/// at the left of the 48 x 28.8 x 4 mm tank (300 x 180 x 25 cells, periodic in z), about 4,450
+/// grains at solid fraction about 0.6. The grains sit on a jittered lattice at spacing d in z
+/// and 0.93 d in x and y, so neighbours overlap slightly and the cells between them carry two
+/// entries, as in a dense random packing where grains touch.
+pub fn quick_like_packing(seed: u64) -> BenchScene {
+    let d = 5.0;
+    let (nx_g, ny_g, nz_g) = (33usize, 27usize, 5usize);
+    let sxy = 156.0 / nx_g as f64;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut s = BenchScene {
+        grid_n: [300, 180, 25],
+        periodic: [false, false, true],
+        pos: Vec::new(),
+        vel: Vec::new(),
+        omega: Vec::new(),
+        radius: Vec::new(),
+    };
+    for k in 0..nz_g {
+        for j in 0..ny_g {
+            for i in 0..nx_g {
+                let jitter = Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                ) * 0.1;
+                s.pos.push(
+                    Vector3::new(
+                        (i as f64 + 0.5) * sxy,
+                        (j as f64 + 0.5) * sxy,
+                        (k as f64 + 0.5) * d,
+                    ) + jitter,
+                );
+                s.vel.push(
+                    Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0) * 0.02,
+                );
+                s.omega
+                    .push(Vector3::new(0.0, 0.0, rng.random::<f64>() - 0.5) * 0.01);
+                s.radius.push(0.5 * d * 0.98);
+            }
+        }
+    }
+    s
+}

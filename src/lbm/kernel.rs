@@ -303,12 +303,23 @@ fn pair_dots<T: Real>(x: T, y: T, z: T) -> [T; 9] {
     [x, y, z, x + y, x - y, x + z, x - z, y + z, y - z]
 }
 
+/// What the plain collision of one cell leaves for the solid collision to reuse.
+struct Moments<T> {
+    drho: T,
+    rho: T,
+    j: [T; 3],
+    eq0: T,
+    /// Even and odd parts of the equilibrium of the first direction of each pair.
+    eqp: [T; 9],
+    eqm: [T; 9],
+}
+
 /// TRT collision with Guo forcing of one cell, in shifted populations g_i = f_i - w_i.
 /// BGK is the case omega- = omega+. Equilibrium: Krüger et al. 2017 eq. 3.54; forcing:
 /// Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i] . F, split
 /// into its even part (relaxed with omega+) and odd part (omega-) as in Seta (2013).
 #[inline(always)]
-fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> [T; Q] {
+fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> ([T; Q], Moments<T>) {
     let c15 = T::from_f64(1.5);
     let c3 = T::from_f64(3.0);
     let c45 = T::from_f64(4.5);
@@ -342,16 +353,18 @@ fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> [T; Q]
     if FORCE {
         out[0] = out[0] - k.ap * w0 * c3 * uf;
     }
+    let mut eqp = [T::default(); 9];
+    let mut eqm = [T::default(); 9];
     for p in 0..9 {
         let i = 2 * p + 1;
         let w = if p < 3 { w1 } else { w2 };
         let (gi, go) = (g[i], g[i + 1]);
-        let eqp = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
-        let eqm = w * rho * c3 * cu[p];
+        eqp[p] = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
+        eqm[p] = w * rho * c3 * cu[p];
         let gp = (gi + go) * half;
         let gm = (gi - go) * half;
-        let mut dp = T::default() - k.op * (gp - eqp);
-        let mut dm = T::default() - k.om * (gm - eqm);
+        let mut dp = T::default() - k.op * (gp - eqp[p]);
+        let mut dm = T::default() - k.om * (gm - eqm[p]);
         if FORCE {
             dp = dp + k.ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
             dm = dm + k.am * w * c3 * cf[p];
@@ -359,14 +372,121 @@ fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> [T; Q]
         out[i] = gi + dp + dm;
         out[i + 1] = go + dp - dm;
     }
-    out
+    let m = Moments {
+        drho,
+        rho,
+        j: [jx, jy, jz],
+        eq0,
+        eqp,
+        eqm,
+    };
+    (out, m)
+}
+
+/// The partially saturated cell of paper eqs. 2.9-2.11 (Noble & Torczynski 1998) on top of
+/// the plain update `out` = f^fluid of [`collide_cell`]:
+/// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_e B_e Omega_i^s(u_e),
+/// Omega_i^s(u_e) = f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_e) - f_i, evaluated as
+/// f_i^fluid + B_tot (f_{-i} - f_{-i}^eq(rho, u) - f_i^fluid) + sum_e B_e f_i^eq(rho, u_e),
+/// the last sum from B_tot, V and S (see [`PsmCols`]). So the forcing is scaled by 1 - B_tot,
+/// f^eq(rho, u) is the fluid collision's (not recomputed), and a column with B = 0 gets the
+/// plain update (up to the sign of a zero).
+#[inline(always)]
+fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [T; 3], s: [T; 6]) {
+    let c15 = T::from_f64(1.5);
+    let c3 = T::from_f64(3.0);
+    let c45 = T::from_f64(4.5);
+    let two = T::from_f64(2.0);
+    let w0 = T::from_f64(W[0]);
+    let w1 = T::from_f64(W[1]);
+    let w2 = T::from_f64(W[7]);
+    let tr = s[0] + s[1] + s[2];
+    // c.S.c for the first direction of each pair (ordering of `pair_dots`).
+    let csc = [
+        s[0],
+        s[1],
+        s[2],
+        s[0] + s[1] + two * s[3],
+        s[0] + s[1] - two * s[3],
+        s[0] + s[2] + two * s[4],
+        s[0] + s[2] - two * s[4],
+        s[1] + s[2] + two * s[5],
+        s[1] + s[2] - two * s[5],
+    ];
+    let cv = pair_dots(v[0], v[1], v[2]);
+    let bd = b * m.drho;
+    let rho = m.rho;
+    out[0] = out[0] + b * (g[0] - m.eq0 - out[0]) + w0 * (bd - rho * c15 * tr);
+    for p in 0..9 {
+        let i = 2 * p + 1;
+        let w = if p < 3 { w1 } else { w2 };
+        let sp = w * (bd + rho * (c45 * csc[p] - c15 * tr));
+        let sm = w * rho * c3 * cv[p];
+        let (oi, oo) = (out[i], out[i + 1]);
+        // f_{-i}^eq is eqp - eqm for the first direction of the pair, eqp + eqm for the other.
+        out[i] = oi + b * (g[i + 1] - (m.eqp[p] - m.eqm[p]) - oi) + sp + sm;
+        out[i + 1] = oo + b * (g[i] - (m.eqp[p] + m.eqm[p]) - oo) + sp - sm;
+    }
+}
+
+/// Per-column inputs and outputs of the partially saturated cells of one chunk (columns that
+/// no particle covers hold zeros and come out as plain fluid cells).
+///
+/// A cell's entries e (weight B_e, solid velocity u_e) enter the solid collision only through
+/// B_tot = sum B_e, V = sum B_e u_e and S = sum B_e u_e u_e^T (components xx, yy, zz, xy, xz,
+/// yz), because the equilibrium is quadratic in the velocity:
+/// sum_e B_e f_i^eq(rho, u_e) = w_i (B_tot drho + rho (3 c_i.V + 9/2 c_i.S.c_i - 3/2 tr S)).
+struct PsmCols<T> {
+    b: [T; CH],
+    v: [[T; CH]; 3],
+    s: [[T; CH]; 6],
+    /// Output: F/2 - j (j = sum_i c_i g_i), the cell's part of every entry's momentum.
+    jm: [[T; CH]; 3],
+    /// Output: rho.
+    rho: [T; CH],
+}
+
+impl<T: Real> PsmCols<T> {
+    fn new() -> Self {
+        Self {
+            b: [T::default(); CH],
+            v: [[T::default(); CH]; 3],
+            s: [[T::default(); CH]; 6],
+            jm: [[T::default(); CH]; 3],
+            rho: [T::default(); CH],
+        }
+    }
 }
 
 #[inline(always)]
 fn collide_chunk<T: Real, const FORCE: bool>(buf: &mut [[T; CH]; Q], k: &Consts<T>) {
     for c in 0..CH {
         let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
-        let out = collide_cell::<T, FORCE>(&g, k);
+        let (out, _) = collide_cell::<T, FORCE>(&g, k);
+        for i in 0..Q {
+            buf[i][c] = out[i];
+        }
+    }
+}
+
+/// [`collide_chunk`] with the partially saturated cells of `pc`: every column goes through
+/// the same arithmetic (uncovered ones with B = 0), so the loop vectorises.
+#[inline(always)]
+fn collide_chunk_psm<T: Real, const FORCE: bool>(
+    buf: &mut [[T; CH]; Q],
+    k: &Consts<T>,
+    pc: &mut PsmCols<T>,
+) {
+    for c in 0..CH {
+        let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
+        let (mut out, m) = collide_cell::<T, FORCE>(&g, k);
+        let v = [pc.v[0][c], pc.v[1][c], pc.v[2][c]];
+        let s: [T; 6] = std::array::from_fn(|a| pc.s[a][c]);
+        psm_correct(&g, &mut out, &m, pc.b[c], v, s);
+        for a in 0..3 {
+            pc.jm[a][c] = k.hf[a] - m.j[a];
+        }
+        pc.rho[c] = m.rho;
         for i in 0..Q {
             buf[i][c] = out[i];
         }
@@ -387,65 +507,11 @@ unsafe fn collide_direct<T: Real, const FORCE: bool>(
 ) {
     for c in 0..CH {
         let g: [T; Q] = std::array::from_fn(|i| unsafe { *src[i].add(c) });
-        let out = collide_cell::<T, FORCE>(&g, k);
+        let (out, _) = collide_cell::<T, FORCE>(&g, k);
         for i in 0..Q {
             buf[i][c] = out[i];
         }
     }
-}
-
-/// Shifted equilibrium g_i^eq = f_i^eq - w_i (f64), for the solid collision.
-#[inline]
-fn geq(i: usize, drho: f64, rho: f64, u: [f64; 3]) -> f64 {
-    let cu = CF[i][0] * u[0] + CF[i][1] * u[1] + CF[i][2] * u[2];
-    let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
-    W[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - 1.5 * uu))
-}
-
-/// Partially saturated cell (paper eqs. 2.9-2.11; Noble & Torczynski 1998), in f64:
-/// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_p B_p Omega_i^s(u_s,p), with
-/// Omega_i^s = f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i and `post` the plain fluid
-/// collision (its forcing term is thereby scaled by 1 - B_tot). Writes
-/// B_p sum_i Omega_i^s c_i for each entry into `mom`.
-#[inline]
-fn psm_cell(
-    pre: &[f64; Q],
-    post: &mut [f64; Q],
-    hf: [f64; 3],
-    b: &[f64],
-    us: &[[f64; 3]],
-    mom: &mut [[f64; 3]],
-) {
-    let drho: f64 = pre.iter().sum();
-    let rho = 1.0 + drho;
-    let mut j = [0.0; 3];
-    for i in 0..Q {
-        for a in 0..3 {
-            j[a] += CF[i][a] * pre[i];
-        }
-    }
-    let u = [
-        (j[0] + hf[0]) / rho,
-        (j[1] + hf[1]) / rho,
-        (j[2] + hf[2]) / rho,
-    ];
-    let eq_u: [f64; Q] = std::array::from_fn(|i| geq(i, drho, rho, u));
-    let b_tot: f64 = b.iter().sum();
-    let mut out: [f64; Q] = std::array::from_fn(|i| pre[i] + (1.0 - b_tot) * (post[i] - pre[i]));
-    for e in 0..b.len() {
-        let mut m = [0.0; 3];
-        for i in 0..Q {
-            let o = OPP[i];
-            let om = (pre[o] - eq_u[o]) + (geq(i, drho, rho, us[e]) - pre[i]);
-            let d = b[e] * om;
-            out[i] += d;
-            for a in 0..3 {
-                m[a] += CF[i][a] * d;
-            }
-        }
-        mom[e] = m;
-    }
-    *post = out;
 }
 
 /// Copy `n` values; full chunks take a fixed-size copy the compiler inlines as vector moves.
@@ -504,7 +570,6 @@ pub(crate) fn step<T: Real>(
         "PartialSolid cells must be strictly increasing"
     );
     let consts = Consts::<T>::new(params);
-    let hf = params.body_force.map(|v| 0.5 * v);
     let ptr = SyncPtr(data.as_mut_ptr());
     let mom_ptr = SyncPtr(psm.entry_momentum.as_mut_ptr());
     let psm_ref: &PartialSolid = psm;
@@ -516,7 +581,6 @@ pub(crate) fn step<T: Real>(
         slow_rows,
         odd,
         consts,
-        hf,
         psm: psm_ref,
         rows,
         n_blocks,
@@ -549,7 +613,6 @@ struct Ctx<'a, T> {
     slow_rows: &'a [bool],
     odd: bool,
     consts: Consts<T>,
-    hf: [f64; 3],
     psm: &'a PartialSolid,
     rows: usize,
     n_blocks: usize,
@@ -623,7 +686,6 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         slow_rows,
         odd,
         ref consts,
-        hf,
         psm: psm_ref,
         rows,
         n_blocks,
@@ -633,8 +695,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
     let r1 = rows * (b + 1) / n_blocks;
     let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
     let mut buf = [[T::default(); CH]; Q];
-    let mut pre = [[0.0f64; Q]; CH];
-    let mut pre_col = [0usize; CH];
+    let mut pc = PsmCols::<T>::new();
     for row in r0..r1 {
         let slow = !slow_rows.is_empty() && slow_rows[row];
         let desc = geom.row_desc(odd, row);
@@ -717,38 +778,61 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                     }
                 }
             }
-            // ---- partially saturated cells: keep their pre-collision populations ----
+            // ---- partially saturated cells: B_tot, V, S per column (see `PsmCols`) ----
             let psm_first = cursor;
             while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len {
                 let col = psm_ref.cells[cursor] as usize - cell0;
-                let m = cursor - psm_first;
-                pre[m] = std::array::from_fn(|i| buf[i][col].to_f64());
-                pre_col[m] = col;
+                let (mut bt, mut v, mut s) = (0.0f64, [0.0f64; 3], [0.0f64; 6]);
+                for e in psm_ref.entries(cursor) {
+                    let (b, u) = (psm_ref.entry_b[e], psm_ref.entry_us[e]);
+                    bt += b;
+                    for a in 0..3 {
+                        v[a] += b * u[a];
+                    }
+                    s[0] += b * u[0] * u[0];
+                    s[1] += b * u[1] * u[1];
+                    s[2] += b * u[2] * u[2];
+                    s[3] += b * u[0] * u[1];
+                    s[4] += b * u[0] * u[2];
+                    s[5] += b * u[1] * u[2];
+                }
+                pc.b[col] = T::from_f64(bt);
+                for a in 0..3 {
+                    pc.v[a][col] = T::from_f64(v[a]);
+                }
+                for m in 0..6 {
+                    pc.s[m][col] = T::from_f64(s[m]);
+                }
                 cursor += 1;
             }
             // ---- collide ----
-            if consts.force {
-                collide_chunk::<T, true>(&mut buf, consts);
-            } else {
-                collide_chunk::<T, false>(&mut buf, consts);
+            match (consts.force, cursor > psm_first) {
+                (true, false) => collide_chunk::<T, true>(&mut buf, consts),
+                (false, false) => collide_chunk::<T, false>(&mut buf, consts),
+                (true, true) => collide_chunk_psm::<T, true>(&mut buf, consts, &mut pc),
+                (false, true) => collide_chunk_psm::<T, false>(&mut buf, consts, &mut pc),
             }
-            for (m, kcell) in (psm_first..cursor).enumerate() {
-                let col = pre_col[m];
-                let mut post: [f64; Q] = std::array::from_fn(|i| buf[i][col].to_f64());
+            // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (F/2 - j + rho u_e) ----
+            // (the first moment of eq. 2.11: -2 j + rho u + rho u_e, with rho u = j + F/2).
+            for kcell in psm_first..cursor {
+                let col = psm_ref.cells[kcell] as usize - cell0;
+                let jm = [0, 1, 2].map(|a| pc.jm[a][col].to_f64());
+                let rho = pc.rho[col].to_f64();
                 let e = psm_ref.entries(kcell);
                 // SAFETY: entry ranges of distinct cells are disjoint.
                 let mom =
                     unsafe { std::slice::from_raw_parts_mut(mom_ptr.get().add(e.start), e.len()) };
-                psm_cell(
-                    &pre[m],
-                    &mut post,
-                    hf,
-                    &psm_ref.entry_b[e.clone()],
-                    &psm_ref.entry_us[e],
-                    mom,
-                );
-                for i in 0..Q {
-                    buf[i][col] = T::from_f64(post[i]);
+                for (m, ei) in mom.iter_mut().zip(e) {
+                    let (b, u) = (psm_ref.entry_b[ei], psm_ref.entry_us[ei]);
+                    *m = [0, 1, 2].map(|a| b * (jm[a] + rho * u[a]));
+                }
+                // Leave the columns empty for the next chunk.
+                pc.b[col] = T::default();
+                for a in 0..3 {
+                    pc.v[a][col] = T::default();
+                }
+                for m in 0..6 {
+                    pc.s[m][col] = T::default();
                 }
             }
             // ---- store: f_{-i} goes where f_i came from ----
