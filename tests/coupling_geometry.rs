@@ -493,3 +493,51 @@ fn empty_and_outside_particles() {
     );
     assert!(psm.is_empty());
 }
+
+#[test]
+fn build_fractions_match_the_per_cell_function() {
+    // The build shares the sub-sample lines along a row; every entry's eps (B = eps) must be
+    // the value of `cell_solid_fraction` for that cell (the per-cell n^3 count, itself checked
+    // against point counting), for several n and radii, with periodic wrap on x.
+    use lbdem::coupling::cell_solid_fraction;
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let n = [20, 22, 21];
+    let (mut checked, mut differ) = (0usize, 0usize);
+    for sub in [1u32, 3, 4, 8] {
+        for r in [0.7, 2.45, 4.0, 6.3] {
+            for _ in 0..6 {
+                let x = Vector3::new(
+                    19.0 + 2.0 * rng.random::<f64>(),
+                    11.0 + rng.random::<f64>(),
+                    10.0 + rng.random::<f64>(),
+                );
+                let m = SolidFractionMethod::CellDecomposition { subsamples: sub };
+                let psm = build_one(n, [true, false, false], params(m, BWeight::Epsilon), x, r);
+                for (k, &cell) in psm.cells.iter().enumerate() {
+                    let c = cell as usize;
+                    let ijk = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+                    let mut d = [0.0; 3];
+                    for a in 0..3 {
+                        d[a] = ijk[a] as f64 + 0.5 - x[a];
+                    }
+                    // Minimum image on x.
+                    d[0] -= n[0] as f64 * (d[0] / n[0] as f64).round();
+                    let want = cell_solid_fraction(d, r, m);
+                    let got = psm.entry_b[psm.entry_start[k] as usize];
+                    checked += 1;
+                    if got != want {
+                        differ += 1;
+                        // Only a sub-sample on the surface may flip with round-off.
+                        let q = (sub as f64).powi(3);
+                        assert!((got - want).abs() <= 1.0 / q + 1e-15, "{got} {want}");
+                    }
+                }
+            }
+        }
+    }
+    println!("{checked} cells checked, {differ} differ by one sub-sample");
+    assert!(
+        checked > 10_000 && differ * 1000 <= checked,
+        "{differ} of {checked}"
+    );
+}

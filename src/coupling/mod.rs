@@ -313,6 +313,8 @@ struct Piece {
     xc: f64,
     dy: f64,
     dz: f64,
+    /// Where the piece's `len` solid fractions start in `ChunkOut::eps`.
+    eps_off: u32,
 }
 
 /// Output of one chunk of rows, in canonical order; copied into the `PartialSolid`.
@@ -328,6 +330,13 @@ struct ChunkOut {
     pieces: Vec<Piece>,
     /// Row scratch: a group's pieces in particle order.
     group: Vec<Piece>,
+    /// Row scratch: solid fraction of every cell of every piece.
+    eps: Vec<f64>,
+    /// Row scratch: the cut cells of one piece (indices into `eps`).
+    cut: Vec<u32>,
+    /// Row scratch: sub-sample counts per cell of a piece, and their difference array.
+    part: Vec<i64>,
+    diff: Vec<i64>,
 }
 
 /// The coupling's scratch: buffers reused every fluid step (no allocation in steady state).
@@ -723,6 +732,7 @@ impl ChunkOut {
                         xc: xc - (shift * n) as f64,
                         dy,
                         dz,
+                        eps_off: 0,
                     });
                     a = end + 1;
                 }
@@ -737,12 +747,28 @@ impl ChunkOut {
                         xc,
                         dy,
                         dz,
+                        eps_off: 0,
                     });
                 }
             }
         }
         if self.pieces.is_empty() {
             return;
+        }
+        // Solid fractions of every piece's cells, one row-piece at a time.
+        self.eps.clear();
+        for q in self.pieces.iter_mut() {
+            q.eps_off = self.eps.len() as u32;
+            let r = particles[q.particle as usize].radius;
+            piece_fractions(
+                q,
+                r,
+                geo.params.method,
+                &mut self.eps,
+                &mut self.cut,
+                &mut self.part,
+                &mut self.diff,
+            );
         }
         // Sort by start, then particle (a few pieces per row: insertion sort, no allocation).
         insertion_sort_by_key(&mut self.pieces, |q| {
@@ -773,7 +799,7 @@ impl ChunkOut {
                     }
                     let lp = &particles[q.particle as usize];
                     let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
-                    let eps = cell_solid_fraction(d, lp.radius, geo.params.method);
+                    let eps = self.eps[(q.eps_off + x - q.x0) as usize];
                     if eps <= 0.0 {
                         continue;
                     }
@@ -802,6 +828,110 @@ impl ChunkOut {
             }
             g0 = g1;
         }
+    }
+}
+
+/// The solid fractions of the cells of one row-piece (`q.len` values pushed to `eps`), the
+/// same values as [`cell_solid_fraction`] (up to round-off at a sub-sample on the surface).
+/// For the cell decomposition the work of the sub-sampling is shared along the row: every
+/// cell of the piece has the same (y, z) offset, so the n^2 sub-sample lines (their chord
+/// half-lengths h, one square root each) are the same for all of them, and each line's inside
+/// points are one interval of the piece's fine row of x sub-samples. Cells wholly inside or outside are decided by
+/// the distance test, as in [`cell_solid_fraction`].
+fn piece_fractions(
+    q: &Piece,
+    r: f64,
+    method: SolidFractionMethod,
+    eps: &mut Vec<f64>,
+    cut: &mut Vec<u32>,
+    part: &mut Vec<i64>,
+    diff: &mut Vec<i64>,
+) {
+    let n = match method {
+        SolidFractionMethod::CellDecomposition { subsamples } => subsamples.max(1),
+        SolidFractionMethod::Analytic => {
+            for x in q.x0..q.x0 + q.len {
+                let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
+                eps.push(cell_solid_fraction(d, r, method));
+            }
+            return;
+        }
+    };
+    let inner = r - HALF_DIAGONAL;
+    let outer = r + HALF_DIAGONAL;
+    let dyz2 = q.dy * q.dy + q.dz * q.dz;
+    cut.clear();
+    let first = eps.len();
+    for x in q.x0..q.x0 + q.len {
+        let d0 = x as f64 + 0.5 - q.xc;
+        let r2 = d0 * d0 + dyz2;
+        if inner > 0.0 && r2 <= inner * inner {
+            eps.push(1.0);
+        } else if r2 >= outer * outer {
+            eps.push(0.0);
+        } else {
+            cut.push(eps.len() as u32);
+            eps.push(0.0);
+        }
+    }
+    if cut.is_empty() {
+        return;
+    }
+    // As `subsampled_fraction`: points at d + ((a + 1/2)/n - 1/2) per axis. Along the piece
+    // the x sub-samples form one fine row, point m = c n + k at c + (k + 1/2)/n (c the cell
+    // within the piece); on the line of sub-samples (a, b) with chord half-length h the points
+    // inside are the fine interval m in [ceil((t - h) n - 1/2), floor((t + h) n - 1/2)], t the
+    // centre's x from the piece start. Each line adds its interval to the end cells and, via a
+    // difference array, n to every cell in between: O(1) per line.
+    let len = q.len as usize;
+    let nf = n as f64;
+    let inv_n = 1.0 / nf;
+    let ni = n as i64;
+    let fine_last = len as i64 * ni - 1;
+    let t = q.xc - q.x0 as f64;
+    let r2 = r * r;
+    part.clear();
+    part.resize(len + 1, 0);
+    diff.clear();
+    diff.resize(len + 1, 0);
+    for b in 0..n {
+        let pz = q.dz - 0.5 + (b as f64 + 0.5) * inv_n;
+        let rz = r2 - pz * pz;
+        if rz < 0.0 {
+            continue;
+        }
+        for a in 0..n {
+            let py = q.dy - 0.5 + (a as f64 + 0.5) * inv_n;
+            let h2 = rz - py * py;
+            if h2 < 0.0 {
+                continue;
+            }
+            let h = h2.sqrt();
+            let lo = ceil_i64((t - h) * nf - 0.5).max(0);
+            let hi = floor_i64((t + h) * nf - 0.5).min(fine_last);
+            if lo > hi {
+                continue;
+            }
+            let (cl, ch) = ((lo / ni) as usize, (hi / ni) as usize);
+            if cl == ch {
+                part[cl] += hi - lo + 1;
+            } else {
+                part[cl] += (cl as i64 + 1) * ni - lo;
+                part[ch] += hi - ch as i64 * ni + 1;
+                diff[cl + 1] += ni;
+                diff[ch] -= ni;
+            }
+        }
+    }
+    let mut run = 0i64;
+    for c in 0..len {
+        run += diff[c];
+        part[c] += run;
+    }
+    let total = nf * nf * nf;
+    for &k in cut.iter() {
+        let c = k as usize - first;
+        eps[k as usize] = part[c] as f64 / total;
     }
 }
 
