@@ -18,7 +18,12 @@
 //!
 //! Choices made here (the contract is silent on them):
 //! - Both precisions store g_i = f_i - w_i (not only f32), so the code is one generic kernel;
-//!   arithmetic runs in the storage precision, the partially saturated cells in f64.
+//!   arithmetic runs in the storage precision, the partially saturated cells included (they
+//!   go through the same vectorised chunk loop as the bulk, each entry's weight and solid
+//!   velocity reduced to B_tot, V = sum B u and S = sum B u u^T per cell; with f32 storage this
+//!   is f32 arithmetic, a deliberate change from the earlier f64 per-cell path). The per-entry
+//!   momentum transfer is the closed form B_e (F/2 - j + rho u_e), evaluated in f64 from the
+//!   cell's j and rho.
 //! - BGK is run as TRT with omega- = omega+. Guo forcing is split into its even and odd parts,
 //!   relaxed with omega+ and omega- respectively (Seta 2013), which gives the Poiseuille slip
 //!   F (16 Lambda - 3) / (24 nu) of validation.md §1.1 exactly.
