@@ -22,13 +22,15 @@ pub struct Speeds {
 }
 
 impl Default for Speeds {
-    /// Assumed speeds for this project's 2-core machine until `lbdem bench` measures them:
-    /// 50 MLUPS (memory-bound D3Q19 in f32 on two cores) and 3.5e6 particle steps/s (issue 3:
-    /// LIGGGHTS reaches 3.4-4.0e6 on one core for the paper's grains).
+    /// Speeds measured on this project's 2-core machine (2026-12-13, while shared, so
+    /// conservative): the fused D3Q19 kernel ran 40-60 MLUPS in f32 on a 128^3 periodic box
+    /// (`lbdem bench lbm`), the DEM 5.0-5.4 million particle-steps per CPU-second on a settled
+    /// packing of 9,000 paper grains (`cargo bench --bench dem`). The coupling adds to the fluid
+    /// step (`lbdem bench coupling`; not included here).
     fn default() -> Self {
         Self {
-            mlups: 50.0,
-            particle_steps_per_s: 3.5e6,
+            mlups: 40.0,
+            particle_steps_per_s: 5.0e6,
         }
     }
 }
