@@ -65,7 +65,11 @@ fn coupled_until_and_resume_is_bitwise_and_thread_independent() {
     let runs1 = dir1.path().join("runs");
     let o = run(&job1, &runs1, &["--threads", "1"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(state_hash(&runs1.join("coupled")), reference, "1 and 2 threads differ");
+    assert_eq!(
+        state_hash(&runs1.join("coupled")),
+        reference,
+        "1 and 2 threads differ"
+    );
 
     let dir2 = tempfile::tempdir().unwrap();
     let job2 = write(dir2.path(), "job.toml", &text_job);
@@ -76,6 +80,10 @@ fn coupled_until_and_resume_is_bitwise_and_thread_independent() {
     }
     let o = run(&job2, &runs2, &[]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(state_hash(&runs2.join("coupled")), reference, "resumed coupled run differs");
+    assert_eq!(
+        state_hash(&runs2.join("coupled")),
+        reference,
+        "resumed coupled run differs"
+    );
     assert_eq!(series_times(&runs2.join("coupled")), ref_times);
 }
