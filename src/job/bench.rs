@@ -39,6 +39,9 @@ pub enum BenchWhich {
         /// Lattice size per axis of the synthetic state.
         #[arg(long, default_value_t = 96)]
         n: usize,
+        /// Also measure the fluid section of a real checkpoint (e.g. a collapse run's).
+        #[arg(long)]
+        from: Option<PathBuf>,
     },
     /// Accuracy against cost (issue 7): drag on a simple-cubic array against Sangani & Acrivos
     /// for several resolutions, collision operators, precisions and solid-fraction methods; f32
@@ -115,7 +118,7 @@ pub fn run(args: &BenchArgs) -> i32 {
             );
             exit::OK
         }
-        BenchWhich::Checkpoint { n } => {
+        BenchWhich::Checkpoint { n, from } => {
             let dims = [*n, *n, *n];
             let dir = match tempfile_dir() {
                 Ok(d) => d,
@@ -160,6 +163,34 @@ pub fn run(args: &BenchArgs) -> i32 {
                         eprintln!("error: {e}");
                         return exit::FAILURE;
                     }
+                }
+            }
+            if let Some(path) = from {
+                let real = crate::checkpoint::Checkpoint::open(path).and_then(|c| c.read_f32("fluid_f32"));
+                match real {
+                    Ok(f32s) => {
+                        let arrays = [("fluid_f32", crate::checkpoint::bench::BenchArray::F32(&f32s))];
+                        match crate::checkpoint::bench::run(&dir, &arrays, 3, 2, 3) {
+                            Ok(res) => {
+                                println!("{} (real state, {} values, f32):", path.display(), f32s.len());
+                                println!("{}", crate::checkpoint::bench::format_results(&res));
+                                for r in res {
+                                    rows.push(format!(
+                                        "{},{},{},{},{},{},{}",
+                                        path.display(),
+                                        r.shuffle,
+                                        r.raw_bytes,
+                                        r.stored_bytes,
+                                        r.ratio,
+                                        r.write_mb_s,
+                                        r.read_mb_s
+                                    ));
+                                }
+                            }
+                            Err(e) => eprintln!("error: {e}"),
+                        }
+                    }
+                    Err(e) => eprintln!("error: {}: {e}", path.display()),
                 }
             }
             let _ = std::fs::remove_dir_all(&dir);
