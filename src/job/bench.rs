@@ -166,13 +166,21 @@ pub fn run(args: &BenchArgs) -> i32 {
                 }
             }
             if let Some(path) = from {
-                let real = crate::checkpoint::Checkpoint::open(path).and_then(|c| c.read_f32("fluid_f32"));
+                let real =
+                    crate::checkpoint::Checkpoint::open(path).and_then(|c| c.read_f32("fluid_f32"));
                 match real {
                     Ok(f32s) => {
-                        let arrays = [("fluid_f32", crate::checkpoint::bench::BenchArray::F32(&f32s))];
+                        let arrays = [(
+                            "fluid_f32",
+                            crate::checkpoint::bench::BenchArray::F32(&f32s),
+                        )];
                         match crate::checkpoint::bench::run(&dir, &arrays, 3, 2, 3) {
                             Ok(res) => {
-                                println!("{} (real state, {} values, f32):", path.display(), f32s.len());
+                                println!(
+                                    "{} (real state, {} values, f32):",
+                                    path.display(),
+                                    f32s.len()
+                                );
                                 println!("{}", crate::checkpoint::bench::format_results(&res));
                                 for r in res {
                                     rows.push(format!(
