@@ -184,15 +184,7 @@ impl Outputs {
             let fh: Vec<[f64; 3]> = p.force_ext.iter().map(|v| [v.x, v.y, v.z]).collect();
             let fc: Vec<[f64; 3]> = p.force_contact.iter().map(|v| [v.x, v.y, v.z]).collect();
             let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
-            let reference: Vec<nalgebra::Vector3<f64>> = state
-                .observers
-                .reference_pos_m
-                .iter()
-                .map(|r| nalgebra::Vector3::from(*r))
-                .collect();
-            let mut disp = Vec::new();
-            observe::displacement_xy(&p.pos, &reference, &mut disp);
-            disp.resize(p.len(), f64::NAN);
+            let disp = xy_displacement(state, f64::NAN);
             let file = format!("particles_{step:010}.vtp");
             vtk::write_vtp(
                 &dir.join(&file),
@@ -295,15 +287,7 @@ impl Outputs {
         let x: Vec<f64> = p.pos.iter().map(|v| v.x).collect();
         let y: Vec<f64> = p.pos.iter().map(|v| v.y).collect();
         let diam: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
-        let reference: Vec<nalgebra::Vector3<f64>> = state
-            .observers
-            .reference_pos_m
-            .iter()
-            .map(|r| nalgebra::Vector3::from(*r))
-            .collect();
-        let mut disp = Vec::new();
-        observe::displacement_xy(&p.pos, &reference, &mut disp);
-        disp.resize(p.len(), 0.0);
+        let disp = xy_displacement(state, 0.0);
         let size = model.domain.size_m;
         crate::output::plot::plot_snapshot(
             &self.folder.plots().join(file),
@@ -418,6 +402,24 @@ impl Outputs {
         let _ = self.has_fluid;
         Ok(())
     }
+}
+
+/// xy-displacement of every grain since the start of the job (m); grains without a reference
+/// position (none in practice) get `missing`.
+fn xy_displacement(state: &State, missing: f64) -> Vec<f64> {
+    let Some(d) = &state.dem else {
+        return Vec::new();
+    };
+    let reference: Vec<nalgebra::Vector3<f64>> = state
+        .observers
+        .reference_pos_m
+        .iter()
+        .map(|r| nalgebra::Vector3::from(*r))
+        .collect();
+    let mut disp = Vec::new();
+    observe::displacement_xy(&d.particles.pos, &reference, &mut disp);
+    disp.resize(d.particles.len(), missing);
+    disp
 }
 
 /// Solid fraction from the summed weight B of a cell (inverse of eq. 2.10, or B = eps).
