@@ -318,6 +318,11 @@ fn run_locked(
         writer
             .observe(&state, model)
             .map_err(|e| RunError::Failed(e.to_string()))?;
+        if sched.vtk_every.is_some() {
+            writer
+                .vtk(&state, model)
+                .map_err(|e| RunError::Failed(e.to_string()))?;
+        }
     }
 
     loop {
