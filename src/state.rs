@@ -993,36 +993,23 @@ impl State {
     /// Hash of all evolving state in a fixed order (xxh3-64): clock, stage, observers, DEM
     /// (particles, contacts with springs, walls), fluid metadata and every distribution.
     pub fn state_hash(&self) -> u64 {
-        let mut h = xxhash_rust::xxh3::Xxh3::new();
-        let cfg = bincode::config::standard();
-        let mut put = |bytes: &[u8]| {
-            h.update(&(bytes.len() as u64).to_le_bytes());
-            h.update(bytes);
-        };
-        put(&bincode::serde::encode_to_vec(self.clock, cfg).unwrap_or_default());
-        put(&bincode::serde::encode_to_vec(self.stage, cfg).unwrap_or_default());
-        put(&bincode::serde::encode_to_vec(&self.observers, cfg).unwrap_or_default());
-        put(
-            &bincode::serde::encode_to_vec((&self.pending, self.settle_from_step), cfg)
-                .unwrap_or_default(),
-        );
+        let mut h = crate::checkpoint::StateHasher::new();
+        // Encoding these plain-data types cannot fail; an error would only drop a piece.
+        let _ = h.serde(&self.clock);
+        let _ = h.serde(&self.stage);
+        let _ = h.serde(&self.observers);
+        let _ = h.serde(&(&self.pending, self.settle_from_step));
         if let Some(d) = &self.dem {
-            put(&bincode::serde::encode_to_vec(d, cfg).unwrap_or_default());
+            let _ = h.serde(d);
         }
         if let Some(f) = &self.fluid {
-            put(&bincode::serde::encode_to_vec(Self::fluid_meta(f), cfg).unwrap_or_default());
+            let _ = h.serde(&Self::fluid_meta(f));
             match f.raw() {
-                crate::lbm::RawDistributions::F32(d) => d.chunks(1 << 16).for_each(|c| {
-                    let b: Vec<u8> = c.iter().flat_map(|v| v.to_le_bytes()).collect();
-                    put(&b)
-                }),
-                crate::lbm::RawDistributions::F64(d) => d.chunks(1 << 15).for_each(|c| {
-                    let b: Vec<u8> = c.iter().flat_map(|v| v.to_le_bytes()).collect();
-                    put(&b)
-                }),
+                crate::lbm::RawDistributions::F32(d) => h.f32s(d),
+                crate::lbm::RawDistributions::F64(d) => h.f64s(d),
             }
         }
-        h.digest()
+        h.finish()
     }
 
     fn fluid_meta(f: &Fluid) -> FluidMeta {

@@ -94,20 +94,8 @@ impl RunFolder {
 
     /// Write job.toml atomically.
     pub fn write_job_toml(&self, text: &str) -> io::Result<()> {
-        write_atomic(&self.job_toml(), text.as_bytes())
+        crate::output::write_atomic(&self.job_toml(), text.as_bytes()).map_err(io::Error::other)
     }
-}
-
-/// Write a small file atomically (temporary file, fsync, rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    use std::io::Write;
-    let tmp = path.with_extension("tmp-write");
-    {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)
 }
 
 /// MemAvailable from /proc/meminfo (Linux), in bytes.
