@@ -135,3 +135,38 @@ fn precision_run_conserves_mass_and_f32_tracks_f64() {
     // Bad sampling is refused.
     assert!(precision_run(Precision::F64, 100, 0, true).is_err());
 }
+
+/// A dense array (chi = 0.95, phi = 0.449, next to Zick & Homsy's phi = 0.45, K = 28.1): the drag
+/// bench simulates 2 x 2 x 2 unit cells when a sphere nearly fills its own, and the IMB drag
+/// converges to the reference as d grows (eq. 2.10, tau = 0.65, analytic solid fraction:
+/// measured -33.7 % at d = 4.75, -1.3 % at d = 9.5). Tolerance: 10 % at d = 9.5, and the coarse
+/// point must be the worse one.
+#[test]
+fn dense_array_drag_converges_to_zick_homsy() {
+    use lbdem::job::bench_accuracy::simple_cubic_reference;
+    let k_ref = simple_cubic_reference(0.95);
+    // ln-interpolated between Zick & Homsy's 0.45 (28.1) and 0.343 (15.4): phi 0.4489.
+    assert!((k_ref - 28.0).abs() < 0.3, "{k_ref}");
+    let conv = Convergence {
+        tolerance: 1e-6,
+        ..Convergence::default()
+    };
+    let mut err = Vec::new();
+    for d in [4.75, 9.5] {
+        let case = DragCase {
+            d_cells: d,
+            chi: 0.95,
+            tau: 0.65,
+            collision: Collision::Bgk,
+            precision: Precision::F32,
+            method: SolidFractionMethod::Analytic,
+            b_weight: BWeight::NobleTorczynski,
+        };
+        let r = drag(&case, &conv).expect("dense case");
+        println!("d = {d}: K = {:.3} ({:+.2}%)", r.k, 100.0 * r.rel_error);
+        assert!(r.converged, "{r:?}");
+        err.push(r.rel_error);
+    }
+    assert!(err[1].abs() < 0.10, "d = 9.5: {}", err[1]);
+    assert!(err[0].abs() > err[1].abs(), "{err:?}");
+}

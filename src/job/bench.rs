@@ -50,6 +50,10 @@ pub enum BenchWhich {
     /// Stability maps (issue 7): fluid (tau x lattice speed, BGK/TRT) and DEM (time step in
     /// Rayleigh times).
     Stability(crate::job::bench_stability::Args),
+    /// The column collapse against resolution and DEM sub-steps (issue 7): runs variants of
+    /// collapse jobs and tabulates final runout, pore pressure and wall time per simulated
+    /// second (collapse.csv, collapse.md, runout.png, pore_pressure.png).
+    Collapse(crate::job::bench_collapse::CollapseArgs),
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
     Coupling {
@@ -212,6 +216,7 @@ pub fn run(args: &BenchArgs) -> i32 {
         }
         BenchWhich::Accuracy(a) => crate::job::bench_accuracy::run(a, &args.out),
         BenchWhich::Stability(a) => crate::job::bench_stability::run(a, &args.out),
+        BenchWhich::Collapse(a) => crate::job::bench_collapse::run(a, &args.out),
         BenchWhich::Coupling {
             cells_per_diameter,
             grains,

@@ -258,9 +258,19 @@ pub struct DragResult {
     pub wall_total_s: f64,
 }
 
-fn mean_velocity(fluid: &Fluid, params: &FluidParams, rho: &mut [f64], u: &mut [[f64; 3]]) -> f64 {
+/// Superficial velocity along x: sum (1 - eps) u_x / N (see
+/// [`crate::job::bench_permeability::superficial_velocity`]; a plain mean over all cells would
+/// count the F/2 that Guo forcing reports inside the fixed sphere, a bias of phi G / 2 that
+/// reaches ~14 % of U in the densest arrays).
+fn mean_velocity(
+    fluid: &Fluid,
+    params: &FluidParams,
+    eps: &[f64],
+    rho: &mut [f64],
+    u: &mut [[f64; 3]],
+) -> f64 {
     fluid.macroscopic(params, rho, u);
-    u.iter().map(|v| v[0]).sum::<f64>() / u.len() as f64
+    crate::job::bench_permeability::superficial_velocity(u, eps, 0)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -359,6 +369,13 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
     let cells = grid.cells();
     let mut rho = vec![0.0; cells];
     let mut u = vec![[0.0; 3]; cells];
+    let eps = crate::job::bench_permeability::solid_fraction_field(
+        grid.n,
+        grid.periodic,
+        &centre,
+        &radius,
+        case.method,
+    );
 
     let steps_per_tnu = d * d / nu;
     let window = ((conv.window_viscous_times * steps_per_tnu).round() as u64).max(20);
@@ -390,7 +407,7 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
         per_step.push(t0.elapsed().as_secs_f64() / window as f64);
         steps += window;
         fluid.check_stability(&params, &StabilityLimits::default())?;
-        u_now = mean_velocity(&fluid, &params, &mut rho, &mut u);
+        u_now = mean_velocity(&fluid, &params, &eps, &mut rho, &mut u);
         let f_now = f.iter().map(|v| v.x).sum::<f64>() / np as f64;
         let change = ((f_now - last_f) / f_now)
             .abs()
@@ -619,6 +636,9 @@ pub enum Which {
     /// f32 against f64 over a long channel run past a fixed sphere: mass drift and pressure
     /// probe noise (precision.csv, precision.md, precision.png).
     Precision(PrecisionArgs),
+    /// Darcy permeability of a deposit (a deposition checkpoint) at several resolutions and B
+    /// weights against Kozeny-Carman (permeability.csv, permeability.md).
+    Permeability(crate::job::bench_permeability::PermeabilityArgs),
 }
 
 /// Arguments of `lbdem bench accuracy drag`.
@@ -947,6 +967,7 @@ pub fn run(args: &Args, out: &Path) -> i32 {
     let res = match &args.which {
         Which::Drag(a) => run_drag(a, out),
         Which::Precision(a) => run_precision(a, out),
+        Which::Permeability(a) => crate::job::bench_permeability::run(a, out),
     };
     match res {
         Ok(()) => exit::OK,

@@ -6,6 +6,8 @@
 
 pub mod bench;
 pub mod bench_accuracy;
+pub mod bench_collapse;
+pub mod bench_permeability;
 pub mod bench_stability;
 pub mod check;
 pub mod commands;

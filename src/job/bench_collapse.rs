@@ -1,0 +1,582 @@
+//! `lbdem bench collapse`: the column collapse against resolution and DEM sub-steps (issue 7,
+//! item 2).
+//!
+//! For each collapse job given (typically jobs/quick/collapse-dense.toml and -loose.toml) and
+//! each combination of `--cells-per-diameter` and `--dem-substeps`, the study writes a variant
+//! job (the original text with `name`, `[fluid] cells_per_diameter`, `[particles]
+//! dem_substeps` and, with `--end`, `[time] end` replaced; `[start] from` made absolute; no VTK)
+//! to `OUT/jobs/`, runs it with the ordinary runner into `OUT/runs/` (or `--runs`) and reads its series back:
+//! final runout, runout at 0.2 s, time to 95 % of the runout, mean excess pore pressure before
+//! and after 0.4 s (the summary's definitions, output/summary.rs), and the wall time per
+//! simulated second. Results go to collapse.csv, collapse.md and runout.png / pore_pressure.png
+//! (every variant on one figure).
+//!
+//! The parents (depositions) are run first, outside the timing, and shared by all variants.
+//! Variants are ordinary runs: an interrupted study resumes each run from its checkpoints when
+//! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
+//! across such restarts.
+
+use crate::cli::exit;
+use crate::job::runner::{run_job, Outcome, RunContext, RunError};
+use crate::job::signals::StopSignals;
+use crate::output::plot::{plot_pore_pressure, plot_runout, Curve};
+use crate::output::series::read_series;
+use crate::output::summary::{summarize, CollapseSeries};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `lbdem bench collapse`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CollapseArgs {
+    /// Collapse job files (each forks a deposition).
+    #[arg(required = true)]
+    pub jobs: Vec<PathBuf>,
+    /// Resolutions in cells per grain diameter (default: each job's own).
+    #[arg(long, value_delimiter = ',')]
+    pub cells_per_diameter: Vec<f64>,
+    /// DEM sub-steps per fluid step: whole numbers or `auto` (default: each job's own).
+    #[arg(long, value_delimiter = ',')]
+    pub dem_substeps: Vec<String>,
+    /// Simulated time of each variant in seconds (default: each job's `[time] end`).
+    #[arg(long)]
+    pub end: Option<f64>,
+    /// Folder of the run folders (default OUT/runs); point it at an existing one to reuse the
+    /// depositions already run there.
+    #[arg(long)]
+    pub runs: Option<PathBuf>,
+}
+
+/// A variant's sub-step setting as written into its job file.
+#[derive(Clone, Debug, PartialEq)]
+enum SubstepsChoice {
+    /// The job's own value.
+    Job,
+    /// `"auto"`.
+    Auto,
+    /// A fixed count.
+    Fixed(i64),
+}
+
+impl SubstepsChoice {
+    fn parse(s: &str) -> Result<Self, String> {
+        let t = s.trim();
+        if t.eq_ignore_ascii_case("auto") {
+            return Ok(Self::Auto);
+        }
+        match t.parse::<i64>() {
+            Ok(n) if n >= 1 => Ok(Self::Fixed(n)),
+            _ => Err(format!(
+                "--dem-substeps `{s}`: a whole number of at least 1, or `auto`"
+            )),
+        }
+    }
+
+    fn tag(&self) -> String {
+        match self {
+            Self::Job => "job".into(),
+            Self::Auto => "auto".into(),
+            Self::Fixed(n) => n.to_string(),
+        }
+    }
+}
+
+/// One measured variant.
+#[derive(Clone, Debug)]
+pub struct CollapseResult {
+    /// Variant run name.
+    pub name: String,
+    /// The original job's name.
+    pub job: String,
+    /// Cells per diameter.
+    pub cells_per_diameter: f64,
+    /// Sub-steps as written (`auto`, a number, or the job's own).
+    pub substeps: String,
+    /// Final runout L/L_i.
+    pub final_runout: f64,
+    /// Runout at t = 0.2 s (interpolated), the acceptance's comparison time.
+    pub runout_0p2: f64,
+    /// Time to 95 % of the runout distance (s).
+    pub t95_s: Option<f64>,
+    /// Mean excess pore pressure over 0-0.4 s (Pa).
+    pub pressure_early_pa: Option<f64>,
+    /// Mean excess pore pressure over 0.4 s to the end (Pa).
+    pub pressure_late_pa: Option<f64>,
+    /// Simulated time reached (s).
+    pub end_s: f64,
+    /// Fluid steps taken.
+    pub steps: f64,
+    /// Wall time of the run (s), summed over restarts of the study.
+    pub wall_s: f64,
+    /// How the run ended: `finished`, `stopped` or the error.
+    pub status: String,
+    time: Vec<f64>,
+    runout: Vec<f64>,
+    pressure: Option<Vec<f64>>,
+}
+
+/// Linear interpolation of `y(x)` at `at` (x increasing); NaN outside.
+fn interpolate(x: &[f64], y: &[f64], at: f64) -> f64 {
+    for i in 1..x.len() {
+        if x[i] >= at && x[i - 1] <= at {
+            let w = if x[i] > x[i - 1] {
+                (at - x[i - 1]) / (x[i] - x[i - 1])
+            } else {
+                0.0
+            };
+            return y[i - 1] + w * (y[i] - y[i - 1]);
+        }
+    }
+    f64::NAN
+}
+
+/// Write the variant job of `job_path` for (`cpd`, `sub`) into `jobs_dir`; returns its path
+/// and run name.
+fn write_variant(
+    job_path: &Path,
+    jobs_dir: &Path,
+    cpd: Option<f64>,
+    sub: &SubstepsChoice,
+    end: Option<f64>,
+) -> Result<(PathBuf, String, String, f64), String> {
+    let text =
+        std::fs::read_to_string(job_path).map_err(|e| format!("{}: {e}", job_path.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", job_path.display()))?;
+    let base = table
+        .get("name")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| format!("{}: no `name`", job_path.display()))?
+        .to_string();
+    let dir = job_path.parent().unwrap_or(Path::new("."));
+    let start = table
+        .get_mut("start")
+        .and_then(|v| v.as_table_mut())
+        .ok_or_else(|| {
+            format!(
+                "{}: not a collapse job (no [start] from)",
+                job_path.display()
+            )
+        })?;
+    if let Some(from) = start.get("from").and_then(|v| v.as_str()) {
+        let abs = dir.join(from);
+        let abs = abs.canonicalize().unwrap_or(abs);
+        start.insert(
+            "from".into(),
+            toml::Value::String(abs.display().to_string()),
+        );
+    }
+    let fluid = table
+        .get_mut("fluid")
+        .and_then(|v| v.as_table_mut())
+        .ok_or_else(|| format!("{}: no [fluid] table", job_path.display()))?;
+    let job_cpd = fluid
+        .get("cells_per_diameter")
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
+    let cpd_used = match cpd {
+        Some(c) => {
+            fluid.remove("cell_size");
+            fluid.insert("cells_per_diameter".into(), toml::Value::Float(c));
+            c
+        }
+        None => job_cpd.unwrap_or(f64::NAN),
+    };
+    let particles = table
+        .get_mut("particles")
+        .and_then(|v| v.as_table_mut())
+        .ok_or_else(|| format!("{}: no [particles] table", job_path.display()))?;
+    match sub {
+        SubstepsChoice::Job => {}
+        SubstepsChoice::Auto => {
+            particles.insert("dem_substeps".into(), toml::Value::String("auto".into()));
+        }
+        SubstepsChoice::Fixed(n) => {
+            particles.insert("dem_substeps".into(), toml::Value::Integer(*n));
+        }
+    }
+    if let Some(out) = table.get_mut("output").and_then(|v| v.as_table_mut()) {
+        out.remove("vtk_every");
+    }
+    if let Some(t) = end {
+        if let Some(time) = table.get_mut("time").and_then(|v| v.as_table_mut()) {
+            time.insert("end".into(), toml::Value::Float(t));
+        }
+    }
+    let cpd_tag = if cpd_used.is_finite() {
+        format!("{cpd_used}").replace('.', "p")
+    } else {
+        "job".into()
+    };
+    let name = format!("{base}-c{cpd_tag}-s{}", sub.tag());
+    table.insert("name".into(), toml::Value::String(name.clone()));
+    std::fs::create_dir_all(jobs_dir).map_err(|e| format!("{}: {e}", jobs_dir.display()))?;
+    let path = jobs_dir.join(format!("{name}.toml"));
+    let body = format!(
+        "# Written by `lbdem bench collapse` from {}\n{}",
+        job_path.display(),
+        toml::to_string(&table).map_err(|e| e.to_string())?
+    );
+    crate::output::write_atomic(&path, body.as_bytes()).map_err(|e| e.to_string())?;
+    Ok((path, name, base, cpd_used))
+}
+
+fn read_result(
+    runs_dir: &Path,
+    name: &str,
+    job: &str,
+    cpd: f64,
+    sub: &SubstepsChoice,
+    wall_s: f64,
+    status: String,
+) -> CollapseResult {
+    let mut r = CollapseResult {
+        name: name.into(),
+        job: job.into(),
+        cells_per_diameter: cpd,
+        substeps: sub.tag(),
+        final_runout: f64::NAN,
+        runout_0p2: f64::NAN,
+        t95_s: None,
+        pressure_early_pa: None,
+        pressure_late_pa: None,
+        end_s: f64::NAN,
+        steps: f64::NAN,
+        wall_s,
+        status,
+        time: Vec::new(),
+        runout: Vec::new(),
+        pressure: None,
+    };
+    let Ok(series) = read_series(&runs_dir.join(name).join("series.csv")) else {
+        return r;
+    };
+    let (Some(time), Some(runout)) = (series.column("time"), series.column("runout")) else {
+        return r;
+    };
+    let pressure = series
+        .pore_pressure_columns()
+        .first()
+        .and_then(|c| series.column(c));
+    let front = series.column("front_x");
+    let s = summarize(
+        &CollapseSeries {
+            time_s: &time,
+            runout: &runout,
+            front_x_m: front.as_deref(),
+            pore_pressure_pa: pressure.as_deref(),
+        },
+        None,
+        0.4,
+    );
+    r.final_runout = s.final_runout;
+    r.runout_0p2 = interpolate(&time, &runout, 0.2);
+    r.t95_s = s.t95_s;
+    r.pressure_early_pa = s.mean_pressure_early_pa;
+    r.pressure_late_pa = s.mean_pressure_late_pa;
+    r.end_s = s.end_time_s;
+    r.steps = series
+        .column("step")
+        .and_then(|v| v.last().copied())
+        .unwrap_or(f64::NAN);
+    r.time = time;
+    r.runout = runout;
+    r.pressure = pressure;
+    r
+}
+
+/// A status on one line without commas or table bars (it goes into CSV and Markdown cells).
+fn one_line(s: &str) -> String {
+    s.lines()
+        .map(str::trim)
+        .collect::<Vec<_>>()
+        .join(" / ")
+        .replace(',', ";")
+        .replace('|', "/")
+}
+
+fn opt(v: Option<f64>, prec: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{x:.prec$}"),
+        _ => String::new(),
+    }
+}
+
+/// CSV header of collapse.csv.
+pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s";
+
+fn csv_row(r: &CollapseResult) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.name,
+        r.job,
+        r.cells_per_diameter,
+        r.substeps,
+        r.status,
+        r.end_s,
+        r.steps,
+        r.final_runout,
+        r.runout_0p2,
+        opt(r.t95_s, 6),
+        opt(r.pressure_early_pa, 6),
+        opt(r.pressure_late_pa, 6),
+        r.wall_s,
+        r.wall_s / r.end_s
+    )
+}
+
+/// The Markdown table of the study.
+pub fn markdown(results: &[CollapseResult]) -> String {
+    let mut m = String::new();
+    let _ = writeln!(
+        m,
+        "| job | cells/d | DEM sub-steps | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
+    );
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in results {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
+            r.job,
+            r.cells_per_diameter,
+            r.substeps,
+            r.status,
+            r.end_s,
+            r.final_runout,
+            r.runout_0p2,
+            opt(r.t95_s, 3),
+            opt(r.pressure_early_pa, 2),
+            opt(r.pressure_late_pa, 2),
+            r.wall_s,
+            r.wall_s / r.end_s
+        );
+    }
+    let _ = writeln!(
+        m,
+        "\nPaper (20 cells/d, 100 sub-steps): final runout 1.45 (loose), 1.19 (dense); late pore \
+         pressure positive (loose), negative (dense)."
+    );
+    m
+}
+
+fn wall_file(runs_dir: &Path, name: &str) -> PathBuf {
+    runs_dir.join(name).join("bench-wall-s")
+}
+
+/// Run the study; returns the exit code.
+pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
+    let subs: Vec<SubstepsChoice> = if args.dem_substeps.is_empty() {
+        vec![SubstepsChoice::Job]
+    } else {
+        match args
+            .dem_substeps
+            .iter()
+            .map(|s| SubstepsChoice::parse(s))
+            .collect::<Result<Vec<_>, _>>()
+        {
+            Ok(v) => v,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return exit::INVALID;
+            }
+        }
+    };
+    if let Some(c) = args
+        .cells_per_diameter
+        .iter()
+        .find(|c| !(c.is_finite() && **c >= 2.0))
+    {
+        eprintln!("error: --cells-per-diameter {c}: at least 2");
+        return exit::INVALID;
+    }
+    if let Some(e) = args.end.filter(|e| !(e.is_finite() && *e > 0.0)) {
+        eprintln!("error: --end {e}: a positive time in seconds");
+        return exit::INVALID;
+    }
+    let cpds: Vec<Option<f64>> = if args.cells_per_diameter.is_empty() {
+        vec![None]
+    } else {
+        args.cells_per_diameter.iter().map(|&c| Some(c)).collect()
+    };
+    let signals = match StopSignals::install() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: cannot install signal handlers: {e}");
+            return exit::FAILURE;
+        }
+    };
+    let runs_dir = args.runs.clone().unwrap_or_else(|| out.join("runs"));
+    let jobs_dir = out.join("jobs");
+    let ctx = RunContext {
+        runs_dir: runs_dir.clone(),
+        signals,
+        deadline: None,
+        force: false,
+    };
+    // Write and validate every variant before running any: a study that would fail at its
+    // third variant after hours must be refused at once (exit 2), naming the problem.
+    let mut variants = Vec::new();
+    let mut problems = Vec::new();
+    for job in &args.jobs {
+        for cpd in &cpds {
+            for sub in &subs {
+                match write_variant(job, &jobs_dir, *cpd, sub, args.end) {
+                    Ok((path, name, base, cpd_used)) => {
+                        // to_scene resolves the parent's domain: a resolution that does not
+                        // divide the tank is caught here.
+                        match crate::job::load_job(&path).and_then(|l| l.to_scene().map(|_| l)) {
+                            Ok(loaded) => {
+                                variants.push((path, name, base, cpd_used, sub.clone(), loaded))
+                            }
+                            Err(e) => problems.push(e.to_string()),
+                        }
+                    }
+                    Err(e) => problems.push(e),
+                }
+            }
+        }
+    }
+    if !problems.is_empty() {
+        for p in &problems {
+            eprintln!("error: {p}");
+        }
+        return exit::INVALID;
+    }
+    let mut results = Vec::new();
+    for (path, name, base, cpd_used, sub, loaded) in &variants {
+        // The parent first, outside the timing (it runs once for all variants).
+        if let Ok(Some(crate::job::StartSource::ParentJob(parent))) = loaded.start_source() {
+            let done = crate::job::load_job(&parent).is_ok_and(|p| {
+                crate::job::folder::RunFolder::new(&runs_dir, p.name())
+                    .final_checkpoint()
+                    .exists()
+            });
+            if done {
+                // Shared with an earlier variant or study.
+            } else if let Err(e) = run_job(&parent, &ctx, false, None, &mut Vec::new()) {
+                eprintln!("error: parent {}: {e}", parent.display());
+                return e.exit_code();
+            }
+        }
+        println!(
+            "{name}: running ({cpd_used} cells/d, sub-steps {})",
+            sub.tag()
+        );
+        let t0 = Instant::now();
+        let outcome = run_job(path, &ctx, false, None, &mut Vec::new());
+        let elapsed = t0.elapsed().as_secs_f64();
+        let wf = wall_file(&runs_dir, name);
+        let before: f64 = std::fs::read_to_string(&wf)
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(0.0);
+        let wall = before + elapsed;
+        let _ = std::fs::write(&wf, format!("{wall}\n"));
+        let status = match &outcome {
+            Ok((Outcome::Finished, _)) => "finished".to_string(),
+            Ok((Outcome::Stopped, _)) => "stopped".to_string(),
+            Err(RunError::Unstable(m)) => format!("unstable: {m}"),
+            Err(e) => format!("failed: {e}"),
+        };
+        let r = read_result(
+            &runs_dir,
+            name,
+            base,
+            *cpd_used,
+            sub,
+            wall,
+            one_line(&status),
+        );
+        println!(
+            "{name}: {} at t = {:.3} s, final runout {:.3}, at 0.2 s {:.3}, pore pressure {} / {} Pa, {:.0} s wall",
+            r.status,
+            r.end_s,
+            r.final_runout,
+            r.runout_0p2,
+            opt(r.pressure_early_pa, 2),
+            opt(r.pressure_late_pa, 2),
+            r.wall_s
+        );
+        let stopped = matches!(outcome, Ok((Outcome::Stopped, _)));
+        results.push(r);
+        if stopped {
+            // A signal or the wall-clock limit: leave the rest for the next invocation.
+            break;
+        }
+    }
+    if let Err(e) = write_results(out, &results) {
+        eprintln!("error: {e}");
+        return exit::FAILURE;
+    }
+    print!("{}", markdown(&results));
+    exit::OK
+}
+
+fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let mut csv = String::new();
+    let _ = writeln!(csv, "{COLLAPSE_CSV_HEADER}");
+    for r in results {
+        let _ = writeln!(csv, "{}", csv_row(r));
+    }
+    let w = |name: &str, body: &str| {
+        crate::output::write_atomic(&out.join(name), body.as_bytes()).map_err(|e| e.to_string())
+    };
+    w("collapse.csv", &csv)?;
+    w("collapse.md", &markdown(results))?;
+    let labels: Vec<String> = results
+        .iter()
+        .map(|r| format!("{} {} c/d, {} sub", r.job, r.cells_per_diameter, r.substeps))
+        .collect();
+    let runout: Vec<Curve<'_>> = results
+        .iter()
+        .zip(&labels)
+        .filter(|(r, _)| !r.time.is_empty())
+        .map(|(r, l)| Curve {
+            label: l,
+            x: &r.time,
+            y: &r.runout,
+        })
+        .collect();
+    if !runout.is_empty() {
+        plot_runout(&out.join("runout.png"), &runout, &[]).map_err(|e| e.to_string())?;
+    }
+    let pressure: Vec<Curve<'_>> = results
+        .iter()
+        .zip(&labels)
+        .filter_map(|(r, l)| {
+            r.pressure.as_ref().map(|p| Curve {
+                label: l,
+                x: &r.time,
+                y: p,
+            })
+        })
+        .collect();
+    if !pressure.is_empty() {
+        plot_pore_pressure(&out.join("pore_pressure.png"), &pressure, "at probe 0")
+            .map_err(|e| e.to_string())?;
+    }
+    println!("(written to {})", out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn substeps_parse() {
+        assert_eq!(SubstepsChoice::parse("auto"), Ok(SubstepsChoice::Auto));
+        assert_eq!(SubstepsChoice::parse(" 20 "), Ok(SubstepsChoice::Fixed(20)));
+        assert!(SubstepsChoice::parse("0").is_err());
+        assert!(SubstepsChoice::parse("x").is_err());
+    }
+
+    #[test]
+    fn interpolation() {
+        let x = [0.0, 0.1, 0.3];
+        let y = [1.0, 2.0, 4.0];
+        assert!((interpolate(&x, &y, 0.2) - 3.0).abs() < 1e-12);
+        assert!(interpolate(&x, &y, 0.5).is_nan());
+    }
+}

@@ -1,0 +1,167 @@
+//! `lbdem bench collapse` (issue 7 item 2): variants of a collapse job against resolution and DEM
+//! sub-steps run through the ordinary runner, share one parent, and are tabulated.
+
+mod common;
+use common::*;
+use std::process::Command;
+
+fn child_job() -> String {
+    r#"name = "tiny-collapse"
+[start]
+from = "parent.toml"
+
+[fluid]
+density = 1000.0
+viscosity = 0.01
+cells_per_diameter = 4
+max_velocity = 0.1
+probes = [[0.002, 0.001, 0.002]]
+
+[particles]
+diameter = 0.8e-3
+density = 2500.0
+youngs_modulus = 1.0e7
+poisson_ratio = 0.24
+restitution = 0.65
+friction = 0.4
+dem_substeps = 20
+
+[time]
+end = 0.5
+
+[checkpoint]
+every = 0.005
+
+[output]
+series_every = 0.002
+runout_length = 0.005
+"#
+    .into()
+}
+
+fn csv_rows(path: &std::path::Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+#[test]
+fn variants_share_the_parent_and_are_tabulated() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "parent.toml",
+        &dry_job("parent", 0.01, 0.01, 40),
+    );
+    let child = write(dir.path(), "child.toml", &child_job());
+    let out = dir.path().join("study");
+    let study = || {
+        Command::new(bin())
+            .arg("bench")
+            .arg("collapse")
+            .arg(&child)
+            .args(["--cells-per-diameter", "2,4", "--dem-substeps", "10,auto"])
+            .args(["--end", "0.01", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = study();
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let rows = csv_rows(&out.join("collapse.csv"));
+    assert_eq!(rows.len(), 4, "2 resolutions x 2 sub-step choices");
+    for r in &rows {
+        assert_eq!(r[4], "finished", "{r:?}");
+        let end: f64 = r[5].parse().unwrap();
+        assert!(
+            (end - 0.01).abs() < 1e-3,
+            "--end replaces [time] end: {r:?}"
+        );
+        let runout: f64 = r[7].parse().unwrap();
+        assert!(runout.is_finite() && runout > 0.0, "{r:?}");
+    }
+    // The finer lattice takes more fluid steps for the same simulated time (dt ~ dx at a fixed
+    // max_velocity).
+    let steps = |cpd: &str| -> f64 {
+        rows.iter().find(|r| r[2] == cpd).unwrap()[6]
+            .parse()
+            .unwrap()
+    };
+    assert!(steps("4") > steps("2"), "{rows:?}");
+    // One parent for all variants.
+    let runs = out.join("runs");
+    assert!(runs.join("parent/checkpoints/final.lbdem").exists());
+    let parent_final = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    // The variant files are valid jobs in their own right.
+    for f in std::fs::read_dir(out.join("jobs")).unwrap() {
+        let o = Command::new(bin())
+            .arg("check")
+            .arg(f.unwrap().path())
+            .output()
+            .unwrap();
+        assert_eq!(code(&o), 0, "{}", text(&o));
+    }
+    assert!(out.join("collapse.md").exists() && out.join("runout.png").exists());
+    // Running the study again reuses the finished runs (nothing reruns, the table is the same).
+    let o = study();
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let again = csv_rows(&out.join("collapse.csv"));
+    for (a, b) in rows.iter().zip(&again) {
+        assert_eq!(a[7], b[7], "same runout from the finished run");
+    }
+    let parent_again = std::fs::metadata(runs.join("parent/checkpoints/final.lbdem"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(parent_final, parent_again, "the parent must not rerun");
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "parent.toml",
+        &dry_job("parent", 0.01, 0.01, 10),
+    );
+    let child = write(dir.path(), "child.toml", &child_job());
+    for args in [
+        vec!["--dem-substeps", "0"],
+        vec!["--dem-substeps", "many"],
+        vec!["--cells-per-diameter", "1"],
+        vec!["--end", "-1"],
+        // 10 mm is 37.5 cells of 0.27 mm: refused before anything runs.
+        vec!["--cells-per-diameter", "4,3"],
+    ] {
+        let o = Command::new(bin())
+            .arg("bench")
+            .arg("collapse")
+            .arg(&child)
+            .args(&args)
+            .arg("--out")
+            .arg(dir.path().join("o"))
+            .output()
+            .unwrap();
+        assert_eq!(code(&o), 2, "{args:?}: {}", text(&o));
+        assert!(
+            !dir.path().join("o/runs/parent").exists(),
+            "{args:?}: nothing runs"
+        );
+    }
+    // A job that is not a fork.
+    let o = Command::new(bin())
+        .arg("bench")
+        .arg("collapse")
+        .arg(dir.path().join("parent.toml"))
+        .arg("--out")
+        .arg(dir.path().join("o"))
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 2, "{}", text(&o));
+}
