@@ -106,3 +106,51 @@ fn dem_warnings_follow_the_measured_fraction() {
         "{out}"
     );
 }
+
+/// A grain column in a fluid-filled tank (30 mm tall) at 4 cells per 0.8 mm grain and a time step
+/// set by `max_velocity` (dt = 0.1 dx / max_velocity).
+fn column(max_velocity: f64) -> String {
+    format!(
+        r#"name = "col"
+[domain]
+size = [0.048, 0.030, 0.004]
+periodic = [false, false, true]
+gravity = [0.0, -9.81, 0.0]
+
+[fluid]
+density = 1000.0
+viscosity = 0.01
+cells_per_diameter = 4
+max_velocity = {max_velocity}
+
+[particles]
+diameter = 0.8e-3
+density = 2500.0
+youngs_modulus = 1.0e7
+poisson_ratio = 0.24
+restitution = 0.65
+friction = 0.4
+dem_substeps = "auto"
+
+[particles.insert]
+region = {{ min = [0.0, 0.0, 0.0], max = [0.025, 0.030, 0.004] }}
+count = 100
+seed = 1
+
+[time]
+end = 0.01
+"#
+    )
+}
+
+/// The artificial-compressibility warning: the lattice bulk modulus rho c_s^2 (dx/dt)^2 against
+/// the buoyant stress 0.6 (rho_p - rho_f) g H = 265 Pa of a 30 mm bed. max_velocity 0.1 m/s
+/// gives dx/dt = 1 m/s, K_f = 333 Pa (ratio 1.3: warned); 0.2 m/s gives 1333 Pa (5.03: not).
+#[test]
+fn compressibility_warning_follows_the_bulk_modulus() {
+    let soft = check(&column(0.1));
+    assert!(soft.contains("bulk modulus"), "{soft}");
+    assert!(soft.contains("333 Pa"), "{soft}");
+    let stiff = check(&column(0.2));
+    assert!(!stiff.contains("bulk modulus"), "{stiff}");
+}

@@ -38,6 +38,11 @@ impl Default for Speeds {
 /// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
 /// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
 /// displacement since the fork) plus id and material.
+/// Smallest ratio of the lattice fluid's bulk modulus to the buoyant stress under a bed as tall
+/// as the tank before `check` warns (see the artificial-compressibility check in
+/// [`report_with`]).
+pub const COMPRESSIBILITY_RATIO_MIN: f64 = 5.0;
+
 pub const BYTES_PER_PARTICLE: usize = 40 * 8 + 16;
 /// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
 pub const BYTES_PER_CONTACT: usize = 48;
@@ -331,6 +336,45 @@ pub fn report_with(
             if phi > 0.38 {
                 warnings.push(format!(
                     "insertion fills {phi:.3} of its region: above ~0.38 random sequential insertion stalls; the inserter must use a lattice with jitter"
+                ));
+            }
+        }
+    }
+    // Artificial compressibility (Krüger et al. 2017 §4.5): the lattice fluid's bulk modulus is
+    // K_f = rho_f c_s^2 (dx/dt)^2, a few hundred Pa at coarse quick-run time steps, while the
+    // stress at the base of a grain bed as tall as the tank is phi (rho_p - rho_f) g H. A
+    // dilating (contracting) bed must suck in (expel) pore fluid; when K_f is not large
+    // against that stress the lattice fluid expands or compresses instead and the excess pore
+    // pressure that controls the collapse (the paper's dense/loose contrast) is damped. The
+    // undrained pore pressure of a dilation of 5 % of the pore volume is ~0.05 K_f; it must be
+    // able to reach the effective stress, hence K_f >= ~5 sigma (the paper's own parameters,
+    // dt = 2e-5 s at dx = 40 um, give 5.0 over its 30 mm tank; the quick jobs before this
+    // check 1.3, with pore pressures ten times smaller than at 5.2).
+    if let (Some(f), Some(p)) = (fluid, scene.particles.as_ref()) {
+        let g = scene
+            .domain
+            .gravity_m_s2
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt();
+        let axis = (0..3)
+            .max_by(|&a, &b| {
+                scene.domain.gravity_m_s2[a]
+                    .abs()
+                    .total_cmp(&scene.domain.gravity_m_s2[b].abs())
+            })
+            .unwrap_or(1);
+        let drho = p.materials[0].density_kg_m3 - f.units.rho_kg_m3;
+        if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] {
+            let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
+            let c = f.units.dx_m / f.units.dt_s;
+            let k_f = f.units.rho_kg_m3 * CS2 * c * c;
+            if k_f < COMPRESSIBILITY_RATIO_MIN * sigma {
+                warnings.push(format!(
+                    "the lattice fluid's bulk modulus rho c_s^2 (dx/dt)^2 = {k_f:.0} Pa is only {:.1} times the buoyant stress under a bed as tall as the tank ({sigma:.0} Pa): dilation and contraction will compress the fluid instead of driving pore pressure, damping the pore-pressure feedback; shorten dt to {:.2e} s or less (raise max_velocity, or lower tau) for {COMPRESSIBILITY_RATIO_MIN}x",
+                    k_f / sigma,
+                    f.units.dx_m / (COMPRESSIBILITY_RATIO_MIN * sigma / (f.units.rho_kg_m3 * CS2)).sqrt()
                 ));
             }
         }
