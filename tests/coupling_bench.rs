@@ -140,3 +140,56 @@ fn psm_step_table() {
         }
     }
 }
+
+/// A profiling driver (`perf record`): `PROFILE_PHASE` = build, forces, psm or plain repeats
+/// one phase of a coupled step on the quick-collapse-like packing `PROFILE_REPS` times.
+#[test]
+#[ignore]
+fn profile_quick_phase() {
+    use lbdem::coupling::bench::{quick_like_packing, unit_lattice};
+    use lbdem::coupling::Coupling;
+    use lbdem::lbm::{Fluid, FluidParams, Grid, PartialSolid};
+    use nalgebra::Vector3;
+    let phase = std::env::var("PROFILE_PHASE").unwrap_or_else(|_| "build".into());
+    let reps: usize = std::env::var("PROFILE_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20);
+    let s = quick_like_packing(5);
+    let p = CouplingParams {
+        method: SolidFractionMethod::Analytic,
+        b_weight: BWeight::NobleTorczynski,
+        tau: 0.65,
+    };
+    let units = unit_lattice(p.tau);
+    let grid = Grid {
+        n: s.grid_n,
+        periodic: s.periodic,
+    };
+    let mut c = Coupling::new();
+    let mut psm = PartialSolid::new();
+    let np = s.pos.len();
+    let (mut f, mut t) = (vec![Vector3::zeros(); np], vec![Vector3::zeros(); np]);
+    let mut fluid = Fluid::new(grid, Precision::F32).unwrap();
+    let fp = FluidParams::bgk(p.tau);
+    let mut empty = PartialSolid::new();
+    let build = |c: &mut Coupling, psm: &mut PartialSolid| {
+        c.build(
+            s.grid_n, s.periodic, &units, &p, &s.pos, &s.vel, &s.omega, &s.radius, psm,
+        )
+    };
+    build(&mut c, &mut psm);
+    let t0 = std::time::Instant::now();
+    for _ in 0..reps {
+        match phase.as_str() {
+            "build" => build(&mut c, &mut psm),
+            "forces" => c.forces(&psm, &units, &s.pos, s.grid_n, s.periodic, &mut f, &mut t),
+            "psm" => fluid.step(&fp, &mut psm),
+            _ => fluid.step(&fp, &mut empty),
+        }
+    }
+    println!(
+        "{phase}: {:.3} ms per call",
+        t0.elapsed().as_secs_f64() * 1e3 / reps as f64
+    );
+}

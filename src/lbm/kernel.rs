@@ -305,13 +305,9 @@ fn pair_dots<T: Real>(x: T, y: T, z: T) -> [T; 9] {
 
 /// What the plain collision of one cell leaves for the solid collision to reuse.
 struct Moments<T> {
-    drho: T,
     rho: T,
+    /// First moment sum_i c_i g_i of the pre-collision populations (no force correction).
     j: [T; 3],
-    eq0: T,
-    /// Even and odd parts of the equilibrium of the first direction of each pair.
-    eqp: [T; 9],
-    eqm: [T; 9],
 }
 
 /// TRT collision with Guo forcing of one cell, in shifted populations g_i = f_i - w_i.
@@ -373,59 +369,49 @@ fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> ([T; Q
         out[i + 1] = go + dp - dm;
     }
     let m = Moments {
-        drho,
         rho,
         j: [jx, jy, jz],
-        eq0,
-        eqp,
-        eqm,
     };
     (out, m)
 }
 
-/// The partially saturated cell of paper eqs. 2.9-2.11 (Noble & Torczynski 1998) on top of
-/// the plain update `out` = f^fluid of [`collide_cell`]:
-/// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_e B_e Omega_i^s(u_e),
-/// Omega_i^s(u_e) = f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_e) - f_i, evaluated as
-/// f_i^fluid + B_tot (f_{-i} - f_{-i}^eq(rho, u) - f_i^fluid) + sum_e B_e f_i^eq(rho, u_e),
-/// the last sum from B_tot, V and S (see [`PsmCols`]). So the forcing is scaled by 1 - B_tot,
-/// f^eq(rho, u) is the fluid collision's (not recomputed), and a column with B = 0 gets the
-/// plain update (up to the sign of a zero).
+/// The partially saturated cell of paper eq. 2.9 (Noble & Torczynski 1998) on top of the
+/// plain update `out` = f^fluid of [`collide_cell`]:
+/// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_e B_e Omega_i^s(u_e), with the solid
+/// collision of each entry the bounce-back of the whole population against the moving solid,
+/// Omega_i^s(u_e) = f_{-i} - f_i + f_i^eq(rho, u_e) - f_{-i}^eq(rho, u_e)
+///                = f_{-i} - f_i + 6 w_i rho c_i.u_e
+/// (the moving-wall term of Ladd 1994; Krüger et al. 2017 eq. 5.27). Evaluated as
+/// f_i^fluid + B_tot (f_{-i} - f_i^fluid) + 6 w_i rho c_i.V, V = sum_e B_e u_e, so the forcing
+/// is scaled by 1 - B_tot and a column with B = 0 gets the plain update (up to the sign of a
+/// zero).
+///
+/// Why not the paper's eq. 2.11, f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i: the two
+/// differ by f_{-i}^eq(rho, u_s) - f_{-i}^eq(rho, u), whose quadratic part moves mass between
+/// directions wherever the fluid velocity u of a covered cell differs from u_s. In a fixed
+/// sphere in a steadily driven flow that feeds mass into the B = 1 cells at a constant rate,
+/// quadratic in the flow speed (measured: `tests/coupling_mass.rs`), without bound; the
+/// bounce-back form leaves every population of a B = 1 cell at rest exactly reflected, so the
+/// fluid enclosed by a solid keeps its mass. It is also closer to the reference drag at
+/// tau = 1 and on dense arrays with eq. 2.10 (docs/accuracy.md).
 #[inline(always)]
-fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [T; 3], s: [T; 6]) {
-    let c15 = T::from_f64(1.5);
+fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [T; 3]) {
     let c3 = T::from_f64(3.0);
-    let c45 = T::from_f64(4.5);
-    let two = T::from_f64(2.0);
-    let w0 = T::from_f64(W[0]);
     let w1 = T::from_f64(W[1]);
     let w2 = T::from_f64(W[7]);
-    let tr = s[0] + s[1] + s[2];
-    // c.S.c for the first direction of each pair (ordering of `pair_dots`).
-    let csc = [
-        s[0],
-        s[1],
-        s[2],
-        s[0] + s[1] + two * s[3],
-        s[0] + s[1] - two * s[3],
-        s[0] + s[2] + two * s[4],
-        s[0] + s[2] - two * s[4],
-        s[1] + s[2] + two * s[5],
-        s[1] + s[2] - two * s[5],
-    ];
-    let cv = pair_dots(v[0], v[1], v[2]);
-    let bd = b * m.drho;
     let rho = m.rho;
-    out[0] = out[0] + b * (g[0] - m.eq0 - out[0]) + w0 * (bd - rho * c15 * tr);
+    // b j + rho V, the momentum the odd part is turned towards.
+    let q = [0, 1, 2].map(|a| b * m.j[a] + rho * v[a]);
+    let cv = pair_dots(q[0], q[1], q[2]);
+    // In shifted populations f_{-i} - f_i^fluid = g_{-i} - out_i (w_i = w_{-i}).
+    out[0] = out[0] + b * (g[0] - out[0]);
     for p in 0..9 {
         let i = 2 * p + 1;
         let w = if p < 3 { w1 } else { w2 };
-        let sp = w * (bd + rho * (c45 * csc[p] - c15 * tr));
-        let sm = w * rho * c3 * cv[p];
+        let sm = w * c3 * cv[p];
         let (oi, oo) = (out[i], out[i + 1]);
-        // f_{-i}^eq is eqp - eqm for the first direction of the pair, eqp + eqm for the other.
-        out[i] = oi + b * (g[i + 1] - (m.eqp[p] - m.eqm[p]) - oi) + sp + sm;
-        out[i + 1] = oo + b * (g[i] - (m.eqp[p] + m.eqm[p]) - oo) + sp - sm;
+        out[i] = oi + b * (g[i + 1] - oi) + sm;
+        out[i + 1] = oo + b * (g[i] - oo) - sm;
     }
 }
 
@@ -433,14 +419,11 @@ fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [
 /// no particle covers hold zeros and come out as plain fluid cells).
 ///
 /// A cell's entries e (weight B_e, solid velocity u_e) enter the solid collision only through
-/// B_tot = sum B_e, V = sum B_e u_e and S = sum B_e u_e u_e^T (components xx, yy, zz, xy, xz,
-/// yz), because the equilibrium is quadratic in the velocity:
-/// sum_e B_e f_i^eq(rho, u_e) = w_i (B_tot drho + rho (3 c_i.V + 9/2 c_i.S.c_i - 3/2 tr S)).
+/// B_tot = sum B_e and V = sum B_e u_e, because Omega^s is linear in u_e.
 struct PsmCols<T> {
     b: [T; CH],
     v: [[T; CH]; 3],
-    s: [[T; CH]; 6],
-    /// Output: F/2 - j (j = sum_i c_i g_i), the cell's part of every entry's momentum.
+    /// Output: -2 j (j = sum_i c_i g_i), the cell's part of every entry's momentum.
     jm: [[T; CH]; 3],
     /// Output: rho.
     rho: [T; CH],
@@ -451,7 +434,6 @@ impl<T: Real> PsmCols<T> {
         Self {
             b: [T::default(); CH],
             v: [[T::default(); CH]; 3],
-            s: [[T::default(); CH]; 6],
             jm: [[T::default(); CH]; 3],
             rho: [T::default(); CH],
         }
@@ -481,10 +463,9 @@ fn collide_chunk_psm<T: Real, const FORCE: bool>(
         let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
         let (mut out, m) = collide_cell::<T, FORCE>(&g, k);
         let v = [pc.v[0][c], pc.v[1][c], pc.v[2][c]];
-        let s: [T; 6] = std::array::from_fn(|a| pc.s[a][c]);
-        psm_correct(&g, &mut out, &m, pc.b[c], v, s);
+        psm_correct(&g, &mut out, &m, pc.b[c], v);
         for a in 0..3 {
-            pc.jm[a][c] = k.hf[a] - m.j[a];
+            pc.jm[a][c] = T::default() - m.j[a];
         }
         pc.rho[c] = m.rho;
         for i in 0..Q {
@@ -778,30 +759,21 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                     }
                 }
             }
-            // ---- partially saturated cells: B_tot, V, S per column (see `PsmCols`) ----
+            // ---- partially saturated cells: B_tot and V per column (see `PsmCols`) ----
             let psm_first = cursor;
             while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len {
                 let col = psm_ref.cells[cursor] as usize - cell0;
-                let (mut bt, mut v, mut s) = (0.0f64, [0.0f64; 3], [0.0f64; 6]);
+                let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
                 for e in psm_ref.entries(cursor) {
                     let (b, u) = (psm_ref.entry_b[e], psm_ref.entry_us[e]);
                     bt += b;
                     for a in 0..3 {
                         v[a] += b * u[a];
                     }
-                    s[0] += b * u[0] * u[0];
-                    s[1] += b * u[1] * u[1];
-                    s[2] += b * u[2] * u[2];
-                    s[3] += b * u[0] * u[1];
-                    s[4] += b * u[0] * u[2];
-                    s[5] += b * u[1] * u[2];
                 }
                 pc.b[col] = T::from_f64(bt);
                 for a in 0..3 {
                     pc.v[a][col] = T::from_f64(v[a]);
-                }
-                for m in 0..6 {
-                    pc.s[m][col] = T::from_f64(s[m]);
                 }
                 cursor += 1;
             }
@@ -812,8 +784,8 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                 (true, true) => collide_chunk_psm::<T, true>(&mut buf, consts, &mut pc),
                 (false, true) => collide_chunk_psm::<T, false>(&mut buf, consts, &mut pc),
             }
-            // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (F/2 - j + rho u_e) ----
-            // (the first moment of eq. 2.11: -2 j + rho u + rho u_e, with rho u = j + F/2).
+            // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
+            // (the first moment of the bounce-back solid collision of `psm_correct`).
             for kcell in psm_first..cursor {
                 let col = psm_ref.cells[kcell] as usize - cell0;
                 let jm = [0, 1, 2].map(|a| pc.jm[a][col].to_f64());
@@ -830,9 +802,6 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                 pc.b[col] = T::default();
                 for a in 0..3 {
                     pc.v[a][col] = T::default();
-                }
-                for m in 0..6 {
-                    pc.s[m][col] = T::default();
                 }
             }
             // ---- store: f_{-i} goes where f_i came from ----
