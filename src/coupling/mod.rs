@@ -148,6 +148,8 @@ impl CouplingParams {
 pub fn b_weight(eps: f64, tau: f64, weight: BWeight) -> f64 {
     let eps = eps.clamp(0.0, 1.0);
     match weight {
+        // eps = 1 gives t / t = 1 exactly; skipping the division changes no bit.
+        BWeight::NobleTorczynski if eps == 1.0 => 1.0,
         BWeight::NobleTorczynski => {
             let t = tau - 0.5;
             eps * t / ((1.0 - eps) + t)
@@ -364,13 +366,24 @@ const FORCE_CHUNKS: usize = 32;
 /// Entries per force chunk below which fewer chunks are used.
 const FORCE_CHUNK_MIN: usize = 1 << 15;
 
-/// Minimum-image displacement on an axis of length n.
+/// Minimum-image displacement on an axis of length n. Displacements within one period of the
+/// box (every one the coupling makes for particles inside it) take one compare and one add;
+/// others fall back to rounding (`f64::round` is a library call on baseline x86-64, and this
+/// is evaluated per entry in [`Coupling::forces`]).
 #[inline]
 fn min_image(d: f64, n: f64, periodic: bool) -> f64 {
-    if periodic {
-        d - n * (d / n).round()
+    if !periodic {
+        return d;
+    }
+    let half = 0.5 * n;
+    if (-half..=half).contains(&d) {
+        return d;
+    }
+    let r = if d > half { d - n } else { d + n };
+    if (-half..=half).contains(&r) {
+        r
     } else {
-        d
+        d - n * (d / n).round()
     }
 }
 
@@ -390,7 +403,8 @@ impl Coupling {
     /// B by `params.b_weight` (a cell's B summed over its entries capped at 1, scaled down
     /// proportionally), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
     /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
-    /// `entry_momentum` is zeroed to the new entry count.
+    /// `entry_momentum` is sized to the new entry count; its values are those of the fluid step
+    /// that follows (until then, stale).
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         &mut self,
@@ -513,11 +527,8 @@ impl Coupling {
         psm.entry_particle.resize(nentries, 0);
         psm.entry_b.resize(nentries, 0.0);
         psm.entry_us.resize(nentries, [0.0; 3]);
+        // Only sized: the fluid step writes every entry's momentum before anyone reads it.
         psm.entry_momentum.resize(nentries, [0.0; 3]);
-        psm.entry_momentum
-            .par_iter_mut()
-            .with_min_len(1 << 14)
-            .for_each(|m| *m = [0.0; 3]);
         psm.entry_start[ncells] = nentries as u32;
         let dst = Dst {
             cells: &mut psm.cells[..ncells],
@@ -652,8 +663,8 @@ fn for_each_row(
     }
     let range = |c: f64, n: usize, per: bool| -> (i64, i64) {
         // Cells [j, j+1] that intersect (c - r, c + r).
-        let mut lo = (c - r).floor() as i64;
-        let mut hi = (c + r).ceil() as i64 - 1;
+        let mut lo = floor_i64(c - r);
+        let mut hi = ceil_i64(c + r) - 1;
         if per {
             if hi - lo + 1 > n as i64 {
                 hi = lo + n as i64 - 1;
@@ -717,8 +728,8 @@ impl ChunkOut {
             }
             let hw = (r2 - dyz).sqrt();
             let xc = lp.centre[0];
-            let mut lo = (xc - hw).floor() as i64;
-            let mut hi = (xc + hw).ceil() as i64 - 1;
+            let mut lo = floor_i64(xc - hw);
+            let mut hi = ceil_i64(xc + hw) - 1;
             let n = nx as i64;
             if geo.periodic[0] {
                 if hi - lo + 1 > n {
@@ -788,19 +799,57 @@ impl ChunkOut {
                 g1 += 1;
             }
             let start = self.pieces[g0].x0;
+            if g1 == g0 + 1 {
+                // One particle over this run of cells (the common case): one entry per cell
+                // with eps > 0, B <= 1 already, no per-cell search of the group.
+                let q = self.pieces[g0];
+                let lp = &particles[q.particle as usize];
+                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
+                let n = eps.len();
+                self.cells.reserve(n);
+                self.counts.reserve(n);
+                self.particle.reserve(n);
+                self.b.reserve(n);
+                self.us.reserve(n);
+                let w = lp.omega;
+                for (i, &e) in eps.iter().enumerate() {
+                    if e <= 0.0 {
+                        continue;
+                    }
+                    let x = q.x0 + i as u32;
+                    let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
+                    self.particle.push(q.particle);
+                    self.b
+                        .push(b_weight(e, geo.params.tau, geo.params.b_weight));
+                    self.us.push([
+                        lp.vel[0] + w[1] * d[2] - w[2] * d[1],
+                        lp.vel[1] + w[2] * d[0] - w[0] * d[2],
+                        lp.vel[2] + w[0] * d[1] - w[1] * d[0],
+                    ]);
+                    self.cells.push(base + x);
+                    self.counts.push(1);
+                }
+                g0 = g1;
+                continue;
+            }
+            // A sweep along x: `group` holds the pieces covering the current cell, kept in
+            // (particle, x0) order, so each cell looks at its own few pieces only (a row through
+            // a dense packing is one long group of many overlapping pieces).
             self.group.clear();
-            self.group.extend_from_slice(&self.pieces[g0..g1]);
-            insertion_sort_by_key(&mut self.group, |q| {
-                ((q.particle as u64) << 32) | q.x0 as u64
-            });
+            let mut next = g0;
             for x in start..end {
+                self.group.retain(|q| x < q.x0 + q.len);
+                while next < g1 && self.pieces[next].x0 <= x {
+                    let q = self.pieces[next];
+                    let key = |q: &Piece| ((q.particle as u64) << 32) | q.x0 as u64;
+                    let at = self.group.partition_point(|o| key(o) < key(&q));
+                    self.group.insert(at, q);
+                    next += 1;
+                }
                 let first_entry = self.particle.len();
                 let mut bsum = 0.0;
                 for gi in 0..self.group.len() {
                     let q = self.group[gi];
-                    if x < q.x0 || x >= q.x0 + q.len {
-                        continue;
-                    }
                     let lp = &particles[q.particle as usize];
                     let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
                     let eps = self.eps[(q.eps_off + x - q.x0) as usize];
