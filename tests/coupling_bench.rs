@@ -155,9 +155,18 @@ fn profile_quick_phase() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
-    let s = quick_like_packing(5);
+    // PROFILE_SCENE = quick (default), paper8 or paper20; PROFILE_METHOD = analytic or cell.
+    let s = match std::env::var("PROFILE_SCENE").as_deref() {
+        Ok("paper8") => paper_like_packing(2000, 8.0, 3),
+        Ok("paper20") => paper_like_packing(250, 20.0, 3),
+        _ => quick_like_packing(5),
+    };
+    let method = match std::env::var("PROFILE_METHOD").as_deref() {
+        Ok("cell") => SolidFractionMethod::CellDecomposition { subsamples: 8 },
+        _ => SolidFractionMethod::Analytic,
+    };
     let p = CouplingParams {
-        method: SolidFractionMethod::Analytic,
+        method,
         b_weight: BWeight::NobleTorczynski,
         tau: 0.65,
     };
@@ -192,4 +201,57 @@ fn profile_quick_phase() {
         "{phase}: {:.3} ms per call",
         t0.elapsed().as_secs_f64() * 1e3 / reps as f64
     );
+}
+
+/// Issue 5's performance numbers in one interleaved run: per fluid step, the coupling (build,
+/// forces, extra cost of the solid collision) against the plain fluid step, and the DEM
+/// sub-steps, for the quick-collapse-like packing and paper-like packings at 8 and 20 cells
+/// per diameter (`cargo test --release --test coupling_bench coupled_step_table -- --ignored
+/// --nocapture`; COUPLED_REPS sets the repetitions).
+#[test]
+#[ignore]
+fn coupled_step_table() {
+    use lbdem::coupling::bench::{quick_like_packing, time_coupled_step};
+    let reps: usize = std::env::var("COUPLED_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let scenes = [
+        ("quick-like 5 c/d, 20 sub-steps", quick_like_packing(5), 20),
+        (
+            "paper-like 2000 grains 8 c/d, 100 sub-steps",
+            paper_like_packing(2000, 8.0, 3),
+            100,
+        ),
+        (
+            "paper-like 250 grains 20 c/d, 100 sub-steps",
+            paper_like_packing(250, 20.0, 3),
+            100,
+        ),
+    ];
+    for (name, s, sub) in scenes {
+        for m in [
+            SolidFractionMethod::CellDecomposition { subsamples: 8 },
+            SolidFractionMethod::Analytic,
+        ] {
+            let p = CouplingParams {
+                method: m,
+                b_weight: BWeight::NobleTorczynski,
+                tau: 0.875,
+            };
+            let t = time_coupled_step(&s, &p, Precision::F32, sub, reps).unwrap();
+            println!(
+                "{name}, {m:?}: {} grains, {} cells, {} covered, build {:.4} s, forces {:.4} s, plain step {:.4} s, PSM step {:.4} s, coupling overhead {:.0}%, DEM sub-steps {:.4} s",
+                t.coupling.grains,
+                t.coupling.lattice_cells,
+                t.coupling.covered_cells,
+                t.coupling.build_s,
+                t.coupling.forces_s,
+                t.plain_step_s,
+                t.psm_step_s,
+                100.0 * t.overhead(),
+                t.dem_substeps_s
+            );
+        }
+    }
 }

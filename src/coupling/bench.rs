@@ -337,3 +337,132 @@ pub fn quick_like_packing(seed: u64) -> BenchScene {
     }
     s
 }
+
+/// One coupled fluid step of a scene, phase by phase (median seconds of interleaved reps).
+#[derive(Clone, Copy, Debug)]
+pub struct CoupledStepTiming {
+    /// Grains, lattice cells, covered cells and entries (as in [`CouplingTiming`]).
+    pub coupling: CouplingTiming,
+    /// A plain fluid step (no covered cells).
+    pub plain_step_s: f64,
+    /// A fluid step with the covered cells.
+    pub psm_step_s: f64,
+    /// The DEM sub-steps of one fluid step.
+    pub dem_substeps_s: f64,
+    /// DEM sub-steps per fluid step.
+    pub substeps: usize,
+}
+
+impl CoupledStepTiming {
+    /// (build + forces + extra cost of the solid collision) / plain fluid step.
+    pub fn overhead(&self) -> f64 {
+        (self.coupling.build_s + self.coupling.forces_s + self.psm_step_s - self.plain_step_s)
+            / self.plain_step_s
+    }
+}
+
+/// Time every phase of a coupled step on `scene`, interleaved rep by rep so machine load
+/// affects all alike: a plain fluid step, [`Coupling::build`], the fluid step with the covered
+/// cells, [`Coupling::forces`], and `substeps` DEM sub-steps of the scene's grains as paper
+/// grains (d = 0.8 mm, so dx = 0.8 mm / (2 R / 0.98) with R the scene's lattice radius; density
+/// 2500, E = 1e7 Pa as the quick jobs, buoyant weight in water, DEM step 0.2 of the Hertz limit,
+/// no overlap guard).
+/// The coupling works in lattice units (the scene's), the DEM in SI; the grains do not move
+/// between reps of the coupling (only the DEM copy does), so each rep sees the same packing.
+pub fn time_coupled_step(
+    scene: &BenchScene,
+    params: &CouplingParams,
+    precision: Precision,
+    substeps: usize,
+    reps: usize,
+) -> Result<CoupledStepTiming, crate::dem::DemError> {
+    use crate::dem::{bench::paper_material, critical_time_step_s, Dem, DemDomain, Particles};
+    let units = unit_lattice(params.tau);
+    let r_lattice = scene.radius.first().copied().unwrap_or(1.0);
+    let dx_m = 0.8e-3 / (2.0 * r_lattice / 0.98);
+    let mut parts = Particles::default();
+    for (k, (p, r)) in scene.pos.iter().zip(&scene.radius).enumerate() {
+        parts.push_sphere(k as u64, p * dx_m, r * dx_m, 2500.0, 0);
+    }
+    let domain = DemDomain {
+        size_m: scene.grid_n.map(|n| n as f64 * dx_m),
+        periodic: scene.periodic,
+    };
+    let mut dem = Dem::new(domain, parts, vec![]);
+    let mut dp = crate::dem::bench::paper_params();
+    dp.materials = vec![paper_material(1e7, 0.4)];
+    dp.fluid_density_kg_m3 = 1000.0;
+    dp.dt_s = 0.2 * critical_time_step_s(&dem.particles, &dp.materials);
+    dp.skin_m = 0.1 * 0.8e-3;
+    // The quick-like packing overlaps its grains by design (its coupling test needs cells with
+    // two entries); the overlap guard is a run-time safety check, not part of the cost.
+    dp.max_overlap_fraction = 1.0;
+    dem.step(&dp, 1)?; // builds the neighbour list, untimed
+    let grid = Grid {
+        n: scene.grid_n,
+        periodic: scene.periodic,
+    };
+    let mut fluid = Fluid::new(grid, precision).expect("bench grid");
+    let fp = FluidParams::bgk(params.tau);
+    let mut c = Coupling::new();
+    let mut psm = PartialSolid::new();
+    let mut empty = PartialSolid::new();
+    let np = scene.pos.len();
+    let mut f = vec![Vector3::zeros(); np];
+    let mut t = vec![Vector3::zeros(); np];
+    let mut ts: [Vec<f64>; 5] = Default::default();
+    for rep in 0..reps.max(1) + 1 {
+        let t0 = Instant::now();
+        fluid.step(&fp, &mut empty);
+        let t1 = Instant::now();
+        c.build(
+            scene.grid_n,
+            scene.periodic,
+            &units,
+            params,
+            &scene.pos,
+            &scene.vel,
+            &scene.omega,
+            &scene.radius,
+            &mut psm,
+        );
+        let t2 = Instant::now();
+        fluid.step(&fp, &mut psm);
+        let t3 = Instant::now();
+        c.forces(
+            &psm,
+            &units,
+            &scene.pos,
+            scene.grid_n,
+            scene.periodic,
+            &mut f,
+            &mut t,
+        );
+        let t4 = Instant::now();
+        dem.step(&dp, substeps)?;
+        let t5 = Instant::now();
+        if rep > 0 {
+            for (v, d) in ts
+                .iter_mut()
+                .zip([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4])
+            {
+                v.push(d.as_secs_f64());
+            }
+        }
+    }
+    let [mut tp, mut tb, mut tpsm, mut tf, mut td] = ts;
+    Ok(CoupledStepTiming {
+        coupling: CouplingTiming {
+            grains: np,
+            lattice_cells: grid.cells(),
+            covered_cells: psm.len(),
+            entries: psm.entry_particle.len(),
+            build_s: median(&mut tb),
+            forces_s: median(&mut tf),
+        },
+        plain_step_s: median(&mut tp),
+        psm_step_s: median(&mut tpsm),
+        dem_substeps_s: median(&mut td),
+        substeps,
+    })
+}

@@ -941,6 +941,7 @@ fn piece_fractions(
     let inv_n = 1.0 / nf;
     let ni = n as i64;
     let fine_last = len as i64 * ni - 1;
+    let pow2_shift = n.is_power_of_two().then(|| n.trailing_zeros());
     let t = q.xc - q.x0 as f64;
     let r2 = r * r;
     part.clear();
@@ -965,7 +966,12 @@ fn piece_fractions(
             if lo > hi {
                 continue;
             }
-            let (cl, ch) = ((lo / ni) as usize, (hi / ni) as usize);
+            // The cells of the end points (a shift for the usual power-of-two n: the integer
+            // division dominated this loop).
+            let (cl, ch) = match pow2_shift {
+                Some(sh) => ((lo >> sh) as usize, (hi >> sh) as usize),
+                None => ((lo / ni) as usize, (hi / ni) as usize),
+            };
             if cl == ch {
                 part[cl] += hi - lo + 1;
             } else {
