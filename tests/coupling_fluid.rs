@@ -105,14 +105,16 @@ fn array_drag(d: f64, chi: f64, collision: Collision, tau: f64, cp: CouplingPara
 
 #[test]
 fn drag_on_simple_cubic_array() {
-    // Measured with this code (d = cells per diameter, chi = 0.5, K_ref = 2.8420):
-    //   eq. 2.10, BGK tau = 1:   d = 6: 2.233, d = 8: 2.470, d = 12: 2.663
-    //   eq. 2.10, BGK tau = 0.8: d = 8: 2.630, d = 12: 2.754, d = 16: 2.800 (drag_table)
-    //   eq. 2.10, TRT tau = 0.8: d = 8: 2.572, d = 12: 2.719, d = 16: 2.777 (drag_table)
-    //   eq. 2.10, BGK tau = 0.6: d = 8: 2.800
-    //   B = eps,  BGK tau = 1:   d = 8: 2.730, d = 12: 2.846
-    // The IMB sphere acts slightly smaller than its nominal radius, more so at larger tau for
-    // eq. 2.10; the error falls with resolution.
+    // Measured with this code (d = cells per diameter, chi = 0.5, K_ref = 2.8420; f64, cell
+    // decomposition n = 8; the solid collision of lbm::kernel::psm_correct):
+    //   eq. 2.10, BGK tau = 0.8: d = 8: 2.636 (-7.2%)
+    //   eq. 2.10, TRT tau = 0.8: d = 8: 2.578 (-9.3%)
+    //   eq. 2.10, BGK tau = 1:   d = 6: 2.247 (-21%), d = 8: 2.479 (-12.8%)
+    //   B = eps,  BGK tau = 1:   d = 8: 2.741 (-3.5%); TRT tau = 1: d = 8: 2.776 (-2.3%)
+    // At tau near 1 eq. 2.10 misses issue 5's 10% at d = 8 and B = eps meets it (and 5% at
+    // d = 16: +1.5% BGK, +2.0% TRT, `lbdem bench accuracy drag --tau 1 --d 16`, f32). The IMB
+    // sphere acts slightly smaller than its nominal radius with eq. 2.10, more so at larger
+    // tau; the error falls with resolution.
     let chi = 0.5;
     let k_ref = sangani_acrivos(chi);
     assert!((k_ref - 2.8420).abs() < 1e-3, "{k_ref}");
@@ -123,6 +125,7 @@ fn drag_on_simple_cubic_array() {
         (8.0, Collision::Bgk, 0.8, BWeight::NobleTorczynski, 0.10),
         (8.0, trt, 0.8, BWeight::NobleTorczynski, 0.10),
         (8.0, Collision::Bgk, 1.0, BWeight::Epsilon, 0.05),
+        (8.0, trt, 1.0, BWeight::Epsilon, 0.05),
         (6.0, Collision::Bgk, 1.0, BWeight::NobleTorczynski, 0.25),
         (8.0, Collision::Bgk, 1.0, BWeight::NobleTorczynski, 0.15),
     ] {
@@ -152,7 +155,7 @@ fn drag_on_simple_cubic_array() {
         errs.push(err.abs());
     }
     // Refinement reduces the error (eq. 2.10, BGK tau = 1, d = 6 -> 8).
-    assert!(errs[4] < errs[3], "{errs:?}");
+    assert!(errs[5] < errs[4], "{errs:?}");
 }
 
 #[test]

@@ -1,7 +1,9 @@
 //! The immersed moving boundary (IMB) of Noble & Torczynski (1998), as the paper's section 2
 //! uses it (eqs. 2.9-2.13): solid fractions per lattice cell, the weight B of eq. 2.10, the
 //! solid velocity u_s at each covered cell, and the hydrodynamic force and torque that the
-//! solid collision of eq. 2.11 exerts on each particle.
+//! solid collision exerts on each particle. (The solid collision itself lives in the fluid
+//! kernel: a bounce-back form of the paper's eq. 2.11 that conserves the mass of the fluid a
+//! solid encloses; see `lbm::kernel::psm_correct`.)
 //!
 //! The coupling sits between the fluid ([`crate::lbm`]) and the particles ([`crate::dem`]) and
 //! talks to both only through slices and the [`PartialSolid`] contract of `lbm::psm`:
@@ -54,15 +56,20 @@
 //!   estimate) of 4/3 pi R^3 at R = 4-8 cells, for random centres; both unbiased on average.
 //!   Per sphere the linear estimate is one to two orders of magnitude cheaper, so it is kept as
 //!   [`SolidFractionMethod::Analytic`]; the paper's cell decomposition stays the default.
-//! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells:
-//!   eq. 2.10 gives K = 2.630 (BGK, tau = 0.8; 2.754 at d = 12, 2.800 at d = 16, -1.5%),
-//!   2.572 (TRT, tau = 0.8; 2.719 at d = 12, 2.777 at d = 16, -2.3%), 2.470 (BGK, tau = 1;
-//!   2.663 at d = 12), 2.800 (BGK, tau = 0.6); B = eps gives 2.730 (BGK, tau = 1; 2.846 at
-//!   d = 12). The IMB sphere acts a little smaller than its nominal radius, more so for
-//!   eq. 2.10 at large tau; the error falls with resolution.
+//! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells
+//!   (f64, cell decomposition): eq. 2.10 gives K = 2.636 (BGK, tau = 0.8), 2.578 (TRT,
+//!   tau = 0.8), 2.479 (BGK, tau = 1, -12.8%); B = eps gives 2.741 (BGK, tau = 1, -3.5%) and
+//!   2.776 (TRT, tau = 1). At d = 16 and tau = 1 (f32): eq. 2.10 -3.4% (BGK) / -3.0% (TRT),
+//!   B = eps +1.5% / +2.0%. So at tau near 1 use B = eps; the IMB sphere acts a little smaller
+//!   than its nominal radius with eq. 2.10, more so at large tau; the error falls with
+//!   resolution (docs/accuracy.md).
 //! * Torque on a sphere of radius 5 cells spinning in a periodic box of 40: 0.958 of
 //!   8 pi mu a^3 omega (BGK, tau = 0.8).
-//! * Fluid plus particle momentum conserved to 1.6e-14 relative over 300 coupled steps (f64).
+//! * Fluid plus particle momentum conserved to 1.7e-14 relative over 300 coupled steps (f64).
+//! * The fluid outside a fixed sphere in a body-force-driven flow keeps its mass (f32:
+//!   -4e-10 over the last 2,000 of 4,000 steps; with the paper's eq. 2.11 it fell by 2.8e-6 over
+//!   them, into the B = 1 cells, quadratically in the flow speed): see the solid collision in
+//!   `lbm::kernel` and `tests/coupling_mass.rs`.
 //!
 //! # Geometry
 //! Positions are in SI with the domain's corner at the origin; cell (i, j, k) has its centre at

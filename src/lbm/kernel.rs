@@ -378,22 +378,26 @@ fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> ([T; Q
 /// The partially saturated cell of paper eq. 2.9 (Noble & Torczynski 1998) on top of the
 /// plain update `out` = f^fluid of [`collide_cell`]:
 /// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_e B_e Omega_i^s(u_e), with the solid
-/// collision of each entry the bounce-back of the whole population against the moving solid,
-/// Omega_i^s(u_e) = f_{-i} - f_i + f_i^eq(rho, u_e) - f_{-i}^eq(rho, u_e)
-///                = f_{-i} - f_i + 6 w_i rho c_i.u_e
-/// (the moving-wall term of Ladd 1994; Krüger et al. 2017 eq. 5.27). Evaluated as
-/// f_i^fluid + B_tot (f_{-i} - f_i^fluid) + 6 w_i rho c_i.V, V = sum_e B_e u_e, so the forcing
-/// is scaled by 1 - B_tot and a column with B = 0 gets the plain update (up to the sign of a
-/// zero).
+/// collision of each entry the odd (antisymmetric) part of the paper's eq. 2.11,
+/// Omega_i^s(u_e) = f_{-i} - f_i + 3 w_i c_i . (j + rho u_e),
+/// i.e. eq. 2.11 with both equilibria cut to their linear terms, f^eq_i = w_i (rho + 3 c_i . m)
+/// at momentum m = j (the populations' own, so the forcing's half step does not leak into the
+/// solid) and m = rho u_e. Its moments: mass 0, momentum rho u_e - j (as eq. 2.11: a cell with
+/// B = 1 leaves with momentum rho u_s), and it does not touch the even part.
+/// Evaluated as f_i^fluid + B_tot (f_{-i} - f_i^fluid) + 3 w_i c_i . (B_tot j + rho V),
+/// V = sum_e B_e u_e, so the forcing is scaled by 1 - B_tot and a column with B = 0 gets the
+/// plain update (up to the sign of a zero).
 ///
-/// Why not the paper's eq. 2.11, f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i: the two
-/// differ by f_{-i}^eq(rho, u_s) - f_{-i}^eq(rho, u), whose quadratic part moves mass between
-/// directions wherever the fluid velocity u of a covered cell differs from u_s. In a fixed
-/// sphere in a steadily driven flow that feeds mass into the B = 1 cells at a constant rate,
-/// quadratic in the flow speed (measured: `tests/coupling_mass.rs`), without bound; the
-/// bounce-back form leaves every population of a B = 1 cell at rest exactly reflected, so the
-/// fluid enclosed by a solid keeps its mass. It is also closer to the reference drag at
-/// tau = 1 and on dense arrays with eq. 2.10 (docs/accuracy.md).
+/// Why not eq. 2.11 as printed: its even part, the quadratic terms
+/// w_i rho (9/2 ((c_i.u_s)^2 - (c_i.u)^2) - 3/2 (u_s^2 - u^2)), moves mass between directions
+/// wherever the fluid velocity u of a covered cell differs from u_s. In a fixed sphere in a
+/// steadily driven flow that fed mass into the B = 1 cells at a constant rate, quadratic in the
+/// flow speed and without bound (measured: `tests/coupling_mass.rs`). With the odd part only,
+/// the even part of a wholly covered cell is bounced back unchanged, and the fluid a solid
+/// encloses keeps its mass. (The full bounce-back with the moving-wall term, f_{-i} - f_i +
+/// 6 w_i rho c_i . u_s, also keeps the mass but reflects the momentum instead of relaxing it:
+/// the enclosed fluid of a spinning sphere then oscillates and the torque is wrong.) Drag and
+/// torque are as with eq. 2.11 to within 0.5% (d = 8, chi = 0.5; docs/accuracy.md).
 #[inline(always)]
 fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [T; 3]) {
     let c3 = T::from_f64(3.0);

@@ -20,10 +20,15 @@
 //! - Both precisions store g_i = f_i - w_i (not only f32), so the code is one generic kernel;
 //!   arithmetic runs in the storage precision, the partially saturated cells included (they
 //!   go through the same vectorised chunk loop as the bulk, each entry's weight and solid
-//!   velocity reduced to B_tot, V = sum B u and S = sum B u u^T per cell; with f32 storage this
-//!   is f32 arithmetic, a deliberate change from the earlier f64 per-cell path). The per-entry
-//!   momentum transfer is the closed form B_e (F/2 - j + rho u_e), evaluated in f64 from the
-//!   cell's j and rho.
+//!   velocity reduced to B_tot and V = sum B u per cell; with f32 storage this is f32
+//!   arithmetic). The per-entry momentum transfer is the closed form B_e (rho u_e - j),
+//!   evaluated in f64 from the cell's j and rho.
+//! - The solid collision of a partially saturated cell is not literally the paper's eq. 2.11
+//!   (f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i) but its odd part: the bounce-back
+//!   f_{-i} - f_i plus 3 w_i c_i . (j + rho u_s), which has the same mass and momentum
+//!   (the cell's momentum relaxes to rho u_s when B = 1) and leaves the even part alone. The
+//!   even part of eq. 2.11 moved mass between directions and so, in a fixed sphere in a driven
+//!   flow, into the wholly covered cells without bound (kernel::psm_correct, tests/coupling_mass.rs).
 //! - BGK is run as TRT with omega- = omega+. Guo forcing is split into its even and odd parts,
 //!   relaxed with omega+ and omega- respectively (Seta 2013), which gives the Poiseuille slip
 //!   F (16 Lambda - 3) / (24 nu) of validation.md §1.1 exactly.

@@ -21,7 +21,9 @@ pub struct PartialSolid {
     /// Solid velocity u_s = v + omega x (x_cell - x_p) at the cell centre, lattice units.
     pub entry_us: Vec<[f64; 3]>,
     /// Output of each fluid step: B_p * sum_i Omega^s_i c_i for the entry (eq. 2.12 before the
-    /// sign), i.e. the momentum the entry's solid collision added to the fluid in that step.
+    /// sign), i.e. the momentum the entry's solid collision added to the fluid in that step:
+    /// B_p (rho u_s - j), j the cell's pre-collision first moment. Sized, not cleared, by the
+    /// coupling's build; every entry is written by the step.
     /// The force on the particle is minus this.
     pub entry_momentum: Vec<[f64; 3]>,
 }
