@@ -1,7 +1,9 @@
 //! The immersed moving boundary (IMB) of Noble & Torczynski (1998), as the paper's section 2
 //! uses it (eqs. 2.9-2.13): solid fractions per lattice cell, the weight B of eq. 2.10, the
 //! solid velocity u_s at each covered cell, and the hydrodynamic force and torque that the
-//! solid collision of eq. 2.11 exerts on each particle.
+//! solid collision exerts on each particle. (The solid collision itself lives in the fluid
+//! kernel: a bounce-back form of the paper's eq. 2.11 that conserves the mass of the fluid a
+//! solid encloses; see `lbm::kernel::psm_correct`.)
 //!
 //! The coupling sits between the fluid ([`crate::lbm`]) and the particles ([`crate::dem`]) and
 //! talks to both only through slices and the [`PartialSolid`] contract of `lbm::psm`:
@@ -54,15 +56,20 @@
 //!   estimate) of 4/3 pi R^3 at R = 4-8 cells, for random centres; both unbiased on average.
 //!   Per sphere the linear estimate is one to two orders of magnitude cheaper, so it is kept as
 //!   [`SolidFractionMethod::Analytic`]; the paper's cell decomposition stays the default.
-//! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells:
-//!   eq. 2.10 gives K = 2.630 (BGK, tau = 0.8; 2.754 at d = 12, 2.800 at d = 16, -1.5%),
-//!   2.572 (TRT, tau = 0.8; 2.719 at d = 12, 2.777 at d = 16, -2.3%), 2.470 (BGK, tau = 1;
-//!   2.663 at d = 12), 2.800 (BGK, tau = 0.6); B = eps gives 2.730 (BGK, tau = 1; 2.846 at
-//!   d = 12). The IMB sphere acts a little smaller than its nominal radius, more so for
-//!   eq. 2.10 at large tau; the error falls with resolution.
+//! * Drag on a simple cubic array at chi = 0.5 (Sangani & Acrivos K = 2.842), d = 8 cells
+//!   (f64, cell decomposition): eq. 2.10 gives K = 2.636 (BGK, tau = 0.8), 2.578 (TRT,
+//!   tau = 0.8), 2.479 (BGK, tau = 1, -12.8%); B = eps gives 2.741 (BGK, tau = 1, -3.5%) and
+//!   2.776 (TRT, tau = 1). At d = 16 and tau = 1 (f32): eq. 2.10 -3.4% (BGK) / -3.0% (TRT),
+//!   B = eps +1.5% / +2.0%. So at tau near 1 use B = eps; the IMB sphere acts a little smaller
+//!   than its nominal radius with eq. 2.10, more so at large tau; the error falls with
+//!   resolution (docs/accuracy.md).
 //! * Torque on a sphere of radius 5 cells spinning in a periodic box of 40: 0.958 of
 //!   8 pi mu a^3 omega (BGK, tau = 0.8).
-//! * Fluid plus particle momentum conserved to 1.6e-14 relative over 300 coupled steps (f64).
+//! * Fluid plus particle momentum conserved to 1.7e-14 relative over 300 coupled steps (f64).
+//! * The fluid outside a fixed sphere in a body-force-driven flow keeps its mass (f32:
+//!   -4e-10 over the last 2,000 of 4,000 steps; with the paper's eq. 2.11 it fell by 2.8e-6 over
+//!   them, into the B = 1 cells, quadratically in the flow speed): see the solid collision in
+//!   `lbm::kernel` and `tests/coupling_mass.rs`.
 //!
 //! # Geometry
 //! Positions are in SI with the domain's corner at the origin; cell (i, j, k) has its centre at
@@ -148,6 +155,8 @@ impl CouplingParams {
 pub fn b_weight(eps: f64, tau: f64, weight: BWeight) -> f64 {
     let eps = eps.clamp(0.0, 1.0);
     match weight {
+        // eps = 1 gives t / t = 1 exactly; skipping the division changes no bit.
+        BWeight::NobleTorczynski if eps == 1.0 => 1.0,
         BWeight::NobleTorczynski => {
             let t = tau - 0.5;
             eps * t / ((1.0 - eps) + t)
@@ -364,13 +373,24 @@ const FORCE_CHUNKS: usize = 32;
 /// Entries per force chunk below which fewer chunks are used.
 const FORCE_CHUNK_MIN: usize = 1 << 15;
 
-/// Minimum-image displacement on an axis of length n.
+/// Minimum-image displacement on an axis of length n. Displacements within one period of the
+/// box (every one the coupling makes for particles inside it) take one compare and one add;
+/// others fall back to rounding (`f64::round` is a library call on baseline x86-64, and this
+/// is evaluated per entry in [`Coupling::forces`]).
 #[inline]
 fn min_image(d: f64, n: f64, periodic: bool) -> f64 {
-    if periodic {
-        d - n * (d / n).round()
+    if !periodic {
+        return d;
+    }
+    let half = 0.5 * n;
+    if (-half..=half).contains(&d) {
+        return d;
+    }
+    let r = if d > half { d - n } else { d + n };
+    if (-half..=half).contains(&r) {
+        r
     } else {
-        d
+        d - n * (d / n).round()
     }
 }
 
@@ -390,7 +410,8 @@ impl Coupling {
     /// B by `params.b_weight` (a cell's B summed over its entries capped at 1, scaled down
     /// proportionally), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
     /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
-    /// `entry_momentum` is zeroed to the new entry count.
+    /// `entry_momentum` is sized to the new entry count; its values are those of the fluid step
+    /// that follows (until then, stale).
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         &mut self,
@@ -513,11 +534,8 @@ impl Coupling {
         psm.entry_particle.resize(nentries, 0);
         psm.entry_b.resize(nentries, 0.0);
         psm.entry_us.resize(nentries, [0.0; 3]);
+        // Only sized: the fluid step writes every entry's momentum before anyone reads it.
         psm.entry_momentum.resize(nentries, [0.0; 3]);
-        psm.entry_momentum
-            .par_iter_mut()
-            .with_min_len(1 << 14)
-            .for_each(|m| *m = [0.0; 3]);
         psm.entry_start[ncells] = nentries as u32;
         let dst = Dst {
             cells: &mut psm.cells[..ncells],
@@ -652,8 +670,8 @@ fn for_each_row(
     }
     let range = |c: f64, n: usize, per: bool| -> (i64, i64) {
         // Cells [j, j+1] that intersect (c - r, c + r).
-        let mut lo = (c - r).floor() as i64;
-        let mut hi = (c + r).ceil() as i64 - 1;
+        let mut lo = floor_i64(c - r);
+        let mut hi = ceil_i64(c + r) - 1;
         if per {
             if hi - lo + 1 > n as i64 {
                 hi = lo + n as i64 - 1;
@@ -717,8 +735,8 @@ impl ChunkOut {
             }
             let hw = (r2 - dyz).sqrt();
             let xc = lp.centre[0];
-            let mut lo = (xc - hw).floor() as i64;
-            let mut hi = (xc + hw).ceil() as i64 - 1;
+            let mut lo = floor_i64(xc - hw);
+            let mut hi = ceil_i64(xc + hw) - 1;
             let n = nx as i64;
             if geo.periodic[0] {
                 if hi - lo + 1 > n {
@@ -788,19 +806,57 @@ impl ChunkOut {
                 g1 += 1;
             }
             let start = self.pieces[g0].x0;
+            if g1 == g0 + 1 {
+                // One particle over this run of cells (the common case): one entry per cell
+                // with eps > 0, B <= 1 already, no per-cell search of the group.
+                let q = self.pieces[g0];
+                let lp = &particles[q.particle as usize];
+                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
+                let n = eps.len();
+                self.cells.reserve(n);
+                self.counts.reserve(n);
+                self.particle.reserve(n);
+                self.b.reserve(n);
+                self.us.reserve(n);
+                let w = lp.omega;
+                for (i, &e) in eps.iter().enumerate() {
+                    if e <= 0.0 {
+                        continue;
+                    }
+                    let x = q.x0 + i as u32;
+                    let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
+                    self.particle.push(q.particle);
+                    self.b
+                        .push(b_weight(e, geo.params.tau, geo.params.b_weight));
+                    self.us.push([
+                        lp.vel[0] + w[1] * d[2] - w[2] * d[1],
+                        lp.vel[1] + w[2] * d[0] - w[0] * d[2],
+                        lp.vel[2] + w[0] * d[1] - w[1] * d[0],
+                    ]);
+                    self.cells.push(base + x);
+                    self.counts.push(1);
+                }
+                g0 = g1;
+                continue;
+            }
+            // A sweep along x: `group` holds the pieces covering the current cell, kept in
+            // (particle, x0) order, so each cell looks at its own few pieces only (a row through
+            // a dense packing is one long group of many overlapping pieces).
             self.group.clear();
-            self.group.extend_from_slice(&self.pieces[g0..g1]);
-            insertion_sort_by_key(&mut self.group, |q| {
-                ((q.particle as u64) << 32) | q.x0 as u64
-            });
+            let mut next = g0;
             for x in start..end {
+                self.group.retain(|q| x < q.x0 + q.len);
+                while next < g1 && self.pieces[next].x0 <= x {
+                    let q = self.pieces[next];
+                    let key = |q: &Piece| ((q.particle as u64) << 32) | q.x0 as u64;
+                    let at = self.group.partition_point(|o| key(o) < key(&q));
+                    self.group.insert(at, q);
+                    next += 1;
+                }
                 let first_entry = self.particle.len();
                 let mut bsum = 0.0;
                 for gi in 0..self.group.len() {
                     let q = self.group[gi];
-                    if x < q.x0 || x >= q.x0 + q.len {
-                        continue;
-                    }
                     let lp = &particles[q.particle as usize];
                     let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
                     let eps = self.eps[(q.eps_off + x - q.x0) as usize];
@@ -892,6 +948,7 @@ fn piece_fractions(
     let inv_n = 1.0 / nf;
     let ni = n as i64;
     let fine_last = len as i64 * ni - 1;
+    let pow2_shift = n.is_power_of_two().then(|| n.trailing_zeros());
     let t = q.xc - q.x0 as f64;
     let r2 = r * r;
     part.clear();
@@ -916,7 +973,12 @@ fn piece_fractions(
             if lo > hi {
                 continue;
             }
-            let (cl, ch) = ((lo / ni) as usize, (hi / ni) as usize);
+            // The cells of the end points (a shift for the usual power-of-two n: the integer
+            // division dominated this loop).
+            let (cl, ch) = match pow2_shift {
+                Some(sh) => ((lo >> sh) as usize, (hi >> sh) as usize),
+                None => ((lo / ni) as usize, (hi / ni) as usize),
+            };
             if cl == ch {
                 part[cl] += hi - lo + 1;
             } else {
