@@ -31,7 +31,7 @@ fn main() -> anyhow::Result<()> {
                 .map(|x| x.0)
         })
         .filter(|d| d.particles.len() == n);
-    let dem = match cached {
+    let mut dem = match cached {
         Some(d) => d,
         None => {
             let t = std::time::Instant::now();
@@ -43,6 +43,11 @@ fn main() -> anyhow::Result<()> {
             d
         }
     };
+    if std::env::var("DEM_BENCH_MORTON").is_ok() {
+        let mut order = Vec::new();
+        lbdem::dem::layout::morton_order(&dem.particles.pos, 0.8e-3, &mut order);
+        dem.permute_particles(&order);
+    }
     let top = dem.particles.pos.iter().map(|x| x.y).fold(0.0, f64::max);
     eprintln!(
         "packing: {} grains, top at {:.2} mm, KE {:.3e} J",

@@ -114,6 +114,17 @@ pub struct ContactInput {
     pub rel_vel_m_s: Vector3<f64>,
 }
 
+/// The force of one contact and n x F_t, from which the torques follow (arm x n x F_t); what
+/// the step kernels store per pair (the torques are formed where they are summed, with the same
+/// arithmetic as [`hertz_mindlin`], so bitwise the same).
+#[derive(Clone, Copy, Debug)]
+pub struct ForceAndLever {
+    /// Force on body i (N).
+    pub force: Vector3<f64>,
+    /// n x F_t (N); the torque on a body is this times its arm. Zero for frictionless contacts.
+    pub n_cross_ft: Vector3<f64>,
+}
+
 /// Evaluates the contact law for one touching contact and advances its tangential spring
 /// `spring_m` (in/out) over `dt_s`.
 #[inline(always)]
@@ -123,6 +134,22 @@ pub fn hertz_mindlin(
     dt_s: f64,
     spring_m: &mut Vector3<f64>,
 ) -> ContactForce {
+    let o = hertz_mindlin_lever(c, k, dt_s, spring_m);
+    ContactForce {
+        force: o.force,
+        torque_i: o.n_cross_ft * c.arm_i_m,
+        torque_j: o.n_cross_ft * c.arm_j_m,
+    }
+}
+
+/// [`hertz_mindlin`] returning n x F_t instead of the two torques (the arms are not read).
+#[inline(always)]
+pub fn hertz_mindlin_lever(
+    c: &ContactInput,
+    k: &PairCoeffs,
+    dt_s: f64,
+    spring_m: &mut Vector3<f64>,
+) -> ForceAndLever {
     let n = c.normal;
     let sq = (c.r_eff_m * c.delta_m).sqrt();
     let kn = k.kn_per_sq * sq;
@@ -151,18 +178,15 @@ pub fn hertz_mindlin(
         }
         *spring_m = xi;
         force += ft;
-        let nxt = n.cross(&ft);
-        ContactForce {
+        ForceAndLever {
             force,
-            torque_i: nxt * c.arm_i_m,
-            torque_j: nxt * c.arm_j_m,
+            n_cross_ft: n.cross(&ft),
         }
     } else {
         *spring_m = Vector3::zeros();
-        ContactForce {
+        ForceAndLever {
             force,
-            torque_i: Vector3::zeros(),
-            torque_j: Vector3::zeros(),
+            n_cross_ft: Vector3::zeros(),
         }
     }
 }

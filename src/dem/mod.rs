@@ -31,6 +31,8 @@
 pub mod append;
 pub mod bench;
 pub mod contact;
+pub mod kernel;
+pub mod layout;
 pub mod neighbour;
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -38,7 +40,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
-use neighbour::{NeighbourList, PairOut, SpringSource, WallOut};
+use kernel::{BatchIn, BatchOut, LANES};
+use neighbour::{NeighbourList, PairOut, PairStatic, SpringSource, WallOut};
 
 /// Particles per rayon task in the per-particle passes.
 const PARTICLE_CHUNK: usize = 512;
@@ -319,6 +322,48 @@ pub fn min_image(mut d: Vector3<f64>, size_m: [f64; 3], periodic: [bool; 3]) -> 
         }
     }
     d
+}
+
+/// [`min_image`] without branches, for the hot loops: per axis, `d + s` with s = -L, +L or 0
+/// chosen by selects; a non-periodic axis has an infinite half-length, so s = 0 there. Bitwise
+/// [`min_image`] (d - L is d + (-L), and d + 0 is d for every d but -0, which a difference
+/// x_j - x_i of positions in [0, L) never is).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Wrap {
+    half: [f64; 3],
+    len: [f64; 3],
+}
+
+impl Wrap {
+    pub(crate) fn new(size_m: [f64; 3], periodic: [bool; 3]) -> Self {
+        let mut w = Self {
+            half: [f64::INFINITY; 3],
+            len: [0.0; 3],
+        };
+        for a in 0..3 {
+            if periodic[a] {
+                w.half[a] = 0.5 * size_m[a];
+                w.len[a] = size_m[a];
+            }
+        }
+        w
+    }
+
+    #[inline(always)]
+    pub(crate) fn apply(&self, d: Vector3<f64>) -> Vector3<f64> {
+        let f = |x: f64, a: usize| {
+            let (h, l) = (self.half[a], self.len[a]);
+            let s = if x > h {
+                -l
+            } else if x < -h {
+                l
+            } else {
+                0.0
+            };
+            x + s
+        };
+        Vector3::new(f(d.x, 0), f(d.y, 1), f(d.z, 2))
+    }
 }
 
 /// Rayleigh critical time step of the smallest grain of any material present (s); the usual
@@ -620,8 +665,13 @@ impl Dem {
         let p = &mut self.particles;
         let l = self.nlist.as_mut().expect("list exists");
         let coeffs = &self.coeffs[..];
+        let avx2 = kernel::detect_avx2();
+        let wrap = Wrap::new(size, periodic);
 
-        // Pass A: pair forces, once per pair.
+        // Pass A: pair forces, once per pair, in two sweeps per chunk: a branch-free distance
+        // test that compacts the touching pairs' indices (and clears the record of a pair that
+        // stopped touching), then the contact law over the touching pairs only, so that the
+        // unpredictable touching/not branch is not taken per listed pair.
         {
             let (pos, vel, omega, radius, material) =
                 (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
@@ -629,78 +679,34 @@ impl Dem {
                 l.pi.par_chunks(PAIR_CHUNK),
                 l.pj.par_chunks(PAIR_CHUNK),
                 l.stat.par_chunks(PAIR_CHUNK),
+                l.cut2.par_chunks(PAIR_CHUNK),
                 l.spring.par_chunks_mut(PAIR_CHUNK),
                 l.active.par_chunks_mut(PAIR_CHUNK),
                 l.out.par_chunks_mut(PAIR_CHUNK),
+                l.touching.par_chunks_mut(PAIR_CHUNK),
             )
                 .into_par_iter()
                 .enumerate()
-                .map(|(c, (pi, pj, stat, spring, active, out))| {
-                    let mut worst: Option<(f64, usize, f64)> = None;
-                    let iter = pi
-                        .iter()
-                        .zip(pj)
-                        .zip(stat)
-                        .zip(spring.iter_mut().zip(active.iter_mut().zip(out.iter_mut())));
-                    for (k, (((&i, &j), st), (spring, (active, out)))) in iter.enumerate() {
-                        let (i, j) = (i as usize, j as usize);
-                        // SAFETY: the list was built for these particles (same count, checked in
-                        // `step`), so i, j < n, and every per-particle array has length n
-                        // (`check_lengths`); materials were checked against `nm` (`validate`).
-                        let (xi, xj, ri, rj) =
-                            unsafe { (at(pos, i), at(pos, j), at(radius, i), at(radius, j)) };
-                        let d = min_image(xj - xi, size, periodic);
-                        let sum = ri + rj;
-                        let r2 = d.norm_squared();
-                        if r2 >= sum * sum {
-                            *active = false;
-                            *spring = Vector3::zeros();
-                            continue;
-                        }
-                        let r = r2.sqrt();
-                        // One division instead of three (round-off level change, see module docs).
-                        let n = d * (1.0 / r);
-                        let delta = sum - r;
-                        let r_min = ri.min(rj);
-                        if delta > limit * r_min {
-                            let frac = delta / r_min;
-                            if frac > limit && worst.is_none_or(|w| frac > w.0) {
-                                worst = Some((frac, c * PAIR_CHUNK + k, delta));
-                            }
-                        }
-                        let arm_i = ri - 0.5 * delta;
-                        let arm_j = rj - 0.5 * delta;
-                        // SAFETY: as above.
-                        let (vi, vj, wi, wj, kc) = unsafe {
-                            (
-                                at(vel, i),
-                                at(vel, j),
-                                at(omega, i),
-                                at(omega, j),
-                                &*coeffs
-                                    .as_ptr()
-                                    .add(at(material, i) as usize * nm + at(material, j) as usize),
-                            )
-                        };
-                        let u = vi - vj + (wi * arm_i + wj * arm_j).cross(&n);
-                        let input = ContactInput {
-                            normal: n,
-                            delta_m: delta,
-                            r_eff_m: st.r_eff_m,
-                            m_eff_kg: st.m_eff_kg,
-                            arm_i_m: arm_i,
-                            arm_j_m: arm_j,
-                            rel_vel_m_s: u,
-                        };
-                        let o = hertz_mindlin(&input, kc, dt, spring);
-                        *active = true;
-                        *out = PairOut {
-                            force: o.force,
-                            torque_i: o.torque_i,
-                            torque_j: o.torque_j,
-                        };
-                    }
-                    worst
+                .map(|(c, (pi, pj, stat, cut2, spring, active, out, touching))| {
+                    let m = touching_pairs(pi, pj, cut2, pos, wrap, active, spring, out, touching);
+                    let ctx = PairCtx {
+                        pi,
+                        pj,
+                        stat,
+                        pos,
+                        vel,
+                        omega,
+                        radius,
+                        material,
+                        coeffs,
+                        nm,
+                        wrap,
+                        avx2,
+                        dt,
+                        limit,
+                    };
+                    let worst = contact_pairs(&ctx, &touching[..m], spring, out);
+                    worst.map(|(frac, k, delta)| (frac, c * PAIR_CHUNK + k, delta))
                 })
                 .reduce(|| None, pick_worst);
             if let Some((frac, k, delta)) = worst {
@@ -784,10 +790,9 @@ impl Dem {
         let buoyancy = &self.buoyancy[..];
         let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
         let (fe, te) = (&p.force_ext, &p.torque_ext);
-        let (row_start, entry, active, pout, wrow, wout, pos_at_build) = (
+        let (row_start, entry, pout, wrow, wout, pos_at_build) = (
             &l.row_start,
             &l.entry,
-            &l.active,
             &l.out,
             &l.wall_row,
             &l.wall_out,
@@ -811,7 +816,7 @@ impl Dem {
                     let mut f = Vector3::zeros();
                     let mut t = Vector3::zeros();
                     // SAFETY: the CSR rows were built for these n particles, and every entry
-                    // names a pair of the list (< n_pairs = active.len() = pout.len()).
+                    // names a pair of the list (< n_pairs = pout.len()).
                     let (r0, r1, w0, w1) = unsafe {
                         (
                             at(row_start, i) as usize,
@@ -820,20 +825,23 @@ impl Dem {
                             at(wrow, i + 1) as usize,
                         )
                     };
+                    // Records of pairs not touching are zero (see `PairOut`), so every entry
+                    // is summed without a test; the side bit picks the sign and the arm.
                     for &e in &entry[r0..r1] {
                         let pq = (e >> 1) as usize;
+                        let side = (e & 1) as usize;
                         // SAFETY: as above.
-                        let (on, o) = unsafe { (at(active, pq), &*pout.as_ptr().add(pq)) };
-                        if !on {
-                            continue;
-                        }
-                        if e & 1 == 0 {
-                            f += o.force;
-                            t += o.torque_i;
-                        } else {
-                            f -= o.force;
-                            t += o.torque_j;
-                        }
+                        let o = unsafe { &*pout.as_ptr().add(pq) };
+                        // f + x (-1) is f - x bitwise, so the sign needs no branch.
+                        // SAFETY: side < 2.
+                        let (sign, arm) = unsafe {
+                            (
+                                *[1.0f64, -1.0].get_unchecked(side),
+                                *o.arm_m.get_unchecked(side),
+                            )
+                        };
+                        f += o.force * sign;
+                        t += o.n_cross_ft * arm;
                     }
                     for o in &wout[w0..w1] {
                         if o.touching {
@@ -882,8 +890,11 @@ impl Dem {
                     // trigonometry; orientation does not feed back into sphere dynamics.
                     let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
                     let qq = q[k].into_inner();
-                    q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
-                    let d2 = min_image(xn - x0, size, periodic).norm_squared();
+                    let qn = qq + wq * qq;
+                    // One division and four products instead of four divisions (round-off
+                    // level change in the orientation only, which feeds nothing back).
+                    q[k] = UnitQuaternion::new_unchecked(qn * (1.0 / qn.norm()));
+                    let d2 = wrap.apply(xn - x0).norm_squared();
                     if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
                     {
                         bad = i;
@@ -965,6 +976,55 @@ impl Dem {
         2.0 * self.contacts.pairs.len() as f64 / self.particles.len() as f64
     }
 
+    /// Reorders the particles: place k takes the particle at `order[k]` (a permutation of
+    /// 0..n). Contacts and wall springs follow; the neighbour list is rebuilt on the next step.
+    pub fn permute_particles(&mut self, order: &[u32]) {
+        let n = self.particles.len();
+        assert_eq!(order.len(), n);
+        let p = &mut self.particles;
+        fn g<T: Clone>(v: &mut Vec<T>, order: &[u32]) {
+            let old = std::mem::take(v);
+            v.extend(order.iter().map(|&k| old[k as usize].clone()));
+        }
+        g(&mut p.id, order);
+        g(&mut p.pos, order);
+        g(&mut p.vel, order);
+        g(&mut p.omega, order);
+        g(&mut p.orient, order);
+        g(&mut p.radius, order);
+        g(&mut p.mass, order);
+        g(&mut p.inertia, order);
+        g(&mut p.material, order);
+        g(&mut p.fixed, order);
+        g(&mut p.force_ext, order);
+        g(&mut p.torque_ext, order);
+        g(&mut p.force_contact, order);
+        g(&mut p.torque_contact, order);
+        let mut new_index = vec![0u32; n];
+        for (k, &o) in order.iter().enumerate() {
+            new_index[o as usize] = k as u32;
+        }
+        for c in &mut self.contacts.pairs {
+            let (a, b) = (new_index[c.i as usize], new_index[c.j as usize]);
+            if a < b {
+                (c.i, c.j) = (a, b);
+            } else {
+                (c.i, c.j) = (b, a);
+                c.spring_m = -c.spring_m;
+            }
+        }
+        self.contacts.pairs.sort_by_key(|c| (c.i, c.j));
+        let stride = self.contacts.wall_stride;
+        let ws = std::mem::take(&mut self.contacts.wall_spring);
+        for &o in order {
+            let o = o as usize;
+            self.contacts
+                .wall_spring
+                .extend_from_slice(&ws[o * stride..(o + 1) * stride]);
+        }
+        self.nlist = None;
+    }
+
     /// Keeps the particles for which `keep(index)` is true; contacts and wall springs are
     /// remapped, the neighbour list is rebuilt on the next step.
     pub fn remove_particles(&mut self, keep: impl Fn(usize) -> bool) {
@@ -1017,6 +1077,172 @@ pub fn solid_fraction_in_box(
         .sum();
     let d = max_m - min_m;
     solid / (d.x * d.y * d.z)
+}
+
+/// What the second sweep of the pair pass reads: one chunk's list arrays and the particles.
+struct PairCtx<'a> {
+    pi: &'a [u32],
+    pj: &'a [u32],
+    stat: &'a [PairStatic],
+    pos: &'a [Vector3<f64>],
+    vel: &'a [Vector3<f64>],
+    omega: &'a [Vector3<f64>],
+    radius: &'a [f64],
+    material: &'a [u16],
+    coeffs: &'a [PairCoeffs],
+    nm: usize,
+    wrap: Wrap,
+    avx2: bool,
+    dt: f64,
+    limit: f64,
+}
+
+/// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
+/// (indices within the chunk), writing their springs and output records. Returns the worst
+/// overlap-guard violation (fraction, index within the chunk, overlap).
+#[inline(never)]
+fn contact_pairs(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    let PairCtx {
+        pi,
+        pj,
+        stat,
+        pos,
+        vel,
+        omega,
+        radius,
+        material,
+        coeffs,
+        nm,
+        wrap,
+        avx2,
+        dt,
+        limit,
+    } = *ctx;
+    let len = pi.len();
+    assert!(pj.len() == len && stat.len() == len && spring.len() == len && out.len() == len);
+    let mut worst: Option<(f64, usize, f64)> = None;
+    // The contact law over the touching pairs, LANES at a time: gather each
+    // lane's inputs, run the lane-major kernel, scatter (see `kernel`).
+    // The lanes past the end of a short last batch keep the previous batch's (valid) inputs,
+    // or the harmless defaults; their results are not read.
+    let mut bi = BatchIn::default();
+    let mut bo = BatchOut::default();
+    for batch in touching.chunks(LANES) {
+        for (l, &k) in batch.iter().enumerate() {
+            // l < LANES (a power of two); the mask only tells the compiler so.
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            debug_assert!(k < len);
+            // SAFETY: `touching` holds indices < len (from `touching_pairs`); the list was
+            // built for these particles (same count, checked in `step`), so i, j < n, every
+            // per-particle array has length n (`check_lengths`), materials < nm (`validate`).
+            unsafe {
+                let (i, j) = (at(pi, k) as usize, at(pj, k) as usize);
+                let st = at(stat, k);
+                let d = wrap.apply(at(pos, j) - at(pos, i));
+                let dv = at(vel, i) - at(vel, j);
+                let (wi, wj) = (at(omega, i), at(omega, j));
+                let sp = at(spring, k);
+                for c in 0..3 {
+                    bi.d[c][l] = d[c];
+                    bi.dv[c][l] = dv[c];
+                    bi.w_i[c][l] = wi[c];
+                    bi.w_j[c][l] = wj[c];
+                    bi.spring[c][l] = sp[c];
+                }
+                bi.r_i[l] = at(radius, i);
+                bi.r_j[l] = at(radius, j);
+                bi.r_eff[l] = st.r_eff_m;
+                bi.m_eff[l] = st.m_eff_kg;
+                bi.set_coeffs(
+                    l,
+                    &*coeffs
+                        .as_ptr()
+                        .add(at(material, i) as usize * nm + at(material, j) as usize),
+                );
+            }
+        }
+        kernel::contact_batch(avx2, &bi, dt, &mut bo);
+        for (l, &k) in batch.iter().enumerate() {
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            let delta = bo.delta[l];
+            let r_min = bi.r_i[l].min(bi.r_j[l]);
+            if delta > limit * r_min {
+                let frac = delta / r_min;
+                if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                    worst = Some((frac, k, delta));
+                }
+            }
+            let v = |a: &[[f64; LANES]; 3]| Vector3::new(a[0][l], a[1][l], a[2][l]);
+            // SAFETY: k < chunk length.
+            unsafe {
+                *spring.as_mut_ptr().add(k) = v(&bo.spring);
+                *out.as_mut_ptr().add(k) = PairOut {
+                    force: v(&bo.force),
+                    n_cross_ft: v(&bo.n_cross_ft),
+                    arm_m: [bo.arm_i[l], bo.arm_j[l]],
+                };
+            }
+        }
+    }
+    worst
+}
+
+/// First sweep of the pair pass over one chunk: which listed pairs touch. Writes their indices
+/// (within the chunk) to the front of `touching` and returns their count; clears the spring
+/// and the output record of a pair that stopped touching. A function of its own so that its
+/// loop keeps its pointers in registers.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn touching_pairs(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+    );
+    let mut m = 0usize;
+    for k in 0..len {
+        // SAFETY: k < len, the common length (asserted); pi and pj name particles of `pos`
+        // (the list was built for these particles; the count is checked in `step`).
+        unsafe {
+            let (i, j) = (at(pi, k) as usize, at(pj, k) as usize);
+            debug_assert!(i < pos.len() && j < pos.len());
+            let d = wrap.apply(*pos.get_unchecked(j) - *pos.get_unchecked(i));
+            // Not `<`: a NaN distance counts as touching, so the guards see it.
+            let apart = d.norm_squared() >= at(cut2, k);
+            let on = !apart;
+            // m <= k < len.
+            *touching.get_unchecked_mut(m) = k as u32;
+            m += on as usize;
+            let was = active.get_unchecked_mut(k);
+            if *was && !on {
+                *spring.get_unchecked_mut(k) = Vector3::zeros();
+                *out.get_unchecked_mut(k) = PairOut::default();
+            }
+            *was = on;
+        }
+    }
+    m
 }
 
 /// `s[i]` without the bounds check, for the hot loops.

@@ -12,16 +12,20 @@ use rayon::prelude::*;
 
 use super::{min_image, PairContact, Wall};
 
-/// What one pair's force evaluation leaves for the gather: force on i, torques on i and j.
-/// One 72-byte record per pair, so that the gather touches one place per contact.
+/// What one pair's force evaluation leaves for the gather: the force on i, n x F_t and the two
+/// arms (the torque on a side is n x F_t times its arm, formed in the gather with the same
+/// arithmetic as [`super::contact::hertz_mindlin`]). 64 bytes, aligned to a cache line, so
+/// that the gather touches one line per listed pair. All zero while the pair does not touch
+/// (adding zeros to a sum that starts at +0 changes no bit), so the gather needs no flag.
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
 pub struct PairOut {
     /// Force on i (N); j receives its negative.
     pub force: Vector3<f64>,
-    /// Torque on i (N m).
-    pub torque_i: Vector3<f64>,
-    /// Torque on j (N m).
-    pub torque_j: Vector3<f64>,
+    /// n x F_t (N).
+    pub n_cross_ft: Vector3<f64>,
+    /// Arms of i and j (m): distance from each centre to the contact point.
+    pub arm_m: [f64; 2],
 }
 
 /// Per-pair constants fixed between builds: the effective radius and mass of the contact law
@@ -55,10 +59,14 @@ pub struct NeighbourList {
     pub pj: Vec<u32>,
     /// Per-pair constants.
     pub stat: Vec<PairStatic>,
+    /// (R_i + R_j)^2 of each pair (m^2): the pair touches when closer.
+    pub cut2: Vec<f64>,
     /// Tangential spring of each pair (m), zero when not touching.
     pub spring: Vec<Vector3<f64>>,
     /// Whether the pair touched in the last force evaluation.
     pub active: Vec<bool>,
+    /// Scratch of the pair pass: per chunk, the indices of its touching pairs (len n_pairs).
+    pub touching: Vec<u32>,
     /// Force and torques of the last evaluation.
     pub out: Vec<PairOut>,
     /// CSR row starts per particle (len n + 1).
@@ -290,10 +298,15 @@ impl NeighbourList {
                     .map(|((&a, &b), s)| (a, b, *s)),
             ),
         }
+        // Every pair starts as "touching" so that the first pair pass clears the spring of a
+        // carried-over pair that no longer touches (the pass clears on the touching -> not
+        // touching transition only).
         self.active.clear();
-        self.active.resize(n_pairs, false);
+        self.active.resize(n_pairs, true);
         self.out.clear();
         self.out.resize(n_pairs, PairOut::default());
+        self.touching.clear();
+        self.touching.resize(n_pairs, 0);
         self.stat.clear();
         self.stat
             .extend(self.pi.iter().zip(&self.pj).map(|(&i, &j)| {
@@ -303,6 +316,12 @@ impl NeighbourList {
                     r_eff_m: ri * rj / (ri + rj),
                     m_eff_kg: mi * mj / (mi + mj),
                 }
+            }));
+        self.cut2.clear();
+        self.cut2
+            .extend(self.pi.iter().zip(&self.pj).map(|(&i, &j)| {
+                let sum = radius[i as usize] + radius[j as usize];
+                sum * sum
             }));
         self.build_walls(pos, radius, walls, skin_m, &from);
         // CSR, partners ascending: first the pairs (k, p) with k < p (in pair order), then p's row.
