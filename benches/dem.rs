@@ -1,7 +1,10 @@
 //! DEM speed: particle-steps per second on a settled packing of the paper's grains with 1 and
 //! 2 threads (issue 3). `cargo bench --bench dem`; environment: `DEM_BENCH_N` (grains, default
 //! 9000), `DEM_BENCH_STEPS` (timed steps, default 3000), `DEM_BENCH_THREADS` (default "1,2"),
-//! `DEM_BENCH_CACHE` (a file to keep the settled packing in between runs).
+//! `DEM_BENCH_CACHE` (a file to keep the settled packing in between runs), `DEM_BENCH_QUICK=1`
+//! (the quick collapses' load instead: E = 1e7 Pa grains, dt = 0.29 dt_R, 20 steps per
+//! `Dem::step` call as the coupled run's sub-steps; use `DEM_BENCH_N=5000` and its own cache),
+//! `DEM_BENCH_MORTON=1` (reorder the packing's particles in Morton order first).
 
 use lbdem::dem::{bench, Dem};
 
@@ -21,6 +24,7 @@ fn main() -> anyhow::Result<()> {
         .filter_map(|s| s.trim().parse().ok())
         .collect();
     let cache = std::env::var("DEM_BENCH_CACHE").ok();
+    let quick = std::env::var("DEM_BENCH_QUICK").is_ok_and(|v| v == "1");
     let cfg = bincode::config::standard();
     let cached: Option<Dem> = cache
         .as_ref()
@@ -35,7 +39,11 @@ fn main() -> anyhow::Result<()> {
         Some(d) => d,
         None => {
             let t = std::time::Instant::now();
-            let d = bench::settled_packing(n, 1)?;
+            let d = if quick {
+                bench::settled_packing_to(n, 1, 1e7)?
+            } else {
+                bench::settled_packing(n, 1)?
+            };
             eprintln!("settled {n} grains in {:.1} s", t.elapsed().as_secs_f64());
             if let Some(c) = &cache {
                 std::fs::write(c, bincode::serde::encode_to_vec(&d, cfg)?)?;
@@ -55,7 +63,35 @@ fn main() -> anyhow::Result<()> {
         top * 1e3,
         dem.kinetic_energy_j()
     );
-    let r = bench::measure(&dem, &bench::paper_params(), steps, &threads)?;
+    if let Some(k) = std::env::var("DEM_BENCH_HASH_STEPS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        // Fingerprints of the state after k steps (to compare builds bit for bit).
+        let mut d = dem.clone();
+        d.invalidate_neighbours();
+        d.step(&bench::paper_params(), k)?;
+        let h = |b: Vec<u8>| xxhash_rust::xxh3::xxh3_64(&b);
+        println!(
+            "hash after {k} steps: pos {:016x} vel {:016x} omega {:016x} orient {:016x} force {:016x} contacts {:016x}",
+            h(bincode::serde::encode_to_vec(&d.particles.pos, cfg)?),
+            h(bincode::serde::encode_to_vec(&d.particles.vel, cfg)?),
+            h(bincode::serde::encode_to_vec(&d.particles.omega, cfg)?),
+            h(bincode::serde::encode_to_vec(&d.particles.orient, cfg)?),
+            h(bincode::serde::encode_to_vec(&d.particles.force_contact, cfg)?),
+            h(bincode::serde::encode_to_vec(&d.contacts, cfg)?),
+        );
+    }
+    let r = if quick {
+        let p = bench::quick_collapse_params(&dem);
+        eprintln!(
+            "quick-collapse load: dt {:.3e} s, 20 steps per call",
+            p.dt_s
+        );
+        bench::measure_calls(&dem, &p, steps, 20, &threads)?
+    } else {
+        bench::measure(&dem, &bench::paper_params(), steps, &threads)?
+    };
     println!(
         "particles {}  coordination {:.2}  listed pairs {}",
         r.particles, r.coordination, r.listed_pairs

@@ -45,6 +45,22 @@ pub fn paper_params() -> DemParams {
 /// Builds and settles a column of `n` paper grains (see the module docs). Deterministic for a
 /// given `n` and `seed`.
 pub fn settled_packing(n: usize, seed: u64) -> Result<Dem, DemError> {
+    settled_packing_to(n, seed, 1e9)
+}
+
+/// The quick collapses' DEM load (jobs/quick/collapse-*.toml): softened grains (E = 1e7 Pa,
+/// friction 0.4), a step of 0.29 of the Rayleigh time (the jobs' 20 sub-steps per fluid step),
+/// skin 0.2 mm. Dry: the hydrodynamic forces are not part of the DEM's cost.
+pub fn quick_collapse_params(dem: &Dem) -> DemParams {
+    let mut p = paper_params();
+    p.materials = vec![paper_material(1e7, 0.4)];
+    p.dt_s = 0.29 * critical_time_step_s(&dem.particles, &p.materials);
+    p
+}
+
+/// [`settled_packing`] stopped at the stage of modulus `final_modulus_pa` (1e7 for the quick
+/// collapses' grains, 1e9 for the paper's).
+pub fn settled_packing_to(n: usize, seed: u64, final_modulus_pa: f64) -> Result<Dem, DemError> {
     let d = 0.8e-3;
     let footprint = [25e-3, 8e-3];
     // Insert at a solid fraction of about 0.25.
@@ -70,6 +86,9 @@ pub fn settled_packing(n: usize, seed: u64) -> Result<Dem, DemError> {
     let mut dem = Dem::new(domain, parts, vec![]);
     let mut p = paper_params();
     for (e_pa, duration_s) in [(1e7, 0.25), (1e8, 0.02), (1e9, 0.02)] {
+        if e_pa > final_modulus_pa {
+            break;
+        }
         p.materials = vec![paper_material(e_pa, 0.4)];
         p.dt_s = 0.2 * critical_time_step_s(&dem.particles, &p.materials);
         p.skin_m = 0.1 * d;
@@ -110,13 +129,27 @@ pub struct BenchResult {
 }
 
 /// Times `steps` steps of `params` from a copy of `dem` for each thread count (each run starts
-/// from the same state and rebuilds its list first, untimed, like a resumed run).
+/// from the same state and rebuilds its list first, untimed, like a resumed run), in one
+/// [`Dem::step`] call.
 pub fn measure(
     dem: &Dem,
     params: &DemParams,
     steps: usize,
     threads: &[usize],
 ) -> Result<BenchResult, DemError> {
+    measure_calls(dem, params, steps, steps.max(1), threads)
+}
+
+/// [`measure`] with the steps taken `steps_per_call` per [`Dem::step`] call, as a coupled run
+/// takes its sub-steps (so the per-call work, validation and contact export, is counted).
+pub fn measure_calls(
+    dem: &Dem,
+    params: &DemParams,
+    steps: usize,
+    steps_per_call: usize,
+    threads: &[usize],
+) -> Result<BenchResult, DemError> {
+    let per_call = steps_per_call.max(1);
     let mut runs = Vec::new();
     let mut listed_pairs = 0;
     for &t in threads {
@@ -132,7 +165,12 @@ pub fn measure(
             let b0 = d.neighbour_builds();
             let start = Instant::now();
             let cpu0 = process_cpu_s();
-            d.step(params, steps)?;
+            let mut left = steps;
+            while left > 0 {
+                let k = left.min(per_call);
+                d.step(params, k)?;
+                left -= k;
+            }
             let wall_s = start.elapsed().as_secs_f64();
             let cpu_s = process_cpu_s() - cpu0;
             Ok(BenchRun {

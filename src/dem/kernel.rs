@@ -122,8 +122,18 @@ pub fn contact_batch(avx2: bool, a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
     contact_lanes(a, dt_s, o);
 }
 
-/// Whether this processor has AVX2 (the batch kernel then runs four lanes per instruction).
+/// Tests set this to run the baseline (SSE2) code on an AVX2 machine.
+#[cfg(test)]
+static FORCE_BASELINE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether this processor has AVX2 (the step's loops then run the code compiled for it).
 pub fn detect_avx2() -> bool {
+    #[cfg(test)]
+    {
+        if FORCE_BASELINE.load(std::sync::atomic::Ordering::Relaxed) {
+            return false;
+        }
+    }
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx2")
@@ -222,6 +232,78 @@ mod tests {
     use nalgebra::Vector3;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// A whole trajectory (frictional grains under gravity, a periodic axis, walls, list
+    /// rebuilds) is bitwise the same with the AVX2 code and with the baseline code.
+    #[test]
+    fn avx2_and_baseline_trajectories_are_bitwise_equal() {
+        use crate::dem::{Dem, DemDomain, DemParams, Particles};
+        let run = |baseline: bool| {
+            FORCE_BASELINE.store(baseline, std::sync::atomic::Ordering::Relaxed);
+            let mut rng = ChaCha8Rng::seed_from_u64(9);
+            let mut parts = Particles::default();
+            let mut id = 0;
+            for ix in 0..8 {
+                for iy in 0..8 {
+                    for iz in 0..4 {
+                        let jit = |rng: &mut ChaCha8Rng| rng.random_range(-0.05e-3..0.05e-3);
+                        let x = Vector3::new(
+                            (ix as f64 + 0.5) * 1.0e-3 + jit(&mut rng),
+                            (iy as f64 + 0.5) * 1.0e-3 + jit(&mut rng),
+                            (iz as f64 + 0.5) * 1.0e-3 + jit(&mut rng),
+                        );
+                        parts.push_sphere(id, x, rng.random_range(0.4e-3..0.45e-3), 2500.0, 0);
+                        let k = parts.len() - 1;
+                        parts.vel[k] = Vector3::new(
+                            rng.random_range(-0.3..0.3),
+                            rng.random_range(-0.3..0.3),
+                            rng.random_range(-0.3..0.3),
+                        );
+                        id += 1;
+                    }
+                }
+            }
+            let domain = DemDomain {
+                size_m: [8e-3, 12e-3, 4e-3],
+                periodic: [true, false, true],
+            };
+            let mut dem = Dem::new(domain, parts, vec![]);
+            let params = DemParams {
+                dt_s: 2e-6,
+                gravity_m_s2: Vector3::new(0.0, -300.0, 0.0),
+                fluid_density_kg_m3: 0.0,
+                materials: vec![Material {
+                    density_kg_m3: 2500.0,
+                    youngs_modulus_pa: 1e8,
+                    poisson_ratio: 0.24,
+                    restitution: 0.65,
+                    friction: 0.5,
+                }],
+                skin_m: 0.1e-3,
+                max_overlap_fraction: 0.3,
+            };
+            dem.step(&params, 1500).unwrap();
+            FORCE_BASELINE.store(false, std::sync::atomic::Ordering::Relaxed);
+            let springs = dem
+                .contacts
+                .pairs
+                .iter()
+                .filter(|c| c.spring_m.norm() > 0.0)
+                .count();
+            (
+                bincode::serde::encode_to_vec(&dem, bincode::config::standard()).unwrap(),
+                dem.neighbour_builds(),
+                springs,
+            )
+        };
+        let (fast, builds, springs) = run(false);
+        let (base, _, _) = run(true);
+        assert!(
+            builds >= 2 && springs >= 50,
+            "builds {builds}, springs {springs}"
+        );
+        assert!(fast == base, "AVX2 and baseline code differ");
+    }
 
     /// Every lane equals the scalar law bit for bit, with and without friction, in stick and
     /// in slip, for both instruction sets.

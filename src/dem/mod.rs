@@ -798,6 +798,26 @@ impl Dem {
             &l.wall_out,
             &l.pos_at_build,
         );
+        let ctx = IntegrateCtx {
+            row_start,
+            entry,
+            pout,
+            wrow,
+            wout,
+            pos_at_build,
+            mass,
+            inertia,
+            material,
+            fixed,
+            fe,
+            te,
+            buoyancy,
+            g,
+            dt,
+            wrap,
+            size,
+            periodic,
+        };
         let (max_disp2, bad) = (
             p.pos.par_chunks_mut(PARTICLE_CHUNK),
             p.vel.par_chunks_mut(PARTICLE_CHUNK),
@@ -809,99 +829,7 @@ impl Dem {
             .into_par_iter()
             .enumerate()
             .map(|(c, (x, v, w, q, fc, tc))| {
-                let mut md2 = 0.0f64;
-                let mut bad = usize::MAX;
-                for k in 0..x.len() {
-                    let i = c * PARTICLE_CHUNK + k;
-                    let mut f = Vector3::zeros();
-                    let mut t = Vector3::zeros();
-                    // SAFETY: the CSR rows were built for these n particles, and every entry
-                    // names a pair of the list (< n_pairs = pout.len()).
-                    let (r0, r1, w0, w1) = unsafe {
-                        (
-                            at(row_start, i) as usize,
-                            at(row_start, i + 1) as usize,
-                            at(wrow, i) as usize,
-                            at(wrow, i + 1) as usize,
-                        )
-                    };
-                    // Records of pairs not touching are zero (see `PairOut`), so every entry
-                    // is summed without a test; the side bit picks the sign and the arm.
-                    for &e in &entry[r0..r1] {
-                        let pq = (e >> 1) as usize;
-                        let side = (e & 1) as usize;
-                        // SAFETY: as above.
-                        let o = unsafe { &*pout.as_ptr().add(pq) };
-                        // f + x (-1) is f - x bitwise, so the sign needs no branch.
-                        // SAFETY: side < 2.
-                        let (sign, arm) = unsafe {
-                            (
-                                *[1.0f64, -1.0].get_unchecked(side),
-                                *o.arm_m.get_unchecked(side),
-                            )
-                        };
-                        f += o.force * sign;
-                        t += o.n_cross_ft * arm;
-                    }
-                    for o in &wout[w0..w1] {
-                        if o.touching {
-                            f += o.force;
-                            t += o.torque;
-                        }
-                    }
-                    fc[k] = f;
-                    tc[k] = t;
-                    // SAFETY: i < n and all per-particle arrays have length n; materials were
-                    // checked against the buoyancy table's length in `validate`.
-                    let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
-                        (
-                            at(fixed, i),
-                            at(mass, i),
-                            at(material, i) as usize,
-                            at(fe, i),
-                            at(te, i),
-                            at(inertia, i),
-                            at(pos_at_build, i),
-                        )
-                    };
-                    if !fixed_i {
-                        // SAFETY: as above.
-                        let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
-                        v[k] += (f + fe_i + weight) * (dt / m_i);
-                        w[k] += (t + te_i) * (dt / inertia_i);
-                    }
-                    let mut xn = x[k] + v[k] * dt;
-                    for a in 0..3 {
-                        if periodic[a] {
-                            let len = size[a];
-                            if xn[a] >= len {
-                                xn[a] -= len;
-                            }
-                            if xn[a] < 0.0 {
-                                xn[a] += len;
-                                if xn[a] >= len {
-                                    xn[a] = 0.0;
-                                }
-                            }
-                        }
-                    }
-                    x[k] = xn;
-                    // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
-                    // trigonometry; orientation does not feed back into sphere dynamics.
-                    let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
-                    let qq = q[k].into_inner();
-                    let qn = qq + wq * qq;
-                    // One division and four products instead of four divisions (round-off
-                    // level change in the orientation only, which feeds nothing back).
-                    q[k] = UnitQuaternion::new_unchecked(qn * (1.0 / qn.norm()));
-                    let d2 = wrap.apply(xn - x0).norm_squared();
-                    if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
-                    {
-                        bad = i;
-                    }
-                    md2 = md2.max(d2);
-                }
-                (md2, bad)
+                integrate_chunk(&ctx, c * PARTICLE_CHUNK, x, v, w, q, fc, tc)
             })
             .reduce(|| (0.0, usize::MAX), |a, b| (a.0.max(b.0), a.1.min(b.1)));
         self.step_count += 1;
@@ -1079,6 +1007,201 @@ pub fn solid_fraction_in_box(
     solid / (d.x * d.y * d.z)
 }
 
+/// What pass B reads besides the chunk it integrates.
+struct IntegrateCtx<'a> {
+    row_start: &'a [u32],
+    entry: &'a [u32],
+    pout: &'a [PairOut],
+    wrow: &'a [u32],
+    wout: &'a [WallOut],
+    pos_at_build: &'a [Vector3<f64>],
+    mass: &'a [f64],
+    inertia: &'a [f64],
+    material: &'a [u16],
+    fixed: &'a [bool],
+    fe: &'a [Vector3<f64>],
+    te: &'a [Vector3<f64>],
+    buoyancy: &'a [f64],
+    g: Vector3<f64>,
+    dt: f64,
+    wrap: Wrap,
+    size: [f64; 3],
+    periodic: [bool; 3],
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn integrate_chunk(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe { integrate_chunk_avx2(ctx, first, x, v, w, q, fc, tc) };
+        }
+    }
+    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
+}
+
+/// [`integrate_chunk`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn integrate_chunk_avx2(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
+}
+
+/// Pass B over the particles `first..first + x.len()`: gathers each one's pair and wall
+/// forces and integrates it. Returns the largest squared displacement since the list build and
+/// the first particle with a non-finite state (`usize::MAX` if none). A function of its own so
+/// that its loop keeps its pointers in registers.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn integrate_chunk_body(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    let IntegrateCtx {
+        row_start,
+        entry,
+        pout,
+        wrow,
+        wout,
+        pos_at_build,
+        mass,
+        inertia,
+        material,
+        fixed,
+        fe,
+        te,
+        buoyancy,
+        g,
+        dt,
+        wrap,
+        size,
+        periodic,
+    } = *ctx;
+    let len = x.len();
+    assert!(
+        v.len() == len && w.len() == len && q.len() == len && fc.len() == len && tc.len() == len
+    );
+    let mut md2 = 0.0f64;
+    let mut bad = usize::MAX;
+    for k in 0..x.len() {
+        let i = first + k;
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        // SAFETY: the CSR rows were built for these n particles, and every entry
+        // names a pair of the list (< n_pairs = pout.len()).
+        let (r0, r1, w0, w1) = unsafe {
+            (
+                at(row_start, i) as usize,
+                at(row_start, i + 1) as usize,
+                at(wrow, i) as usize,
+                at(wrow, i + 1) as usize,
+            )
+        };
+        // Records of pairs not touching are zero (see `PairOut`), so every entry
+        // is summed without a test; the side bit picks the sign and the arm.
+        for &e in &entry[r0..r1] {
+            let pq = (e >> 1) as usize;
+            let side = (e & 1) as usize;
+            // SAFETY: as above.
+            let o = unsafe { &*pout.as_ptr().add(pq) };
+            // f + x (-1) is f - x bitwise, so the sign needs no branch.
+            // SAFETY: side < 2.
+            let (sign, arm) = unsafe {
+                (
+                    *[1.0f64, -1.0].get_unchecked(side),
+                    *o.arm_m.get_unchecked(side),
+                )
+            };
+            f += o.force * sign;
+            t += o.n_cross_ft * arm;
+        }
+        for o in &wout[w0..w1] {
+            if o.touching {
+                f += o.force;
+                t += o.torque;
+            }
+        }
+        fc[k] = f;
+        tc[k] = t;
+        // SAFETY: i < n and all per-particle arrays have length n; materials were
+        // checked against the buoyancy table's length in `validate`.
+        let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
+            (
+                at(fixed, i),
+                at(mass, i),
+                at(material, i) as usize,
+                at(fe, i),
+                at(te, i),
+                at(inertia, i),
+                at(pos_at_build, i),
+            )
+        };
+        if !fixed_i {
+            // SAFETY: as above.
+            let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
+            v[k] += (f + fe_i + weight) * (dt / m_i);
+            w[k] += (t + te_i) * (dt / inertia_i);
+        }
+        let mut xn = x[k] + v[k] * dt;
+        for a in 0..3 {
+            if periodic[a] {
+                let len = size[a];
+                if xn[a] >= len {
+                    xn[a] -= len;
+                }
+                if xn[a] < 0.0 {
+                    xn[a] += len;
+                    if xn[a] >= len {
+                        xn[a] = 0.0;
+                    }
+                }
+            }
+        }
+        x[k] = xn;
+        // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
+        // trigonometry; orientation does not feed back into sphere dynamics.
+        let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
+        let qq = q[k].into_inner();
+        let qn = qq + wq * qq;
+        // One division and four products instead of four divisions (round-off
+        // level change in the orientation only, which feeds nothing back).
+        q[k] = UnitQuaternion::new_unchecked(qn * (1.0 / qn.norm()));
+        let d2 = wrap.apply(xn - x0).norm_squared();
+        if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX {
+            bad = i;
+        }
+        md2 = md2.max(d2);
+    }
+    (md2, bad)
+}
+
 /// What the second sweep of the pair pass reads: one chunk's list arrays and the particles.
 struct PairCtx<'a> {
     pi: &'a [u32],
@@ -1097,11 +1220,42 @@ struct PairCtx<'a> {
     limit: f64,
 }
 
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn contact_pairs(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe { contact_pairs_avx2(ctx, touching, spring, out) };
+        }
+    }
+    contact_pairs_body(ctx, touching, spring, out)
+}
+
+/// [`contact_pairs`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn contact_pairs_avx2(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    contact_pairs_body(ctx, touching, spring, out)
+}
+
 /// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
 /// (indices within the chunk), writing their springs and output records. Returns the worst
 /// overlap-guard violation (fraction, index within the chunk, overlap).
-#[inline(never)]
-fn contact_pairs(
+#[inline(always)]
+fn contact_pairs_body(
     ctx: &PairCtx<'_>,
     touching: &[u32],
     spring: &mut [Vector3<f64>],
@@ -1194,13 +1348,56 @@ fn contact_pairs(
     worst
 }
 
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn touching_pairs(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe {
+                touching_pairs_avx2(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+            };
+        }
+    }
+    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
+/// [`touching_pairs`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn touching_pairs_avx2(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
 /// First sweep of the pair pass over one chunk: which listed pairs touch. Writes their indices
 /// (within the chunk) to the front of `touching` and returns their count; clears the spring
 /// and the output record of a pair that stopped touching. A function of its own so that its
 /// loop keeps its pointers in registers.
 #[allow(clippy::too_many_arguments)]
-#[inline(never)]
-fn touching_pairs(
+#[inline(always)]
+fn touching_pairs_body(
     pi: &[u32],
     pj: &[u32],
     cut2: &[f64],
