@@ -1189,10 +1189,7 @@ fn integrate_chunk_body(
         // trigonometry; orientation does not feed back into sphere dynamics.
         let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
         let qq = q[k].into_inner();
-        let qn = qq + wq * qq;
-        // One division and four products instead of four divisions (round-off
-        // level change in the orientation only, which feeds nothing back).
-        q[k] = UnitQuaternion::new_unchecked(qn * (1.0 / qn.norm()));
+        q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
         let d2 = wrap.apply(xn - x0).norm_squared();
         if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX {
             bad = i;
