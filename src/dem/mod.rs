@@ -1283,6 +1283,13 @@ fn contact_pairs_body(
     // or the harmless defaults; their results are not read.
     let mut bi = BatchIn::default();
     let mut bo = BatchOut::default();
+    // One material: the coefficients are the same in every lane, written once.
+    let one_material = nm == 1;
+    if one_material {
+        for l in 0..LANES {
+            bi.set_coeffs(l, &coeffs[0]);
+        }
+    }
     for batch in touching.chunks(LANES) {
         for (l, &k) in batch.iter().enumerate() {
             // l < LANES (a power of two); the mask only tells the compiler so.
@@ -1310,12 +1317,14 @@ fn contact_pairs_body(
                 bi.r_j[l] = at(radius, j);
                 bi.r_eff[l] = st.r_eff_m;
                 bi.m_eff[l] = st.m_eff_kg;
-                bi.set_coeffs(
-                    l,
-                    &*coeffs
-                        .as_ptr()
-                        .add(at(material, i) as usize * nm + at(material, j) as usize),
-                );
+                if !one_material {
+                    bi.set_coeffs(
+                        l,
+                        &*coeffs
+                            .as_ptr()
+                            .add(at(material, i) as usize * nm + at(material, j) as usize),
+                    );
+                }
             }
         }
         kernel::contact_batch(avx2, &bi, dt, &mut bo);
