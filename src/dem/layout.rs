@@ -1,5 +1,8 @@
 //! Memory layout: a Morton (Z-order) ordering of the particles, so that particles close in
-//! space are close in memory and the pair and gather passes hit the cache.
+//! space are close in memory and the pair and gather passes hit the cache. The step does not
+//! reorder particles by itself (their order is public: outputs and the runner's observers index
+//! by it); [`super::Dem::permute_particles`] applies an order, and the benchmark uses it
+//! (`DEM_BENCH_MORTON=1`, docs/dem-performance.md).
 
 use nalgebra::Vector3;
 

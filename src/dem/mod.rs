@@ -19,14 +19,25 @@
 //! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
-//! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R* and m*
-//! are fixed at the list build); pass W evaluates the (particle, wall) candidates the list
-//! keeps (particles within R + skin of a plane at the build), so far-away particles never
-//! look at the walls; pass B gathers each particle's pairs and walls and integrates it in the
-//! same sweep (it reads only its own state and the pass A/W outputs, so the fusion is exact).
-//! Errors of passes A and W are raised before any particle moves. Two round-off level changes
-//! against the first version (2026-12-13), both deterministic: the contact normal is d (1/r)
-//! rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead of its own square root.
+//! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and
+//! (R_i + R_j)^2 are fixed at the list build) in two sweeps per chunk of pairs:
+//! `touching_pairs` tests the distances without a data-dependent branch and compacts the
+//! touching pairs' indices (clearing the spring and output record of a pair that stopped
+//! touching), then `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and
+//! runs the contact law across lanes ([`kernel`]), so that the arithmetic vectorises. Pass W
+//! evaluates the (particle, wall) candidates the list keeps (particles within R + skin of a
+//! plane at the build). Pass B (`integrate_chunk`) gathers each particle's pairs and walls
+//! and integrates it in the same sweep (it reads only its own state and the pass A/W outputs,
+//! so the fusion is exact); the pair records of non-touching pairs are zero, so it sums every
+//! listed entry without a test. The three hot loops are functions of their own (their
+//! pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2, and
+//! picked at run time; neither uses fused multiply-adds, so both give bitwise the same state
+//! (tests in [`kernel`]). Errors of passes A and W are raised before any particle moves.
+//! Two round-off level changes against the first version (2026-12-13), both deterministic: the
+//! contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead
+//! of its own square root. The second session's restructuring (branch-free sweeps, batches,
+//! AVX2) changed no bit: the benchmark packing's positions, velocities, spins, orientations,
+//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`).
 
 pub mod append;
 pub mod bench;
