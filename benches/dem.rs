@@ -54,7 +54,7 @@ fn main() -> anyhow::Result<()> {
     if std::env::var("DEM_BENCH_MORTON").is_ok() {
         let mut order = Vec::new();
         lbdem::dem::layout::morton_order(&dem.particles.pos, 0.8e-3, &mut order);
-        dem.permute_particles(&order);
+        dem.permute_particles(&order)?;
     }
     let top = dem.particles.pos.iter().map(|x| x.y).fold(0.0, f64::max);
     eprintln!(

@@ -226,3 +226,64 @@ fn removing_particles_remaps_contacts() {
     );
     d.step(&p, 100).unwrap();
 }
+
+/// A Morton reordering moves every particle with its contacts and wall springs (by id, springs
+/// negated where a pair's order flips), and the run goes on the same up to round-off.
+#[test]
+fn morton_reordering_keeps_contacts_and_trajectory() {
+    let p = params();
+    let mut d = scene();
+    d.step(&p, 400).unwrap();
+    let by_id = |d: &Dem| {
+        let mut v: Vec<(u64, u64, [f64; 3])> = d
+            .contacts
+            .pairs
+            .iter()
+            .map(|c| {
+                let (a, b) = (d.particles.id[c.i as usize], d.particles.id[c.j as usize]);
+                let s = c.spring_m;
+                if a < b {
+                    (a, b, [s.x, s.y, s.z])
+                } else {
+                    (b, a, [-s.x, -s.y, -s.z])
+                }
+            })
+            .collect();
+        v.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        v
+    };
+    let mut order = Vec::new();
+    lbdem::dem::layout::morton_order(&d.particles.pos, 0.8e-3, &mut order);
+    let identity: Vec<u32> = (0..d.particles.len() as u32).collect();
+    assert_ne!(
+        order, identity,
+        "the scene's insertion order is not already Morton order"
+    );
+    let mut m = d.clone();
+    m.permute_particles(&order).unwrap();
+    assert_eq!(by_id(&m), by_id(&d), "contacts follow their particles");
+    let stride = d.contacts.wall_stride;
+    for (k, &o) in order.iter().enumerate() {
+        let o = o as usize;
+        assert_eq!(m.particles.id[k], d.particles.id[o]);
+        assert_eq!(m.particles.pos[k], d.particles.pos[o]);
+        assert_eq!(
+            m.contacts.wall_spring[k * stride..(k + 1) * stride],
+            d.contacts.wall_spring[o * stride..(o + 1) * stride]
+        );
+    }
+    assert!(m.permute_particles(&order[1..]).is_err());
+    let mut twice = order.clone();
+    twice[1] = twice[0];
+    assert!(m.permute_particles(&twice).is_err());
+    // 50 more steps: the same motion up to round-off (summation order differs).
+    d.step(&p, 50).unwrap();
+    m.step(&p, 50).unwrap();
+    let mut worst = 0.0f64;
+    for (k, &o) in order.iter().enumerate() {
+        let dx = m.particles.pos[k] - d.particles.pos[o as usize];
+        worst = worst.max(dx.norm());
+    }
+    eprintln!("largest position difference after 50 steps: {worst:.3e} m");
+    assert!(worst < 1e-12, "positions differ by {worst:e} m");
+}

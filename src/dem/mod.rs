@@ -916,10 +916,30 @@ impl Dem {
     }
 
     /// Reorders the particles: place k takes the particle at `order[k]` (a permutation of
-    /// 0..n). Contacts and wall springs follow; the neighbour list is rebuilt on the next step.
-    pub fn permute_particles(&mut self, order: &[u32]) {
+    /// 0..n). Contacts follow their particles (a pair whose order flips keeps i < j and negates
+    /// its spring, which is oriented from i to j), and so do the wall springs; the neighbour
+    /// list is rebuilt on the next step. The trajectory is the same up to round-off (forces
+    /// are summed in index order).
+    pub fn permute_particles(&mut self, order: &[u32]) -> Result<(), DemError> {
         let n = self.particles.len();
-        assert_eq!(order.len(), n);
+        self.particles.check_lengths()?;
+        let mut seen = vec![false; n];
+        for &o in order {
+            match seen.get_mut(o as usize) {
+                Some(s) if !*s => *s = true,
+                _ => {
+                    return Err(DemError::Inconsistent(format!(
+                        "not a permutation of 0..{n}: index {o} out of range or repeated"
+                    )))
+                }
+            }
+        }
+        if order.len() != n {
+            return Err(DemError::Inconsistent(format!(
+                "permutation of length {} for {n} particles",
+                order.len()
+            )));
+        }
         let p = &mut self.particles;
         fn g<T: Clone>(v: &mut Vec<T>, order: &[u32]) {
             let old = std::mem::take(v);
@@ -962,6 +982,7 @@ impl Dem {
                 .extend_from_slice(&ws[o * stride..(o + 1) * stride]);
         }
         self.nlist = None;
+        Ok(())
     }
 
     /// Keeps the particles for which `keep(index)` is true; contacts and wall springs are
