@@ -249,7 +249,7 @@ fn morton_reordering_keeps_contacts_and_trajectory() {
                 }
             })
             .collect();
-        v.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        v.sort_by_key(|x| (x.0, x.1));
         v
     };
     let mut order = Vec::new();
@@ -279,11 +279,20 @@ fn morton_reordering_keeps_contacts_and_trajectory() {
     // 50 more steps: the same motion up to round-off (summation order differs).
     d.step(&p, 50).unwrap();
     m.step(&p, 50).unwrap();
-    let mut worst = 0.0f64;
+    let (mut dx_max, mut dv_max, mut v_max) = (0.0f64, 0.0f64, 0.0f64);
     for (k, &o) in order.iter().enumerate() {
-        let dx = m.particles.pos[k] - d.particles.pos[o as usize];
-        worst = worst.max(dx.norm());
+        let o = o as usize;
+        dx_max = dx_max.max((m.particles.pos[k] - d.particles.pos[o]).norm());
+        dv_max = dv_max.max((m.particles.vel[k] - d.particles.vel[o]).norm());
+        v_max = v_max.max(d.particles.vel[o].norm());
     }
-    eprintln!("largest position difference after 50 steps: {worst:.3e} m");
-    assert!(worst < 1e-12, "positions differ by {worst:e} m");
+    eprintln!(
+        "after 50 steps: largest position difference {dx_max:.3e} m, velocity difference \
+         {dv_max:.3e} m/s (largest speed {v_max:.3e} m/s)"
+    );
+    assert!(dx_max < 1e-12, "positions differ by {dx_max:e} m");
+    assert!(
+        dv_max < 1e-9 * v_max.max(1e-3),
+        "velocities differ by {dv_max:e} m/s"
+    );
 }
