@@ -19,18 +19,31 @@
 //! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
-//! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R* and m*
-//! are fixed at the list build); pass W evaluates the (particle, wall) candidates the list
-//! keeps (particles within R + skin of a plane at the build), so far-away particles never
-//! look at the walls; pass B gathers each particle's pairs and walls and integrates it in the
-//! same sweep (it reads only its own state and the pass A/W outputs, so the fusion is exact).
-//! Errors of passes A and W are raised before any particle moves. Two round-off level changes
-//! against the first version (2026-12-13), both deterministic: the contact normal is d (1/r)
-//! rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead of its own square root.
+//! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and
+//! (R_i + R_j)^2 are fixed at the list build) in two sweeps per chunk of pairs:
+//! `touching_pairs` tests the distances without a data-dependent branch and compacts the
+//! touching pairs' indices (clearing the spring and output record of a pair that stopped
+//! touching), then `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and
+//! runs the contact law across lanes ([`kernel`]), so that the arithmetic vectorises. Pass W
+//! evaluates the (particle, wall) candidates the list keeps (particles within R + skin of a
+//! plane at the build). Pass B (`integrate_chunk`) gathers each particle's pairs and walls
+//! and integrates it in the same sweep (it reads only its own state and the pass A/W outputs,
+//! so the fusion is exact); the pair records of non-touching pairs are zero, so it sums every
+//! listed entry without a test. The three hot loops are functions of their own (their
+//! pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2, and
+//! picked at run time; neither uses fused multiply-adds, so both give bitwise the same state
+//! (tests in [`kernel`]). Errors of passes A and W are raised before any particle moves.
+//! Two round-off level changes against the first version (2026-12-13), both deterministic: the
+//! contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead
+//! of its own square root. The second session's restructuring (branch-free sweeps, batches,
+//! AVX2) changed no bit: the benchmark packing's positions, velocities, spins, orientations,
+//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`).
 
 pub mod append;
 pub mod bench;
 pub mod contact;
+pub mod kernel;
+pub mod layout;
 pub mod neighbour;
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -38,7 +51,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
-use neighbour::{NeighbourList, PairOut, SpringSource, WallOut};
+use kernel::{BatchIn, BatchOut, LANES};
+use neighbour::{NeighbourList, PairOut, PairStatic, SpringSource, WallOut};
 
 /// Particles per rayon task in the per-particle passes.
 const PARTICLE_CHUNK: usize = 512;
@@ -319,6 +333,48 @@ pub fn min_image(mut d: Vector3<f64>, size_m: [f64; 3], periodic: [bool; 3]) -> 
         }
     }
     d
+}
+
+/// [`min_image`] without branches, for the hot loops: per axis, `d + s` with s = -L, +L or 0
+/// chosen by selects; a non-periodic axis has an infinite half-length, so s = 0 there. Bitwise
+/// [`min_image`] (d - L is d + (-L), and d + 0 is d for every d but -0, which a difference
+/// x_j - x_i of positions in [0, L) never is).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Wrap {
+    half: [f64; 3],
+    len: [f64; 3],
+}
+
+impl Wrap {
+    pub(crate) fn new(size_m: [f64; 3], periodic: [bool; 3]) -> Self {
+        let mut w = Self {
+            half: [f64::INFINITY; 3],
+            len: [0.0; 3],
+        };
+        for a in 0..3 {
+            if periodic[a] {
+                w.half[a] = 0.5 * size_m[a];
+                w.len[a] = size_m[a];
+            }
+        }
+        w
+    }
+
+    #[inline(always)]
+    pub(crate) fn apply(&self, d: Vector3<f64>) -> Vector3<f64> {
+        let f = |x: f64, a: usize| {
+            let (h, l) = (self.half[a], self.len[a]);
+            let s = if x > h {
+                -l
+            } else if x < -h {
+                l
+            } else {
+                0.0
+            };
+            x + s
+        };
+        Vector3::new(f(d.x, 0), f(d.y, 1), f(d.z, 2))
+    }
 }
 
 /// Rayleigh critical time step of the smallest grain of any material present (s); the usual
@@ -620,8 +676,13 @@ impl Dem {
         let p = &mut self.particles;
         let l = self.nlist.as_mut().expect("list exists");
         let coeffs = &self.coeffs[..];
+        let avx2 = kernel::detect_avx2();
+        let wrap = Wrap::new(size, periodic);
 
-        // Pass A: pair forces, once per pair.
+        // Pass A: pair forces, once per pair, in two sweeps per chunk: a branch-free distance
+        // test that compacts the touching pairs' indices (and clears the record of a pair that
+        // stopped touching), then the contact law over the touching pairs only, so that the
+        // unpredictable touching/not branch is not taken per listed pair.
         {
             let (pos, vel, omega, radius, material) =
                 (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
@@ -629,78 +690,34 @@ impl Dem {
                 l.pi.par_chunks(PAIR_CHUNK),
                 l.pj.par_chunks(PAIR_CHUNK),
                 l.stat.par_chunks(PAIR_CHUNK),
+                l.cut2.par_chunks(PAIR_CHUNK),
                 l.spring.par_chunks_mut(PAIR_CHUNK),
                 l.active.par_chunks_mut(PAIR_CHUNK),
                 l.out.par_chunks_mut(PAIR_CHUNK),
+                l.touching.par_chunks_mut(PAIR_CHUNK),
             )
                 .into_par_iter()
                 .enumerate()
-                .map(|(c, (pi, pj, stat, spring, active, out))| {
-                    let mut worst: Option<(f64, usize, f64)> = None;
-                    let iter = pi
-                        .iter()
-                        .zip(pj)
-                        .zip(stat)
-                        .zip(spring.iter_mut().zip(active.iter_mut().zip(out.iter_mut())));
-                    for (k, (((&i, &j), st), (spring, (active, out)))) in iter.enumerate() {
-                        let (i, j) = (i as usize, j as usize);
-                        // SAFETY: the list was built for these particles (same count, checked in
-                        // `step`), so i, j < n, and every per-particle array has length n
-                        // (`check_lengths`); materials were checked against `nm` (`validate`).
-                        let (xi, xj, ri, rj) =
-                            unsafe { (at(pos, i), at(pos, j), at(radius, i), at(radius, j)) };
-                        let d = min_image(xj - xi, size, periodic);
-                        let sum = ri + rj;
-                        let r2 = d.norm_squared();
-                        if r2 >= sum * sum {
-                            *active = false;
-                            *spring = Vector3::zeros();
-                            continue;
-                        }
-                        let r = r2.sqrt();
-                        // One division instead of three (round-off level change, see module docs).
-                        let n = d * (1.0 / r);
-                        let delta = sum - r;
-                        let r_min = ri.min(rj);
-                        if delta > limit * r_min {
-                            let frac = delta / r_min;
-                            if frac > limit && worst.is_none_or(|w| frac > w.0) {
-                                worst = Some((frac, c * PAIR_CHUNK + k, delta));
-                            }
-                        }
-                        let arm_i = ri - 0.5 * delta;
-                        let arm_j = rj - 0.5 * delta;
-                        // SAFETY: as above.
-                        let (vi, vj, wi, wj, kc) = unsafe {
-                            (
-                                at(vel, i),
-                                at(vel, j),
-                                at(omega, i),
-                                at(omega, j),
-                                &*coeffs
-                                    .as_ptr()
-                                    .add(at(material, i) as usize * nm + at(material, j) as usize),
-                            )
-                        };
-                        let u = vi - vj + (wi * arm_i + wj * arm_j).cross(&n);
-                        let input = ContactInput {
-                            normal: n,
-                            delta_m: delta,
-                            r_eff_m: st.r_eff_m,
-                            m_eff_kg: st.m_eff_kg,
-                            arm_i_m: arm_i,
-                            arm_j_m: arm_j,
-                            rel_vel_m_s: u,
-                        };
-                        let o = hertz_mindlin(&input, kc, dt, spring);
-                        *active = true;
-                        *out = PairOut {
-                            force: o.force,
-                            torque_i: o.torque_i,
-                            torque_j: o.torque_j,
-                        };
-                    }
-                    worst
+                .map(|(c, (pi, pj, stat, cut2, spring, active, out, touching))| {
+                    let m = touching_pairs(pi, pj, cut2, pos, wrap, active, spring, out, touching);
+                    let ctx = PairCtx {
+                        pi,
+                        pj,
+                        stat,
+                        pos,
+                        vel,
+                        omega,
+                        radius,
+                        material,
+                        coeffs,
+                        nm,
+                        wrap,
+                        avx2,
+                        dt,
+                        limit,
+                    };
+                    let worst = contact_pairs(&ctx, &touching[..m], spring, out);
+                    worst.map(|(frac, k, delta)| (frac, c * PAIR_CHUNK + k, delta))
                 })
                 .reduce(|| None, pick_worst);
             if let Some((frac, k, delta)) = worst {
@@ -784,15 +801,34 @@ impl Dem {
         let buoyancy = &self.buoyancy[..];
         let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
         let (fe, te) = (&p.force_ext, &p.torque_ext);
-        let (row_start, entry, active, pout, wrow, wout, pos_at_build) = (
+        let (row_start, entry, pout, wrow, wout, pos_at_build) = (
             &l.row_start,
             &l.entry,
-            &l.active,
             &l.out,
             &l.wall_row,
             &l.wall_out,
             &l.pos_at_build,
         );
+        let ctx = IntegrateCtx {
+            row_start,
+            entry,
+            pout,
+            wrow,
+            wout,
+            pos_at_build,
+            mass,
+            inertia,
+            material,
+            fixed,
+            fe,
+            te,
+            buoyancy,
+            g,
+            dt,
+            wrap,
+            size,
+            periodic,
+        };
         let (max_disp2, bad) = (
             p.pos.par_chunks_mut(PARTICLE_CHUNK),
             p.vel.par_chunks_mut(PARTICLE_CHUNK),
@@ -804,93 +840,7 @@ impl Dem {
             .into_par_iter()
             .enumerate()
             .map(|(c, (x, v, w, q, fc, tc))| {
-                let mut md2 = 0.0f64;
-                let mut bad = usize::MAX;
-                for k in 0..x.len() {
-                    let i = c * PARTICLE_CHUNK + k;
-                    let mut f = Vector3::zeros();
-                    let mut t = Vector3::zeros();
-                    // SAFETY: the CSR rows were built for these n particles, and every entry
-                    // names a pair of the list (< n_pairs = active.len() = pout.len()).
-                    let (r0, r1, w0, w1) = unsafe {
-                        (
-                            at(row_start, i) as usize,
-                            at(row_start, i + 1) as usize,
-                            at(wrow, i) as usize,
-                            at(wrow, i + 1) as usize,
-                        )
-                    };
-                    for &e in &entry[r0..r1] {
-                        let pq = (e >> 1) as usize;
-                        // SAFETY: as above.
-                        let (on, o) = unsafe { (at(active, pq), &*pout.as_ptr().add(pq)) };
-                        if !on {
-                            continue;
-                        }
-                        if e & 1 == 0 {
-                            f += o.force;
-                            t += o.torque_i;
-                        } else {
-                            f -= o.force;
-                            t += o.torque_j;
-                        }
-                    }
-                    for o in &wout[w0..w1] {
-                        if o.touching {
-                            f += o.force;
-                            t += o.torque;
-                        }
-                    }
-                    fc[k] = f;
-                    tc[k] = t;
-                    // SAFETY: i < n and all per-particle arrays have length n; materials were
-                    // checked against the buoyancy table's length in `validate`.
-                    let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
-                        (
-                            at(fixed, i),
-                            at(mass, i),
-                            at(material, i) as usize,
-                            at(fe, i),
-                            at(te, i),
-                            at(inertia, i),
-                            at(pos_at_build, i),
-                        )
-                    };
-                    if !fixed_i {
-                        // SAFETY: as above.
-                        let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
-                        v[k] += (f + fe_i + weight) * (dt / m_i);
-                        w[k] += (t + te_i) * (dt / inertia_i);
-                    }
-                    let mut xn = x[k] + v[k] * dt;
-                    for a in 0..3 {
-                        if periodic[a] {
-                            let len = size[a];
-                            if xn[a] >= len {
-                                xn[a] -= len;
-                            }
-                            if xn[a] < 0.0 {
-                                xn[a] += len;
-                                if xn[a] >= len {
-                                    xn[a] = 0.0;
-                                }
-                            }
-                        }
-                    }
-                    x[k] = xn;
-                    // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
-                    // trigonometry; orientation does not feed back into sphere dynamics.
-                    let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
-                    let qq = q[k].into_inner();
-                    q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
-                    let d2 = min_image(xn - x0, size, periodic).norm_squared();
-                    if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX
-                    {
-                        bad = i;
-                    }
-                    md2 = md2.max(d2);
-                }
-                (md2, bad)
+                integrate_chunk(&ctx, c * PARTICLE_CHUNK, x, v, w, q, fc, tc)
             })
             .reduce(|| (0.0, usize::MAX), |a, b| (a.0.max(b.0), a.1.min(b.1)));
         self.step_count += 1;
@@ -965,6 +915,76 @@ impl Dem {
         2.0 * self.contacts.pairs.len() as f64 / self.particles.len() as f64
     }
 
+    /// Reorders the particles: place k takes the particle at `order[k]` (a permutation of
+    /// 0..n). Contacts follow their particles (a pair whose order flips keeps i < j and negates
+    /// its spring, which is oriented from i to j), and so do the wall springs; the neighbour
+    /// list is rebuilt on the next step. The trajectory is the same up to round-off (forces
+    /// are summed in index order).
+    pub fn permute_particles(&mut self, order: &[u32]) -> Result<(), DemError> {
+        let n = self.particles.len();
+        self.particles.check_lengths()?;
+        let mut seen = vec![false; n];
+        for &o in order {
+            match seen.get_mut(o as usize) {
+                Some(s) if !*s => *s = true,
+                _ => {
+                    return Err(DemError::Inconsistent(format!(
+                        "not a permutation of 0..{n}: index {o} out of range or repeated"
+                    )))
+                }
+            }
+        }
+        if order.len() != n {
+            return Err(DemError::Inconsistent(format!(
+                "permutation of length {} for {n} particles",
+                order.len()
+            )));
+        }
+        let p = &mut self.particles;
+        fn g<T: Clone>(v: &mut Vec<T>, order: &[u32]) {
+            let old = std::mem::take(v);
+            v.extend(order.iter().map(|&k| old[k as usize].clone()));
+        }
+        g(&mut p.id, order);
+        g(&mut p.pos, order);
+        g(&mut p.vel, order);
+        g(&mut p.omega, order);
+        g(&mut p.orient, order);
+        g(&mut p.radius, order);
+        g(&mut p.mass, order);
+        g(&mut p.inertia, order);
+        g(&mut p.material, order);
+        g(&mut p.fixed, order);
+        g(&mut p.force_ext, order);
+        g(&mut p.torque_ext, order);
+        g(&mut p.force_contact, order);
+        g(&mut p.torque_contact, order);
+        let mut new_index = vec![0u32; n];
+        for (k, &o) in order.iter().enumerate() {
+            new_index[o as usize] = k as u32;
+        }
+        for c in &mut self.contacts.pairs {
+            let (a, b) = (new_index[c.i as usize], new_index[c.j as usize]);
+            if a < b {
+                (c.i, c.j) = (a, b);
+            } else {
+                (c.i, c.j) = (b, a);
+                c.spring_m = -c.spring_m;
+            }
+        }
+        self.contacts.pairs.sort_by_key(|c| (c.i, c.j));
+        let stride = self.contacts.wall_stride;
+        let ws = std::mem::take(&mut self.contacts.wall_spring);
+        for &o in order {
+            let o = o as usize;
+            self.contacts
+                .wall_spring
+                .extend_from_slice(&ws[o * stride..(o + 1) * stride]);
+        }
+        self.nlist = None;
+        Ok(())
+    }
+
     /// Keeps the particles for which `keep(index)` is true; contacts and wall springs are
     /// remapped, the neighbour list is rebuilt on the next step.
     pub fn remove_particles(&mut self, keep: impl Fn(usize) -> bool) {
@@ -1017,6 +1037,447 @@ pub fn solid_fraction_in_box(
         .sum();
     let d = max_m - min_m;
     solid / (d.x * d.y * d.z)
+}
+
+/// What pass B reads besides the chunk it integrates.
+struct IntegrateCtx<'a> {
+    row_start: &'a [u32],
+    entry: &'a [u32],
+    pout: &'a [PairOut],
+    wrow: &'a [u32],
+    wout: &'a [WallOut],
+    pos_at_build: &'a [Vector3<f64>],
+    mass: &'a [f64],
+    inertia: &'a [f64],
+    material: &'a [u16],
+    fixed: &'a [bool],
+    fe: &'a [Vector3<f64>],
+    te: &'a [Vector3<f64>],
+    buoyancy: &'a [f64],
+    g: Vector3<f64>,
+    dt: f64,
+    wrap: Wrap,
+    size: [f64; 3],
+    periodic: [bool; 3],
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn integrate_chunk(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe { integrate_chunk_avx2(ctx, first, x, v, w, q, fc, tc) };
+        }
+    }
+    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
+}
+
+/// [`integrate_chunk`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn integrate_chunk_avx2(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
+}
+
+/// Pass B over the particles `first..first + x.len()`: gathers each one's pair and wall
+/// forces and integrates it. Returns the largest squared displacement since the list build and
+/// the first particle with a non-finite state (`usize::MAX` if none). A function of its own so
+/// that its loop keeps its pointers in registers.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn integrate_chunk_body(
+    ctx: &IntegrateCtx<'_>,
+    first: usize,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    fc: &mut [Vector3<f64>],
+    tc: &mut [Vector3<f64>],
+) -> (f64, usize) {
+    let IntegrateCtx {
+        row_start,
+        entry,
+        pout,
+        wrow,
+        wout,
+        pos_at_build,
+        mass,
+        inertia,
+        material,
+        fixed,
+        fe,
+        te,
+        buoyancy,
+        g,
+        dt,
+        wrap,
+        size,
+        periodic,
+    } = *ctx;
+    let len = x.len();
+    assert!(
+        v.len() == len && w.len() == len && q.len() == len && fc.len() == len && tc.len() == len
+    );
+    let mut md2 = 0.0f64;
+    let mut bad = usize::MAX;
+    for k in 0..x.len() {
+        let i = first + k;
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        // SAFETY: the CSR rows were built for these n particles, and every entry
+        // names a pair of the list (< n_pairs = pout.len()).
+        let (r0, r1, w0, w1) = unsafe {
+            (
+                at(row_start, i) as usize,
+                at(row_start, i + 1) as usize,
+                at(wrow, i) as usize,
+                at(wrow, i + 1) as usize,
+            )
+        };
+        // Records of pairs not touching are zero (see `PairOut`), so every entry
+        // is summed without a test; the side bit picks the sign and the arm.
+        for &e in &entry[r0..r1] {
+            let pq = (e >> 1) as usize;
+            let side = (e & 1) as usize;
+            // SAFETY: as above.
+            let o = unsafe { &*pout.as_ptr().add(pq) };
+            // f + x (-1) is f - x bitwise, so the sign needs no branch.
+            // SAFETY: side < 2.
+            let (sign, arm) = unsafe {
+                (
+                    *[1.0f64, -1.0].get_unchecked(side),
+                    *o.arm_m.get_unchecked(side),
+                )
+            };
+            f += o.force * sign;
+            t += o.n_cross_ft * arm;
+        }
+        for o in &wout[w0..w1] {
+            if o.touching {
+                f += o.force;
+                t += o.torque;
+            }
+        }
+        fc[k] = f;
+        tc[k] = t;
+        // SAFETY: i < n and all per-particle arrays have length n; materials were
+        // checked against the buoyancy table's length in `validate`.
+        let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
+            (
+                at(fixed, i),
+                at(mass, i),
+                at(material, i) as usize,
+                at(fe, i),
+                at(te, i),
+                at(inertia, i),
+                at(pos_at_build, i),
+            )
+        };
+        if !fixed_i {
+            // SAFETY: as above.
+            let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
+            v[k] += (f + fe_i + weight) * (dt / m_i);
+            w[k] += (t + te_i) * (dt / inertia_i);
+        }
+        let mut xn = x[k] + v[k] * dt;
+        for a in 0..3 {
+            if periodic[a] {
+                let len = size[a];
+                if xn[a] >= len {
+                    xn[a] -= len;
+                }
+                if xn[a] < 0.0 {
+                    xn[a] += len;
+                    if xn[a] >= len {
+                        xn[a] = 0.0;
+                    }
+                }
+            }
+        }
+        x[k] = xn;
+        // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
+        // trigonometry; orientation does not feed back into sphere dynamics.
+        let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
+        let qq = q[k].into_inner();
+        q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
+        let d2 = wrap.apply(xn - x0).norm_squared();
+        if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX {
+            bad = i;
+        }
+        md2 = md2.max(d2);
+    }
+    (md2, bad)
+}
+
+/// What the second sweep of the pair pass reads: one chunk's list arrays and the particles.
+struct PairCtx<'a> {
+    pi: &'a [u32],
+    pj: &'a [u32],
+    stat: &'a [PairStatic],
+    pos: &'a [Vector3<f64>],
+    vel: &'a [Vector3<f64>],
+    omega: &'a [Vector3<f64>],
+    radius: &'a [f64],
+    material: &'a [u16],
+    coeffs: &'a [PairCoeffs],
+    nm: usize,
+    wrap: Wrap,
+    avx2: bool,
+    dt: f64,
+    limit: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn contact_pairs(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe { contact_pairs_avx2(ctx, touching, spring, out) };
+        }
+    }
+    contact_pairs_body(ctx, touching, spring, out)
+}
+
+/// [`contact_pairs`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn contact_pairs_avx2(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    contact_pairs_body(ctx, touching, spring, out)
+}
+
+/// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
+/// (indices within the chunk), writing their springs and output records. Returns the worst
+/// overlap-guard violation (fraction, index within the chunk, overlap).
+#[inline(always)]
+fn contact_pairs_body(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    let PairCtx {
+        pi,
+        pj,
+        stat,
+        pos,
+        vel,
+        omega,
+        radius,
+        material,
+        coeffs,
+        nm,
+        wrap,
+        avx2,
+        dt,
+        limit,
+    } = *ctx;
+    let len = pi.len();
+    assert!(pj.len() == len && stat.len() == len && spring.len() == len && out.len() == len);
+    let mut worst: Option<(f64, usize, f64)> = None;
+    // The contact law over the touching pairs, LANES at a time: gather each
+    // lane's inputs, run the lane-major kernel, scatter (see `kernel`).
+    // The lanes past the end of a short last batch keep the previous batch's (valid) inputs,
+    // or the harmless defaults; their results are not read.
+    let mut bi = BatchIn::default();
+    let mut bo = BatchOut::default();
+    // One material: the coefficients are the same in every lane, written once.
+    let one_material = nm == 1;
+    if one_material {
+        for l in 0..LANES {
+            bi.set_coeffs(l, &coeffs[0]);
+        }
+    }
+    for batch in touching.chunks(LANES) {
+        for (l, &k) in batch.iter().enumerate() {
+            // l < LANES (a power of two); the mask only tells the compiler so.
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            debug_assert!(k < len);
+            // SAFETY: `touching` holds indices < len (from `touching_pairs`); the list was
+            // built for these particles (same count, checked in `step`), so i, j < n, every
+            // per-particle array has length n (`check_lengths`), materials < nm (`validate`).
+            unsafe {
+                let (i, j) = (at(pi, k) as usize, at(pj, k) as usize);
+                let st = at(stat, k);
+                let d = wrap.apply(at(pos, j) - at(pos, i));
+                let dv = at(vel, i) - at(vel, j);
+                let (wi, wj) = (at(omega, i), at(omega, j));
+                let sp = at(spring, k);
+                for c in 0..3 {
+                    bi.d[c][l] = d[c];
+                    bi.dv[c][l] = dv[c];
+                    bi.w_i[c][l] = wi[c];
+                    bi.w_j[c][l] = wj[c];
+                    bi.spring[c][l] = sp[c];
+                }
+                bi.r_i[l] = at(radius, i);
+                bi.r_j[l] = at(radius, j);
+                bi.r_eff[l] = st.r_eff_m;
+                bi.m_eff[l] = st.m_eff_kg;
+                if !one_material {
+                    bi.set_coeffs(
+                        l,
+                        &*coeffs
+                            .as_ptr()
+                            .add(at(material, i) as usize * nm + at(material, j) as usize),
+                    );
+                }
+            }
+        }
+        kernel::contact_batch(avx2, &bi, dt, &mut bo);
+        for (l, &k) in batch.iter().enumerate() {
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            let delta = bo.delta[l];
+            let r_min = bi.r_i[l].min(bi.r_j[l]);
+            if delta > limit * r_min {
+                let frac = delta / r_min;
+                if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                    worst = Some((frac, k, delta));
+                }
+            }
+            let v = |a: &[[f64; LANES]; 3]| Vector3::new(a[0][l], a[1][l], a[2][l]);
+            // SAFETY: k < chunk length.
+            unsafe {
+                *spring.as_mut_ptr().add(k) = v(&bo.spring);
+                *out.as_mut_ptr().add(k) = PairOut {
+                    force: v(&bo.force),
+                    n_cross_ft: v(&bo.n_cross_ft),
+                    arm_m: [bo.arm_i[l], bo.arm_j[l]],
+                };
+            }
+        }
+    }
+    worst
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn touching_pairs(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if kernel::detect_avx2() {
+            // SAFETY: AVX2 is present (detected).
+            return unsafe {
+                touching_pairs_avx2(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+            };
+        }
+    }
+    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
+/// [`touching_pairs`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn touching_pairs_avx2(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
+/// First sweep of the pair pass over one chunk: which listed pairs touch. Writes their indices
+/// (within the chunk) to the front of `touching` and returns their count; clears the spring
+/// and the output record of a pair that stopped touching. A function of its own so that its
+/// loop keeps its pointers in registers.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn touching_pairs_body(
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+    );
+    let mut m = 0usize;
+    for k in 0..len {
+        // SAFETY: k < len, the common length (asserted); pi and pj name particles of `pos`
+        // (the list was built for these particles; the count is checked in `step`).
+        unsafe {
+            let (i, j) = (at(pi, k) as usize, at(pj, k) as usize);
+            debug_assert!(i < pos.len() && j < pos.len());
+            let d = wrap.apply(*pos.get_unchecked(j) - *pos.get_unchecked(i));
+            // Not `<`: a NaN distance counts as touching, so the guards see it.
+            let apart = d.norm_squared() >= at(cut2, k);
+            let on = !apart;
+            // m <= k < len.
+            *touching.get_unchecked_mut(m) = k as u32;
+            m += on as usize;
+            let was = active.get_unchecked_mut(k);
+            if *was && !on {
+                *spring.get_unchecked_mut(k) = Vector3::zeros();
+                *out.get_unchecked_mut(k) = PairOut::default();
+            }
+            *was = on;
+        }
+    }
+    m
 }
 
 /// `s[i]` without the bounds check, for the hot loops.
