@@ -115,19 +115,13 @@ pub struct CollapseResult {
     pressure: Option<Vec<f64>>,
 }
 
-/// Linear interpolation of `y(x)` at `at` (x increasing); NaN outside.
+/// `y(x)` at `at` (x increasing), linearly interpolated; NaN outside the series (a run that
+/// ended before `at` has no value there).
 fn interpolate(x: &[f64], y: &[f64], at: f64) -> f64 {
-    for i in 1..x.len() {
-        if x[i] >= at && x[i - 1] <= at {
-            let w = if x[i] > x[i - 1] {
-                (at - x[i - 1]) / (x[i] - x[i - 1])
-            } else {
-                0.0
-            };
-            return y[i - 1] + w * (y[i] - y[i - 1]);
-        }
+    match (x.first(), x.last()) {
+        (Some(&x0), Some(&x1)) if at >= x0 && at <= x1 => crate::output::summary::interp(x, y, at),
+        _ => f64::NAN,
     }
-    f64::NAN
 }
 
 /// Write the variant job of `job_path` for (`cpd`, `sub`) into `jobs_dir`; returns its path

@@ -88,7 +88,9 @@ pub fn time_to_fraction(
     }
 }
 
-fn interp(time_s: &[f64], values: &[f64], t: f64) -> f64 {
+/// `values` at time `t`, linearly interpolated between samples (`time_s` increasing, not
+/// empty); clamped to the first and last value outside the series.
+pub fn interp(time_s: &[f64], values: &[f64], t: f64) -> f64 {
     let k = time_s.partition_point(|&x| x < t);
     if k == 0 {
         return values[0];
