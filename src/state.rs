@@ -144,6 +144,19 @@ pub struct InsertionModel {
     pub seed: u64,
     /// Grains to insert in all.
     pub count: usize,
+    /// Height (m) of the layer each wave is poured into above the grains already there; `None`:
+    /// up to the top of the region.
+    pub wave_height_m: Option<f64>,
+}
+
+impl InsertionModel {
+    /// Top (m) of the layer the wave poured above `floor_y_m` fills.
+    fn wave_top_m(&self, floor_y_m: f64) -> f64 {
+        match self.wave_height_m {
+            Some(h) => (floor_y_m.max(self.min_m[1]) + h).min(self.max_m[1]),
+            None => self.max_m[1],
+        }
+    }
 }
 
 /// Solid fraction a wave fills its region to: below the random-sequential-addition stall (0.38)
@@ -417,6 +430,7 @@ impl Model {
                                     .map_or(2500.0, |m| m.density_kg_m3),
                                 seed: i.seed,
                                 count: i.count,
+                                wave_height_m: i.wave_height_m,
                             }
                         })
                     })
@@ -497,17 +511,19 @@ fn insert_wave(
 ) -> Result<(Particles, usize), StateError> {
     let mut min = im.min_m;
     min[1] = floor_y_m.max(im.min_m[1]);
-    let vol: f64 = (0..3).map(|a| (im.max_m[a] - min[a]).max(0.0)).product();
+    let mut max = im.max_m;
+    max[1] = im.wave_top_m(floor_y_m);
+    let vol: f64 = (0..3).map(|a| (max[a] - min[a]).max(0.0)).product();
     let cap = (WAVE_SOLID_FRACTION * vol / im.mean_volume_m3).floor() as usize;
     let n = count.min(cap);
-    if n == 0 || im.max_m[1] - min[1] < 1.5 * im.d_max_m {
+    if n == 0 || max[1] - min[1] < 1.5 * im.d_max_m {
         return Ok((Particles::default(), count));
     }
     let spec = crate::scene::insert::InsertSpec {
         count: n,
         diameter: im.diameter,
         region_min_m: Vector3::from(min),
-        region_max_m: Vector3::from(im.max_m),
+        region_max_m: Vector3::from(max),
         density_kg_m3: im.density_kg_m3,
         material: 0,
         seed: im.seed.wrapping_add(wave as u64),
@@ -526,7 +542,7 @@ fn wave_fall_time_s(im: &InsertionModel, floor_y_m: f64, model: &Model) -> f64 {
         .as_ref()
         .map_or(9.81, |d| d.params.gravity_m_s2.norm())
         .max(1e-9);
-    let h = (im.max_m[1] - floor_y_m.max(im.min_m[1])).max(0.0);
+    let h = (im.wave_top_m(floor_y_m) - floor_y_m.max(im.min_m[1])).max(0.0);
     (2.0 * h / g).sqrt()
 }
 
@@ -580,6 +596,19 @@ impl State {
                 if let Some(im) = &model.insertion {
                     let (wave, left) =
                         insert_wave(im, im.min_m[1], im.count, 0, 0, model, &probe_dem.walls)?;
+                    if wave.is_empty() && im.count > 0 {
+                        return Err(StateError::Scene(format!(
+                            "particles.insert: the region (y {:.4e} to {:.4e} m) has no room for one wave of grains of diameter {:.3e} m: its free height must be at least 1.5 diameters and its volume must hold a grain at a solid fraction of {WAVE_SOLID_FRACTION}",
+                            im.min_m[1], im.wave_top_m(im.min_m[1]), im.d_max_m
+                        )));
+                    }
+                    if left > 0 && model.deposition.is_none() {
+                        return Err(StateError::Scene(format!(
+                            "particles.insert: {} grains need several waves (the first holds {}); later waves are poured only by a deposition: set `time.settle_kinetic_energy` or `particles.insert.trim_above`, or enlarge the region",
+                            im.count,
+                            wave.len()
+                        )));
+                    }
                     if left > 0 {
                         pending = Some(PendingInsert {
                             remaining: left,
@@ -850,6 +879,15 @@ impl State {
                             model,
                             &walls,
                         ) {
+                            Ok((_, left)) if left == pend.remaining => {
+                                // Nothing fitted above the grains already there: the region is
+                                // full. Stop pouring and say so (never a silently short column).
+                                tracing::warn!(
+                                    "deposition: no room left in the insertion region above y = {:.2} mm: {left} grains not poured",
+                                    floor * 1e3
+                                );
+                                self.pending = None;
+                            }
                             Ok((wave, left)) => {
                                 let n = wave.len();
                                 if n > 0 {

@@ -78,3 +78,17 @@ fn usage_errors_exit_2() {
         .unwrap();
     assert_eq!(code(&o), 2, "{}", text(&o));
 }
+
+#[test]
+fn grains_needing_several_waves_without_a_deposition_exit_2() {
+    // 600 grains in a 10 x 10 x 4 mm region need two waves (one holds 447 at a solid fraction of
+    // 0.30), and only a deposition pours later waves: without `settle_kinetic_energy` or
+    // `trim_above` the run used to go on silently with 447 grains.
+    let dir = tempfile::tempdir().unwrap();
+    let job = write(dir.path(), "waves.toml", &dry_job("waves", 0.01, 0.005, 600));
+    let o = run(&job, &dir.path().join("runs"), &[]);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("several waves") && t.contains("settle_kinetic_energy"), "{t}");
+    assert!(!t.contains("panicked"), "{t}");
+}

@@ -375,6 +375,34 @@ fn trim_above_outside_domain() {
 }
 
 #[test]
+fn insert_region_too_thin_to_pour() {
+    // 1 mm tall: wider than a grain, but a poured layer needs 1.5 diameters (1.2 mm); before the
+    // check such a region silently received no grain at all.
+    let t = mutate("max = [0.005, 0.008, 0.004]", "max = [0.005, 0.001, 0.004]");
+    let e = expect_at(&t, "particles.insert.region.max[1]", "region");
+    assert!(e.to_string().contains("1.5 diameters"), "{e}");
+}
+
+#[test]
+fn wave_height_below_one_and_a_half_diameters() {
+    let t = mutate(
+        "trim_above = 0.006",
+        "trim_above = 0.006\nwave_height = 0.001",
+    );
+    let e = expect_at(&t, "particles.insert.wave_height", "wave_height");
+    assert!(e.to_string().contains("allowed"), "{e}");
+}
+
+#[test]
+fn wave_height_taller_than_region() {
+    let t = mutate(
+        "trim_above = 0.006",
+        "trim_above = 0.006\nwave_height = 0.02",
+    );
+    expect_at(&t, "particles.insert.wave_height", "wave_height");
+}
+
+#[test]
 fn wall_zero_normal() {
     expect_at(
         &mutate("normal = [-1.0, 0.0, 0.0]", "normal = [0.0, 0.0, 0.0]"),

@@ -261,6 +261,11 @@ pub struct InsertSpec {
     /// Trim height (m) applied once settled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trim_above: Option<f64>,
+    /// Height (m) of the layer each wave of a deposition is poured into, just above the grains
+    /// already there (default: the whole free height of the region). Lower waves land slower
+    /// and pack looser: impacts at sqrt(2 g h) compact a frictional packing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wave_height: Option<f64>,
 }
 
 fn default_seed() -> u64 {
@@ -769,6 +774,7 @@ impl JobSpec {
                 max_m: ins.region.max,
                 count: ins.count as usize,
                 seed: ins.seed,
+                wave_height_m: ins.wave_height,
             });
             let placed = p
                 .place

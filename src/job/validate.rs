@@ -388,6 +388,35 @@ pub fn validate(spec: &JobSpec, map: &SourceMap<'_>) -> Vec<Issue> {
                         ok = false;
                     }
                 }
+                // Waves are poured into layers at least 1.5 diameters tall (state.rs,
+                // insert_wave): a thinner region would silently receive no grain.
+                if ok && hi[1] - lo[1] < 1.5 * d_max {
+                    v.err(
+                        "particles.insert.region.max[1]",
+                        Some(format!("{}", hi[1])),
+                        format!(
+                            "the region is {} m tall; grains are poured in layers at least 1.5 diameters ({} m) tall",
+                            hi[1] - lo[1],
+                            1.5 * d_max
+                        ),
+                    );
+                    ok = false;
+                }
+                if let Some(h) = ins.wave_height {
+                    if v.finite("particles.insert.wave_height", h)
+                        && (h < 1.5 * d_max || h > hi[1] - lo[1])
+                    {
+                        v.err(
+                            "particles.insert.wave_height",
+                            Some(format!("{h}")),
+                            format!(
+                                "the height (m) of each poured layer: allowed 1.5 diameters ({}) <= wave_height <= the region's height ({})",
+                                1.5 * d_max,
+                                hi[1] - lo[1]
+                            ),
+                        );
+                    }
+                }
             }
             if ok && d_min.is_finite() && d_min > 0.0 {
                 let vol = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]);

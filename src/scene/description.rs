@@ -243,6 +243,10 @@ pub struct Insertion {
     pub count: usize,
     /// Seed of the insertion's random stream.
     pub seed: u64,
+    /// Height (m) of the layer each wave is poured into above the grains already there; `None`:
+    /// the whole free height of the region.
+    #[serde(default)]
+    pub wave_height_m: Option<f64>,
 }
 
 /// An explicitly placed particle (validation scenes).
