@@ -85,10 +85,17 @@ fn grains_needing_several_waves_without_a_deposition_exit_2() {
     // 0.30), and only a deposition pours later waves: without `settle_kinetic_energy` or
     // `trim_above` the run used to go on silently with 447 grains.
     let dir = tempfile::tempdir().unwrap();
-    let job = write(dir.path(), "waves.toml", &dry_job("waves", 0.01, 0.005, 600));
+    let job = write(
+        dir.path(),
+        "waves.toml",
+        &dry_job("waves", 0.01, 0.005, 600),
+    );
     let o = run(&job, &dir.path().join("runs"), &[]);
     assert_eq!(code(&o), 2, "{}", text(&o));
     let t = text(&o);
-    assert!(t.contains("several waves") && t.contains("settle_kinetic_energy"), "{t}");
+    assert!(
+        t.contains("several waves") && t.contains("settle_kinetic_energy"),
+        "{t}"
+    );
     assert!(!t.contains("panicked"), "{t}");
 }

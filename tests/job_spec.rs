@@ -46,16 +46,17 @@ fn paper_collapse_derived_parameters() {
     let (spec, _) = load_merged(jobs("paper/collapse-loose.toml")).unwrap();
     let scene = spec.to_scene().unwrap();
     let f = scene.fluid.as_ref().unwrap();
-    // dx = d / 20; dt = 0.1 dx / 0.2 m/s; tau = 1/2 + 3 nu dt / dx^2 (units.rs).
+    // dx = d / 20; tau = 0.6 given, dt = (tau - 1/2) dx^2 / (3 nu) (units.rs).
     assert!(rel(f.units.dx_m, 4e-5) < 1e-12);
-    assert!(rel(f.units.dt_s, 2e-5) < 1e-12);
-    assert!(rel(f.units.tau, 0.875) < 1e-12);
+    let dt = 0.1 * 4e-5 * 4e-5 / (3.0 * 1e-5);
+    assert!(rel(f.units.dt_s, dt) < 1e-12);
+    assert!(rel(f.units.tau, 0.6) < 1e-12);
     assert_eq!(f.grid, [2000, 750, 200]);
     assert_eq!(f.collision, Collision::Bgk);
     assert_eq!(f.probes_m, vec![[0.004, 0.0038, 0.004]]);
     let dem = scene.dem.unwrap();
     assert_eq!(dem.substeps, 100);
-    assert!(rel(dem.dt_s, 2e-7) < 1e-12);
+    assert!(rel(dem.dt_s, dt / 100.0) < 1e-12);
     // validation.md §4: dt_R = 3.42e-6 s for the paper's grains.
     assert!((dem.rayleigh_time_s - 3.42e-6).abs() < 0.01e-6);
     let p = scene.particles.as_ref().unwrap();
@@ -77,10 +78,12 @@ fn paper_collapse_derived_parameters() {
     )
     .unwrap();
     assert_eq!(r.memory.distributions, 19 * 300_000_000 * 4);
-    assert_eq!(r.fluid_steps, 95_200);
-    assert_eq!(r.dem_steps, 9_520_000);
-    assert!(rel(r.expected_mach.unwrap(), 0.1 * 3f64.sqrt()) < 1e-9);
-    let expect = 3e8 * 95_200.0 / 1e8 + r.particles as f64 * 9.52e6 / 1e7;
+    assert_eq!(r.fluid_steps, 357_000);
+    assert_eq!(r.dem_steps, 35_700_000);
+    // With tau given, the expected speed is the settling estimate sqrt(g d (rho_p/rho_f - 1)).
+    let u = (9.81f64 * 0.8e-3 * 1.5).sqrt();
+    assert!(rel(r.expected_mach.unwrap(), u * dt / 4e-5 * 3f64.sqrt()) < 1e-9);
+    let expect = 3e8 * 357_000.0 / 1e8 + r.particles as f64 * 3.57e7 / 1e7;
     assert!(rel(r.runtime_s, expect) < 1e-9);
 }
 
@@ -114,16 +117,16 @@ fn paper_deposition_dry_auto_step() {
 
 #[test]
 fn quick_collapse_auto_substeps() {
-    // The quick job fixes 10 sub-steps (0.29 dt_R of its fluid dt of 1e-4 s); the same job with
-    // `auto` gets ceil(fluid dt / (0.2 dt_R)) = 15, and the DEM step is then within 0.2 dt_R.
+    // The quick job fixes 4 sub-steps (0.24 dt_R of its fluid dt of 3.33e-5 s); the same job
+    // with `auto` gets ceil(fluid dt / (0.2 dt_R)) = 5, and the DEM step is then within 0.2 dt_R.
     let (spec, _) = load_merged(jobs("quick/collapse-dense.toml")).unwrap();
     let scene = spec.to_scene().unwrap();
     let f = scene.fluid.as_ref().unwrap();
     let dem = scene.dem.unwrap();
     let t_r = rayleigh_time_s(0.4e-3, 2500.0, 1e7, 0.24);
-    assert_eq!(dem.substeps, 10);
+    assert_eq!(dem.substeps, 4);
     assert!(dem.fraction_of_rayleigh() < 0.3);
-    assert_eq!(f.grid, [240, 144, 20]);
+    assert_eq!(f.grid, [240, 132, 20]);
 
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(
@@ -151,7 +154,7 @@ fn quick_collapse_auto_substeps() {
     let dem = scene.dem.unwrap();
     let n = (f.units.dt_s / (0.2 * t_r)).ceil() as u32;
     assert_eq!(dem.substeps, n);
-    assert_eq!(n, 15);
+    assert_eq!(n, 5);
     assert!(dem.fraction_of_rayleigh() <= 0.2 + 1e-12);
     assert!(rel(dem.dt_s * n as f64, f.units.dt_s) < 1e-12);
 }

@@ -144,13 +144,15 @@ end = 0.01
 }
 
 /// The artificial-compressibility warning: the lattice bulk modulus rho c_s^2 (dx/dt)^2 against
-/// the buoyant stress 0.6 (rho_p - rho_f) g H = 265 Pa of a 30 mm bed. max_velocity 0.1 m/s
-/// gives dx/dt = 1 m/s, K_f = 333 Pa (ratio 1.3: warned); 0.2 m/s gives 1333 Pa (5.03: not).
+/// the buoyant stress 0.6 (rho_p - rho_f) g H = 265 Pa of a 30 mm bed, warned below 50 times
+/// (docs/accuracy.md, "Artificial compressibility": at 5 times the dense column's suction was
+/// a quarter of that at 74 times). max_velocity 0.2 m/s gives dx/dt = 2 m/s, K_f = 1333 Pa
+/// (ratio 5.0: warned); 0.8 m/s gives 21.3 kPa (80: not warned).
 #[test]
 fn compressibility_warning_follows_the_bulk_modulus() {
-    let soft = check(&column(0.1));
+    let soft = check(&column(0.2));
     assert!(soft.contains("bulk modulus"), "{soft}");
-    assert!(soft.contains("333 Pa"), "{soft}");
-    let stiff = check(&column(0.2));
+    assert!(soft.contains("1333 Pa"), "{soft}");
+    let stiff = check(&column(0.8));
     assert!(!stiff.contains("bulk modulus"), "{stiff}");
 }

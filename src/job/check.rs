@@ -40,8 +40,10 @@ impl Default for Speeds {
 /// displacement since the fork) plus id and material.
 /// Smallest ratio of the lattice fluid's bulk modulus to the buoyant stress under a bed as tall
 /// as the tank before `check` warns (see the artificial-compressibility check in
-/// [`report_with`]).
-pub const COMPRESSIBILITY_RATIO_MIN: f64 = 5.0;
+/// [`report_with`]). Measured on the quick dense collapse (docs/accuracy.md, "Artificial
+/// compressibility"): the suction at the probe grew from -7 Pa at a ratio of 5 to -18 Pa at 21
+/// and -30 Pa at 74, and only the stiffest fluid kept the column standing as in the paper.
+pub const COMPRESSIBILITY_RATIO_MIN: f64 = 50.0;
 
 pub const BYTES_PER_PARTICLE: usize = 40 * 8 + 16;
 /// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
