@@ -616,6 +616,21 @@ fn missing_parent() {
 }
 
 #[test]
+fn fork_that_renames_the_gate_is_rejected() {
+    // A renamed gate would be added next to the parent's, which would then never be removed:
+    // the column would stand behind it for the whole "collapse".
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), "parent.toml", &parent_text());
+    let text = child_text("parent.toml").replace("name = \"gate\"", "name = \"gate2\"");
+    let child = write(dir.path(), "child.toml", &text);
+    let e = load_merged(&child).unwrap_err();
+    println!("{e}");
+    assert_eq!(e.issues()[0].key, "walls[0].name");
+    assert_eq!(e.issues()[0].line, Some(line_of(&text, "name = \"gate2\"")));
+    assert!(e.to_string().contains("`gate`") && e.to_string().contains("merge by name"));
+}
+
+#[test]
 fn fork_that_changes_the_domain() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), "parent.toml", &parent_text());

@@ -229,6 +229,23 @@ pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
             ));
         }
     }
+    // Walls merge by name. A new wall on the very plane of a parent wall is almost always a
+    // renamed gate: both would exist, and removing the new one would leave the parent's in place.
+    for (i, w) in child.walls.iter().enumerate() {
+        if parent.walls.iter().any(|p| p.name == w.name) {
+            continue;
+        }
+        if let Some(p) = parent.walls.iter().find(|p| same_plane(p, w)) {
+            issues.push(map.issue(
+                &format!("walls[{i}].name"),
+                Some(format!("\"{}\"", w.name)),
+                format!(
+                    "this wall lies on the plane of the parent {parent_name}'s wall `{}`, under another name: walls merge by name, so both would exist (and `{}` would stay); name it \"{}\" to replace it",
+                    p.name, p.name, p.name
+                ),
+            ));
+        }
+    }
     if issues.is_empty() {
         Ok(())
     } else {
@@ -237,6 +254,17 @@ pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
             issues,
         })
     }
+}
+
+/// Whether two walls are the same plane (same unit normal and a point of one on the other).
+fn same_plane(a: &super::spec::WallSpec, b: &super::spec::WallSpec) -> bool {
+    let unit = |n: [f64; 3]| {
+        let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        [n[0] / l, n[1] / l, n[2] / l]
+    };
+    let (na, nb) = (unit(a.normal), unit(b.normal));
+    let d: f64 = (0..3).map(|k| (b.point[k] - a.point[k]) * na[k]).sum();
+    (0..3).all(|k| (na[k] - nb[k]).abs() < 1e-12) && d.abs() < 1e-12
 }
 
 /// Check the fork rules and build the job the fork runs: inherited tables filled in from the
