@@ -255,3 +255,130 @@ fn coupled_step_table() {
         }
     }
 }
+
+/// The quick collapse's own coupled step, phase by phase, on its real packing: the job
+/// `COUPLING_JOB` (default jobs/quick/collapse-dense.toml) forked from the deposition checkpoint
+/// `COUPLING_PARENT` (default runs/quick-deposition-dense/checkpoints/final.lbdem), advanced
+/// `COUPLING_WARMUP` steps (default 300, so the gate is gone and the grains move), then
+/// `COUPLING_STEPS` steps (default 40) timed phase by phase: build, fluid step with the covered
+/// cells, forces, DEM sub-steps; and the same number of plain fluid steps on a copy of the
+/// lattice (no covered cells). Prints milliseconds per fluid step (means). Run with
+/// `cargo test --release --test coupling_bench quick_collapse_breakdown -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn quick_collapse_breakdown() {
+    use lbdem::coupling::Coupling;
+    use lbdem::lbm::PartialSolid;
+    use lbdem::state::{Model, State};
+    use std::path::Path;
+    use std::time::Instant;
+    let env = |k: &str, d: &str| std::env::var(k).unwrap_or_else(|_| d.to_string());
+    let job_path = env("COUPLING_JOB", "jobs/quick/collapse-dense.toml");
+    let parent = env(
+        "COUPLING_PARENT",
+        "runs/quick-deposition-dense/checkpoints/final.lbdem",
+    );
+    let warm: u64 = env("COUPLING_WARMUP", "300").parse().unwrap();
+    let steps: usize = env("COUPLING_STEPS", "40").parse().unwrap();
+    let job = lbdem::job::load_job(Path::new(&job_path)).expect("job");
+    let scene = job.to_scene().expect("scene");
+    let model = Model::from_scene(&scene).expect("model");
+    let ck = lbdem::checkpoint::Checkpoint::open(Path::new(&parent)).expect("parent checkpoint");
+    let parent_state = State::from_checkpoint_any(&ck).expect("parent state");
+    let mut state = State::fork(parent_state, &scene, &model).expect("fork");
+    let t0 = Instant::now();
+    state.advance(&model, warm).expect("warm-up");
+    let warm_s = t0.elapsed().as_secs_f64();
+    let fm = model.fluid.as_ref().unwrap();
+    let dm = model.dem.as_ref().unwrap();
+    let mut plain = state.fluid.clone().unwrap();
+    let mut empty = PartialSolid::new();
+    let mut c = Coupling::new();
+    let mut psm = PartialSolid::new();
+    // Wall and process CPU seconds per phase: [plain, build, PSM step, forces, DEM]. On a shared
+    // machine the CPU time (all threads) is the steadier measure of work.
+    let mut wall = [0.0f64; 5];
+    let mut cpu = [0.0f64; 5];
+    let cpu_s = || {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid out pointer.
+        unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+        ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+    };
+    for _ in 0..steps {
+        let (Some(fluid), Some(dem)) = (state.fluid.as_mut(), state.dem.as_mut()) else {
+            panic!("coupled state");
+        };
+        let mut marks = [(Instant::now(), cpu_s()); 6];
+        plain.step(&fm.params, &mut empty);
+        marks[1] = (Instant::now(), cpu_s());
+        let p = &mut dem.particles;
+        c.build(
+            fm.grid.n,
+            fm.grid.periodic,
+            &fm.units,
+            &fm.coupling,
+            &p.pos,
+            &p.vel,
+            &p.omega,
+            &p.radius,
+            &mut psm,
+        );
+        marks[2] = (Instant::now(), cpu_s());
+        fluid.step(&fm.params, &mut psm);
+        marks[3] = (Instant::now(), cpu_s());
+        c.forces(
+            &psm,
+            &fm.units,
+            &p.pos,
+            fm.grid.n,
+            fm.grid.periodic,
+            &mut p.force_ext,
+            &mut p.torque_ext,
+        );
+        marks[4] = (Instant::now(), cpu_s());
+        dem.step(&dm.params, dm.substeps).expect("dem");
+        marks[5] = (Instant::now(), cpu_s());
+        for k in 0..5 {
+            wall[k] += (marks[k + 1].0 - marks[k].0).as_secs_f64();
+            cpu[k] += marks[k + 1].1 - marks[k].1;
+        }
+    }
+    let t1 = Instant::now();
+    state.advance(&model, steps as u64).expect("advance");
+    let adv = t1.elapsed().as_secs_f64();
+    let ms = |s: f64| 1e3 * s / steps as f64;
+    let np = state.dem.as_ref().unwrap().particles.pos.len();
+    println!(
+        "{job_path}: {} grains, lattice {:?}, {} covered cells, {} entries, {} threads; warm-up {warm} steps in {warm_s:.1} s",
+        np,
+        fm.grid.n,
+        psm.len(),
+        psm.entry_particle.len(),
+        rayon::current_num_threads()
+    );
+    for (what, t) in [("wall", wall), ("CPU", cpu)] {
+        let [tplain, tb, tp, tf, td] = t;
+        println!(
+            "{what} ms per fluid step: build {:.2}, fluid step with PSM {:.2} (plain {:.2}, solid collision {:.2}), forces {:.2}, DEM ({} sub-steps) {:.2}; sum {:.2}",
+            ms(tb),
+            ms(tp),
+            ms(tplain),
+            ms(tp - tplain),
+            ms(tf),
+            dm.substeps,
+            ms(td),
+            ms(tb + tp + tf + td),
+        );
+    }
+    println!("State::advance: {:.2} ms per fluid step (wall)", ms(adv));
+    // The state after the timed steps: equal hashes mean bitwise the same evolution.
+    println!(
+        "state hash after {} steps: {:016x}",
+        warm + 2 * steps as u64,
+        state.state_hash()
+    );
+}

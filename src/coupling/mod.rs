@@ -312,6 +312,8 @@ pub fn auto_substeps(fluid_dt_s: f64, dem_dt_limit_s: f64) -> usize {
 struct LatticeParticle {
     centre: [f64; 3],
     radius: f64,
+    /// The linear estimate's bias-free radius R - 1/(12 R) (module docs), computed once.
+    r_eff: f64,
     vel: [f64; 3],
     omega: [f64; 3],
 }
@@ -326,31 +328,54 @@ struct Piece {
     xc: f64,
     dy: f64,
     dz: f64,
-    /// Where the piece's `len` solid fractions start in `ChunkOut::eps`.
+    /// Where the piece's `len` solid fractions start in `RowChunk::eps`.
     eps_off: u32,
 }
 
-/// Output of one chunk of rows, in canonical order; copied into the `PartialSolid`.
+/// One chunk of rows of the build: its scratch (kept between steps, so no allocation once the
+/// largest configuration has been seen) and where its output goes in the CSR.
 #[derive(Clone, Debug, Default)]
-struct ChunkOut {
-    cells: Vec<u32>,
-    /// Entries per cell, same length as `cells`.
-    counts: Vec<u32>,
-    particle: Vec<u32>,
-    b: Vec<f64>,
-    us: Vec<[f64; 3]>,
-    /// Row scratch: the pieces of the current row.
+struct RowChunk {
+    /// The pieces of every row of the chunk, row after row, in particle order within a row.
     pieces: Vec<Piece>,
-    /// Row scratch: a group's pieces in particle order.
-    group: Vec<Piece>,
-    /// Row scratch: solid fraction of every cell of every piece.
+    /// Per row of the chunk: the end of its pieces in `pieces`.
+    row_end: Vec<u32>,
+    /// Per row of the chunk: the x range [lo, hi) its pieces span.
+    row_span: Vec<[u32; 2]>,
+    /// Solid fraction of every cell of every piece (from `Piece::eps_off`).
     eps: Vec<f64>,
-    /// Row scratch: the cut cells of one piece (indices into `eps`).
+    /// Covered cells and entries of the chunk (counted in the first pass).
+    ncells: usize,
+    nentries: usize,
+    /// The chunk's first cell and first entry in the CSR (prefix sums over the chunks).
+    cell_base: usize,
+    entry_base: usize,
+    /// Per cell of a row (length nx): entries counted, then the next entry slot; all zero
+    /// between rows.
+    slot: Vec<u32>,
+    /// The cells of the row being written that hold several entries: (first entry, count).
+    multi: Vec<(u32, u32)>,
+    /// Piece scratch: the cut cells of one piece (indices into `eps`).
     cut: Vec<u32>,
-    /// Row scratch: sub-sample counts per cell of a piece, and their difference array.
+    /// Piece scratch: sub-sample counts per cell of a piece, and their difference array.
     part: Vec<i64>,
     diff: Vec<i64>,
 }
+
+/// Raw pointers to the CSR arrays of the `PartialSolid` being filled. Each chunk of rows
+/// writes only its own cells `cell_base..cell_base + ncells` and entries
+/// `entry_base..entry_base + nentries`, disjoint by construction (prefix sums of the counts).
+#[derive(Clone, Copy)]
+struct CsrOut {
+    cells: *mut u32,
+    start: *mut u32,
+    particle: *mut u32,
+    b: *mut f64,
+    us: *mut [f64; 3],
+}
+// SAFETY: the pointers are only written through at disjoint indices (above).
+unsafe impl Send for CsrOut {}
+unsafe impl Sync for CsrOut {}
 
 /// The coupling's scratch: buffers reused every fluid step (no allocation in steady state).
 #[derive(Clone, Debug, Default)]
@@ -359,9 +384,17 @@ pub struct Coupling {
     /// Row -> particles CSR (rows y + ny z), particle indices increasing within a row.
     row_start: Vec<u32>,
     row_particles: Vec<u32>,
-    chunks: Vec<ChunkOut>,
+    /// Centre (y, z) and radius of every particle when the rows were last binned.
+    binned: Vec<[f64; 3]>,
+    /// Lattice size and periodicity the bins were made for.
+    binned_grid: Option<([usize; 3], [bool; 3])>,
+    /// How many times the rows were binned (diagnostics: [`Coupling::rebins`]).
+    rebins: u64,
+    chunks: Vec<RowChunk>,
     /// Per entry-chunk partial force and torque (lattice), `FORCE_CHUNKS x particles`.
     partial: Vec<[f64; 6]>,
+    /// Particle centres in lattice units (forces).
+    centre: Vec<[f64; 3]>,
 }
 
 /// Rows per build chunk are chosen so that there are about this many chunks (load balance for
@@ -370,6 +403,9 @@ const BUILD_CHUNKS: usize = 256;
 /// Maximum number of fixed entry chunks of the force reduction; the count depends only on the
 /// number of entries, never on the thread count (determinism).
 const FORCE_CHUNKS: usize = 32;
+/// How far (cells, in y and z) a particle may move before the row bins are made afresh; the
+/// bins list every particle within this distance of a row (see `Coupling::build`).
+const BIN_SKIN: f64 = 0.3;
 /// Entries per force chunk below which fewer chunks are used.
 const FORCE_CHUNK_MIN: usize = 1 << 15;
 
@@ -434,7 +470,6 @@ impl Coupling {
         let nrows = ny * nz;
         if np == 0 || nx == 0 || nrows == 0 {
             psm.clear();
-            self.chunks.iter_mut().for_each(|c| c.clear_out());
             return;
         }
 
@@ -442,26 +477,114 @@ impl Coupling {
         let inv_dx = 1.0 / units.dx_m;
         let vscale = units.dt_s / units.dx_m;
         self.particles.clear();
-        self.particles.extend((0..np).map(|p| LatticeParticle {
-            centre: [
-                pos_m[p].x * inv_dx,
-                pos_m[p].y * inv_dx,
-                pos_m[p].z * inv_dx,
-            ],
-            radius: radius_m[p] * inv_dx,
-            vel: [
-                vel_m_s[p].x * vscale,
-                vel_m_s[p].y * vscale,
-                vel_m_s[p].z * vscale,
-            ],
-            omega: [
-                omega_rad_s[p].x * units.dt_s,
-                omega_rad_s[p].y * units.dt_s,
-                omega_rad_s[p].z * units.dt_s,
-            ],
+        self.particles.extend((0..np).map(|p| {
+            let radius = radius_m[p] * inv_dx;
+            LatticeParticle {
+                centre: [
+                    pos_m[p].x * inv_dx,
+                    pos_m[p].y * inv_dx,
+                    pos_m[p].z * inv_dx,
+                ],
+                radius,
+                r_eff: radius - 1.0 / (12.0 * radius),
+                vel: [
+                    vel_m_s[p].x * vscale,
+                    vel_m_s[p].y * vscale,
+                    vel_m_s[p].z * vscale,
+                ],
+                omega: [
+                    omega_rad_s[p].x * units.dt_s,
+                    omega_rad_s[p].y * units.dt_s,
+                    omega_rad_s[p].z * units.dt_s,
+                ],
+            }
         }));
 
-        // 2. Bin particles by the rows their sphere reaches (counting sort, particle order kept).
+        // 2. Bin particles by the rows their sphere, grown by BIN_SKIN, reaches (counting sort,
+        //    particle order kept). The bins are reused while no particle has moved more than
+        //    BIN_SKIN in y, z since they were made: every row a particle reaches now is still
+        //    listed, and the row pass tests each listed particle against its current position,
+        //    so the result is that of binning afresh (only the work is saved).
+        let grid_key = (grid_n, periodic);
+        let stale = self.binned_grid != Some(grid_key)
+            || self.binned.len() != np
+            || self.binned.iter().zip(&self.particles).any(|(b, lp)| {
+                let (dy, dz) = (lp.centre[1] - b[0], lp.centre[2] - b[1]);
+                let moved2 = dy * dy + dz * dz;
+                // A non-finite centre or radius always rebins.
+                moved2.is_nan() || moved2 > BIN_SKIN * BIN_SKIN || lp.radius != b[2]
+            });
+        if stale {
+            self.rebin([ny, nz], [periodic[1], periodic[2]]);
+            self.binned_grid = Some(grid_key);
+            self.rebins += 1;
+        }
+
+        // 3. Rows in parallel chunks, first pass: every row's pieces and solid fractions, and
+        //    the chunk's counts of covered cells and entries.
+        let rows_per_chunk = nrows.div_ceil(BUILD_CHUNKS).max(1);
+        let nchunks = nrows.div_ceil(rows_per_chunk);
+        if self.chunks.len() < nchunks {
+            self.chunks.resize_with(nchunks, RowChunk::default);
+        }
+        let particles = &self.particles;
+        let row_start = &self.row_start;
+        let row_particles = &self.row_particles;
+        let geo = Geometry {
+            n: grid_n,
+            periodic,
+            params: *params,
+        };
+        let chunks = &mut self.chunks[..nchunks];
+        chunks.par_iter_mut().enumerate().for_each(|(c, ch)| {
+            let r0 = c * rows_per_chunk;
+            let r1 = (r0 + rows_per_chunk).min(nrows);
+            ch.measure(r0..r1, row_start, row_particles, particles, &geo);
+        });
+
+        // 4. Each chunk's place in the CSR (prefix sums in chunk order), then the second pass
+        //    writes every chunk's cells and entries straight into the final arrays.
+        let (mut ncells, mut nentries) = (0usize, 0usize);
+        for ch in chunks.iter_mut() {
+            ch.cell_base = ncells;
+            ch.entry_base = nentries;
+            ncells += ch.ncells;
+            nentries += ch.nentries;
+        }
+        // Resize without clearing first: every element below the new lengths is overwritten by
+        // the second pass, so only a growing tail is written twice.
+        psm.cells.resize(ncells, 0);
+        psm.entry_start.resize(ncells + 1, 0);
+        psm.entry_particle.resize(nentries, 0);
+        psm.entry_b.resize(nentries, 0.0);
+        psm.entry_us.resize(nentries, [0.0; 3]);
+        // Only sized: the fluid step writes every entry's momentum before anyone reads it.
+        psm.entry_momentum.resize(nentries, [0.0; 3]);
+        psm.entry_start[ncells] = nentries as u32;
+        let out = CsrOut {
+            cells: psm.cells.as_mut_ptr(),
+            start: psm.entry_start.as_mut_ptr(),
+            particle: psm.entry_particle.as_mut_ptr(),
+            b: psm.entry_b.as_mut_ptr(),
+            us: psm.entry_us.as_mut_ptr(),
+        };
+        chunks.par_iter_mut().enumerate().for_each(|(c, ch)| {
+            let r0 = c * rows_per_chunk;
+            // SAFETY: `out` holds ncells cells and nentries entries, and this chunk writes only
+            // its own ranges (`CsrOut`).
+            unsafe { ch.write(r0, particles, &geo, out) };
+        });
+    }
+
+    /// How many builds binned the particles by rows afresh (the others reused the bins).
+    pub fn rebins(&self) -> u64 {
+        self.rebins
+    }
+
+    /// Bin the particles by the rows (y + ny z) within BIN_SKIN of their sphere.
+    #[inline(never)]
+    fn rebin(&mut self, n: [usize; 2], periodic: [bool; 2]) {
+        let nrows = n[0] * n[1];
         self.row_start.clear();
         self.row_start.resize(nrows + 1, 0);
         for pass in 0..2 {
@@ -474,7 +597,7 @@ impl Coupling {
                 self.row_particles.resize(self.row_start[nrows] as usize, 0);
             }
             for (p, lp) in self.particles.iter().enumerate() {
-                for_each_row(lp, [ny, nz], [periodic[1], periodic[2]], |row| {
+                for_each_row(lp, BIN_SKIN, n, periodic, |row| {
                     if pass == 0 {
                         self.row_start[row + 1] += 1;
                     } else {
@@ -490,61 +613,12 @@ impl Coupling {
             self.row_start[r] = self.row_start[r - 1];
         }
         self.row_start[0] = 0;
-
-        // 3. Rows in parallel chunks.
-        let rows_per_chunk = nrows.div_ceil(BUILD_CHUNKS).max(1);
-        let nchunks = nrows.div_ceil(rows_per_chunk);
-        if self.chunks.len() < nchunks {
-            self.chunks.resize_with(nchunks, ChunkOut::default);
-        }
-        let particles = &self.particles;
-        let row_start = &self.row_start;
-        let row_particles = &self.row_particles;
-        let geo = Geometry {
-            n: grid_n,
-            periodic,
-            params: *params,
-        };
-        self.chunks[..nchunks]
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(c, out)| {
-                out.clear_out();
-                let r0 = c * rows_per_chunk;
-                let r1 = (r0 + rows_per_chunk).min(nrows);
-                for row in r0..r1 {
-                    let list = &row_particles[row_start[row] as usize..row_start[row + 1] as usize];
-                    if !list.is_empty() {
-                        out.process_row(row, list, particles, &geo);
-                    }
-                }
-            });
-        for c in self.chunks[nchunks..].iter_mut() {
-            c.clear_out();
-        }
-
-        // 4. Concatenate into the CSR in chunk order (parallel copy, no allocation).
-        let chunks = &self.chunks[..nchunks];
-        let ncells: usize = chunks.iter().map(|c| c.cells.len()).sum();
-        let nentries: usize = chunks.iter().map(|c| c.particle.len()).sum();
-        // Resize without clearing first: every element below the new lengths is overwritten by
-        // the copy, so only a growing tail is written twice.
-        psm.cells.resize(ncells, 0);
-        psm.entry_start.resize(ncells + 1, 0);
-        psm.entry_particle.resize(nentries, 0);
-        psm.entry_b.resize(nentries, 0.0);
-        psm.entry_us.resize(nentries, [0.0; 3]);
-        // Only sized: the fluid step writes every entry's momentum before anyone reads it.
-        psm.entry_momentum.resize(nentries, [0.0; 3]);
-        psm.entry_start[ncells] = nentries as u32;
-        let dst = Dst {
-            cells: &mut psm.cells[..ncells],
-            start: &mut psm.entry_start[..ncells],
-            particle: &mut psm.entry_particle,
-            b: &mut psm.entry_b,
-            us: &mut psm.entry_us,
-        };
-        copy_chunks(chunks, dst, 0);
+        self.binned.clear();
+        self.binned.extend(
+            self.particles
+                .iter()
+                .map(|lp| [lp.centre[1], lp.centre[2], lp.radius]),
+        );
     }
 
     /// After the fluid step: hydrodynamic force (N) and torque (N m) on every particle,
@@ -587,6 +661,14 @@ impl Coupling {
             let target = (c * per_chunk).min(nentries) as u32;
             entry_start[..ncells].partition_point(|&s| s < target)
         };
+        // Particle centres in lattice units, once (the same product as per entry before).
+        self.centre.clear();
+        self.centre.extend(
+            pos_m[..np]
+                .iter()
+                .map(|p| [p.x * inv_dx, p.y * inv_dx, p.z * inv_dx]),
+        );
+        let centre = &self.centre;
         self.partial
             .par_chunks_mut(np)
             .enumerate()
@@ -597,37 +679,7 @@ impl Coupling {
                 } else {
                     cell_bound(c + 1)
                 };
-                // Cells increase, so the row (and its y, z) changes rarely: divide only then.
-                let mut row_base = usize::MAX / 2;
-                let mut yz = [0.0; 2];
-                for k in k0..k1 {
-                    let cell = psm.cells[k] as usize;
-                    if cell < row_base || cell >= row_base + nx {
-                        let row = cell / nx;
-                        row_base = row * nx;
-                        yz = [(row % ny) as f64 + 0.5, (row / ny) as f64 + 0.5];
-                    }
-                    let x = [(cell - row_base) as f64 + 0.5, yz[0], yz[1]];
-                    for e in psm.entries(k) {
-                        let p = psm.entry_particle[e] as usize;
-                        if p >= np {
-                            continue;
-                        }
-                        let m = psm.entry_momentum[e];
-                        let f = [-m[0], -m[1], -m[2]];
-                        let mut r = [0.0; 3];
-                        for a in 0..3 {
-                            r[a] = min_image(x[a] - pos_m[p][a] * inv_dx, nf[a], periodic[a]);
-                        }
-                        let acc = &mut part[p];
-                        acc[0] += f[0];
-                        acc[1] += f[1];
-                        acc[2] += f[2];
-                        acc[3] += r[1] * f[2] - r[2] * f[1];
-                        acc[4] += r[2] * f[0] - r[0] * f[2];
-                        acc[5] += r[0] * f[1] - r[1] * f[0];
-                    }
-                }
+                force_chunk(psm, k0..k1, centre, [nx, ny], nf, periodic, part);
             });
         let fs = units.force_scale_n();
         let ts = units.torque_scale_nm();
@@ -650,6 +702,60 @@ impl Coupling {
     }
 }
 
+/// Sum minus the momentum of the entries of cells `cells` into per-particle force and torque
+/// (lattice units), in entry order: `part[p]` = (F, T) of particle p from these cells.
+#[inline(never)]
+fn force_chunk(
+    psm: &PartialSolid,
+    cells: std::ops::Range<usize>,
+    centre: &[[f64; 3]],
+    [nx, ny]: [usize; 2],
+    nf: [f64; 3],
+    periodic: [bool; 3],
+    part: &mut [[f64; 6]],
+) {
+    let np = centre.len().min(part.len());
+    let (k0, k1) = (cells.start, cells.end);
+    if k0 >= k1 {
+        return;
+    }
+    let starts = &psm.entry_start[k0..=k1];
+    let particle = &psm.entry_particle;
+    let momentum = &psm.entry_momentum;
+    // Cells increase, so the row (and its y, z) changes rarely: divide only then.
+    let mut row_base = usize::MAX / 2;
+    let mut yz = [0.0; 2];
+    for (k, &cell) in psm.cells[k0..k1].iter().enumerate() {
+        let cell = cell as usize;
+        if cell < row_base || cell >= row_base + nx {
+            let row = cell / nx;
+            row_base = row * nx;
+            yz = [(row % ny) as f64 + 0.5, (row / ny) as f64 + 0.5];
+        }
+        let x = [(cell - row_base) as f64 + 0.5, yz[0], yz[1]];
+        let (e0, e1) = (starts[k] as usize, starts[k + 1] as usize);
+        for (&p, m) in particle[e0..e1].iter().zip(&momentum[e0..e1]) {
+            let p = p as usize;
+            if p >= np {
+                continue;
+            }
+            let f = [-m[0], -m[1], -m[2]];
+            let c = &centre[p];
+            let mut r = [0.0; 3];
+            for a in 0..3 {
+                r[a] = min_image(x[a] - c[a], nf[a], periodic[a]);
+            }
+            let acc = &mut part[p];
+            acc[0] += f[0];
+            acc[1] += f[1];
+            acc[2] += f[2];
+            acc[3] += r[1] * f[2] - r[2] * f[1];
+            acc[4] += r[2] * f[0] - r[0] * f[2];
+            acc[5] += r[0] * f[1] - r[1] * f[0];
+        }
+    }
+}
+
 /// What every row needs besides the particles.
 struct Geometry {
     n: [usize; 3],
@@ -657,17 +763,19 @@ struct Geometry {
     params: CouplingParams,
 }
 
-/// Call `f(row)` for every row (y + ny z) whose cell squares the sphere reaches.
+/// Call `f(row)` for every row (y + ny z) whose cell squares the sphere, grown by `skin`
+/// (plus a hair for round-off), reaches.
 fn for_each_row(
     lp: &LatticeParticle,
+    skin: f64,
     n: [usize; 2],
     periodic: [bool; 2],
     mut f: impl FnMut(usize),
 ) {
-    let r = lp.radius;
-    if !r.is_finite() || r <= 0.0 || !lp.centre.iter().all(|c| c.is_finite()) {
+    if !lp.radius.is_finite() || lp.radius <= 0.0 || !lp.centre.iter().all(|c| c.is_finite()) {
         return;
     }
+    let r = lp.radius * (1.0 + 1e-12) + skin + 1e-12;
     let range = |c: f64, n: usize, per: bool| -> (i64, i64) {
         // Cells [j, j+1] that intersect (c - r, c + r).
         let mut lo = floor_i64(c - r);
@@ -703,17 +811,187 @@ fn for_each_row(
     }
 }
 
-impl ChunkOut {
-    fn clear_out(&mut self) {
-        self.cells.clear();
-        self.counts.clear();
-        self.particle.clear();
-        self.b.clear();
-        self.us.clear();
+impl RowChunk {
+    /// First pass over rows `rows`: the pieces of each row (particle order), their solid
+    /// fractions, and the counts of covered cells and entries of the chunk.
+    #[inline(never)]
+    fn measure(
+        &mut self,
+        rows: std::ops::Range<usize>,
+        row_start: &[u32],
+        row_particles: &[u32],
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+    ) {
+        let nx = geo.n[0];
+        self.pieces.clear();
+        self.row_end.clear();
+        self.row_span.clear();
+        self.eps.clear();
+        self.ncells = 0;
+        self.nentries = 0;
+        if self.slot.len() != nx {
+            self.slot.clear();
+            self.slot.resize(nx, 0);
+        }
+        for row in rows {
+            let list = &row_particles[row_start[row] as usize..row_start[row + 1] as usize];
+            let p0 = self.pieces.len();
+            if !list.is_empty() {
+                self.push_pieces(row, list, particles, geo);
+            }
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            for qi in p0..self.pieces.len() {
+                let off = self.eps.len() as u32;
+                let q = &mut self.pieces[qi];
+                q.eps_off = off;
+                lo = lo.min(q.x0);
+                hi = hi.max(q.x0 + q.len);
+                let q = *q;
+                let lp = &particles[q.particle as usize];
+                piece_fractions(
+                    &q,
+                    lp.radius,
+                    lp.r_eff,
+                    geo.params.method,
+                    &mut self.eps,
+                    &mut self.cut,
+                    &mut self.part,
+                    &mut self.diff,
+                );
+                let eps = &self.eps[off as usize..];
+                let slot = &mut self.slot[q.x0 as usize..(q.x0 + q.len) as usize];
+                for (s, &e) in slot.iter_mut().zip(eps) {
+                    let hit = (e > 0.0) as u32;
+                    *s += hit;
+                    self.nentries += hit as usize;
+                }
+            }
+            if lo < hi {
+                for s in &mut self.slot[lo as usize..hi as usize] {
+                    self.ncells += (*s > 0) as usize;
+                    *s = 0;
+                }
+            } else {
+                (lo, hi) = (0, 0);
+            }
+            self.row_end.push(self.pieces.len() as u32);
+            self.row_span.push([lo, hi]);
+        }
     }
 
-    /// Emit the entries of one row, cells increasing, each cell's entries by particle index.
-    fn process_row(
+    /// Second pass: write the chunk's cells (increasing) and entries (by particle index within
+    /// a cell) into `out` at `cell_base` and `entry_base`, rows from `r0` on as measured. Every
+    /// value is the same function of one cell and one particle as before; a cell whose B sum
+    /// exceeds 1 is scaled down proportionally (summed in entry order).
+    ///
+    /// # Safety
+    /// `out` must be valid for the chunk's ranges, which no other writer touches.
+    #[inline(never)]
+    unsafe fn write(
+        &mut self,
+        r0: usize,
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+        out: CsrOut,
+    ) {
+        let nx = geo.n[0];
+        // The chunk's own parts of the CSR, as slices (no other writer, no aliasing).
+        let (cells, start, particle, bw, us) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
+            )
+        };
+        let (tau, weight) = (geo.params.tau, geo.params.b_weight);
+        let entry_base = self.entry_base as u32;
+        // Next cell and entry of the chunk (local indices).
+        let mut c = 0usize;
+        let mut e = 0u32;
+        let mut p0 = 0usize;
+        let slot = &mut self.slot;
+        for (ri, (&end, &[lo, hi])) in self.row_end.iter().zip(&self.row_span).enumerate() {
+            let pieces = &self.pieces[p0..end as usize];
+            p0 = end as usize;
+            if lo >= hi {
+                continue;
+            }
+            // Entries per cell.
+            for q in pieces {
+                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
+                let s = &mut slot[q.x0 as usize..(q.x0 + q.len) as usize];
+                for (s, &v) in s.iter_mut().zip(eps) {
+                    *s += (v > 0.0) as u32;
+                }
+            }
+            // The row's covered cells, increasing; each cell's counter becomes its next slot.
+            let base = ((r0 + ri) * nx) as u32;
+            self.multi.clear();
+            for x in lo..hi {
+                let n = slot[x as usize];
+                if n == 0 {
+                    continue;
+                }
+                cells[c] = base + x;
+                start[c] = entry_base + e;
+                if n > 1 {
+                    self.multi.push((e, n));
+                }
+                slot[x as usize] = e;
+                e += n;
+                c += 1;
+            }
+            // Entries: pieces in particle order, so each cell's entries come out by particle.
+            for q in pieces {
+                let lp = &particles[q.particle as usize];
+                let (v0, w) = (lp.vel, lp.omega);
+                let (xc, dy, dz) = (q.xc, q.dy, q.dz);
+                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
+                let s = &mut slot[q.x0 as usize..(q.x0 + q.len) as usize];
+                for (i, (&v, s)) in eps.iter().zip(s.iter_mut()).enumerate() {
+                    if v <= 0.0 {
+                        continue;
+                    }
+                    let k = *s as usize;
+                    *s += 1;
+                    let d = [(q.x0 + i as u32) as f64 + 0.5 - xc, dy, dz];
+                    particle[k] = q.particle;
+                    bw[k] = b_weight(v, tau, weight);
+                    us[k] = [
+                        v0[0] + w[1] * d[2] - w[2] * d[1],
+                        v0[1] + w[2] * d[0] - w[0] * d[2],
+                        v0[2] + w[0] * d[1] - w[1] * d[0],
+                    ];
+                }
+            }
+            // Cells shared by several particles: cap the B sum at 1 (module docs).
+            for &(first, n) in &self.multi {
+                let b = &mut bw[first as usize..(first + n) as usize];
+                let mut bsum = 0.0;
+                for &v in b.iter() {
+                    bsum += v;
+                }
+                if bsum > 1.0 {
+                    let s = 1.0 / bsum;
+                    for v in b.iter_mut() {
+                        *v *= s;
+                    }
+                }
+            }
+            for s in &mut slot[lo as usize..hi as usize] {
+                *s = 0;
+            }
+        }
+        debug_assert!(c == self.ncells && e as usize == self.nentries);
+    }
+
+    /// The pieces of one row: every listed particle's chord, split at the box edges on a
+    /// periodic x axis, in particle order.
+    #[inline(never)]
+    fn push_pieces(
         &mut self,
         row: usize,
         list: &[u32],
@@ -723,7 +1001,6 @@ impl ChunkOut {
         let [nx, ny, nz] = geo.n;
         let j = row % ny;
         let k = row / ny;
-        self.pieces.clear();
         for &p in list {
             let lp = &particles[p as usize];
             let dy = min_image(j as f64 + 0.5 - lp.centre[1], ny as f64, geo.periodic[1]);
@@ -738,10 +1015,26 @@ impl ChunkOut {
             let mut lo = floor_i64(xc - hw);
             let mut hi = ceil_i64(xc + hw) - 1;
             let n = nx as i64;
-            if geo.periodic[0] {
-                if hi - lo + 1 > n {
-                    hi = lo + n - 1;
+            if geo.periodic[0] && hi - lo + 1 > n {
+                hi = lo + n - 1;
+            }
+            if let SolidFractionMethod::Analytic = geo.params.method {
+                // Only cells with centre distance below R_eff + 1/2 get eps > 0 (the linear
+                // estimate); a relative margin of 1e-9, far above round-off, keeps every cell
+                // whose computed eps could be positive, so only cells of eps 0 are dropped.
+                let top = lp.r_eff + 0.5;
+                let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
+                if t2.is_nan() || t2 <= 0.0 {
+                    continue;
                 }
+                let h = t2.sqrt();
+                lo = lo.max(floor_i64(xc - 0.5 - h));
+                hi = hi.min(ceil_i64(xc - 0.5 + h));
+                if hi < lo {
+                    continue;
+                }
+            }
+            if geo.periodic[0] {
                 // Split at the box edges into wrapped pieces; each keeps its centre image.
                 let mut a = lo;
                 while a <= hi {
@@ -774,120 +1067,6 @@ impl ChunkOut {
                 }
             }
         }
-        if self.pieces.is_empty() {
-            return;
-        }
-        // Solid fractions of every piece's cells, one row-piece at a time.
-        self.eps.clear();
-        for q in self.pieces.iter_mut() {
-            q.eps_off = self.eps.len() as u32;
-            let r = particles[q.particle as usize].radius;
-            piece_fractions(
-                q,
-                r,
-                geo.params.method,
-                &mut self.eps,
-                &mut self.cut,
-                &mut self.part,
-                &mut self.diff,
-            );
-        }
-        // Sort by start, then particle (a few pieces per row: insertion sort, no allocation).
-        insertion_sort_by_key(&mut self.pieces, |q| {
-            ((q.x0 as u64) << 32) | q.particle as u64
-        });
-        let base = (nx * row) as u32;
-        let mut g0 = 0;
-        while g0 < self.pieces.len() {
-            let mut end = self.pieces[g0].x0 + self.pieces[g0].len;
-            let mut g1 = g0 + 1;
-            while g1 < self.pieces.len() && self.pieces[g1].x0 < end {
-                end = end.max(self.pieces[g1].x0 + self.pieces[g1].len);
-                g1 += 1;
-            }
-            let start = self.pieces[g0].x0;
-            if g1 == g0 + 1 {
-                // One particle over this run of cells (the common case): one entry per cell
-                // with eps > 0, B <= 1 already, no per-cell search of the group.
-                let q = self.pieces[g0];
-                let lp = &particles[q.particle as usize];
-                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
-                let n = eps.len();
-                self.cells.reserve(n);
-                self.counts.reserve(n);
-                self.particle.reserve(n);
-                self.b.reserve(n);
-                self.us.reserve(n);
-                let w = lp.omega;
-                for (i, &e) in eps.iter().enumerate() {
-                    if e <= 0.0 {
-                        continue;
-                    }
-                    let x = q.x0 + i as u32;
-                    let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
-                    self.particle.push(q.particle);
-                    self.b
-                        .push(b_weight(e, geo.params.tau, geo.params.b_weight));
-                    self.us.push([
-                        lp.vel[0] + w[1] * d[2] - w[2] * d[1],
-                        lp.vel[1] + w[2] * d[0] - w[0] * d[2],
-                        lp.vel[2] + w[0] * d[1] - w[1] * d[0],
-                    ]);
-                    self.cells.push(base + x);
-                    self.counts.push(1);
-                }
-                g0 = g1;
-                continue;
-            }
-            // A sweep along x: `group` holds the pieces covering the current cell, kept in
-            // (particle, x0) order, so each cell looks at its own few pieces only (a row through
-            // a dense packing is one long group of many overlapping pieces).
-            self.group.clear();
-            let mut next = g0;
-            for x in start..end {
-                self.group.retain(|q| x < q.x0 + q.len);
-                while next < g1 && self.pieces[next].x0 <= x {
-                    let q = self.pieces[next];
-                    let key = |q: &Piece| ((q.particle as u64) << 32) | q.x0 as u64;
-                    let at = self.group.partition_point(|o| key(o) < key(&q));
-                    self.group.insert(at, q);
-                    next += 1;
-                }
-                let first_entry = self.particle.len();
-                let mut bsum = 0.0;
-                for gi in 0..self.group.len() {
-                    let q = self.group[gi];
-                    let lp = &particles[q.particle as usize];
-                    let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
-                    let eps = self.eps[(q.eps_off + x - q.x0) as usize];
-                    if eps <= 0.0 {
-                        continue;
-                    }
-                    let b = b_weight(eps, geo.params.tau, geo.params.b_weight);
-                    bsum += b;
-                    let w = lp.omega;
-                    self.particle.push(q.particle);
-                    self.b.push(b);
-                    self.us.push([
-                        lp.vel[0] + w[1] * d[2] - w[2] * d[1],
-                        lp.vel[1] + w[2] * d[0] - w[0] * d[2],
-                        lp.vel[2] + w[0] * d[1] - w[1] * d[0],
-                    ]);
-                }
-                let count = self.particle.len() - first_entry;
-                if count > 0 {
-                    if bsum > 1.0 {
-                        let s = 1.0 / bsum;
-                        for b in &mut self.b[first_entry..] {
-                            *b *= s;
-                        }
-                    }
-                    self.cells.push(base + x);
-                    self.counts.push(count as u32);
-                }
-            }
-            g0 = g1;
-        }
     }
 }
 
@@ -898,9 +1077,11 @@ impl ChunkOut {
 /// half-lengths h, one square root each) are the same for all of them, and each line's inside
 /// points are one interval of the piece's fine row of x sub-samples. Cells wholly inside or outside are decided by
 /// the distance test, as in [`cell_solid_fraction`].
+#[inline(never)]
 fn piece_fractions(
     q: &Piece,
     r: f64,
+    r_eff: f64,
     method: SolidFractionMethod,
     eps: &mut Vec<f64>,
     cut: &mut Vec<u32>,
@@ -910,10 +1091,22 @@ fn piece_fractions(
     let n = match method {
         SolidFractionMethod::CellDecomposition { subsamples } => subsamples.max(1),
         SolidFractionMethod::Analytic => {
-            for x in q.x0..q.x0 + q.len {
-                let d = [x as f64 + 0.5 - q.xc, q.dy, q.dz];
-                eps.push(cell_solid_fraction(d, r, method));
-            }
+            // `cell_solid_fraction`'s linear estimate with the piece's constants hoisted: the
+            // same operations in the same order, so bitwise the same values.
+            let inner = r_eff - 0.5;
+            // r2 >= 0 (or NaN) never passes a negative bound: "inner > 0 && r2 <= inner^2".
+            let inner2 = if inner > 0.0 { inner * inner } else { -1.0 };
+            let top = r_eff + 0.5;
+            let (dy2, dz2) = (q.dy * q.dy, q.dz * q.dz);
+            eps.extend((q.x0..q.x0 + q.len).map(|x| {
+                let d0 = x as f64 + 0.5 - q.xc;
+                let r2 = d0 * d0 + dy2 + dz2;
+                if r2 <= inner2 {
+                    1.0
+                } else {
+                    (top - r2.sqrt()).clamp(0.0, 1.0)
+                }
+            }));
             return;
         }
     };
@@ -999,86 +1192,6 @@ fn piece_fractions(
         let c = k as usize - first;
         eps[k as usize] = part[c] as f64 / total;
     }
-}
-
-fn insertion_sort_by_key<T: Copy>(v: &mut [T], key: impl Fn(&T) -> u64) {
-    for i in 1..v.len() {
-        let x = v[i];
-        let kx = key(&x);
-        let mut j = i;
-        while j > 0 && key(&v[j - 1]) > kx {
-            v[j] = v[j - 1];
-            j -= 1;
-        }
-        v[j] = x;
-    }
-}
-
-/// Destination slices of the CSR for a run of chunks.
-struct Dst<'a> {
-    cells: &'a mut [u32],
-    start: &'a mut [u32],
-    particle: &'a mut [u32],
-    b: &'a mut [f64],
-    us: &'a mut [[f64; 3]],
-}
-
-/// Copy `chunks` into `dst` (whose entries begin at global entry `entry_base`), splitting in
-/// halves with `rayon::join` (no allocation).
-fn copy_chunks(chunks: &[ChunkOut], dst: Dst<'_>, entry_base: usize) {
-    if chunks.len() == 1 {
-        let c = &chunks[0];
-        dst.cells.copy_from_slice(&c.cells);
-        let mut acc = entry_base as u32;
-        for (s, &n) in dst.start.iter_mut().zip(&c.counts) {
-            *s = acc;
-            acc += n;
-        }
-        dst.particle.copy_from_slice(&c.particle);
-        dst.b.copy_from_slice(&c.b);
-        dst.us.copy_from_slice(&c.us);
-        return;
-    }
-    if chunks.is_empty() {
-        return;
-    }
-    let mid = chunks.len() / 2;
-    let (left, right) = chunks.split_at(mid);
-    let nc: usize = left.iter().map(|c| c.cells.len()).sum();
-    let ne: usize = left.iter().map(|c| c.particle.len()).sum();
-    let (c0, c1) = dst.cells.split_at_mut(nc);
-    let (s0, s1) = dst.start.split_at_mut(nc);
-    let (p0, p1) = dst.particle.split_at_mut(ne);
-    let (b0, b1) = dst.b.split_at_mut(ne);
-    let (u0, u1) = dst.us.split_at_mut(ne);
-    rayon::join(
-        || {
-            copy_chunks(
-                left,
-                Dst {
-                    cells: c0,
-                    start: s0,
-                    particle: p0,
-                    b: b0,
-                    us: u0,
-                },
-                entry_base,
-            )
-        },
-        || {
-            copy_chunks(
-                right,
-                Dst {
-                    cells: c1,
-                    start: s1,
-                    particle: p1,
-                    b: b1,
-                    us: u1,
-                },
-                entry_base + ne,
-            )
-        },
-    );
 }
 
 #[cfg(test)]

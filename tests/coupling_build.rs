@@ -1,0 +1,267 @@
+//! The build of the partially saturated cells against an independent reference, over moving
+//! packings: the row bins that `Coupling::build` keeps between steps must never make a step's
+//! cells, weights or solid velocities those of an earlier position (docs/coupling-performance.md).
+
+use lbdem::coupling::SolidFractionMethod;
+use lbdem::coupling::{b_weight, cell_solid_fraction, BWeight, Coupling, CouplingParams};
+use lbdem::lbm::PartialSolid;
+use lbdem::units::FluidUnits;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn unit_lattice() -> FluidUnits {
+    FluidUnits {
+        dx_m: 1.0,
+        dt_s: 1.0,
+        rho_kg_m3: 1.0,
+        nu_m2_s: 0.1,
+        tau: 0.8,
+    }
+}
+
+/// Minimum image of d on an axis of length n.
+fn wrap(d: f64, n: usize, periodic: bool) -> f64 {
+    if periodic {
+        d - n as f64 * (d / n as f64).round()
+    } else {
+        d
+    }
+}
+
+/// One entry of the reference: (cell, particle, B, u_s).
+type Entry = (usize, usize, f64, [f64; 3]);
+
+/// Every (cell, particle) with eps > 0 by brute force over each particle's bounding box, eps
+/// from the per-cell function, B capped per cell in particle order, u_s = v + omega x r;
+/// sorted by cell, then particle.
+#[allow(clippy::too_many_arguments)]
+fn reference(
+    n: [usize; 3],
+    periodic: [bool; 3],
+    p: &CouplingParams,
+    x: &[Vector3<f64>],
+    v: &[Vector3<f64>],
+    w: &[Vector3<f64>],
+    r: &[f64],
+) -> Vec<Entry> {
+    let mut out = Vec::new();
+    for k in 0..x.len() {
+        let reach = (r[k] + 2.0).ceil() as i64;
+        let mut seen = std::collections::BTreeSet::new();
+        for dk in -reach..=reach {
+            for dj in -reach..=reach {
+                for di in -reach..=reach {
+                    let ijk = [di, dj, dk];
+                    let mut cell = [0usize; 3];
+                    let mut d = [0.0; 3];
+                    let mut inside = true;
+                    for a in 0..3 {
+                        let c = x[k][a].floor() as i64 + ijk[a];
+                        let m = n[a] as i64;
+                        if !periodic[a] && (c < 0 || c >= m) {
+                            inside = false;
+                        }
+                        cell[a] = c.rem_euclid(m) as usize;
+                        d[a] = wrap(c as f64 + 0.5 - x[k][a], n[a], periodic[a]);
+                    }
+                    let idx = cell[0] + n[0] * (cell[1] + n[1] * cell[2]);
+                    if !inside || !seen.insert(idx) {
+                        continue;
+                    }
+                    let eps = cell_solid_fraction(d, r[k], p.method);
+                    if eps <= 0.0 {
+                        continue;
+                    }
+                    let us = [
+                        v[k][0] + w[k][1] * d[2] - w[k][2] * d[1],
+                        v[k][1] + w[k][2] * d[0] - w[k][0] * d[2],
+                        v[k][2] + w[k][0] * d[1] - w[k][1] * d[0],
+                    ];
+                    out.push((idx, k, b_weight(eps, p.tau, p.b_weight), us));
+                }
+            }
+        }
+    }
+    out.sort_by_key(|e| (e.0, e.1));
+    let mut i = 0;
+    while i < out.len() {
+        let mut j = i;
+        let mut sum = 0.0;
+        while j < out.len() && out[j].0 == out[i].0 {
+            sum += out[j].2;
+            j += 1;
+        }
+        if sum > 1.0 {
+            for e in &mut out[i..j] {
+                e.2 /= sum;
+            }
+        }
+        i = j;
+    }
+    out
+}
+
+fn entries(psm: &PartialSolid) -> Vec<Entry> {
+    let mut out = Vec::new();
+    for k in 0..psm.len() {
+        for e in psm.entries(k) {
+            out.push((
+                psm.cells[k] as usize,
+                psm.entry_particle[e] as usize,
+                psm.entry_b[e],
+                psm.entry_us[e],
+            ));
+        }
+    }
+    out
+}
+
+fn bits(psm: &PartialSolid) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<u64>, Vec<[u64; 3]>) {
+    (
+        psm.cells.clone(),
+        psm.entry_start.clone(),
+        psm.entry_particle.clone(),
+        psm.entry_b.iter().map(|b| b.to_bits()).collect(),
+        psm.entry_us.iter().map(|u| u.map(f64::to_bits)).collect(),
+    )
+}
+
+/// A dense random packing drifting through the box (some grains overlap, so cells are
+/// shared), followed for `steps` builds. Each step: the persistent `Coupling` (bins reused)
+/// must give bitwise what a fresh one gives, and the same cells and particles as the brute-force
+/// reference, with B and u_s equal to round-off.
+fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], steps: usize) {
+    let n = [28, 24, 18];
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let np = 90;
+    let mut x: Vec<Vector3<f64>> = (0..np)
+        .map(|_| {
+            Vector3::new(
+                rng.random::<f64>() * n[0] as f64,
+                rng.random::<f64>() * n[1] as f64,
+                rng.random::<f64>() * n[2] as f64,
+            )
+        })
+        .collect();
+    // Speeds up to 0.15 cells per step: the bins must be remade every few steps.
+    let v: Vec<Vector3<f64>> = (0..np)
+        .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5) * 0.3)
+        .collect();
+    let w: Vec<Vector3<f64>> = (0..np)
+        .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5) * 0.1)
+        .collect();
+    let r: Vec<f64> = (0..np).map(|_| 1.2 + 1.8 * rng.random::<f64>()).collect();
+    let p = CouplingParams {
+        method,
+        b_weight: weight,
+        tau: 0.8,
+    };
+    let units = unit_lattice();
+    let mut kept = Coupling::new();
+    let mut psm = PartialSolid::new();
+    let mut fresh_psm = PartialSolid::new();
+    let mut compared = 0usize;
+    for _ in 0..steps {
+        kept.build(n, periodic, &units, &p, &x, &v, &w, &r, &mut psm);
+        Coupling::new().build(n, periodic, &units, &p, &x, &v, &w, &r, &mut fresh_psm);
+        assert_eq!(
+            bits(&psm),
+            bits(&fresh_psm),
+            "reused bins changed the result"
+        );
+        let got = entries(&psm);
+        let want = reference(n, periodic, &p, &x, &v, &w, &r);
+        assert_eq!(got.len(), want.len());
+        for (g, e) in got.iter().zip(&want) {
+            assert_eq!((g.0, g.1), (e.0, e.1));
+            assert!((g.2 - e.2).abs() < 1e-12, "B {} vs {}", g.2, e.2);
+            for a in 0..3 {
+                assert!(
+                    (g.3[a] - e.3[a]).abs() < 1e-12,
+                    "u_s {:?} vs {:?}",
+                    g.3,
+                    e.3
+                );
+            }
+        }
+        compared += got.len();
+        for (xi, vi) in x.iter_mut().zip(&v) {
+            *xi += vi;
+            // Keep the packing in the box on periodic axes, as the DEM does.
+            for a in 0..3 {
+                if periodic[a] {
+                    xi[a] = xi[a].rem_euclid(n[a] as f64);
+                }
+            }
+        }
+    }
+    let rebins = kept.rebins();
+    println!("{method:?} {weight:?} {periodic:?}: {compared} entries compared, {rebins} rebins in {steps} builds");
+    assert!(compared > 1000 * steps);
+    // The bins were reused between some steps and remade at others.
+    assert!(rebins > 1 && rebins < steps as u64, "{rebins} rebins");
+}
+
+#[test]
+fn analytic_builds_match_the_reference_while_grains_move() {
+    for periodic in [[false; 3], [false, false, true], [true, true, true]] {
+        for weight in [BWeight::Epsilon, BWeight::NobleTorczynski] {
+            follow(SolidFractionMethod::Analytic, weight, periodic, 12);
+        }
+    }
+}
+
+#[test]
+fn reused_bins_give_the_fresh_build_for_the_cell_decomposition() {
+    // The shared sub-sampling of a row may differ from the per-cell count by one sub-sample
+    // (tests/coupling_geometry.rs), so here only the bitwise reuse check applies.
+    let n = [30, 20, 16];
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let np = 60;
+    let mut x: Vec<Vector3<f64>> = (0..np)
+        .map(|_| {
+            Vector3::new(rng.random(), rng.random(), rng.random())
+                .component_mul(&Vector3::new(30.0, 20.0, 16.0))
+        })
+        .collect();
+    let v: Vec<Vector3<f64>> = (0..np)
+        .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5) * 0.3)
+        .collect();
+    let w = vec![Vector3::new(0.0, 0.0, 0.02); np];
+    let r: Vec<f64> = (0..np).map(|_| 1.5 + 2.0 * rng.random::<f64>()).collect();
+    let p = CouplingParams::paper(0.7);
+    let mut kept = Coupling::new();
+    let (mut a, mut b) = (PartialSolid::new(), PartialSolid::new());
+    for _ in 0..10 {
+        kept.build(
+            n,
+            [false, false, true],
+            &unit_lattice(),
+            &p,
+            &x,
+            &v,
+            &w,
+            &r,
+            &mut a,
+        );
+        Coupling::new().build(
+            n,
+            [false, false, true],
+            &unit_lattice(),
+            &p,
+            &x,
+            &v,
+            &w,
+            &r,
+            &mut b,
+        );
+        assert_eq!(bits(&a), bits(&b));
+        assert!(a.entry_particle.len() > 2000);
+        for (xi, vi) in x.iter_mut().zip(&v) {
+            *xi += vi;
+            xi.z = xi.z.rem_euclid(16.0);
+        }
+    }
+    assert!(kept.rebins() > 1 && kept.rebins() < 10, "{}", kept.rebins());
+}
