@@ -117,14 +117,15 @@ fn entries(psm: &PartialSolid) -> Vec<Entry> {
     out
 }
 
-fn bits(psm: &PartialSolid) -> (Vec<u32>, Vec<u32>, Vec<u32>, Vec<u64>, Vec<[u64; 3]>) {
-    (
-        psm.cells.clone(),
-        psm.entry_start.clone(),
-        psm.entry_particle.clone(),
-        psm.entry_b.iter().map(|b| b.to_bits()).collect(),
-        psm.entry_us.iter().map(|u| u.map(f64::to_bits)).collect(),
-    )
+/// Every array of the CSR as bits, in one list (equal lists: bitwise equal builds).
+fn bits(psm: &PartialSolid) -> Vec<u64> {
+    let mut out: Vec<u64> = vec![psm.cells.len() as u64, psm.entry_particle.len() as u64];
+    out.extend(psm.cells.iter().map(|&c| c as u64));
+    out.extend(psm.entry_start.iter().map(|&c| c as u64));
+    out.extend(psm.entry_particle.iter().map(|&c| c as u64));
+    out.extend(psm.entry_b.iter().map(|b| b.to_bits()));
+    out.extend(psm.entry_us.iter().flat_map(|u| u.map(f64::to_bits)));
+    out
 }
 
 /// A dense random packing drifting through the box (some grains overlap, so cells are

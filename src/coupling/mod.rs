@@ -851,8 +851,7 @@ impl RowChunk {
                 let lp = &particles[q.particle as usize];
                 piece_fractions(
                     &q,
-                    lp.radius,
-                    lp.r_eff,
+                    lp,
                     geo.params.method,
                     &mut self.eps,
                     &mut self.cut,
@@ -1080,14 +1079,14 @@ impl RowChunk {
 #[inline(never)]
 fn piece_fractions(
     q: &Piece,
-    r: f64,
-    r_eff: f64,
+    lp: &LatticeParticle,
     method: SolidFractionMethod,
     eps: &mut Vec<f64>,
     cut: &mut Vec<u32>,
     part: &mut Vec<i64>,
     diff: &mut Vec<i64>,
 ) {
+    let (r, r_eff) = (lp.radius, lp.r_eff);
     let n = match method {
         SolidFractionMethod::CellDecomposition { subsamples } => subsamples.max(1),
         SolidFractionMethod::Analytic => {
