@@ -17,16 +17,25 @@
 //!    them fixed during the DEM sub-steps of the fluid step ([`auto_substeps`]).
 //!
 //! # How `build` works, and why it is deterministic
-//! Particles are binned by the lattice rows (a row is the line of cells of fixed y and z) their
-//! sphere reaches; a row's particle list is in increasing particle index because the binning
-//! loops over particles in order. Rows are then processed in parallel chunks: in each row, the
-//! x-ranges of the particles' chords are sorted, grouped where they overlap, and every cell of
-//! a group gets one entry per covering particle, in particle order. Cells come out strictly
-//! increasing (x + nx (y + ny z) with rows in increasing y + ny z), so concatenating the chunks
-//! gives the canonical CSR order of `PartialSolid` (cells increasing, entries by particle index)
-//! whatever the thread count or chunking, and every value is a pure function of one cell and
-//! one particle. No entry list is ever sorted, and no scratch buffer is reallocated once the
-//! largest configuration has been seen.
+//! Particles are binned by the lattice rows (a row is the line of cells of fixed y and z) that
+//! their sphere, grown by a skin of 0.3 cells, reaches. A row's particle list is in increasing
+//! particle index because the binning loops over particles in order. The bins are kept between
+//! builds and made afresh only when some particle has moved more than the skin in y and z (or
+//! the radii, the lattice or the particle count changed). Every listed particle is tested
+//! against its current position in each row, so reused bins give exactly the result of fresh
+//! ones: the bins are a list of candidates, never of results (`tests/coupling_build.rs`).
+//!
+//! Rows are then processed in parallel chunks, in two passes. The first pass computes every
+//! row's pieces (one per particle chord, in particle order) and their solid fractions, and
+//! counts the chunk's covered cells and entries. Prefix sums over the chunks, in chunk order,
+//! place each chunk in the CSR. The second pass writes each chunk straight into the final
+//! arrays: a per-cell counter along the row gives each covered cell its entry slots, and the
+//! pieces, visited in particle order, fill them. Cells therefore come out strictly increasing
+//! (x + nx (y + ny z), rows in increasing y + ny z) with each cell's entries by particle index.
+//! That is the canonical CSR order of `PartialSolid` whatever the thread count or chunking, and
+//! every value is a pure function of one cell and one particle. Nothing is sorted or copied, and
+//! no scratch buffer is reallocated once the largest configuration has been seen. Costs:
+//! docs/coupling-performance.md.
 //!
 //! # Solid fraction
 //! * [`SolidFractionMethod::CellDecomposition`]: cells wholly inside (centre distance
