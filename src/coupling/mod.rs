@@ -349,8 +349,10 @@ struct RowChunk {
     pieces: Vec<Piece>,
     /// Per row of the chunk: the end of its pieces in `pieces`.
     row_end: Vec<u32>,
-    /// Per row of the chunk: the x range [lo, hi) its pieces span.
-    row_span: Vec<[u32; 2]>,
+    /// Per row of the chunk: the end of its covered cells in `covered`.
+    row_cover_end: Vec<u32>,
+    /// The chunk's covered cells, row after row, x increasing: (x, entry count).
+    covered: Vec<[u32; 2]>,
     /// Solid fraction of every cell of every piece (from `Piece::eps_off`).
     eps: Vec<f64>,
     /// Covered cells and entries of the chunk (counted in the first pass).
@@ -835,7 +837,8 @@ impl RowChunk {
         let nx = geo.n[0];
         self.pieces.clear();
         self.row_end.clear();
-        self.row_span.clear();
+        self.row_cover_end.clear();
+        self.covered.clear();
         self.eps.clear();
         self.ncells = 0;
         self.nentries = 0;
@@ -875,17 +878,17 @@ impl RowChunk {
                     self.nentries += hit as usize;
                 }
             }
-            if lo < hi {
-                for s in &mut self.slot[lo as usize..hi as usize] {
-                    self.ncells += (*s > 0) as usize;
-                    *s = 0;
+            for x in lo..hi {
+                let n = self.slot[x as usize];
+                if n > 0 {
+                    self.covered.push([x, n]);
+                    self.slot[x as usize] = 0;
                 }
-            } else {
-                (lo, hi) = (0, 0);
             }
             self.row_end.push(self.pieces.len() as u32);
-            self.row_span.push([lo, hi]);
+            self.row_cover_end.push(self.covered.len() as u32);
         }
+        self.ncells = self.covered.len();
     }
 
     /// Second pass: write the chunk's cells (increasing) and entries (by particle index within
@@ -919,30 +922,21 @@ impl RowChunk {
         // Next cell and entry of the chunk (local indices).
         let mut c = 0usize;
         let mut e = 0u32;
-        let mut p0 = 0usize;
+        let (mut p0, mut k0) = (0usize, 0usize);
         let slot = &mut self.slot;
-        for (ri, (&end, &[lo, hi])) in self.row_end.iter().zip(&self.row_span).enumerate() {
+        for (ri, (&end, &kend)) in self.row_end.iter().zip(&self.row_cover_end).enumerate() {
             let pieces = &self.pieces[p0..end as usize];
+            let cover = &self.covered[k0..kend as usize];
             p0 = end as usize;
-            if lo >= hi {
+            k0 = kend as usize;
+            if cover.is_empty() {
                 continue;
             }
-            // Entries per cell.
-            for q in pieces {
-                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
-                let s = &mut slot[q.x0 as usize..(q.x0 + q.len) as usize];
-                for (s, &v) in s.iter_mut().zip(eps) {
-                    *s += (v > 0.0) as u32;
-                }
-            }
-            // The row's covered cells, increasing; each cell's counter becomes its next slot.
+            // The row's covered cells (increasing, counted by the first pass); each cell's
+            // counter becomes its next entry slot.
             let base = ((r0 + ri) * nx) as u32;
             self.multi.clear();
-            for x in lo..hi {
-                let n = slot[x as usize];
-                if n == 0 {
-                    continue;
-                }
+            for &[x, n] in cover {
                 cells[c] = base + x;
                 start[c] = entry_base + e;
                 if n > 1 {
@@ -989,8 +983,8 @@ impl RowChunk {
                     }
                 }
             }
-            for s in &mut slot[lo as usize..hi as usize] {
-                *s = 0;
+            for &[x, _] in cover {
+                slot[x as usize] = 0;
             }
         }
         debug_assert!(c == self.ncells && e as usize == self.nentries);
