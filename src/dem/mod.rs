@@ -54,10 +54,32 @@ use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
 use kernel::{BatchIn, BatchOut, LANES};
 use neighbour::{NeighbourList, PairOut, PairStatic, SpringSource, WallOut};
 
-/// Particles per rayon task in the per-particle passes.
-const PARTICLE_CHUNK: usize = 512;
-/// Pairs per rayon task in the pair pass.
-const PAIR_CHUNK: usize = 2048;
+/// A raw pointer that rayon tasks may share, for handing disjoint sub-slices of one array to
+/// parallel tasks whose ranges are not of equal length (the pair ranges of particle chunks).
+#[derive(Clone, Copy)]
+struct SharedMut<T>(*mut T);
+// SAFETY: used only to build sub-slices over disjoint ranges, one per task (see `slice`).
+unsafe impl<T: Send> Send for SharedMut<T> {}
+// SAFETY: as above.
+unsafe impl<T: Send> Sync for SharedMut<T> {}
+
+impl<T> SharedMut<T> {
+    fn new(v: &mut [T]) -> Self {
+        Self(v.as_mut_ptr())
+    }
+    /// The sub-slice `a..b`.
+    ///
+    /// # Safety
+    /// `a <= b <=` the length of the slice this was made from, which must outlive the result,
+    /// and no two live results may overlap.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self, a: usize, b: usize) -> &mut [T] {
+        // SAFETY: the caller guarantees the range is in bounds and not aliased.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(a), b - a) }
+    }
+}
+
+use neighbour::PARTICLE_CHUNK;
 /// (Particle, wall) candidates per rayon task.
 const WALL_CHUNK: usize = 1024;
 
@@ -686,20 +708,49 @@ impl Dem {
         {
             let (pos, vel, omega, radius, material) =
                 (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
-            let worst = (
-                l.pi.par_chunks(PAIR_CHUNK),
-                l.pj.par_chunks(PAIR_CHUNK),
-                l.stat.par_chunks(PAIR_CHUNK),
-                l.cut2.par_chunks(PAIR_CHUNK),
-                l.spring.par_chunks_mut(PAIR_CHUNK),
-                l.active.par_chunks_mut(PAIR_CHUNK),
-                l.out.par_chunks_mut(PAIR_CHUNK),
-                l.touching.par_chunks_mut(PAIR_CHUNK),
-            )
-                .into_par_iter()
+            let (pi_all, pj_all, stat_all, cut2_all) =
+                (&l.pi[..], &l.pj[..], &l.stat[..], &l.cut2[..]);
+            let cps = &l.chunk_pair_start[..];
+            let n_pairs = pi_all.len();
+            assert!(
+                l.spring.len() == n_pairs
+                    && l.active.len() == n_pairs
+                    && l.out.len() == n_pairs
+                    && l.touching.len() == n_pairs
+                    && cps.len() == l.touch_count.len() + 1
+                    && cps.last().is_some_and(|&e| e as usize == n_pairs)
+            );
+            let (spring_p, active_p, out_p, touching_p) = (
+                SharedMut::new(&mut l.spring),
+                SharedMut::new(&mut l.active),
+                SharedMut::new(&mut l.out),
+                SharedMut::new(&mut l.touching),
+            );
+            // One task per particle chunk: the pairs whose i lies in it.
+            let worst = l
+                .touch_count
+                .par_iter_mut()
                 .enumerate()
-                .map(|(c, (pi, pj, stat, cut2, spring, active, out, touching))| {
+                .map(|(c, count)| {
+                    let (a, b) = (cps[c] as usize, cps[c + 1] as usize);
+                    // SAFETY: the chunk ranges a..b are ascending, disjoint and within
+                    // n_pairs (asserted above), one per task.
+                    let (spring, active, out, touching) = unsafe {
+                        (
+                            spring_p.slice(a, b),
+                            active_p.slice(a, b),
+                            out_p.slice(a, b),
+                            touching_p.slice(a, b),
+                        )
+                    };
+                    let (pi, pj, stat, cut2) = (
+                        &pi_all[a..b],
+                        &pj_all[a..b],
+                        &stat_all[a..b],
+                        &cut2_all[a..b],
+                    );
                     let m = touching_pairs(pi, pj, cut2, pos, wrap, active, spring, out, touching);
+                    *count = m as u32;
                     let ctx = PairCtx {
                         pi,
                         pj,
@@ -717,7 +768,7 @@ impl Dem {
                         limit,
                     };
                     let worst = contact_pairs(&ctx, &touching[..m], spring, out);
-                    worst.map(|(frac, k, delta)| (frac, c * PAIR_CHUNK + k, delta))
+                    worst.map(|(frac, k, delta)| (frac, a + k, delta))
                 })
                 .reduce(|| None, pick_worst);
             if let Some((frac, k, delta)) = worst {
@@ -801,17 +852,22 @@ impl Dem {
         let buoyancy = &self.buoyancy[..];
         let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
         let (fe, te) = (&p.force_ext, &p.torque_ext);
-        let (row_start, entry, pout, wrow, wout, pos_at_build) = (
-            &l.row_start,
-            &l.entry,
+        let (cross_start, cross_pair, pout, wrow, wout, pos_at_build) = (
+            &l.cross_start,
+            &l.cross_pair,
             &l.out,
             &l.wall_row,
             &l.wall_out,
             &l.pos_at_build,
         );
         let ctx = IntegrateCtx {
-            row_start,
-            entry,
+            cross_start,
+            cross_pair,
+            chunk_pair_start: &l.chunk_pair_start,
+            touch_count: &l.touch_count,
+            touching: &l.touching,
+            pi: &l.pi,
+            pj: &l.pj,
             pout,
             wrow,
             wout,
@@ -1041,8 +1097,13 @@ pub fn solid_fraction_in_box(
 
 /// What pass B reads besides the chunk it integrates.
 struct IntegrateCtx<'a> {
-    row_start: &'a [u32],
-    entry: &'a [u32],
+    cross_start: &'a [u32],
+    cross_pair: &'a [u32],
+    chunk_pair_start: &'a [u32],
+    touch_count: &'a [u32],
+    touching: &'a [u32],
+    pi: &'a [u32],
+    pj: &'a [u32],
     pout: &'a [PairOut],
     wrow: &'a [u32],
     wout: &'a [WallOut],
@@ -1117,8 +1178,13 @@ fn integrate_chunk_body(
     tc: &mut [Vector3<f64>],
 ) -> (f64, usize) {
     let IntegrateCtx {
-        row_start,
-        entry,
+        cross_start,
+        cross_pair,
+        chunk_pair_start,
+        touch_count,
+        touching,
+        pi,
+        pj,
         pout,
         wrow,
         wout,
@@ -1140,40 +1206,66 @@ fn integrate_chunk_body(
     assert!(
         v.len() == len && w.len() == len && q.len() == len && fc.len() == len && tc.len() == len
     );
+    // The gather, in ascending partner order for every particle p of the chunk (so bitwise
+    // the order of a gather over p's pairs sorted by partner): first the cross pairs (i, p)
+    // with i in an earlier chunk, ascending i, then the touching pairs of this chunk in pair
+    // order (sorted by (i, j)): for p, the (i, p) with i < p come before the (p, j). Pairs not
+    // touching have zero records (see `PairOut`) or are not in the touching list; adding a
+    // zero to a sum that starts at +0 changes no bit. A j side in a later chunk is one of that
+    // chunk's cross pairs, so it is skipped here.
+    // f + x (-1) is f - x bitwise, so the sign of the j side is a multiplication.
+    for k in 0..len {
+        let i = first + k;
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        // SAFETY: the cross CSR was built for these n particles; its entries name pairs of
+        // the list (< n_pairs = pout.len()).
+        let (c0, c1) = unsafe { (at(cross_start, i) as usize, at(cross_start, i + 1) as usize) };
+        for &pq in &cross_pair[c0..c1] {
+            // SAFETY: as above.
+            let o = unsafe { &*pout.as_ptr().add(pq as usize) };
+            f += o.force * -1.0;
+            t += o.n_cross_ft * o.arm_m[1];
+        }
+        fc[k] = f;
+        tc[k] = t;
+    }
+    {
+        let c = first / PARTICLE_CHUNK;
+        let base = chunk_pair_start[c] as usize;
+        let own = &touching[base..base + touch_count[c] as usize];
+        let fcs = &mut fc[..];
+        let tcs = &mut tc[..];
+        for &kl in own {
+            let kp = base + kl as usize;
+            // SAFETY: kp < n_pairs (a touching pair of this chunk); i lies in this chunk,
+            // so i - first < len; j > i.
+            unsafe {
+                let o = &*pout.as_ptr().add(kp);
+                let li = at(pi, kp) as usize - first;
+                let lj = at(pj, kp) as usize - first;
+                debug_assert!(li < len);
+                let fi = fcs.get_unchecked_mut(li);
+                *fi += o.force * 1.0;
+                let ti = tcs.get_unchecked_mut(li);
+                *ti += o.n_cross_ft * o.arm_m[0];
+                if lj < len {
+                    let fj = fcs.get_unchecked_mut(lj);
+                    *fj += o.force * -1.0;
+                    let tj = tcs.get_unchecked_mut(lj);
+                    *tj += o.n_cross_ft * o.arm_m[1];
+                }
+            }
+        }
+    }
     let mut md2 = 0.0f64;
     let mut bad = usize::MAX;
     for k in 0..x.len() {
         let i = first + k;
-        let mut f = Vector3::zeros();
-        let mut t = Vector3::zeros();
-        // SAFETY: the CSR rows were built for these n particles, and every entry
-        // names a pair of the list (< n_pairs = pout.len()).
-        let (r0, r1, w0, w1) = unsafe {
-            (
-                at(row_start, i) as usize,
-                at(row_start, i + 1) as usize,
-                at(wrow, i) as usize,
-                at(wrow, i + 1) as usize,
-            )
-        };
-        // Records of pairs not touching are zero (see `PairOut`), so every entry
-        // is summed without a test; the side bit picks the sign and the arm.
-        for &e in &entry[r0..r1] {
-            let pq = (e >> 1) as usize;
-            let side = (e & 1) as usize;
-            // SAFETY: as above.
-            let o = unsafe { &*pout.as_ptr().add(pq) };
-            // f + x (-1) is f - x bitwise, so the sign needs no branch.
-            // SAFETY: side < 2.
-            let (sign, arm) = unsafe {
-                (
-                    *[1.0f64, -1.0].get_unchecked(side),
-                    *o.arm_m.get_unchecked(side),
-                )
-            };
-            f += o.force * sign;
-            t += o.n_cross_ft * arm;
-        }
+        // SAFETY: the wall CSR was built for these n particles.
+        let (w0, w1) = unsafe { (at(wrow, i) as usize, at(wrow, i + 1) as usize) };
+        let mut f = fc[k];
+        let mut t = tc[k];
         for o in &wout[w0..w1] {
             if o.touching {
                 f += o.force;

@@ -3,7 +3,8 @@
 //! The list holds every pair (i < j) whose surfaces were closer than `skin` when it was built;
 //! it is rebuilt when some particle has moved more than `skin / 2` since (so no pair outside the
 //! list can touch in between). Per pair it carries the tangential spring and the per-step
-//! force outputs; a CSR index gives, for each particle, its pairs sorted by ascending partner
+//! force outputs; pairs are grouped by the particle chunk of i, and a CSR index gives, for each
+//! particle, its pairs (i, p) with i in an earlier chunk, so that pass B gathers in ascending partner
 //! index, so that forces are gathered in an order that depends neither on the thread count nor
 //! on when the list was built (DESIGN §7).
 
@@ -11,6 +12,11 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::{min_image, PairContact, Wall};
+
+/// Particles per chunk of the per-particle passes; the pair pass works on the pairs of one
+/// particle chunk at a time, and the force gather depends on it (see [`NeighbourList::cross_pair`]).
+/// A fixed constant, so the trajectory does not depend on the thread count.
+pub const PARTICLE_CHUNK: usize = 512;
 
 /// What one pair's force evaluation leaves for the gather: the force on i, n x F_t and the two
 /// arms (the torque on a side is n x F_t times its arm, formed in the gather with the same
@@ -69,10 +75,19 @@ pub struct NeighbourList {
     pub touching: Vec<u32>,
     /// Force and torques of the last evaluation.
     pub out: Vec<PairOut>,
-    /// CSR row starts per particle (len n + 1).
-    pub row_start: Vec<u32>,
-    /// CSR entries: pair index << 1 | side (0: the particle is i, 1: it is j), ascending partner.
-    pub entry: Vec<u32>,
+    /// Pairs of particle chunk c (those whose i lies in particles
+    /// `c * PARTICLE_CHUNK..(c + 1) * PARTICLE_CHUNK`) are `chunk_pair_start[c]..[c + 1]`
+    /// (len n_chunks + 1; pairs are sorted by i).
+    pub chunk_pair_start: Vec<u32>,
+    /// Touching pairs of each chunk in the last pair pass (the first entries of the chunk's
+    /// range of `touching`).
+    pub touch_count: Vec<u32>,
+    /// CSR row starts per particle (len n + 1) into `cross_pair`.
+    pub cross_start: Vec<u32>,
+    /// Cross pairs of each particle p: the pairs (i, p) whose i lies in an earlier particle
+    /// chunk than p, ascending i. The gather of pass B sums these first, then the pairs of
+    /// p's own chunk in pair order, which is ascending partner overall.
+    pub cross_pair: Vec<u32>,
     /// Wall candidates, sorted by (particle, wall): the particles whose centre was within
     /// R + skin of a wall's plane (or behind it) at the build. Between builds no particle moves
     /// more than skin / 2, so no other (particle, wall) can touch.
@@ -324,28 +339,41 @@ impl NeighbourList {
                 sum * sum
             }));
         self.build_walls(pos, radius, walls, skin_m, &from);
-        // CSR, partners ascending: first the pairs (k, p) with k < p (in pair order), then p's row.
-        let mut n_lower = vec![0u32; n];
-        for &j in &self.pj {
-            n_lower[j as usize] += 1;
+        // Pair ranges of the particle chunks (pairs are sorted by i).
+        let n_chunks = n.div_ceil(PARTICLE_CHUNK);
+        self.chunk_pair_start.clear();
+        self.chunk_pair_start.push(0);
+        let mut acc = 0u32;
+        for c in 0..n_chunks {
+            let end = ((c + 1) * PARTICLE_CHUNK).min(n);
+            for row in &rows[c * PARTICLE_CHUNK..end] {
+                acc += row.len() as u32;
+            }
+            self.chunk_pair_start.push(acc);
         }
-        self.row_start.clear();
-        self.row_start.resize(n + 1, 0);
+        self.touch_count.clear();
+        self.touch_count.resize(n_chunks, 0);
+        // Cross CSR: for each p, the pairs (i, p) with i in an earlier chunk, in pair order
+        // (ascending i).
+        let mut n_cross = vec![0u32; n];
+        for (&i, &j) in self.pi.iter().zip(&self.pj) {
+            if (i as usize) / PARTICLE_CHUNK != (j as usize) / PARTICLE_CHUNK {
+                n_cross[j as usize] += 1;
+            }
+        }
+        self.cross_start.clear();
+        self.cross_start.resize(n + 1, 0);
         for p in 0..n {
-            self.row_start[p + 1] = self.row_start[p] + n_lower[p] + rows[p].len() as u32;
+            self.cross_start[p + 1] = self.cross_start[p] + n_cross[p];
         }
-        self.entry.clear();
-        self.entry.resize(2 * n_pairs, 0);
-        let mut lower_fill: Vec<u32> = self.row_start[..n].to_vec();
-        let mut k = 0u32;
-        for (p, row) in rows.iter().enumerate() {
-            let upper0 = self.row_start[p] + n_lower[p];
-            for (upper, &j) in (upper0..).zip(row.iter()) {
-                self.entry[upper as usize] = k << 1;
-                let slot = &mut lower_fill[j as usize];
-                self.entry[*slot as usize] = (k << 1) | 1;
+        self.cross_pair.clear();
+        self.cross_pair.resize(self.cross_start[n] as usize, 0);
+        let mut fill: Vec<u32> = self.cross_start[..n].to_vec();
+        for (k, (&i, &j)) in self.pi.iter().zip(&self.pj).enumerate() {
+            if (i as usize) / PARTICLE_CHUNK != (j as usize) / PARTICLE_CHUNK {
+                let slot = &mut fill[j as usize];
+                self.cross_pair[*slot as usize] = k as u32;
                 *slot += 1;
-                k += 1;
             }
         }
         self.pos_at_build.clear();
