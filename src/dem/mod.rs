@@ -1369,7 +1369,167 @@ unsafe fn contact_pairs_avx2(
     spring: &mut [Vector3<f64>],
     out: &mut [PairOut],
 ) -> Option<(f64, usize, f64)> {
-    contact_pairs_body(ctx, touching, spring, out)
+    use std::arch::x86_64::*;
+    let PairCtx {
+        pi,
+        pj,
+        stat,
+        pos,
+        vel,
+        omega,
+        radius,
+        material,
+        coeffs,
+        nm,
+        wrap,
+        avx2,
+        dt,
+        limit,
+    } = *ctx;
+    let len = pi.len();
+    assert!(pj.len() == len && stat.len() == len && spring.len() == len && out.len() == len);
+    assert!(touching.iter().all(|&k| (k as usize) < len));
+    let _ = avx2;
+    // As `contact_pairs_body`, with the lanes' inputs gathered four at a time (vgatherqpd)
+    // and the output records written as a 4 x 8 transpose; the contact law is the same
+    // `kernel::contact_lanes`, so every pair's results are bitwise those of the body.
+    let mut worst: Option<(f64, usize, f64)> = None;
+    let mut bi = BatchIn::default();
+    let mut bo = BatchOut::default();
+    let one_material = nm == 1;
+    if one_material {
+        for l in 0..LANES {
+            bi.set_coeffs(l, &coeffs[0]);
+        }
+    }
+    let axis = |a: usize| {
+        (
+            _mm256_set1_pd(wrap.half[a]),
+            _mm256_set1_pd(-wrap.half[a]),
+            _mm256_set1_pd(wrap.len[a]),
+            _mm256_set1_pd(-wrap.len[a]),
+        )
+    };
+    let ax = [axis(0), axis(1), axis(2)];
+    let wrapv = |x: __m256d, (h, nh, l, nl): (__m256d, __m256d, __m256d, __m256d)| {
+        let s = _mm256_blendv_pd(
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, nh), l),
+            nl,
+            _mm256_cmp_pd::<_CMP_GT_OQ>(x, h),
+        );
+        _mm256_add_pd(x, s)
+    };
+    let (posp, velp, omp) = (
+        pos.as_ptr() as *const f64,
+        vel.as_ptr() as *const f64,
+        omega.as_ptr() as *const f64,
+    );
+    let springp = spring.as_ptr() as *const f64;
+    let statp = stat.as_ptr() as *const f64;
+    let radp = radius.as_ptr();
+    for batch in touching.chunks(LANES) {
+        // Lanes past the end of a short batch repeat its first pair (results not read).
+        let mut kb = [batch[0]; LANES];
+        kb[..batch.len()].copy_from_slice(batch);
+        for h in 0..LANES / 4 {
+            let o = 4 * h;
+            // SAFETY: every k < len (asserted), the list was built for these particles, so
+            // i, j < n = the length of every per-particle array (`check_lengths`); the
+            // gathered offsets 3 i + c, 3 k + c and 2 k + c lie in their arrays; PairStatic
+            // and Vector3<f64> are plain f64 records.
+            unsafe {
+                let kv = _mm_loadu_si128(kb.as_ptr().add(o) as *const __m128i);
+                let iv = _mm_i32gather_epi32::<4>(pi.as_ptr() as *const i32, kv);
+                let jv = _mm_i32gather_epi32::<4>(pj.as_ptr() as *const i32, kv);
+                let wide = |v: __m128i| _mm256_cvtepu32_epi64(v);
+                let three = |w: __m256i| _mm256_add_epi64(_mm256_slli_epi64::<1>(w), w);
+                let (i1, j1, k1) = (wide(iv), wide(jv), wide(kv));
+                let (i3, j3, k3) = (three(i1), three(j1), three(k1));
+                let k2 = _mm256_slli_epi64::<1>(k1);
+                let g = |b: *const f64, off: usize, idx: __m256i| {
+                    _mm256_i64gather_pd::<8>(b.add(off), idx)
+                };
+                for c in 0..3 {
+                    let d = wrapv(_mm256_sub_pd(g(posp, c, j3), g(posp, c, i3)), ax[c]);
+                    _mm256_storeu_pd(bi.d[c].as_mut_ptr().add(o), d);
+                    let dv = _mm256_sub_pd(g(velp, c, i3), g(velp, c, j3));
+                    _mm256_storeu_pd(bi.dv[c].as_mut_ptr().add(o), dv);
+                    _mm256_storeu_pd(bi.w_i[c].as_mut_ptr().add(o), g(omp, c, i3));
+                    _mm256_storeu_pd(bi.w_j[c].as_mut_ptr().add(o), g(omp, c, j3));
+                    _mm256_storeu_pd(bi.spring[c].as_mut_ptr().add(o), g(springp, c, k3));
+                }
+                _mm256_storeu_pd(bi.r_i.as_mut_ptr().add(o), g(radp, 0, i1));
+                _mm256_storeu_pd(bi.r_j.as_mut_ptr().add(o), g(radp, 0, j1));
+                _mm256_storeu_pd(bi.r_eff.as_mut_ptr().add(o), g(statp, 0, k2));
+                _mm256_storeu_pd(bi.m_eff.as_mut_ptr().add(o), g(statp, 1, k2));
+            }
+        }
+        if !one_material {
+            for (l, &k) in kb.iter().enumerate() {
+                let k = k as usize;
+                let (i, j) = (pi[k] as usize, pj[k] as usize);
+                bi.set_coeffs(l, &coeffs[material[i] as usize * nm + material[j] as usize]);
+            }
+        }
+        kernel::contact_batch(true, &bi, dt, &mut bo);
+        for (l, &k) in batch.iter().enumerate() {
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            let delta = bo.delta[l];
+            let r_min = bi.r_i[l].min(bi.r_j[l]);
+            if delta > limit * r_min {
+                let frac = delta / r_min;
+                if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                    worst = Some((frac, k, delta));
+                }
+            }
+            // SAFETY: k < chunk length.
+            unsafe {
+                *spring.as_mut_ptr().add(k) =
+                    Vector3::new(bo.spring[0][l], bo.spring[1][l], bo.spring[2][l]);
+            }
+        }
+        // The records: rows (F_x, F_y, F_z, (n x F_t)_x) and ((n x F_t)_y, (n x F_t)_z, arm_i,
+        // arm_j) of four lanes, transposed into four 64-byte `PairOut`s.
+        for h in 0..batch.len().div_ceil(4) {
+            let o = 4 * h;
+            // SAFETY: lanes o..o + 4 exist in the batch arrays; the stores go to the records
+            // of the batch's pairs (k < chunk length), 64-byte aligned (`PairOut`).
+            unsafe {
+                let ld = |a: &[f64; LANES]| _mm256_loadu_pd(a.as_ptr().add(o));
+                let t4 = |r0: __m256d, r1: __m256d, r2: __m256d, r3: __m256d| {
+                    let a = _mm256_unpacklo_pd(r0, r1);
+                    let b = _mm256_unpackhi_pd(r0, r1);
+                    let c = _mm256_unpacklo_pd(r2, r3);
+                    let d = _mm256_unpackhi_pd(r2, r3);
+                    [
+                        _mm256_permute2f128_pd::<0x20>(a, c),
+                        _mm256_permute2f128_pd::<0x20>(b, d),
+                        _mm256_permute2f128_pd::<0x31>(a, c),
+                        _mm256_permute2f128_pd::<0x31>(b, d),
+                    ]
+                };
+                let lo = t4(
+                    ld(&bo.force[0]),
+                    ld(&bo.force[1]),
+                    ld(&bo.force[2]),
+                    ld(&bo.n_cross_ft[0]),
+                );
+                let hi = t4(
+                    ld(&bo.n_cross_ft[1]),
+                    ld(&bo.n_cross_ft[2]),
+                    ld(&bo.arm_i),
+                    ld(&bo.arm_j),
+                );
+                for q in 0..4.min(batch.len() - o) {
+                    let rec = out.as_mut_ptr().add(batch[o + q] as usize) as *mut f64;
+                    _mm256_store_pd(rec, lo[q]);
+                    _mm256_store_pd(rec.add(4), hi[q]);
+                }
+            }
+        }
+    }
+    worst
 }
 
 /// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
@@ -1518,8 +1678,111 @@ unsafe fn touching_pairs_avx2(
     out: &mut [PairOut],
     touching: &mut [u32],
 ) -> usize {
-    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+    use std::arch::x86_64::*;
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+    );
+    // Four pairs at a time: gather both positions (vgatherqpd), the minimum image and the
+    // squared distance with the scalar body's operations in its order ((x^2 + y^2) + z^2, no
+    // FMA), so the touching decisions are bitwise the scalar ones; compact the touching
+    // pairs' indices through a table of lane orders. The remainder runs the scalar body.
+    let n4 = len & !3;
+    let base = pos.as_ptr() as *const f64;
+    let axis = |a: usize| {
+        (
+            _mm256_set1_pd(wrap.half[a]),
+            _mm256_set1_pd(-wrap.half[a]),
+            _mm256_set1_pd(wrap.len[a]),
+            _mm256_set1_pd(-wrap.len[a]),
+        )
+    };
+    let (ax, ay, az) = (axis(0), axis(1), axis(2));
+    // x + s, s = -L if x > h, else L if x < -h, else 0 (`Wrap::apply`).
+    let wrapv = |x: __m256d, (h, nh, l, nl): (__m256d, __m256d, __m256d, __m256d)| {
+        let s = _mm256_blendv_pd(
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, nh), l),
+            nl,
+            _mm256_cmp_pd::<_CMP_GT_OQ>(x, h),
+        );
+        _mm256_add_pd(x, s)
+    };
+    let mut m = 0usize;
+    let mut k = 0usize;
+    while k < n4 {
+        // SAFETY: k + 4 <= n4 <= len, the common length; pi, pj name particles of `pos` (the
+        // list was built for them), so the gathered offsets 3 i + c lie in `pos`; m <= k, so
+        // the four indices stored at m fit in `touching`.
+        unsafe {
+            let three = |v: __m128i| {
+                let w = _mm256_cvtepu32_epi64(v);
+                _mm256_add_epi64(_mm256_slli_epi64::<1>(w), w)
+            };
+            let i3 = three(_mm_loadu_si128(pi.as_ptr().add(k) as *const __m128i));
+            let j3 = three(_mm_loadu_si128(pj.as_ptr().add(k) as *const __m128i));
+            let g = |off: usize, idx: __m256i| _mm256_i64gather_pd::<8>(base.add(off), idx);
+            let dx = wrapv(_mm256_sub_pd(g(0, j3), g(0, i3)), ax);
+            let dy = wrapv(_mm256_sub_pd(g(1, j3), g(1, i3)), ay);
+            let dz = wrapv(_mm256_sub_pd(g(2, j3), g(2, i3)), az);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            // Not `<`: a NaN distance counts as touching (as in the scalar body).
+            let c2 = _mm256_loadu_pd(cut2.as_ptr().add(k));
+            let on = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, c2)) as u32;
+            let idx = _mm_add_epi32(
+                _mm_set1_epi32(k as i32),
+                _mm_loadu_si128(COMPRESS_LANES[on as usize].as_ptr() as *const __m128i),
+            );
+            _mm_storeu_si128(touching.as_mut_ptr().add(m) as *mut __m128i, idx);
+            m += on.count_ones() as usize;
+            // The four flags (bools: bytes 0 or 1) as bits, and back.
+            let ap = active.as_mut_ptr().add(k) as *mut u32;
+            let w = ap.read_unaligned();
+            let was = ((w & 0x0101_0101).wrapping_mul(0x0102_0408) >> 24) & 0xf;
+            let stop = was & !on & 0xf;
+            if stop != 0 {
+                for b in 0..4 {
+                    if stop >> b & 1 == 1 {
+                        *spring.get_unchecked_mut(k + b) = Vector3::zeros();
+                        *out.get_unchecked_mut(k + b) = PairOut::default();
+                    }
+                }
+            }
+            ap.write_unaligned(on.wrapping_mul(0x0020_4081) & 0x0101_0101);
+        }
+        k += 4;
+    }
+    touching_pairs_from(
+        n4, m, pi, pj, cut2, pos, wrap, active, spring, out, touching,
+    )
 }
+
+/// For each 4-bit mask of touching lanes, the touching lanes in order (then padding).
+#[cfg(target_arch = "x86_64")]
+static COMPRESS_LANES: [[i32; 4]; 16] = {
+    let mut t = [[0i32; 4]; 16];
+    let mut mask = 0;
+    while mask < 16 {
+        let mut n = 0;
+        let mut l = 0;
+        while l < 4 {
+            if mask >> l & 1 == 1 {
+                t[mask][n] = l as i32;
+                n += 1;
+            }
+            l += 1;
+        }
+        mask += 1;
+    }
+    t
+};
 
 /// First sweep of the pair pass over one chunk: which listed pairs touch. Writes their indices
 /// (within the chunk) to the front of `touching` and returns their count; clears the spring
@@ -1547,8 +1810,38 @@ fn touching_pairs_body(
             && out.len() == len
             && touching.len() == len
     );
-    let mut m = 0usize;
-    for k in 0..len {
+    touching_pairs_from(0, 0, pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
+/// The scalar sweep of [`touching_pairs_body`] over pairs `k0..`, with `m0` touching pairs
+/// found before `k0`; the lengths were checked by the caller.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn touching_pairs_from(
+    k0: usize,
+    m0: usize,
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+            && m0 <= k0
+    );
+    let mut m = m0;
+    for k in k0..len {
         // SAFETY: k < len, the common length (asserted); pi and pj name particles of `pos`
         // (the list was built for these particles; the count is checked in `step`).
         unsafe {
