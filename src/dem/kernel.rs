@@ -110,16 +110,75 @@ pub struct BatchOut {
 /// detected once by the caller and passed in).
 #[inline]
 pub fn contact_batch(avx2: bool, a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
+    // A batch without friction in any lane skips the tangential work: its results are the
+    // frictionless lanes' of `contact_lanes` (the normal force, zero n x F_t and spring),
+    // computed with the same operations.
+    let frictionless = !a.mu.iter().any(|&m| m > 0.0);
     #[cfg(target_arch = "x86_64")]
     {
         if avx2 {
             // SAFETY: the caller detected AVX2 on this processor.
-            unsafe { contact_lanes_avx2(a, dt_s, o) };
+            unsafe {
+                if frictionless {
+                    contact_lanes_normal_avx2(a, o)
+                } else {
+                    contact_lanes_avx2(a, dt_s, o)
+                }
+            };
             return;
         }
     }
     let _ = avx2;
-    contact_lanes(a, dt_s, o);
+    if frictionless {
+        contact_lanes_normal(a, o);
+    } else {
+        contact_lanes(a, dt_s, o);
+    }
+}
+
+/// [`contact_lanes_normal`] compiled for AVX2 (no FMA: bitwise the baseline's results).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn contact_lanes_normal_avx2(a: &BatchIn, o: &mut BatchOut) {
+    contact_lanes_normal(a, o)
+}
+
+/// [`contact_lanes`] for lanes without friction (mu = 0 in every lane): the normal force
+/// only, operation for operation as there; n x F_t and the spring are zero.
+#[inline(always)]
+pub fn contact_lanes_normal(a: &BatchIn, o: &mut BatchOut) {
+    for l in 0..LANES {
+        let (dx, dy, dz) = (a.d[0][l], a.d[1][l], a.d[2][l]);
+        let r = (dx * dx + dy * dy + dz * dz).sqrt();
+        let inv = 1.0 / r;
+        let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
+        let (ri, rj) = (a.r_i[l], a.r_j[l]);
+        let delta = (ri + rj) - r;
+        let arm_i = ri - 0.5 * delta;
+        let arm_j = rj - 0.5 * delta;
+        let wx = a.w_i[0][l] * arm_i + a.w_j[0][l] * arm_j;
+        let wy = a.w_i[1][l] * arm_i + a.w_j[1][l] * arm_j;
+        let wz = a.w_i[2][l] * arm_i + a.w_j[2][l] * arm_j;
+        let ux = a.dv[0][l] + (wy * nz - wz * ny);
+        let uy = a.dv[1][l] + (wz * nx - wx * nz);
+        let uz = a.dv[2][l] + (wx * ny - wy * nx);
+        let sq = (a.r_eff[l] * delta).sqrt();
+        let kn = a.kn_per_sq[l] * sq;
+        let sn = a.sn_per_sq[l] * sq;
+        let gamma_n = a.damping[l] * (sn * a.m_eff[l]).sqrt();
+        let un = ux * nx + uy * ny + uz * nz;
+        let fn_mag = kn * delta + gamma_n * un;
+        o.force[0][l] = nx * (-fn_mag);
+        o.force[1][l] = ny * (-fn_mag);
+        o.force[2][l] = nz * (-fn_mag);
+        for c in 0..3 {
+            o.n_cross_ft[c][l] = 0.0;
+            o.spring[c][l] = 0.0;
+        }
+        o.arm_i[l] = arm_i;
+        o.arm_j[l] = arm_j;
+        o.delta[l] = delta;
+    }
 }
 
 /// Tests set this to run the baseline (SSE2) code on an AVX2 machine.
@@ -303,6 +362,70 @@ mod tests {
             "builds {builds}, springs {springs}"
         );
         assert!(fast == base, "AVX2 and baseline code differ");
+    }
+
+    /// The frictionless kernel gives bitwise the frictionless results of the full one (the
+    /// batches of `lanes_match_the_scalar_law_bitwise` with mu = 0 in every lane run it too).
+    #[test]
+    fn frictionless_kernel_matches_the_full_kernel_bitwise() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let m = Material {
+            density_kg_m3: 2500.0,
+            youngs_modulus_pa: 1e9,
+            poisson_ratio: 0.24,
+            restitution: 0.65,
+            friction: 0.0,
+        };
+        let k = PairCoeffs::new(&m, &m);
+        for _ in 0..200 {
+            let mut a = BatchIn::default();
+            for l in 0..LANES {
+                let (ri, rj) = (
+                    rng.random_range(0.3e-3..0.5e-3),
+                    rng.random_range(0.3e-3..0.5e-3),
+                );
+                let r = (ri + rj) * rng.random_range(0.95..0.9999);
+                let dir = Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                )
+                .normalize();
+                for c in 0..3 {
+                    a.d[c][l] = dir[c] * r;
+                    a.dv[c][l] = rng.random_range(-0.1..0.1);
+                    a.w_i[c][l] = rng.random_range(-100.0..100.0);
+                    a.w_j[c][l] = rng.random_range(-100.0..100.0);
+                    a.spring[c][l] = rng.random_range(-1e-6..1e-6);
+                }
+                a.r_i[l] = ri;
+                a.r_j[l] = rj;
+                a.r_eff[l] = ri * rj / (ri + rj);
+                a.m_eff[l] = rng.random_range(1e-7..1e-6);
+                a.set_coeffs(l, &k);
+            }
+            let (mut full, mut normal) = (BatchOut::default(), BatchOut::default());
+            contact_lanes(&a, 1e-7, &mut full);
+            contact_lanes_normal(&a, &mut normal);
+            let bits = |o: &BatchOut| {
+                let mut v: Vec<u64> = Vec::new();
+                for c in 0..3 {
+                    v.extend(o.force[c].iter().map(|x| x.to_bits()));
+                    v.extend(o.n_cross_ft[c].iter().map(|x| x.to_bits()));
+                    v.extend(o.spring[c].iter().map(|x| x.to_bits()));
+                }
+                v.extend(
+                    o.arm_i
+                        .iter()
+                        .chain(&o.arm_j)
+                        .chain(&o.delta)
+                        .map(|x| x.to_bits()),
+                );
+                v
+            };
+            assert_eq!(bits(&full), bits(&normal));
+            assert!(full.force[0].iter().any(|&f| f != 0.0));
+        }
     }
 
     /// Every lane equals the scalar law bit for bit, with and without friction, in stick and

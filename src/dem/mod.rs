@@ -1429,8 +1429,17 @@ unsafe fn contact_pairs_avx2(
     let radp = radius.as_ptr();
     for batch in touching.chunks(LANES) {
         // Lanes past the end of a short batch repeat its first pair (results not read).
-        let mut kb = [batch[0]; LANES];
-        kb[..batch.len()].copy_from_slice(batch);
+        // (A fixed-length copy: a slice copy of variable length calls memcpy.)
+        let kb: [u32; LANES] = match batch.try_into() {
+            Ok(full) => full,
+            Err(_) => {
+                let mut kb = [batch[0]; LANES];
+                for (d, &k) in kb.iter_mut().zip(batch) {
+                    *d = k;
+                }
+                kb
+            }
+        };
         for h in 0..LANES / 4 {
             let o = 4 * h;
             // SAFETY: every k < len (asserted), the list was built for these particles, so
