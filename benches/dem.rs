@@ -6,7 +6,7 @@
 //! `Dem::step` call as the coupled run's sub-steps; use `DEM_BENCH_N=5000` and its own cache),
 //! `DEM_BENCH_MORTON=1` (reorder the packing's particles in Morton order first).
 
-use lbdem::dem::{bench, Dem};
+use lbdem::dem::bench;
 
 fn env<T: std::str::FromStr>(k: &str, default: T) -> T {
     std::env::var(k)
@@ -26,31 +26,15 @@ fn main() -> anyhow::Result<()> {
     let cache = std::env::var("DEM_BENCH_CACHE").ok();
     let quick = std::env::var("DEM_BENCH_QUICK").is_ok_and(|v| v == "1");
     let cfg = bincode::config::standard();
-    let cached: Option<Dem> = cache
-        .as_ref()
-        .and_then(|c| std::fs::read(c).ok())
-        .and_then(|b| {
-            bincode::serde::decode_from_slice::<Dem, _>(&b, cfg)
-                .ok()
-                .map(|x| x.0)
-        })
-        .filter(|d| d.particles.len() == n);
-    let mut dem = match cached {
-        Some(d) => d,
-        None => {
-            let t = std::time::Instant::now();
-            let d = if quick {
-                bench::settled_packing_to(n, 1, 1e7)?
-            } else {
-                bench::settled_packing(n, 1)?
-            };
-            eprintln!("settled {n} grains in {:.1} s", t.elapsed().as_secs_f64());
-            if let Some(c) = &cache {
-                std::fs::write(c, bincode::serde::encode_to_vec(&d, cfg)?)?;
-            }
-            d
-        }
-    };
+    let t = std::time::Instant::now();
+    let (mut dem, made) = bench::cached_packing(
+        n,
+        if quick { 1e7 } else { 1e9 },
+        cache.as_deref().map(std::path::Path::new),
+    )?;
+    if made {
+        eprintln!("settled {n} grains in {:.1} s", t.elapsed().as_secs_f64());
+    }
     if std::env::var("DEM_BENCH_MORTON").is_ok() {
         let mut order = Vec::new();
         lbdem::dem::layout::morton_order(&dem.particles.pos, 0.8e-3, &mut order);

@@ -97,6 +97,33 @@ pub fn settled_packing_to(n: usize, seed: u64, final_modulus_pa: f64) -> Result<
     Ok(dem)
 }
 
+/// The settled packing of `n` grains (seed 1) read from `cache` when it holds one of that
+/// size, else made with [`settled_packing_to`] (`final_modulus_pa`: 1e9 for the paper load,
+/// 1e7 for the quick collapses') and written there. Returns the packing and whether it was
+/// made now. A cache that cannot be read or written is ignored (it is only a cache).
+pub fn cached_packing(
+    n: usize,
+    final_modulus_pa: f64,
+    cache: Option<&std::path::Path>,
+) -> Result<(Dem, bool), DemError> {
+    let cfg = bincode::config::standard();
+    let cached = cache
+        .and_then(|c| std::fs::read(c).ok())
+        .and_then(|b| bincode::serde::decode_from_slice::<Dem, _>(&b, cfg).ok())
+        .map(|x| x.0)
+        .filter(|d| d.particles.len() == n);
+    if let Some(d) = cached {
+        return Ok((d, false));
+    }
+    let d = settled_packing_to(n, 1, final_modulus_pa)?;
+    if let Some(c) = cache {
+        if let Ok(b) = bincode::serde::encode_to_vec(&d, cfg) {
+            let _ = std::fs::write(c, b);
+        }
+    }
+    Ok((d, true))
+}
+
 /// One timed run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchRun {

@@ -54,6 +54,26 @@ pub enum BenchWhich {
     /// collapse jobs and tabulates final runout, pore pressure and wall time per simulated
     /// second (collapse.csv, collapse.md, runout.png, pore_pressure.png).
     Collapse(crate::job::bench_collapse::CollapseArgs),
+    /// DEM speed (issue 3): particle-steps per second on a settled packing of the paper's
+    /// grains (friction 0.4, dt 1e-7 s, skin 0.2 mm), neighbour-list maintenance included.
+    Dem {
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Timed steps per repeat.
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Number of grains.
+        #[arg(long, default_value_t = 9000)]
+        grains: usize,
+        /// A file to keep the settled packing in between runs (settling 9,000 grains takes a
+        /// few minutes).
+        #[arg(long)]
+        cache: Option<PathBuf>,
+    },
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
     Coupling {
@@ -217,6 +237,61 @@ pub fn run(args: &BenchArgs) -> i32 {
         BenchWhich::Accuracy(a) => crate::job::bench_accuracy::run(a, &args.out),
         BenchWhich::Stability(a) => crate::job::bench_stability::run(a, &args.out),
         BenchWhich::Collapse(a) => crate::job::bench_collapse::run(a, &args.out),
+        BenchWhich::Dem {
+            threads,
+            steps,
+            reps,
+            grains,
+            cache,
+        } => {
+            let dem = match crate::dem::bench::cached_packing(*grains, 1e9, cache.as_deref()) {
+                Ok((d, _)) => d,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return exit::FAILURE;
+                }
+            };
+            let params = crate::dem::bench::paper_params();
+            let mut rows = Vec::new();
+            println!(
+                "{:>7} {:>7} {:>6} {:>14} {:>12}",
+                "threads", "grains", "steps", "M p-steps/s", "list builds"
+            );
+            for &t in threads {
+                let mut rates = Vec::new();
+                let mut builds = 0;
+                for _ in 0..(*reps).max(1) {
+                    match crate::dem::bench::measure(&dem, &params, *steps, &[t]) {
+                        Ok(r) => {
+                            rates.push(r.runs[0].particle_steps_per_s);
+                            builds = r.runs[0].neighbour_builds;
+                        }
+                        Err(e) => {
+                            eprintln!("error: {e}");
+                            return exit::FAILURE;
+                        }
+                    }
+                }
+                rates.sort_by(|a, b| a.total_cmp(b));
+                let median = rates[rates.len() / 2];
+                println!(
+                    "{t:>7} {:>7} {steps:>6} {:>14.3} {builds:>12}",
+                    dem.particles.len(),
+                    median / 1e6
+                );
+                rows.push(format!(
+                    "{t},{},{steps},{median},{builds}",
+                    dem.particles.len()
+                ));
+            }
+            write_csv(
+                &args.out,
+                "dem.csv",
+                "threads,grains,steps,particle_steps_per_s,list_builds",
+                &rows,
+            );
+            exit::OK
+        }
         BenchWhich::Coupling {
             cells_per_diameter,
             grains,
