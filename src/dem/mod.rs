@@ -20,24 +20,34 @@
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
 //! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and
-//! (R_i + R_j)^2 are fixed at the list build) in two sweeps per chunk of pairs:
-//! `touching_pairs` tests the distances without a data-dependent branch and compacts the
-//! touching pairs' indices (clearing the spring and output record of a pair that stopped
-//! touching), then `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and
-//! runs the contact law across lanes ([`kernel`]), so that the arithmetic vectorises. Pass W
-//! evaluates the (particle, wall) candidates the list keeps (particles within R + skin of a
-//! plane at the build). Pass B (`integrate_chunk`) gathers each particle's pairs and walls
-//! and integrates it in the same sweep (it reads only its own state and the pass A/W outputs,
-//! so the fusion is exact); the pair records of non-touching pairs are zero, so it sums every
-//! listed entry without a test. The three hot loops are functions of their own (their
-//! pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2, and
-//! picked at run time; neither uses fused multiply-adds, so both give bitwise the same state
-//! (tests in [`kernel`]). Errors of passes A and W are raised before any particle moves.
+//! (R_i + R_j)^2 are fixed at the list build), one task per chunk of [`PARTICLE_CHUNK`]
+//! particles over the pairs whose i lies in it, in two sweeps: `touching_pairs` tests the
+//! distances without a data-dependent branch and compacts the touching pairs' indices
+//! (clearing the spring and output record of a pair that stopped touching), then
+//! `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and runs the contact
+//! law across lanes ([`kernel`]), so that the arithmetic vectorises. With AVX2 both sweeps
+//! gather their inputs four pairs at a time with vector gathers (and the sweep compacts
+//! through a table of lane orders), with the scalar code's arithmetic, so bitwise its
+//! results. Pass W evaluates the (particle, wall) candidates the list keeps (particles within
+//! R + skin of a plane at the build). Pass B (`integrate_chunk`) forms each particle's pair
+//! force in ascending partner order without reading every listed pair: per particle chunk,
+//! it first sums the "cross" pairs (i, p) whose i lies in an earlier chunk (their records
+//! are zero while they do not touch), then walks the chunk's touching pairs in pair order,
+//! adding each to i and, if j is in the chunk, to j; for every particle that is its pairs in
+//! ascending partner order, bitwise the sum over all its listed pairs sorted by partner. It
+//! then adds the walls and integrates the chunk (each chunk reads only its own state and the
+//! pass A/W outputs, so the fusion is exact). The hot loops are functions of their own
+//! (their pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2,
+//! and picked at run time; neither uses fused multiply-adds, so both give bitwise the same
+//! state (tests in [`kernel`]). Errors of passes A and W are raised before any particle
+//! moves.
 //! Two round-off level changes against the first version (2026-12-13), both deterministic: the
 //! contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead
 //! of its own square root. The second session's restructuring (branch-free sweeps, batches,
 //! AVX2) changed no bit: the benchmark packing's positions, velocities, spins, orientations,
-//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`).
+//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`),
+//! and neither did the third's (chunked gather and scatter, vector gathers, frictionless
+//! batches).
 
 pub mod append;
 pub mod bench;

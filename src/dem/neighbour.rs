@@ -3,10 +3,11 @@
 //! The list holds every pair (i < j) whose surfaces were closer than `skin` when it was built;
 //! it is rebuilt when some particle has moved more than `skin / 2` since (so no pair outside the
 //! list can touch in between). Per pair it carries the tangential spring and the per-step
-//! force outputs; pairs are grouped by the particle chunk of i, and a CSR index gives, for each
-//! particle, its pairs (i, p) with i in an earlier chunk, so that pass B gathers in ascending partner
-//! index, so that forces are gathered in an order that depends neither on the thread count nor
-//! on when the list was built (DESIGN §7).
+//! force outputs. Pairs are sorted by (i, j), so those of one particle chunk (by i) are
+//! contiguous, and a CSR index gives each particle p its "cross" pairs (i, p) with i in an
+//! earlier chunk; with these, pass B sums each particle's pair forces in ascending partner
+//! index, an order that depends neither on the thread count nor on when the list was built
+//! (DESIGN §7).
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
