@@ -1468,8 +1468,8 @@ unsafe fn contact_pairs_avx2(
                 let g = |b: *const f64, off: usize, idx: __m256i| {
                     _mm256_i64gather_pd::<8>(b.add(off), idx)
                 };
-                for c in 0..3 {
-                    let d = wrapv(_mm256_sub_pd(g(posp, c, j3), g(posp, c, i3)), ax[c]);
+                for (c, &axis_c) in ax.iter().enumerate() {
+                    let d = wrapv(_mm256_sub_pd(g(posp, c, j3), g(posp, c, i3)), axis_c);
                     _mm256_storeu_pd(bi.d[c].as_mut_ptr().add(o), d);
                     let dv = _mm256_sub_pd(g(velp, c, i3), g(velp, c, j3));
                     _mm256_storeu_pd(bi.dv[c].as_mut_ptr().add(o), dv);
@@ -1793,7 +1793,7 @@ static COMPRESS_LANES: [[i32; 4]; 16] = {
         let mut l = 0;
         while l < 4 {
             if mask >> l & 1 == 1 {
-                t[mask][n] = l as i32;
+                t[mask][n] = l;
                 n += 1;
             }
             l += 1;

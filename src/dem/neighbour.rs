@@ -364,8 +364,8 @@ impl NeighbourList {
         }
         self.cross_start.clear();
         self.cross_start.resize(n + 1, 0);
-        for p in 0..n {
-            self.cross_start[p + 1] = self.cross_start[p] + n_cross[p];
+        for (p, &c) in n_cross.iter().enumerate() {
+            self.cross_start[p + 1] = self.cross_start[p] + c;
         }
         self.cross_pair.clear();
         self.cross_pair.resize(self.cross_start[n] as usize, 0);
