@@ -20,24 +20,34 @@
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
 //! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and
-//! (R_i + R_j)^2 are fixed at the list build) in two sweeps per chunk of pairs:
-//! `touching_pairs` tests the distances without a data-dependent branch and compacts the
-//! touching pairs' indices (clearing the spring and output record of a pair that stopped
-//! touching), then `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and
-//! runs the contact law across lanes ([`kernel`]), so that the arithmetic vectorises. Pass W
-//! evaluates the (particle, wall) candidates the list keeps (particles within R + skin of a
-//! plane at the build). Pass B (`integrate_chunk`) gathers each particle's pairs and walls
-//! and integrates it in the same sweep (it reads only its own state and the pass A/W outputs,
-//! so the fusion is exact); the pair records of non-touching pairs are zero, so it sums every
-//! listed entry without a test. The three hot loops are functions of their own (their
-//! pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2, and
-//! picked at run time; neither uses fused multiply-adds, so both give bitwise the same state
-//! (tests in [`kernel`]). Errors of passes A and W are raised before any particle moves.
+//! (R_i + R_j)^2 are fixed at the list build), one task per chunk of [`PARTICLE_CHUNK`]
+//! particles over the pairs whose i lies in it, in two sweeps: `touching_pairs` tests the
+//! distances without a data-dependent branch and compacts the touching pairs' indices
+//! (clearing the spring and output record of a pair that stopped touching), then
+//! `contact_pairs` gathers those pairs 8 at a time into lane-major arrays and runs the contact
+//! law across lanes ([`kernel`]), so that the arithmetic vectorises. With AVX2 both sweeps
+//! gather their inputs four pairs at a time with vector gathers (and the sweep compacts
+//! through a table of lane orders), with the scalar code's arithmetic, so bitwise its
+//! results. Pass W evaluates the (particle, wall) candidates the list keeps (particles within
+//! R + skin of a plane at the build). Pass B (`integrate_chunk`) forms each particle's pair
+//! force in ascending partner order without reading every listed pair: per particle chunk,
+//! it first sums the "cross" pairs (i, p) whose i lies in an earlier chunk (their records
+//! are zero while they do not touch), then walks the chunk's touching pairs in pair order,
+//! adding each to i and, if j is in the chunk, to j; for every particle that is its pairs in
+//! ascending partner order, bitwise the sum over all its listed pairs sorted by partner. It
+//! then adds the walls and integrates the chunk (each chunk reads only its own state and the
+//! pass A/W outputs, so the fusion is exact). The hot loops are functions of their own
+//! (their pointers stay in registers) compiled twice, for the baseline x86-64 and for AVX2,
+//! and picked at run time; neither uses fused multiply-adds, so both give bitwise the same
+//! state (tests in [`kernel`]). Errors of passes A and W are raised before any particle
+//! moves.
 //! Two round-off level changes against the first version (2026-12-13), both deterministic: the
 //! contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead
 //! of its own square root. The second session's restructuring (branch-free sweeps, batches,
 //! AVX2) changed no bit: the benchmark packing's positions, velocities, spins, orientations,
-//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`).
+//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`),
+//! and neither did the third's (chunked gather and scatter, vector gathers, frictionless
+//! batches).
 
 pub mod append;
 pub mod bench;
@@ -54,10 +64,32 @@ use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
 use kernel::{BatchIn, BatchOut, LANES};
 use neighbour::{NeighbourList, PairOut, PairStatic, SpringSource, WallOut};
 
-/// Particles per rayon task in the per-particle passes.
-const PARTICLE_CHUNK: usize = 512;
-/// Pairs per rayon task in the pair pass.
-const PAIR_CHUNK: usize = 2048;
+/// A raw pointer that rayon tasks may share, for handing disjoint sub-slices of one array to
+/// parallel tasks whose ranges are not of equal length (the pair ranges of particle chunks).
+#[derive(Clone, Copy)]
+struct SharedMut<T>(*mut T);
+// SAFETY: used only to build sub-slices over disjoint ranges, one per task (see `slice`).
+unsafe impl<T: Send> Send for SharedMut<T> {}
+// SAFETY: as above.
+unsafe impl<T: Send> Sync for SharedMut<T> {}
+
+impl<T> SharedMut<T> {
+    fn new(v: &mut [T]) -> Self {
+        Self(v.as_mut_ptr())
+    }
+    /// The sub-slice `a..b`.
+    ///
+    /// # Safety
+    /// `a <= b <=` the length of the slice this was made from, which must outlive the result,
+    /// and no two live results may overlap.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self, a: usize, b: usize) -> &mut [T] {
+        // SAFETY: the caller guarantees the range is in bounds and not aliased.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(a), b - a) }
+    }
+}
+
+use neighbour::PARTICLE_CHUNK;
 /// (Particle, wall) candidates per rayon task.
 const WALL_CHUNK: usize = 1024;
 
@@ -686,20 +718,49 @@ impl Dem {
         {
             let (pos, vel, omega, radius, material) =
                 (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
-            let worst = (
-                l.pi.par_chunks(PAIR_CHUNK),
-                l.pj.par_chunks(PAIR_CHUNK),
-                l.stat.par_chunks(PAIR_CHUNK),
-                l.cut2.par_chunks(PAIR_CHUNK),
-                l.spring.par_chunks_mut(PAIR_CHUNK),
-                l.active.par_chunks_mut(PAIR_CHUNK),
-                l.out.par_chunks_mut(PAIR_CHUNK),
-                l.touching.par_chunks_mut(PAIR_CHUNK),
-            )
-                .into_par_iter()
+            let (pi_all, pj_all, stat_all, cut2_all) =
+                (&l.pi[..], &l.pj[..], &l.stat[..], &l.cut2[..]);
+            let cps = &l.chunk_pair_start[..];
+            let n_pairs = pi_all.len();
+            assert!(
+                l.spring.len() == n_pairs
+                    && l.active.len() == n_pairs
+                    && l.out.len() == n_pairs
+                    && l.touching.len() == n_pairs
+                    && cps.len() == l.touch_count.len() + 1
+                    && cps.last().is_some_and(|&e| e as usize == n_pairs)
+            );
+            let (spring_p, active_p, out_p, touching_p) = (
+                SharedMut::new(&mut l.spring),
+                SharedMut::new(&mut l.active),
+                SharedMut::new(&mut l.out),
+                SharedMut::new(&mut l.touching),
+            );
+            // One task per particle chunk: the pairs whose i lies in it.
+            let worst = l
+                .touch_count
+                .par_iter_mut()
                 .enumerate()
-                .map(|(c, (pi, pj, stat, cut2, spring, active, out, touching))| {
+                .map(|(c, count)| {
+                    let (a, b) = (cps[c] as usize, cps[c + 1] as usize);
+                    // SAFETY: the chunk ranges a..b are ascending, disjoint and within
+                    // n_pairs (asserted above), one per task.
+                    let (spring, active, out, touching) = unsafe {
+                        (
+                            spring_p.slice(a, b),
+                            active_p.slice(a, b),
+                            out_p.slice(a, b),
+                            touching_p.slice(a, b),
+                        )
+                    };
+                    let (pi, pj, stat, cut2) = (
+                        &pi_all[a..b],
+                        &pj_all[a..b],
+                        &stat_all[a..b],
+                        &cut2_all[a..b],
+                    );
                     let m = touching_pairs(pi, pj, cut2, pos, wrap, active, spring, out, touching);
+                    *count = m as u32;
                     let ctx = PairCtx {
                         pi,
                         pj,
@@ -717,7 +778,7 @@ impl Dem {
                         limit,
                     };
                     let worst = contact_pairs(&ctx, &touching[..m], spring, out);
-                    worst.map(|(frac, k, delta)| (frac, c * PAIR_CHUNK + k, delta))
+                    worst.map(|(frac, k, delta)| (frac, a + k, delta))
                 })
                 .reduce(|| None, pick_worst);
             if let Some((frac, k, delta)) = worst {
@@ -801,17 +862,22 @@ impl Dem {
         let buoyancy = &self.buoyancy[..];
         let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
         let (fe, te) = (&p.force_ext, &p.torque_ext);
-        let (row_start, entry, pout, wrow, wout, pos_at_build) = (
-            &l.row_start,
-            &l.entry,
+        let (cross_start, cross_pair, pout, wrow, wout, pos_at_build) = (
+            &l.cross_start,
+            &l.cross_pair,
             &l.out,
             &l.wall_row,
             &l.wall_out,
             &l.pos_at_build,
         );
         let ctx = IntegrateCtx {
-            row_start,
-            entry,
+            cross_start,
+            cross_pair,
+            chunk_pair_start: &l.chunk_pair_start,
+            touch_count: &l.touch_count,
+            touching: &l.touching,
+            pi: &l.pi,
+            pj: &l.pj,
             pout,
             wrow,
             wout,
@@ -1041,8 +1107,13 @@ pub fn solid_fraction_in_box(
 
 /// What pass B reads besides the chunk it integrates.
 struct IntegrateCtx<'a> {
-    row_start: &'a [u32],
-    entry: &'a [u32],
+    cross_start: &'a [u32],
+    cross_pair: &'a [u32],
+    chunk_pair_start: &'a [u32],
+    touch_count: &'a [u32],
+    touching: &'a [u32],
+    pi: &'a [u32],
+    pj: &'a [u32],
     pout: &'a [PairOut],
     wrow: &'a [u32],
     wout: &'a [WallOut],
@@ -1117,8 +1188,13 @@ fn integrate_chunk_body(
     tc: &mut [Vector3<f64>],
 ) -> (f64, usize) {
     let IntegrateCtx {
-        row_start,
-        entry,
+        cross_start,
+        cross_pair,
+        chunk_pair_start,
+        touch_count,
+        touching,
+        pi,
+        pj,
         pout,
         wrow,
         wout,
@@ -1140,40 +1216,66 @@ fn integrate_chunk_body(
     assert!(
         v.len() == len && w.len() == len && q.len() == len && fc.len() == len && tc.len() == len
     );
+    // The gather, in ascending partner order for every particle p of the chunk (so bitwise
+    // the order of a gather over p's pairs sorted by partner): first the cross pairs (i, p)
+    // with i in an earlier chunk, ascending i, then the touching pairs of this chunk in pair
+    // order (sorted by (i, j)): for p, the (i, p) with i < p come before the (p, j). Pairs not
+    // touching have zero records (see `PairOut`) or are not in the touching list; adding a
+    // zero to a sum that starts at +0 changes no bit. A j side in a later chunk is one of that
+    // chunk's cross pairs, so it is skipped here.
+    // f + x (-1) is f - x bitwise, so the sign of the j side is a multiplication.
+    for k in 0..len {
+        let i = first + k;
+        let mut f = Vector3::zeros();
+        let mut t = Vector3::zeros();
+        // SAFETY: the cross CSR was built for these n particles; its entries name pairs of
+        // the list (< n_pairs = pout.len()).
+        let (c0, c1) = unsafe { (at(cross_start, i) as usize, at(cross_start, i + 1) as usize) };
+        for &pq in &cross_pair[c0..c1] {
+            // SAFETY: as above.
+            let o = unsafe { &*pout.as_ptr().add(pq as usize) };
+            f += o.force * -1.0;
+            t += o.n_cross_ft * o.arm_m[1];
+        }
+        fc[k] = f;
+        tc[k] = t;
+    }
+    {
+        let c = first / PARTICLE_CHUNK;
+        let base = chunk_pair_start[c] as usize;
+        let own = &touching[base..base + touch_count[c] as usize];
+        let fcs = &mut fc[..];
+        let tcs = &mut tc[..];
+        for &kl in own {
+            let kp = base + kl as usize;
+            // SAFETY: kp < n_pairs (a touching pair of this chunk); i lies in this chunk,
+            // so i - first < len; j > i.
+            unsafe {
+                let o = &*pout.as_ptr().add(kp);
+                let li = at(pi, kp) as usize - first;
+                let lj = at(pj, kp) as usize - first;
+                debug_assert!(li < len);
+                let fi = fcs.get_unchecked_mut(li);
+                *fi += o.force * 1.0;
+                let ti = tcs.get_unchecked_mut(li);
+                *ti += o.n_cross_ft * o.arm_m[0];
+                if lj < len {
+                    let fj = fcs.get_unchecked_mut(lj);
+                    *fj += o.force * -1.0;
+                    let tj = tcs.get_unchecked_mut(lj);
+                    *tj += o.n_cross_ft * o.arm_m[1];
+                }
+            }
+        }
+    }
     let mut md2 = 0.0f64;
     let mut bad = usize::MAX;
     for k in 0..x.len() {
         let i = first + k;
-        let mut f = Vector3::zeros();
-        let mut t = Vector3::zeros();
-        // SAFETY: the CSR rows were built for these n particles, and every entry
-        // names a pair of the list (< n_pairs = pout.len()).
-        let (r0, r1, w0, w1) = unsafe {
-            (
-                at(row_start, i) as usize,
-                at(row_start, i + 1) as usize,
-                at(wrow, i) as usize,
-                at(wrow, i + 1) as usize,
-            )
-        };
-        // Records of pairs not touching are zero (see `PairOut`), so every entry
-        // is summed without a test; the side bit picks the sign and the arm.
-        for &e in &entry[r0..r1] {
-            let pq = (e >> 1) as usize;
-            let side = (e & 1) as usize;
-            // SAFETY: as above.
-            let o = unsafe { &*pout.as_ptr().add(pq) };
-            // f + x (-1) is f - x bitwise, so the sign needs no branch.
-            // SAFETY: side < 2.
-            let (sign, arm) = unsafe {
-                (
-                    *[1.0f64, -1.0].get_unchecked(side),
-                    *o.arm_m.get_unchecked(side),
-                )
-            };
-            f += o.force * sign;
-            t += o.n_cross_ft * arm;
-        }
+        // SAFETY: the wall CSR was built for these n particles.
+        let (w0, w1) = unsafe { (at(wrow, i) as usize, at(wrow, i + 1) as usize) };
+        let mut f = fc[k];
+        let mut t = tc[k];
         for o in &wout[w0..w1] {
             if o.touching {
                 f += o.force;
@@ -1277,7 +1379,176 @@ unsafe fn contact_pairs_avx2(
     spring: &mut [Vector3<f64>],
     out: &mut [PairOut],
 ) -> Option<(f64, usize, f64)> {
-    contact_pairs_body(ctx, touching, spring, out)
+    use std::arch::x86_64::*;
+    let PairCtx {
+        pi,
+        pj,
+        stat,
+        pos,
+        vel,
+        omega,
+        radius,
+        material,
+        coeffs,
+        nm,
+        wrap,
+        avx2,
+        dt,
+        limit,
+    } = *ctx;
+    let len = pi.len();
+    assert!(pj.len() == len && stat.len() == len && spring.len() == len && out.len() == len);
+    assert!(touching.iter().all(|&k| (k as usize) < len));
+    let _ = avx2;
+    // As `contact_pairs_body`, with the lanes' inputs gathered four at a time (vgatherqpd)
+    // and the output records written as a 4 x 8 transpose; the contact law is the same
+    // `kernel::contact_lanes`, so every pair's results are bitwise those of the body.
+    let mut worst: Option<(f64, usize, f64)> = None;
+    let mut bi = BatchIn::default();
+    let mut bo = BatchOut::default();
+    let one_material = nm == 1;
+    if one_material {
+        for l in 0..LANES {
+            bi.set_coeffs(l, &coeffs[0]);
+        }
+    }
+    let axis = |a: usize| {
+        (
+            _mm256_set1_pd(wrap.half[a]),
+            _mm256_set1_pd(-wrap.half[a]),
+            _mm256_set1_pd(wrap.len[a]),
+            _mm256_set1_pd(-wrap.len[a]),
+        )
+    };
+    let ax = [axis(0), axis(1), axis(2)];
+    let wrapv = |x: __m256d, (h, nh, l, nl): (__m256d, __m256d, __m256d, __m256d)| {
+        let s = _mm256_blendv_pd(
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, nh), l),
+            nl,
+            _mm256_cmp_pd::<_CMP_GT_OQ>(x, h),
+        );
+        _mm256_add_pd(x, s)
+    };
+    let (posp, velp, omp) = (
+        pos.as_ptr() as *const f64,
+        vel.as_ptr() as *const f64,
+        omega.as_ptr() as *const f64,
+    );
+    let springp = spring.as_ptr() as *const f64;
+    let statp = stat.as_ptr() as *const f64;
+    let radp = radius.as_ptr();
+    for batch in touching.chunks(LANES) {
+        // Lanes past the end of a short batch repeat its first pair (results not read).
+        // (A fixed-length copy: a slice copy of variable length calls memcpy.)
+        let kb: [u32; LANES] = match batch.try_into() {
+            Ok(full) => full,
+            Err(_) => {
+                let mut kb = [batch[0]; LANES];
+                for (d, &k) in kb.iter_mut().zip(batch) {
+                    *d = k;
+                }
+                kb
+            }
+        };
+        for h in 0..LANES / 4 {
+            let o = 4 * h;
+            // SAFETY: every k < len (asserted), the list was built for these particles, so
+            // i, j < n = the length of every per-particle array (`check_lengths`); the
+            // gathered offsets 3 i + c, 3 k + c and 2 k + c lie in their arrays; PairStatic
+            // and Vector3<f64> are plain f64 records.
+            unsafe {
+                let kv = _mm_loadu_si128(kb.as_ptr().add(o) as *const __m128i);
+                let iv = _mm_i32gather_epi32::<4>(pi.as_ptr() as *const i32, kv);
+                let jv = _mm_i32gather_epi32::<4>(pj.as_ptr() as *const i32, kv);
+                let wide = |v: __m128i| _mm256_cvtepu32_epi64(v);
+                let three = |w: __m256i| _mm256_add_epi64(_mm256_slli_epi64::<1>(w), w);
+                let (i1, j1, k1) = (wide(iv), wide(jv), wide(kv));
+                let (i3, j3, k3) = (three(i1), three(j1), three(k1));
+                let k2 = _mm256_slli_epi64::<1>(k1);
+                let g = |b: *const f64, off: usize, idx: __m256i| {
+                    _mm256_i64gather_pd::<8>(b.add(off), idx)
+                };
+                for (c, &axis_c) in ax.iter().enumerate() {
+                    let d = wrapv(_mm256_sub_pd(g(posp, c, j3), g(posp, c, i3)), axis_c);
+                    _mm256_storeu_pd(bi.d[c].as_mut_ptr().add(o), d);
+                    let dv = _mm256_sub_pd(g(velp, c, i3), g(velp, c, j3));
+                    _mm256_storeu_pd(bi.dv[c].as_mut_ptr().add(o), dv);
+                    _mm256_storeu_pd(bi.w_i[c].as_mut_ptr().add(o), g(omp, c, i3));
+                    _mm256_storeu_pd(bi.w_j[c].as_mut_ptr().add(o), g(omp, c, j3));
+                    _mm256_storeu_pd(bi.spring[c].as_mut_ptr().add(o), g(springp, c, k3));
+                }
+                _mm256_storeu_pd(bi.r_i.as_mut_ptr().add(o), g(radp, 0, i1));
+                _mm256_storeu_pd(bi.r_j.as_mut_ptr().add(o), g(radp, 0, j1));
+                _mm256_storeu_pd(bi.r_eff.as_mut_ptr().add(o), g(statp, 0, k2));
+                _mm256_storeu_pd(bi.m_eff.as_mut_ptr().add(o), g(statp, 1, k2));
+            }
+        }
+        if !one_material {
+            for (l, &k) in kb.iter().enumerate() {
+                let k = k as usize;
+                let (i, j) = (pi[k] as usize, pj[k] as usize);
+                bi.set_coeffs(l, &coeffs[material[i] as usize * nm + material[j] as usize]);
+            }
+        }
+        kernel::contact_batch(true, &bi, dt, &mut bo);
+        for (l, &k) in batch.iter().enumerate() {
+            let l = l & (LANES - 1);
+            let k = k as usize;
+            let delta = bo.delta[l];
+            let r_min = bi.r_i[l].min(bi.r_j[l]);
+            if delta > limit * r_min {
+                let frac = delta / r_min;
+                if frac > limit && worst.is_none_or(|w| frac > w.0) {
+                    worst = Some((frac, k, delta));
+                }
+            }
+            // SAFETY: k < chunk length.
+            unsafe {
+                *spring.as_mut_ptr().add(k) =
+                    Vector3::new(bo.spring[0][l], bo.spring[1][l], bo.spring[2][l]);
+            }
+        }
+        // The records: rows (F_x, F_y, F_z, (n x F_t)_x) and ((n x F_t)_y, (n x F_t)_z, arm_i,
+        // arm_j) of four lanes, transposed into four 64-byte `PairOut`s.
+        for h in 0..batch.len().div_ceil(4) {
+            let o = 4 * h;
+            // SAFETY: lanes o..o + 4 exist in the batch arrays; the stores go to the records
+            // of the batch's pairs (k < chunk length), 64-byte aligned (`PairOut`).
+            unsafe {
+                let ld = |a: &[f64; LANES]| _mm256_loadu_pd(a.as_ptr().add(o));
+                let t4 = |r0: __m256d, r1: __m256d, r2: __m256d, r3: __m256d| {
+                    let a = _mm256_unpacklo_pd(r0, r1);
+                    let b = _mm256_unpackhi_pd(r0, r1);
+                    let c = _mm256_unpacklo_pd(r2, r3);
+                    let d = _mm256_unpackhi_pd(r2, r3);
+                    [
+                        _mm256_permute2f128_pd::<0x20>(a, c),
+                        _mm256_permute2f128_pd::<0x20>(b, d),
+                        _mm256_permute2f128_pd::<0x31>(a, c),
+                        _mm256_permute2f128_pd::<0x31>(b, d),
+                    ]
+                };
+                let lo = t4(
+                    ld(&bo.force[0]),
+                    ld(&bo.force[1]),
+                    ld(&bo.force[2]),
+                    ld(&bo.n_cross_ft[0]),
+                );
+                let hi = t4(
+                    ld(&bo.n_cross_ft[1]),
+                    ld(&bo.n_cross_ft[2]),
+                    ld(&bo.arm_i),
+                    ld(&bo.arm_j),
+                );
+                for q in 0..4.min(batch.len() - o) {
+                    let rec = out.as_mut_ptr().add(batch[o + q] as usize) as *mut f64;
+                    _mm256_store_pd(rec, lo[q]);
+                    _mm256_store_pd(rec.add(4), hi[q]);
+                }
+            }
+        }
+    }
+    worst
 }
 
 /// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
@@ -1426,8 +1697,111 @@ unsafe fn touching_pairs_avx2(
     out: &mut [PairOut],
     touching: &mut [u32],
 ) -> usize {
-    touching_pairs_body(pi, pj, cut2, pos, wrap, active, spring, out, touching)
+    use std::arch::x86_64::*;
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+    );
+    // Four pairs at a time: gather both positions (vgatherqpd), the minimum image and the
+    // squared distance with the scalar body's operations in its order ((x^2 + y^2) + z^2, no
+    // FMA), so the touching decisions are bitwise the scalar ones; compact the touching
+    // pairs' indices through a table of lane orders. The remainder runs the scalar body.
+    let n4 = len & !3;
+    let base = pos.as_ptr() as *const f64;
+    let axis = |a: usize| {
+        (
+            _mm256_set1_pd(wrap.half[a]),
+            _mm256_set1_pd(-wrap.half[a]),
+            _mm256_set1_pd(wrap.len[a]),
+            _mm256_set1_pd(-wrap.len[a]),
+        )
+    };
+    let (ax, ay, az) = (axis(0), axis(1), axis(2));
+    // x + s, s = -L if x > h, else L if x < -h, else 0 (`Wrap::apply`).
+    let wrapv = |x: __m256d, (h, nh, l, nl): (__m256d, __m256d, __m256d, __m256d)| {
+        let s = _mm256_blendv_pd(
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, nh), l),
+            nl,
+            _mm256_cmp_pd::<_CMP_GT_OQ>(x, h),
+        );
+        _mm256_add_pd(x, s)
+    };
+    let mut m = 0usize;
+    let mut k = 0usize;
+    while k < n4 {
+        // SAFETY: k + 4 <= n4 <= len, the common length; pi, pj name particles of `pos` (the
+        // list was built for them), so the gathered offsets 3 i + c lie in `pos`; m <= k, so
+        // the four indices stored at m fit in `touching`.
+        unsafe {
+            let three = |v: __m128i| {
+                let w = _mm256_cvtepu32_epi64(v);
+                _mm256_add_epi64(_mm256_slli_epi64::<1>(w), w)
+            };
+            let i3 = three(_mm_loadu_si128(pi.as_ptr().add(k) as *const __m128i));
+            let j3 = three(_mm_loadu_si128(pj.as_ptr().add(k) as *const __m128i));
+            let g = |off: usize, idx: __m256i| _mm256_i64gather_pd::<8>(base.add(off), idx);
+            let dx = wrapv(_mm256_sub_pd(g(0, j3), g(0, i3)), ax);
+            let dy = wrapv(_mm256_sub_pd(g(1, j3), g(1, i3)), ay);
+            let dz = wrapv(_mm256_sub_pd(g(2, j3), g(2, i3)), az);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            // Not `<`: a NaN distance counts as touching (as in the scalar body).
+            let c2 = _mm256_loadu_pd(cut2.as_ptr().add(k));
+            let on = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, c2)) as u32;
+            let idx = _mm_add_epi32(
+                _mm_set1_epi32(k as i32),
+                _mm_loadu_si128(COMPRESS_LANES[on as usize].as_ptr() as *const __m128i),
+            );
+            _mm_storeu_si128(touching.as_mut_ptr().add(m) as *mut __m128i, idx);
+            m += on.count_ones() as usize;
+            // The four flags (bools: bytes 0 or 1) as bits, and back.
+            let ap = active.as_mut_ptr().add(k) as *mut u32;
+            let w = ap.read_unaligned();
+            let was = ((w & 0x0101_0101).wrapping_mul(0x0102_0408) >> 24) & 0xf;
+            let stop = was & !on & 0xf;
+            if stop != 0 {
+                for b in 0..4 {
+                    if stop >> b & 1 == 1 {
+                        *spring.get_unchecked_mut(k + b) = Vector3::zeros();
+                        *out.get_unchecked_mut(k + b) = PairOut::default();
+                    }
+                }
+            }
+            ap.write_unaligned(on.wrapping_mul(0x0020_4081) & 0x0101_0101);
+        }
+        k += 4;
+    }
+    touching_pairs_from(
+        n4, m, pi, pj, cut2, pos, wrap, active, spring, out, touching,
+    )
 }
+
+/// For each 4-bit mask of touching lanes, the touching lanes in order (then padding).
+#[cfg(target_arch = "x86_64")]
+static COMPRESS_LANES: [[i32; 4]; 16] = {
+    let mut t = [[0i32; 4]; 16];
+    let mut mask = 0;
+    while mask < 16 {
+        let mut n = 0;
+        let mut l = 0;
+        while l < 4 {
+            if mask >> l & 1 == 1 {
+                t[mask][n] = l;
+                n += 1;
+            }
+            l += 1;
+        }
+        mask += 1;
+    }
+    t
+};
 
 /// First sweep of the pair pass over one chunk: which listed pairs touch. Writes their indices
 /// (within the chunk) to the front of `touching` and returns their count; clears the spring
@@ -1455,8 +1829,38 @@ fn touching_pairs_body(
             && out.len() == len
             && touching.len() == len
     );
-    let mut m = 0usize;
-    for k in 0..len {
+    touching_pairs_from(0, 0, pi, pj, cut2, pos, wrap, active, spring, out, touching)
+}
+
+/// The scalar sweep of [`touching_pairs_body`] over pairs `k0..`, with `m0` touching pairs
+/// found before `k0`; the lengths were checked by the caller.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn touching_pairs_from(
+    k0: usize,
+    m0: usize,
+    pi: &[u32],
+    pj: &[u32],
+    cut2: &[f64],
+    pos: &[Vector3<f64>],
+    wrap: Wrap,
+    active: &mut [bool],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+    touching: &mut [u32],
+) -> usize {
+    let len = pi.len();
+    assert!(
+        pj.len() == len
+            && cut2.len() == len
+            && active.len() == len
+            && spring.len() == len
+            && out.len() == len
+            && touching.len() == len
+            && m0 <= k0
+    );
+    let mut m = m0;
+    for k in k0..len {
         // SAFETY: k < len, the common length (asserted); pi and pj name particles of `pos`
         // (the list was built for these particles; the count is checked in `step`).
         unsafe {
