@@ -1,7 +1,9 @@
 //! `cargo bench --bench lbm`: MLUPS of the fluid kernel on the issue-4 cases next to the
 //! read-modify-write bandwidth roofline measured in the same process.
 //! Environment: LBM_BENCH_THREADS (default "1,2"), LBM_BENCH_STEPS (default 20),
-//! LBM_BENCH_REPS (default 3).
+//! LBM_BENCH_REPS (default 3). LBM_BENCH_PSM set: also the fluid step of the quick collapse
+//! (240 x 144 x 20 cells, 5,000 grains of 4 cells) with and without its partially saturated
+//! cells, f32, on each thread count.
 
 use lbdem::lbm::bench;
 
@@ -28,6 +30,24 @@ fn main() {
             };
             let r = bench::measure(g, p, 1, 200, 3);
             println!("in-cache {:?} 1 thread: {:.1} MLUPS", p, r.mlups);
+        }
+    }
+    if std::env::var("LBM_BENCH_PSM").is_ok() {
+        let grid = lbdem::lbm::Grid {
+            n: [240, 144, 20],
+            periodic: [false, false, true],
+        };
+        for &t in &threads {
+            let r = bench::measure_psm(grid, lbdem::lbm::Precision::F32, t, 5000, 4.0, 10, reps);
+            println!(
+                "quick collapse f32 threads {t}: {} covered cells ({} entries) of {}; step {:.2} ms plain, {:.2} ms with the partially saturated cells ({:.2}x)",
+                r.covered_cells,
+                r.entries,
+                grid.cells(),
+                1e3 * r.plain_step_s,
+                1e3 * r.psm_step_s,
+                r.psm_step_s / r.plain_step_s
+            );
         }
     }
     for &t in &threads {

@@ -136,3 +136,148 @@ pub fn standard(threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResul
     }
     out
 }
+
+/// A quick-collapse-like set of partially saturated cells: `grains` spheres of diameter
+/// `d_cells` on a jittered cubic packing (spacing 1.05 d) filling the low-x, low-y corner of
+/// the grid, every cell within d/2 + 1/2 of a centre covered with B = clamp(d/2 + 1/2 - r,
+/// 0, 1) (a linear ramp of the solid fraction across the boundary cell), weights scaled so a
+/// cell's sum is at most 1, and a solid velocity of a few 1e-3 (lattice units). Built once,
+/// outside the timed steps.
+pub fn packed_grains(grid: Grid, grains: usize, d_cells: f64) -> PartialSolid {
+    let [nx, ny, nz] = grid.n;
+    let a = 1.05 * d_cells;
+    let per_z = ((nz as f64 / a).floor() as usize).max(1);
+    let per_layer = grains.div_ceil(per_z);
+    let per_y = ((ny as f64 / a).floor() as usize).max(1);
+    let per_x = per_layer.div_ceil(per_y);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rnd = move || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let r = 0.5 * d_cells;
+    let mut entries: Vec<(u32, u32, f64, [f64; 3])> = Vec::new();
+    let mut placed = 0u32;
+    'outer: for ix in 0..per_x {
+        for iy in 0..per_y {
+            for iz in 0..per_z {
+                if placed as usize == grains {
+                    break 'outer;
+                }
+                let c = [
+                    (ix as f64 + 0.5) * a + 0.05 * d_cells * (rnd() - 0.5),
+                    (iy as f64 + 0.5) * a + 0.05 * d_cells * (rnd() - 0.5),
+                    (iz as f64 + 0.5) * a + 0.05 * d_cells * (rnd() - 0.5),
+                ];
+                let us = [0.004 * (rnd() - 0.5), -0.002 * rnd(), 0.001 * (rnd() - 0.5)];
+                let lo = |v: f64| (v - r - 1.0).floor().max(0.0) as usize;
+                let hi = |v: f64, n: usize| ((v + r + 1.0).ceil() as usize).min(n);
+                for z in lo(c[2])..hi(c[2], nz) {
+                    for y in lo(c[1])..hi(c[1], ny) {
+                        for x in lo(c[0])..hi(c[0], nx) {
+                            let d = [
+                                x as f64 + 0.5 - c[0],
+                                y as f64 + 0.5 - c[1],
+                                z as f64 + 0.5 - c[2],
+                            ];
+                            let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                            let b = (r + 0.5 - dist).clamp(0.0, 1.0);
+                            if b > 0.0 {
+                                entries.push((grid.index(x, y, z) as u32, placed, b, us));
+                            }
+                        }
+                    }
+                }
+                placed += 1;
+            }
+        }
+    }
+    entries.sort_unstable_by_key(|e| (e.0, e.1));
+    let mut psm = PartialSolid::new();
+    let mut k = 0;
+    while k < entries.len() {
+        let cell = entries[k].0;
+        let mut end = k;
+        while end < entries.len() && entries[end].0 == cell {
+            end += 1;
+        }
+        let sum: f64 = entries[k..end].iter().map(|e| e.2).sum();
+        let scale = if sum > 1.0 { 1.0 / sum } else { 1.0 };
+        psm.cells.push(cell);
+        for e in &entries[k..end] {
+            psm.entry_particle.push(e.1);
+            psm.entry_b.push(e.2 * scale);
+            psm.entry_us.push(e.3);
+        }
+        psm.entry_start.push(psm.entry_b.len() as u32);
+        k = end;
+    }
+    psm.entry_momentum = vec![[0.0; 3]; psm.entry_b.len()];
+    psm
+}
+
+/// Cost of the partially saturated path on one grid.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PsmBenchResult {
+    /// Cells per axis.
+    pub n: [usize; 3],
+    /// Precision of the distributions.
+    pub precision: Precision,
+    /// Rayon threads.
+    pub threads: usize,
+    /// Covered cells and their entries.
+    pub covered_cells: usize,
+    /// Entries (cell, particle pairs).
+    pub entries: usize,
+    /// Best wall time of one fluid step without partially saturated cells (s).
+    pub plain_step_s: f64,
+    /// Best wall time of one fluid step with them (s).
+    pub psm_step_s: f64,
+}
+
+/// Fluid step time with and without the partially saturated cells of [`packed_grains`]
+/// (the quick collapse: 240 x 144 x 20 cells, walls in x and y, periodic z, 5,000 grains of
+/// 4 cells), the two interleaved `reps` times and the best of each taken.
+pub fn measure_psm(
+    grid: Grid,
+    precision: Precision,
+    threads: usize,
+    grains: usize,
+    d_cells: f64,
+    steps: u64,
+    reps: usize,
+) -> PsmBenchResult {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    let mut covered = packed_grains(grid, grains, d_cells);
+    let mut none = PartialSolid::new();
+    let mut fluid = Fluid::new(grid, precision).expect("bench grid");
+    let params = FluidParams::bgk(0.575);
+    let (plain, psm) = pool.install(|| {
+        let (mut plain, mut psm) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..reps.max(1) {
+            for (set, best) in [(&mut none, &mut plain), (&mut covered, &mut psm)] {
+                fluid.step(&params, set);
+                let t = Instant::now();
+                for _ in 0..steps {
+                    fluid.step(&params, set);
+                }
+                *best = best.min(t.elapsed().as_secs_f64() / steps as f64);
+            }
+        }
+        (plain, psm)
+    });
+    PsmBenchResult {
+        n: grid.n,
+        precision,
+        threads,
+        covered_cells: covered.len(),
+        entries: covered.entry_b.len(),
+        plain_step_s: plain,
+        psm_step_s: psm,
+    }
+}

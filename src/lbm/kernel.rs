@@ -11,11 +11,20 @@
 //!
 //! this is the AA pattern (Bailey et al. 2009): each cell reads and writes the same 19
 //! locations, and the location sets of different cells are disjoint, so the update is in place
-//! and race-free for any partition of the cells among threads. Rows of x are processed in chunks
-//! of [`CH`] cells: the 19 contiguous source runs are copied into a small buffer, collided there
-//! (the loop over the chunk vectorises; no aliasing), and copied back. Row-level descriptors take
-//! care of y/z walls and wrap-around for free; only the two x-end cells of a row and the rows
-//! next to fixed obstacles go through the table-driven per-cell path [`Geom::link`].
+//! and race-free for any partition of the cells among threads. Rows of x are processed in
+//! chunks of [`CH`] = 16 cells. A direction whose 16 locations are contiguous in the lattice
+//! (all 19 in an interior chunk, 14 at the ends of a row) is loaded and stored in place by the
+//! kernel, one lane group (16 f32 or 8 f64, one AVX-512 register) at a time; only the x-leaving
+//! links of the two end cells of a row, partial chunks, and the rows next to fixed obstacles are
+//! staged in a small buffer (the last through the table-driven per-cell path [`Geom::link`]).
+//! Row-level descriptors take care of y/z walls and wrap-around.
+//!
+//! The arithmetic is written once over lane groups ([`Arith`]) and compiled as small kernels
+//! for three instruction sets (baseline, AVX2, AVX-512F with explicit intrinsics), picked once
+//! per step. Every lane runs the scalar sequence of IEEE operations (no FMA contraction), so
+//! every level, thread count and chunk path gives bitwise the same lattice; it is also bitwise
+//! that of the previous, buffered kernel. Design, bytes per update and measurements:
+//! docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -27,25 +36,66 @@ use rayon::prelude::*;
 use std::ops::{Add, Div, Mul, Sub};
 
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
-pub(crate) const CH: usize = 32;
+pub(crate) const CH: usize = 16;
 
-/// The arithmetic the kernel needs from f32 and f64.
-pub(crate) trait Real:
-    Copy
-    + Send
-    + Sync
-    + Default
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + 'static
+/// Lane-wise arithmetic: a scalar (f32, f64) or a [`Lanes`] group of them. The collision is
+/// written once over this trait; every lane of a group runs exactly the scalar sequence of
+/// IEEE operations, so the group width changes no bit of the result.
+pub(crate) trait Arith:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
 {
+    /// The scalar of one lane.
+    type S: Real;
+    /// Every lane set to `v`.
+    fn splat(v: Self::S) -> Self;
+}
+
+/// The storage precisions the kernel runs in (f32, f64).
+pub(crate) trait Real:
+    Arith<S = Self> + Send + Sync + Default + PartialEq + 'static
+{
+    /// One vector group of this precision as plain arrays (16 f32 or 8 f64, the width of an
+    /// AVX-512 register), for the baseline and AVX2 builds.
+    type V: Arith<S = Self> + LaneIo<Self>;
+    /// The same group as one AVX-512 register, for the AVX-512 build only.
+    #[cfg(target_arch = "x86_64")]
+    type W: Arith<S = Self> + LaneIo<Self>;
     fn from_f64(v: f64) -> Self;
     fn to_f64(self) -> f64;
 }
 
+/// Unaligned loads and stores of a lane group from and to memory.
+pub(crate) trait LaneIo<T> {
+    /// Lanes in the group; divides [`CH`].
+    const LANES: usize;
+    /// # Safety
+    /// `p` valid for `N` reads.
+    unsafe fn load(p: *const T) -> Self;
+    /// # Safety
+    /// `p` valid for `N` writes.
+    unsafe fn store(self, p: *mut T);
+}
+
+impl Arith for f32 {
+    type S = f32;
+    #[inline(always)]
+    fn splat(v: f32) -> Self {
+        v
+    }
+}
+
+impl Arith for f64 {
+    type S = f64;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+}
+
 impl Real for f32 {
+    type V = Lanes<f32, 16>;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F32x16;
     #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v as f32
@@ -57,6 +107,9 @@ impl Real for f32 {
 }
 
 impl Real for f64 {
+    type V = Lanes<f64, 8>;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F64x8;
     #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v
@@ -65,6 +118,164 @@ impl Real for f64 {
     fn to_f64(self) -> f64 {
         self
     }
+}
+
+/// `N` cells' values of one quantity, operated on lane by lane. Written as plain array loops
+/// that LLVM turns into one vector instruction per operation (checked with objdump: vaddps,
+/// vmulps, vdivps on zmm registers in the AVX-512 build).
+#[derive(Clone, Copy)]
+#[repr(transparent)]
+pub(crate) struct Lanes<T, const N: usize>(pub [T; N]);
+
+macro_rules! lane_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl<T: Real, const N: usize> $tr for Lanes<T, N> {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                let mut r = self.0;
+                for l in 0..N {
+                    r[l] = r[l] $op o.0[l];
+                }
+                Lanes(r)
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+lane_op!(Div, div, /);
+
+impl<T: Real, const N: usize> Arith for Lanes<T, N> {
+    type S = T;
+    #[inline(always)]
+    fn splat(v: T) -> Self {
+        Lanes([v; N])
+    }
+}
+
+impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
+    const LANES: usize = N;
+    #[inline(always)]
+    unsafe fn load(p: *const T) -> Self {
+        Lanes(std::ptr::read_unaligned(p as *const [T; N]))
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut T) {
+        std::ptr::write_unaligned(p as *mut [T; N], self.0)
+    }
+}
+
+/// Lane groups as AVX-512 registers, one intrinsic per operation (the same IEEE operations as
+/// the scalar code, so bitwise the same results). The array-based [`Lanes`] relies on LLVM's
+/// SLP vectoriser, which gave up on the larger kernels (the partially saturated one came out
+/// as scalar code with thousands of spills); these cannot.
+///
+/// Only for code compiled with `avx512f` that runs after `simd_level` found it (the
+/// `avx512` kernels): the intrinsics are called without the feature check.
+// The AVX-512 intrinsics are stable since Rust 1.89; Cargo.toml still declares 1.85 (the
+// toolchain here is 1.95). Raising rust-version is the lead's call (it turns on lints in other
+// modules); until then this module needs Rust >= 1.89.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::incompatible_msrv)]
+mod x86 {
+    use super::{Arith, LaneIo};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Sub};
+
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F32x16(__m512);
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F64x8(__m512d);
+
+    macro_rules! ops {
+        ($t:ident, $s:ty, $add:ident, $sub:ident, $mul:ident, $div:ident, $set1:ident, $load:ident, $store:ident, $n:literal) => {
+            impl Add for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn add(self, o: Self) -> Self {
+                    // SAFETY: only used where AVX-512F is present (module doc).
+                    unsafe { $t($add(self.0, o.0)) }
+                }
+            }
+            impl Sub for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn sub(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($sub(self.0, o.0)) }
+                }
+            }
+            impl Mul for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn mul(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($mul(self.0, o.0)) }
+                }
+            }
+            impl Div for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn div(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($div(self.0, o.0)) }
+                }
+            }
+            impl Arith for $t {
+                type S = $s;
+                #[inline(always)]
+                fn splat(v: $s) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($set1(v)) }
+                }
+            }
+            impl LaneIo<$s> for $t {
+                const LANES: usize = $n;
+                #[inline(always)]
+                unsafe fn load(p: *const $s) -> Self {
+                    unsafe { $t($load(p)) }
+                }
+                #[inline(always)]
+                unsafe fn store(self, p: *mut $s) {
+                    unsafe { $store(p, self.0) }
+                }
+            }
+        };
+    }
+    ops!(
+        F32x16,
+        f32,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps,
+        _mm512_div_ps,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        16
+    );
+    ops!(
+        F64x8,
+        f64,
+        _mm512_add_pd,
+        _mm512_sub_pd,
+        _mm512_mul_pd,
+        _mm512_div_pd,
+        _mm512_set1_pd,
+        _mm512_loadu_pd,
+        _mm512_storeu_pd,
+        8
+    );
+}
+
+/// A constant in any lane type.
+#[inline(always)]
+fn cst<A: Arith>(v: f64) -> A {
+    A::splat(A::S::from_f64(v))
 }
 
 /// Geometry of the lattice plus the per-face bounce-back constants of one step.
@@ -297,77 +508,108 @@ impl<T: Real> Consts<T> {
     }
 }
 
+/// `unroll!(i in [0, 1, ...] => body)`: the body once per listed index, as straight-line code.
+/// Used for the loops over directions and pairs inside the lane kernels: left as loops, LLVM's
+/// loop vectoriser vectorised *across* directions (gathers and scatters of lane groups, seen
+/// in objdump) instead of keeping one lane group per register.
+macro_rules! unroll {
+    ($i:ident in [$($n:literal),*] => $body:expr) => {
+        $({
+            let $i: usize = $n;
+            $body;
+        })*
+    };
+}
+macro_rules! unroll_q {
+    ($i:ident => $body:expr) => {
+        unroll!($i in [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18] => $body)
+    };
+}
+macro_rules! unroll_pairs {
+    ($p:ident => $body:expr) => {
+        unroll!($p in [0, 1, 2, 3, 4, 5, 6, 7, 8] => $body)
+    };
+}
+
 /// c_i . v for the first member of each of the 9 opposite pairs (directions 1, 3, ..., 17).
 #[inline(always)]
-fn pair_dots<T: Real>(x: T, y: T, z: T) -> [T; 9] {
+fn pair_dots<A: Arith>(x: A, y: A, z: A) -> [A; 9] {
     [x, y, z, x + y, x - y, x + z, x - z, y + z, y - z]
 }
 
 /// What the plain collision of one cell leaves for the solid collision to reuse.
-struct Moments<T> {
-    rho: T,
+struct Moments<A> {
+    rho: A,
     /// First moment sum_i c_i g_i of the pre-collision populations (no force correction).
-    j: [T; 3],
+    j: [A; 3],
 }
 
-/// TRT collision with Guo forcing of one cell, in shifted populations g_i = f_i - w_i.
-/// BGK is the case omega- = omega+. Equilibrium: Krüger et al. 2017 eq. 3.54; forcing:
-/// Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i] . F, split
-/// into its even part (relaxed with omega+) and odd part (omega-) as in Seta (2013).
+/// TRT collision with Guo forcing of one cell (or one lane group of cells), in shifted
+/// populations g_i = f_i - w_i. BGK is the case omega- = omega+. Equilibrium: Krüger et al.
+/// 2017 eq. 3.54; forcing: Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) +
+/// 9 (c_i.u) c_i] . F, split into its even part (relaxed with omega+) and odd part (omega-) as
+/// in Seta (2013).
 #[inline(always)]
-fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> ([T; Q], Moments<T>) {
-    let c15 = T::from_f64(1.5);
-    let c3 = T::from_f64(3.0);
-    let c45 = T::from_f64(4.5);
-    let c9 = T::from_f64(9.0);
-    let half = T::from_f64(0.5);
-    let one = T::from_f64(1.0);
-    let w0 = T::from_f64(W[0]);
-    let w1 = T::from_f64(W[1]);
-    let w2 = T::from_f64(W[7]);
+fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([A; Q], Moments<A>) {
+    let c15 = cst::<A>(1.5);
+    let c3 = cst::<A>(3.0);
+    let c45 = cst::<A>(4.5);
+    let c9 = cst::<A>(9.0);
+    let half = cst::<A>(0.5);
+    let one = cst::<A>(1.0);
+    let zero = cst::<A>(0.0);
+    let w0 = cst::<A>(W[0]);
+    let w1 = cst::<A>(W[1]);
+    let w2 = cst::<A>(W[7]);
+    let (op, om, ap, am) = (
+        A::splat(k.op),
+        A::splat(k.om),
+        A::splat(k.ap),
+        A::splat(k.am),
+    );
+    let f = k.f.map(A::splat);
+    let hf = k.hf.map(A::splat);
 
     let mut drho = g[0];
-    for v in g.iter().skip(1) {
-        drho = drho + *v;
-    }
+    unroll!(i in [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18] => {
+        drho = drho + g[i]
+    });
     let jx = (g[1] - g[2]) + (g[7] - g[8]) + (g[9] - g[10]) + (g[11] - g[12]) + (g[13] - g[14]);
     let jy = (g[3] - g[4]) + (g[7] - g[8]) + (g[10] - g[9]) + (g[15] - g[16]) + (g[17] - g[18]);
     let jz = (g[5] - g[6]) + (g[11] - g[12]) + (g[14] - g[13]) + (g[15] - g[16]) + (g[18] - g[17]);
     let rho = one + drho;
     let inv = one / rho;
-    let ux = (jx + k.hf[0]) * inv;
-    let uy = (jy + k.hf[1]) * inv;
-    let uz = (jz + k.hf[2]) * inv;
+    let ux = (jx + hf[0]) * inv;
+    let uy = (jy + hf[1]) * inv;
+    let uz = (jz + hf[2]) * inv;
     let uu = ux * ux + uy * uy + uz * uz;
-    let uf = ux * k.f[0] + uy * k.f[1] + uz * k.f[2];
+    let uf = ux * f[0] + uy * f[1] + uz * f[2];
     let cu = pair_dots(ux, uy, uz);
-    let cf = pair_dots(k.f[0], k.f[1], k.f[2]);
+    let cf = pair_dots(f[0], f[1], f[2]);
 
-    let mut out = [T::default(); Q];
+    let mut out = [zero; Q];
     let eq0 = w0 * (drho - rho * c15 * uu);
-    out[0] = g[0] - k.op * (g[0] - eq0);
+    out[0] = g[0] - op * (g[0] - eq0);
     if FORCE {
-        out[0] = out[0] - k.ap * w0 * c3 * uf;
+        out[0] = out[0] - ap * w0 * c3 * uf;
     }
-    let mut eqp = [T::default(); 9];
-    let mut eqm = [T::default(); 9];
-    for p in 0..9 {
+    unroll_pairs!(p => {
         let i = 2 * p + 1;
         let w = if p < 3 { w1 } else { w2 };
         let (gi, go) = (g[i], g[i + 1]);
-        eqp[p] = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
-        eqm[p] = w * rho * c3 * cu[p];
+        let eqp = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
+        let eqm = w * rho * c3 * cu[p];
         let gp = (gi + go) * half;
         let gm = (gi - go) * half;
-        let mut dp = T::default() - k.op * (gp - eqp[p]);
-        let mut dm = T::default() - k.om * (gm - eqm[p]);
+        let mut dp = zero - op * (gp - eqp);
+        let mut dm = zero - om * (gm - eqm);
         if FORCE {
-            dp = dp + k.ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
-            dm = dm + k.am * w * c3 * cf[p];
+            dp = dp + ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
+            dm = dm + am * w * c3 * cf[p];
         }
         out[i] = gi + dp + dm;
         out[i + 1] = go + dp - dm;
-    }
+    });
     let m = Moments {
         rho,
         j: [jx, jy, jz],
@@ -399,24 +641,28 @@ fn collide_cell<T: Real, const FORCE: bool>(g: &[T; Q], k: &Consts<T>) -> ([T; Q
 /// the enclosed fluid of a spinning sphere then oscillates and the torque is wrong.) Drag and
 /// torque are as with eq. 2.11 to within 0.5% (d = 8, chi = 0.5; docs/accuracy.md).
 #[inline(always)]
-fn psm_correct<T: Real>(g: &[T; Q], out: &mut [T; Q], m: &Moments<T>, b: T, v: [T; 3]) {
-    let c3 = T::from_f64(3.0);
-    let w1 = T::from_f64(W[1]);
-    let w2 = T::from_f64(W[7]);
+fn psm_correct<A: Arith>(g: &[A; Q], out: &mut [A; Q], m: &Moments<A>, b: A, v: [A; 3]) {
+    let c3 = cst::<A>(3.0);
+    let w1 = cst::<A>(W[1]);
+    let w2 = cst::<A>(W[7]);
     let rho = m.rho;
     // b j + rho V, the momentum the odd part is turned towards.
-    let q = [0, 1, 2].map(|a| b * m.j[a] + rho * v[a]);
+    let q = [
+        b * m.j[0] + rho * v[0],
+        b * m.j[1] + rho * v[1],
+        b * m.j[2] + rho * v[2],
+    ];
     let cv = pair_dots(q[0], q[1], q[2]);
     // In shifted populations f_{-i} - f_i^fluid = g_{-i} - out_i (w_i = w_{-i}).
     out[0] = out[0] + b * (g[0] - out[0]);
-    for p in 0..9 {
+    unroll_pairs!(p => {
         let i = 2 * p + 1;
         let w = if p < 3 { w1 } else { w2 };
         let sm = w * c3 * cv[p];
         let (oi, oo) = (out[i], out[i + 1]);
         out[i] = oi + b * (g[i + 1] - oi) + sm;
         out[i + 1] = oo + b * (g[i] - oo) - sm;
-    }
+    });
 }
 
 /// Per-column inputs and outputs of the partially saturated cells of one chunk (columns that
@@ -444,57 +690,131 @@ impl<T: Real> PsmCols<T> {
     }
 }
 
+/// Stream + collide one chunk of CH cells of a row, one lane group ([`Real::V`]) at a time.
+///
+/// `loc[i]` points at the CH consecutive locations that hold the chunk's pre-collision
+/// population of direction i (AA pattern: each cell reads and writes the same 19 locations,
+/// see the module doc): straight into the lattice where the run is contiguous there, or into
+/// a staging buffer the caller filled (row ends, obstacles, partial chunks). `kt[i]` is the
+/// moving-wall constant of a direct location (added on load and on store where non-zero, as
+/// the staging does for staged ones). The post-collision population of the opposite
+/// direction goes back to `loc[i]`. With `PSM`, the partially saturated cells' B_tot and V
+/// come from `pc`, and their -j and rho go back to it (columns with B = 0 are plain cells).
+///
+/// Each lane group is loaded whole before any of its stores and different groups touch
+/// disjoint locations, so direct locations need no buffer.
+///
+/// # Safety
+/// Each `loc[i]` valid for CH reads and writes, the Q runs disjoint, no other thread touching
+/// them.
 #[inline(always)]
-fn collide_chunk<T: Real, const FORCE: bool>(buf: &mut [[T; CH]; Q], k: &Consts<T>) {
-    for c in 0..CH {
-        let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
-        let (out, _) = collide_cell::<T, FORCE>(&g, k);
-        for i in 0..Q {
-            buf[i][c] = out[i];
-        }
-    }
-}
-
-/// [`collide_chunk`] with the partially saturated cells of `pc`: every column goes through
-/// the same arithmetic (uncovered ones with B = 0), so the loop vectorises.
-#[inline(always)]
-fn collide_chunk_psm<T: Real, const FORCE: bool>(
-    buf: &mut [[T; CH]; Q],
+unsafe fn collide_locs<
+    T: Real,
+    V: Arith<S = T> + LaneIo<T>,
+    const FORCE: bool,
+    const K: bool,
+    const PSM: bool,
+>(
+    loc: &[*mut T; Q],
+    kt: &[f64; Q],
     k: &Consts<T>,
     pc: &mut PsmCols<T>,
 ) {
-    for c in 0..CH {
-        let g: [T; Q] = std::array::from_fn(|i| buf[i][c]);
-        let (mut out, m) = collide_cell::<T, FORCE>(&g, k);
-        let v = [pc.v[0][c], pc.v[1][c], pc.v[2][c]];
-        psm_correct(&g, &mut out, &m, pc.b[c], v);
-        for a in 0..3 {
-            pc.jm[a][c] = T::default() - m.j[a];
+    for s in (0..CH).step_by(V::LANES) {
+        let mut g = [cst::<V>(0.0); Q];
+        unroll_q!(i => {
+            g[i] = unsafe { V::load(loc[i].add(s)) };
+            if K && kt[i] != 0.0 {
+                g[i] = g[i] + V::splat(T::from_f64(kt[i]));
+            }
+        });
+        let (mut out, m) = collide_cell::<V, FORCE>(&g, k);
+        if PSM {
+            // SAFETY: s + N <= CH (N divides CH).
+            unsafe {
+                let v = [
+                    V::load(pc.v[0].as_ptr().add(s)),
+                    V::load(pc.v[1].as_ptr().add(s)),
+                    V::load(pc.v[2].as_ptr().add(s)),
+                ];
+                let b = V::load(pc.b.as_ptr().add(s));
+                psm_correct(&g, &mut out, &m, b, v);
+                let zero = cst::<V>(0.0);
+                for a in 0..3 {
+                    (zero - m.j[a]).store(pc.jm[a].as_mut_ptr().add(s));
+                }
+                m.rho.store(pc.rho.as_mut_ptr().add(s));
+            }
         }
-        pc.rho[c] = m.rho;
-        for i in 0..Q {
-            buf[i][c] = out[i];
-        }
+        unroll_q!(i => {
+            let mut o = out[OPP[i]];
+            if K && kt[i] != 0.0 {
+                o = o + V::splat(T::from_f64(kt[i]));
+            }
+            unsafe { o.store(loc[i].add(s)) };
+        });
     }
 }
 
-/// [`collide_chunk`] reading the pre-collision populations straight from the lattice
-/// (`src[i]` points at CH consecutive values of direction i) and writing the post-collision
-/// ones to `buf`, which cannot alias the lattice.
-///
-/// # Safety
-/// Each `src[i]` must be valid for CH reads.
-#[inline(always)]
-unsafe fn collide_direct<T: Real, const FORCE: bool>(
-    src: &[*const T; Q],
-    buf: &mut [[T; CH]; Q],
-    k: &Consts<T>,
-) {
-    for c in 0..CH {
-        let g: [T; Q] = std::array::from_fn(|i| unsafe { *src[i].add(c) });
-        let (out, _) = collide_cell::<T, FORCE>(&g, k);
-        for i in 0..Q {
-            buf[i][c] = out[i];
+type ChunkFn<T> = unsafe fn(&[*mut T; Q], &[f64; Q], &Consts<T>, &mut PsmCols<T>);
+
+/// The chunk kernels of one instruction set, picked once per step:
+/// `chunk[force + 2 k + 4 psm]` is [`collide_locs`] without / with body force, moving-wall
+/// constants on direct locations, partially saturated cells.
+struct Kernels<T> {
+    chunk: [ChunkFn<T>; 8],
+}
+
+/// The kernels compiled for one instruction set. Each is a small `#[inline(never)]` function
+/// of its own, so LLVM keeps the lane groups in registers (inlined into the large row loop it
+/// spilled them) and the assembly of each is easy to find (`objdump -d`,
+/// `lbm::kernel::avx512::chunk`).
+macro_rules! level_kernels {
+    ($name:ident, $v:ident $(, $feat:literal)?) => {
+        mod $name {
+            use super::*;
+            $(#[target_feature(enable = $feat)])?
+            #[inline(never)]
+            pub(super) unsafe fn chunk<T: Real, const FORCE: bool, const K: bool, const PSM: bool>(
+                loc: &[*mut T; Q],
+                kt: &[f64; Q],
+                k: &Consts<T>,
+                pc: &mut PsmCols<T>,
+            ) {
+                unsafe { collide_locs::<T, T::$v, FORCE, K, PSM>(loc, kt, k, pc) }
+            }
+            pub(super) fn kernels<T: Real>() -> Kernels<T> {
+                Kernels {
+                    chunk: [
+                        chunk::<T, false, false, false>,
+                        chunk::<T, true, false, false>,
+                        chunk::<T, false, true, false>,
+                        chunk::<T, true, true, false>,
+                        chunk::<T, false, false, true>,
+                        chunk::<T, true, false, true>,
+                        chunk::<T, false, true, true>,
+                        chunk::<T, true, true, true>,
+                    ],
+                }
+            }
+        }
+    };
+}
+level_kernels!(base, V);
+#[cfg(target_arch = "x86_64")]
+level_kernels!(avx2, V, "avx2");
+#[cfg(target_arch = "x86_64")]
+level_kernels!(avx512, W, "avx512f");
+
+impl<T: Real> Kernels<T> {
+    /// Level 2: AVX-512F, 1: AVX2, 0: baseline (see [`simd_level`]).
+    fn for_level(level: u8) -> Self {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            2 => avx512::kernels(),
+            #[cfg(target_arch = "x86_64")]
+            1 => avx2::kernels(),
+            _ => base::kernels(),
         }
     }
 }
@@ -569,25 +889,11 @@ pub(crate) fn step<T: Real>(
         psm: psm_ref,
         rows,
         n_blocks,
+        kern: Kernels::for_level(simd_level()),
     };
-    let level = simd_level();
-    (0..n_blocks).into_par_iter().for_each(|b| {
-        if level == 2 {
-            // SAFETY: the CPU supports AVX-512F (checked at run time).
-            #[cfg(target_arch = "x86_64")]
-            unsafe {
-                run_block_avx512(&ctx, b)
-            }
-        } else if level == 1 {
-            // SAFETY: the CPU supports AVX2 (checked at run time).
-            #[cfg(target_arch = "x86_64")]
-            unsafe {
-                run_block_avx2(&ctx, b)
-            }
-        } else {
-            run_block(&ctx, b)
-        }
-    });
+    (0..n_blocks)
+        .into_par_iter()
+        .for_each(|b| run_block(&ctx, b));
 }
 
 /// Everything one block of rows needs.
@@ -601,6 +907,7 @@ struct Ctx<'a, T> {
     psm: &'a PartialSolid,
     rows: usize,
     n_blocks: usize,
+    kern: Kernels<T>,
 }
 
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
@@ -646,23 +953,14 @@ fn simd_level_detected() -> u8 {
     0
 }
 
-/// [`run_block`] compiled for AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn run_block_avx512<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
-    run_block(ctx, b)
-}
-
-/// [`run_block`] compiled for AVX2 (wider vectors; no FMA, so results are bitwise those of
-/// the baseline build).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn run_block_avx2<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
-    run_block(ctx, b)
-}
-
 /// Stream + collide the rows of block `b`.
-#[inline(always)]
+///
+/// Each row is cut into chunks of CH cells. In a chunk, a direction whose run of CH
+/// locations is contiguous in the lattice (every direction of the interior chunks; all but
+/// the five x-leaving ones at the row ends) is handed to the kernel as a pointer into the
+/// lattice; the others are staged in `buf` (copied in with their bounce-back constants,
+/// collided in place, copied back): the x-end links, partial chunks at the end of a row, and
+/// rows next to obstacles (per cell, through [`Geom::loc`]).
 fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
     let Ctx {
         ptr,
@@ -674,6 +972,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         psm: psm_ref,
         rows,
         n_blocks,
+        ref kern,
     } = *ctx;
     let nx = geom.n[0];
     let r0 = rows * b / n_blocks;
@@ -689,41 +988,28 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         } else {
             [[(0, 0.0); 5]; 2]
         };
-        let any_k = desc.iter().any(|d| d.k != 0.0);
+        // Start of each direction's run (x = 0) and its wall constant, for the interior chunks.
+        let run: [usize; Q] =
+            std::array::from_fn(|i| (desc[i].base as isize + desc[i].shift) as usize);
+        let row_kt: [f64; Q] = std::array::from_fn(|i| desc[i].k);
         let mut x0 = 0;
         while x0 < nx {
             let len = CH.min(nx - x0);
             let cell0 = row * nx + x0;
-            let no_psm_here =
-                cursor >= psm_ref.cells.len() || psm_ref.cells[cursor] as usize >= cell0 + len;
-            if !slow && !any_k && len == CH && x0 > 0 && x0 + len < nx && no_psm_here {
-                // ---- interior chunk: collide straight from the 19 source runs ----
-                // SAFETY: 0 < x0 and x0 + CH < nx, so every run base + x + shift lies in this
-                // row's source rows (lo <= 1, hi >= nx - 1).
-                let src: [*const T; Q] = std::array::from_fn(|i| unsafe {
-                    ptr.get()
-                        .add((desc[i].base as isize + x0 as isize + desc[i].shift) as usize)
-                        as *const T
-                });
-                unsafe {
-                    if consts.force {
-                        collide_direct::<T, true>(&src, &mut buf, consts);
-                    } else {
-                        collide_direct::<T, false>(&src, &mut buf, consts);
-                    }
-                    for i in 0..Q {
-                        let dst = src[i] as *mut T;
-                        copy_run(buf[OPP[i]].as_ptr(), dst, CH);
-                    }
-                }
-                x0 += len;
-                continue;
-            }
-            // ---- load ----
-            // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and
-            // loc return in-range cells) and belongs to this chunk's cells only.
+            // ---- locations: direct runs in the lattice, or staged in `buf` ----
+            let mut loc = [std::ptr::null_mut::<T>(); Q];
+            let mut kt = [0.0f64; Q];
+            let mut staged = [false; Q];
+            // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and loc
+            // return in-range cells) and belongs to this chunk's cells only (module doc).
             unsafe {
-                if slow {
+                if !slow && x0 > 0 && x0 + CH < nx {
+                    // Interior chunk: lo <= 1 and hi >= nx - 1 for every direction.
+                    for i in 0..Q {
+                        loc[i] = ptr.get().add(run[i] + x0);
+                    }
+                    kt = row_kt;
+                } else if slow {
                     let solid = geom.solid.expect("slow rows exist only with obstacles");
                     for c in 0..len {
                         if solid[cell0 + c] {
@@ -734,17 +1020,26 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                             buf[i][c] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
                         }
                     }
+                    for i in 0..Q {
+                        loc[i] = buf[i].as_mut_ptr();
+                        staged[i] = true;
+                    }
                 } else {
                     for i in 0..Q {
                         let d = &desc[i];
+                        let run = (d.base as isize + d.shift) as usize;
+                        if len == CH && d.lo <= x0 && x0 + CH <= d.hi {
+                            loc[i] = ptr.get().add(run + x0);
+                            kt[i] = d.k;
+                            continue;
+                        }
+                        staged[i] = true;
+                        loc[i] = buf[i].as_mut_ptr();
                         let lo = d.lo.max(x0);
                         let hi = d.hi.min(x0 + len);
                         if lo < hi {
-                            let src = ptr
-                                .0
-                                .add((d.base as isize + lo as isize + d.shift) as usize);
                             let dst = &mut buf[i][lo - x0..hi - x0];
-                            copy_run(src, dst.as_mut_ptr(), hi - lo);
+                            copy_run(ptr.get().add(run + lo), dst.as_mut_ptr(), hi - lo);
                             if d.k != 0.0 {
                                 let kt = T::from_f64(d.k);
                                 for v in dst.iter_mut() {
@@ -782,12 +1077,12 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                 cursor += 1;
             }
             // ---- collide ----
-            match (consts.force, cursor > psm_first) {
-                (true, false) => collide_chunk::<T, true>(&mut buf, consts),
-                (false, false) => collide_chunk::<T, false>(&mut buf, consts),
-                (true, true) => collide_chunk_psm::<T, true>(&mut buf, consts, &mut pc),
-                (false, true) => collide_chunk_psm::<T, false>(&mut buf, consts, &mut pc),
-            }
+            let any_k = kt.iter().any(|&k| k != 0.0);
+            let which =
+                consts.force as usize + 2 * any_k as usize + 4 * (cursor > psm_first) as usize;
+            // SAFETY: the locations are valid and this chunk's own (above); the kernels need
+            // only the CPU features checked by `simd_level`.
+            unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc) };
             // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
             // (the first moment of the bounce-back solid collision of `psm_correct`).
             for kcell in psm_first..cursor {
@@ -808,7 +1103,8 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                     pc.v[a][col] = T::default();
                 }
             }
-            // ---- store: f_{-i} goes where f_i came from ----
+            // ---- copy the staged locations back ----
+            // SAFETY: as for the staging.
             unsafe {
                 if slow {
                     let solid = geom.solid.expect("slow rows exist only with obstacles");
@@ -818,33 +1114,34 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         }
                         for i in 0..Q {
                             let (idx, k) = geom.loc(odd, cell0 + c, i);
-                            *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][c].to_f64() + k);
+                            *ptr.get().add(idx) = T::from_f64(buf[i][c].to_f64() + k);
                         }
                     }
                 } else {
                     for i in 0..Q {
+                        if !staged[i] {
+                            continue;
+                        }
                         let d = &desc[i];
                         let lo = d.lo.max(x0);
                         let hi = d.hi.min(x0 + len);
                         if lo < hi {
-                            let src = &mut buf[OPP[i]][lo - x0..hi - x0];
+                            let src = &mut buf[i][lo - x0..hi - x0];
                             if d.k != 0.0 {
                                 let kt = T::from_f64(d.k);
                                 for v in src.iter_mut() {
                                     *v = *v + kt;
                                 }
                             }
-                            let dst = ptr
-                                .0
-                                .add((d.base as isize + lo as isize + d.shift) as usize);
-                            copy_run(src.as_ptr(), dst, hi - lo);
+                            let run = (d.base as isize + d.shift) as usize;
+                            copy_run(src.as_ptr(), ptr.get().add(run + lo), hi - lo);
                         }
                     }
                     if odd {
                         for (x, side) in edge_columns(x0, len, nx) {
                             for (m, &i) in X_DIRS[side].iter().enumerate() {
                                 let (idx, k) = edges[side][m];
-                                *ptr.get().add(idx) = T::from_f64(buf[OPP[i]][x - x0].to_f64() + k);
+                                *ptr.get().add(idx) = T::from_f64(buf[i][x - x0].to_f64() + k);
                             }
                         }
                     }
