@@ -809,7 +809,7 @@ impl State {
                     );
                     dem.step(&dm.params, dm.substeps)?;
                     self.clock.step += 1;
-                    if self.clock.step % model.guard_every == 0 {
+                    if self.clock.step.is_multiple_of(model.guard_every) {
                         fluid.check_stability(&fm.params, &fm.limits)?;
                     }
                 }
@@ -822,7 +822,7 @@ impl State {
                 for _ in 0..n {
                     fluid.step(&fm.params, &mut self.psm);
                     self.clock.step += 1;
-                    if self.clock.step % model.guard_every == 0 {
+                    if self.clock.step.is_multiple_of(model.guard_every) {
                         fluid.check_stability(&fm.params, &fm.limits)?;
                     }
                 }
@@ -858,7 +858,7 @@ impl State {
             }
             (Stage::Settle, Some(_)) if self.pending.is_some() => {
                 let pend = self.pending.clone().expect("checked");
-                if step >= pend.next_wave_step && step % check_every == 0 {
+                if step >= pend.next_wave_step && step.is_multiple_of(check_every) {
                     if let (Some(im), Some(d)) = (&model.insertion, self.dem.as_mut()) {
                         // Pour the next wave into the free space above the grains already there.
                         let top = d
@@ -934,7 +934,7 @@ impl State {
                     >= dep
                         .min_settle_steps
                         .max(self.settle_from_step + dep.min_settle_steps)
-                    && step % check_every == 0
+                    && step.is_multiple_of(check_every)
                     && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
                 if settled || step >= model.end_step {
                     let mut removed = 0;
@@ -961,7 +961,7 @@ impl State {
                 let since = step - trimmed_at_step;
                 let min = (dep.min_settle_steps / 4).max(1);
                 let settled = since >= min
-                    && step % check_every == 0
+                    && step.is_multiple_of(check_every)
                     && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
                 if settled || since >= dep.final_settle_steps {
                     tracing::info!(

@@ -50,15 +50,16 @@ impl Schedule {
     }
     /// Whether a series row is due at `step`.
     pub fn is_series_step(&self, step: u64) -> bool {
-        step % self.series_every == 0
+        step.is_multiple_of(self.series_every)
     }
     /// Whether a VTK frame is due at `step`.
     pub fn is_vtk_step(&self, step: u64) -> bool {
-        self.vtk_every.is_some_and(|v| step % v == 0)
+        self.vtk_every.is_some_and(|v| step.is_multiple_of(v))
     }
     /// Whether a periodic checkpoint is due at `step`.
     pub fn is_checkpoint_step(&self, step: u64) -> bool {
-        self.checkpoint_every.is_some_and(|c| step % c == 0)
+        self.checkpoint_every
+            .is_some_and(|c| step.is_multiple_of(c))
     }
 }
 

@@ -174,11 +174,8 @@ impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
 ///
 /// Only for code compiled with `avx512f` that runs after `simd_level` found it (the
 /// `avx512` kernels): the intrinsics are called without the feature check.
-// The AVX-512 intrinsics are stable since Rust 1.89; Cargo.toml still declares 1.85 (the
-// toolchain here is 1.95). Raising rust-version is the lead's call (it turns on lints in other
-// modules); until then this module needs Rust >= 1.89.
+// The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::incompatible_msrv)]
 mod x86 {
     use super::{Arith, LaneIo};
     use std::arch::x86_64::*;
