@@ -887,6 +887,7 @@ impl State {
                                     floor * 1e3
                                 );
                                 self.pending = None;
+                                self.settle_from_step = step;
                             }
                             Ok((wave, left)) => {
                                 let n = wave.len();
