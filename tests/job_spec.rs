@@ -117,16 +117,17 @@ fn paper_deposition_dry_auto_step() {
 
 #[test]
 fn quick_collapse_auto_substeps() {
-    // The quick job fixes 4 sub-steps (0.24 dt_R of its fluid dt of 3.33e-5 s); the same job
-    // with `auto` gets ceil(fluid dt / (0.2 dt_R)) = 5, and the DEM step is then within 0.2 dt_R.
+    // The quick job fixes 6 sub-steps (0.22 dt_R of its fluid dt of 4.44e-5 s); the same job
+    // with `auto` gets ceil(fluid dt / (0.2 dt_R)) = ceil(6.5) = 7, and the DEM step is then
+    // within 0.2 dt_R.
     let (spec, _) = load_merged(jobs("quick/collapse-dense.toml")).unwrap();
     let scene = spec.to_scene().unwrap();
     let f = scene.fluid.as_ref().unwrap();
     let dem = scene.dem.unwrap();
     let t_r = rayleigh_time_s(0.4e-3, 2500.0, 1e7, 0.24);
-    assert_eq!(dem.substeps, 4);
+    assert_eq!(dem.substeps, 6);
     assert!(dem.fraction_of_rayleigh() < 0.3);
-    assert_eq!(f.grid, [240, 132, 20]);
+    assert_eq!(f.grid, [300, 99, 15]);
 
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(
@@ -154,7 +155,7 @@ fn quick_collapse_auto_substeps() {
     let dem = scene.dem.unwrap();
     let n = (f.units.dt_s / (0.2 * t_r)).ceil() as u32;
     assert_eq!(dem.substeps, n);
-    assert_eq!(n, 5);
+    assert_eq!(n, 7);
     assert!(dem.fraction_of_rayleigh() <= 0.2 + 1e-12);
     assert!(rel(dem.dt_s * n as f64, f.units.dt_s) < 1e-12);
 }

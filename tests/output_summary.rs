@@ -216,7 +216,22 @@ fn summary_of_synthetic_loose_and_dense_collapses() {
     assert_eq!(s.end_time_s, t[t.len() - 1]);
     let md = summary_markdown("collapse-loose", &s, Some(&PaperReference::LOOSE));
     assert!(md.starts_with("# Collapse summary: collapse-loose"));
-    assert!(md.contains("| final runout L/L_i | 1.450 | 1.45 |"), "{md}");
+    // The series rises from 1 to 1.45: a runout distance of 0.45, against the paper's 1.45
+    // (its Fig. 3a quantity, (L - L_i)/L_i), whose L/L_i is 2.45.
+    assert_eq!(
+        s.final_runout_distance,
+        r_loose.last().unwrap() - r_loose[0]
+    );
+    assert!((s.final_runout_distance - 0.45).abs() < 1e-4);
+    assert!(md.contains("| final runout L/L_i | 1.450 | 2.45 |"), "{md}");
+    assert!(
+        md.contains("| final runout distance (L - L_i)/L_i | 0.450 | 1.45 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("final runout distance differs from the paper's by -69.0 %"),
+        "{md}"
+    );
     assert!(
         md.contains("late excess pore pressure is positive (agrees)"),
         "{md}"

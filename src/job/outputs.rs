@@ -542,18 +542,7 @@ pub fn comparison(out_dir: &Path, runs: &[(String, RunFolder)]) -> Result<()> {
         })
         .collect();
     if curves.len() >= 2 {
-        let refs = [
-            crate::output::plot::RefLine {
-                label: "paper, loose (1.45)",
-                y: 1.45,
-                color_of: None,
-            },
-            crate::output::plot::RefLine {
-                label: "paper, dense (1.19)",
-                y: 1.19,
-                color_of: None,
-            },
-        ];
+        let refs = crate::output::plot::paper_runout_lines(None, None);
         crate::output::plot::plot_runout(&out_dir.join("runout.png"), &curves, &refs)?;
     }
     let pcurves: Vec<_> = data

@@ -4,7 +4,17 @@
 use crate::state::{Model, State};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// Set while several jobs run side by side: one terminal bar per job would overwrite each
+/// other, so every job reports with plain periodic log lines instead.
+static PLAIN_LINES: AtomicBool = AtomicBool::new(false);
+
+/// Report with plain log lines even on a terminal (`lbdem run --concurrent`).
+pub fn set_plain_lines(plain: bool) {
+    PLAIN_LINES.store(plain, Ordering::Relaxed);
+}
 
 /// Progress reporter of one run.
 pub struct Progress {
@@ -20,17 +30,20 @@ pub struct Progress {
 impl Progress {
     /// Start reporting; `end_step` is the job's last step (an estimate for depositions).
     pub fn new(name: &str, end_step: u64, step: u64, _model: &Model) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let b = ProgressBar::new(end_step.max(1));
-            b.set_style(
-                ProgressStyle::with_template("{prefix} [{bar:30}] {percent:>3}% {msg} ETA {eta}")
+        let bar =
+            (std::io::stderr().is_terminal() && !PLAIN_LINES.load(Ordering::Relaxed)).then(|| {
+                let b = ProgressBar::new(end_step.max(1));
+                b.set_style(
+                    ProgressStyle::with_template(
+                        "{prefix} [{bar:30}] {percent:>3}% {msg} ETA {eta}",
+                    )
                     .unwrap_or_else(|_| ProgressStyle::default_bar())
                     .progress_chars("=> "),
-            );
-            b.set_prefix(name.to_string());
-            b.set_position(step);
-            b
-        });
+                );
+                b.set_prefix(name.to_string());
+                b.set_position(step);
+                b
+            });
         Self {
             bar,
             name: name.to_string(),

@@ -102,6 +102,9 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
         deadline,
         force: args.force,
     };
+    if args.concurrent && args.jobs.len() > 1 {
+        return run_concurrent(args, &ctx);
+    }
     let mut finished_runs = Vec::new();
     for job in &args.jobs {
         match run_job(job, &ctx, args.fresh, args.until, &mut Vec::new()) {
@@ -123,6 +126,157 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
         }
     }
     exit::OK
+}
+
+/// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
+/// its own rayon pool, the threads shared out as evenly as they go (at least one each); each
+/// runs its own parents first on those threads. Where two jobs' chains of parents meet (a
+/// shared parent, or one named job the parent of another), the parents that still need
+/// running run first instead, one at a time with all threads, since a run folder admits one
+/// process. Each job is deterministic for any
+/// thread count, so its result is bitwise that of a run alone. The exit code is that of the
+/// first job, in command-line order, that failed, else 75 if any stopped, else 0.
+fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
+    // Parents go first, one at a time, only when two chains meet (a shared parent, or a named
+    // job that is another's parent): otherwise each job runs its own parents on its own
+    // threads, side by side with the others.
+    let chains: Vec<Vec<PathBuf>> = args
+        .jobs
+        .iter()
+        .map(|j| {
+            let mut c = vec![j.canonicalize().unwrap_or(j.clone())];
+            c.extend(ancestors(j));
+            c
+        })
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    let chains_meet = chains.iter().flatten().any(|p| !seen.insert(p.clone()));
+    for job in args.jobs.iter().filter(|_| chains_meet) {
+        match run_parents_first(job, ctx) {
+            Ok(Outcome::Finished) => {}
+            Ok(Outcome::Stopped) => {
+                info!("stopped; run `lbdem run` again to resume");
+                return exit::STOPPED;
+            }
+            Err(e) => {
+                error!("{}: {e}", job.display());
+                eprintln!("error: {e}");
+                return e.exit_code();
+            }
+        }
+    }
+    let total = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let n_jobs = args.jobs.len();
+    let share = |k: usize| (total / n_jobs + usize::from(k < total % n_jobs)).max(1);
+    info!(
+        "running {n_jobs} jobs side by side on {total} threads ({} each)",
+        (0..n_jobs)
+            .map(|k| share(k).to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    crate::job::progress::set_plain_lines(true);
+    crate::job::logging::set_single_run(false);
+    let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = args
+            .jobs
+            .iter()
+            .enumerate()
+            .map(|(k, job)| {
+                let threads = share(k);
+                scope.spawn(move || {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .map_err(|e| RunError::Failed(format!("thread pool: {e}")))?;
+                    pool.install(|| run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(RunError::Failed("a job's thread panicked".into())))
+            })
+            .collect()
+    });
+    crate::job::progress::set_plain_lines(false);
+    crate::job::logging::set_single_run(true);
+    let mut code = exit::OK;
+    let mut finished_runs = Vec::new();
+    for (job, r) in args.jobs.iter().zip(results) {
+        match r {
+            Ok((Outcome::Finished, dir)) => finished_runs.push(dir),
+            Ok((Outcome::Stopped, dir)) => {
+                info!("stopped; run `lbdem run` again to resume {}", dir.display());
+                if code == exit::OK {
+                    code = exit::STOPPED;
+                }
+            }
+            Err(e) => {
+                error!("{}: {e}", job.display());
+                eprintln!("error: {e}");
+                if code == exit::OK || code == exit::STOPPED {
+                    code = e.exit_code();
+                }
+            }
+        }
+    }
+    if code == exit::OK && finished_runs.len() >= 2 {
+        if let Err(e) = crate::job::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
+            warn!("comparison plots: {e}");
+        }
+    }
+    code
+}
+
+/// The parent job files of `job_path`, nearest first, canonicalised (only `[start] from` a job
+/// file; stops at a file that does not load, at a cycle, or after 64 generations).
+fn ancestors(job_path: &Path) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = Vec::new();
+    let mut cur = job_path.to_path_buf();
+    while out.len() < 64 {
+        let Ok(job) = crate::job::load_job(&cur) else {
+            break;
+        };
+        let Ok(Some(crate::job::StartSource::ParentJob(parent))) = job.start_source() else {
+            break;
+        };
+        let canon = parent.canonicalize().unwrap_or(parent.clone());
+        if out.contains(&canon) {
+            break;
+        }
+        out.push(canon);
+        cur = parent;
+    }
+    out
+}
+
+/// Run the parent of `job_path`, when it is a job that has no final checkpoint yet (which runs
+/// its own parents first); nothing for a job that starts fresh or from a checkpoint.
+/// `Stopped` when a parent was stopped (signal, deadline) before its end.
+fn run_parents_first(job_path: &Path, ctx: &RunContext) -> Result<Outcome, RunError> {
+    let job = crate::job::load_job(job_path).map_err(|e| RunError::Invalid(e.to_string()))?;
+    if let Some(crate::job::StartSource::ParentJob(parent)) = job
+        .start_source()
+        .map_err(|e| RunError::Invalid(e.to_string()))?
+    {
+        let parent_job =
+            crate::job::load_job(&parent).map_err(|e| RunError::Invalid(e.to_string()))?;
+        if !RunFolder::new(&ctx.runs_dir, parent_job.name())
+            .final_checkpoint()
+            .exists()
+        {
+            let canon = job_path.canonicalize().unwrap_or(job_path.to_path_buf());
+            let (outcome, _) = run_job(&parent, ctx, false, None, &mut vec![canon])?;
+            return Ok(outcome);
+        }
+    }
+    Ok(Outcome::Finished)
 }
 
 /// Run one job (and, first, its parent job if that has no final checkpoint yet).

@@ -6,7 +6,8 @@
 //!
 //! Figures (the paper's numbering):
 //! - [`plot_runout`]: L/L_i against time for several runs, with optional horizontal reference
-//!   lines (Fig. 3a; the paper's final values 1.45 loose and 1.19 dense).
+//!   lines (Fig. 3a; the paper's final runout distances 1.45 loose and 1.19 dense, i.e. L/L_i of
+//!   2.45 and 2.19: docs/accuracy.md, "What the paper's runout measures").
 //! - [`plot_pore_pressure`]: excess pore pressure against time for several runs (Fig. 3b).
 //! - [`plot_snapshot`]: grains in the xy plane as filled circles of their true radius on equal
 //!   axes, coloured by xy displacement in the paper's five bins (Fig. 2).
@@ -532,17 +533,18 @@ pub fn plot_snapshot(path: &Path, g: &Grains<'_>, s: &Snapshot<'_>) -> Result<()
 }
 
 /// The paper's final runouts as reference lines, coloured like the dense and loose curves
-/// at the given indices (Yang et al., Fig. 3a: 1.19 dense, 1.45 loose).
+/// at the given indices. Yang et al.'s Fig. 3a gives the runout distance (L - L_i)/L_i, 1.19
+/// dense and 1.45 loose; the lines are drawn on this figure's L/L_i axis, at 2.19 and 2.45.
 pub fn paper_runout_lines(dense: Option<usize>, loose: Option<usize>) -> Vec<RefLine<'static>> {
     vec![
         RefLine {
-            label: "paper, dense (1.19)",
-            y: 1.19,
+            label: "paper, dense (L - L_i = 1.19 L_i)",
+            y: 2.19,
             color_of: dense,
         },
         RefLine {
-            label: "paper, loose (1.45)",
-            y: 1.45,
+            label: "paper, loose (L - L_i = 1.45 L_i)",
+            y: 2.45,
             color_of: loose,
         },
     ]

@@ -2,7 +2,10 @@
 //! next to the paper's values (Yang, Jing, Kwok & Sobral; `shared/reference/validation.md` §5).
 //!
 //! Definitions (all over plain data, no physics):
-//! - final runout: the last value of `runout` (L/L_i).
+//! - final runout: the last value of `runout` (L/L_i); the final runout distance is its advance
+//!   over the first value, (L - L_i)/L_i, the quantity the paper's Fig. 3a reports (1.45 loose,
+//!   1.19 dense; why it must be this and not L/L_i: docs/accuracy.md, "What the paper's runout
+//!   measures").
 //! - time to 95 %: the runout distance is the front's advance L - L_i (as in the column-collapse
 //!   literature, e.g. Lube et al. 2005); t95 is the first time after which (L - L_i) stays at
 //!   or above 95 % of its final value, interpolated linearly between samples. Robust to a front
@@ -24,8 +27,11 @@ use std::fmt::Write as _;
 pub struct PaperReference {
     /// "loose" or "dense".
     pub case: &'static str,
-    /// Final runout L/L_i read from Fig. 3a.
-    pub final_runout: f64,
+    /// Final normalised runout distance (L - L_i)/L_i read from Fig. 3a. The paper calls it
+    /// "the runout distance, normalized by the initial column length"; a triangular deposit no
+    /// taller than the 20 mm column that held the column's grains could not end at L = 1.45 L_i
+    /// (docs/accuracy.md), so it is the advance beyond the gate, as in Lube et al. (2005).
+    pub final_runout_distance: f64,
     /// Sign of the excess pore pressure after 0.4 s (+1 loose, -1 dense).
     pub late_pressure_sign: f64,
     /// Final deposit shape in words.
@@ -39,7 +45,7 @@ impl PaperReference {
     /// short negative dip before 0.4 s), triangular deposit.
     pub const LOOSE: Self = Self {
         case: "loose",
-        final_runout: 1.45,
+        final_runout_distance: 1.45,
         late_pressure_sign: 1.0,
         deposit_shape: "triangular",
         packing_fraction: 0.565,
@@ -48,7 +54,7 @@ impl PaperReference {
     /// trapezoidal deposit.
     pub const DENSE: Self = Self {
         case: "dense",
-        final_runout: 1.19,
+        final_runout_distance: 1.19,
         late_pressure_sign: -1.0,
         deposit_shape: "trapezoidal",
         packing_fraction: 0.621,
@@ -240,6 +246,8 @@ impl DepositShape {
 pub struct CollapseSummary {
     /// Final runout L/L_i.
     pub final_runout: f64,
+    /// Final runout distance (L - L_i)/L_i: `final_runout` less the first runout value.
+    pub final_runout_distance: f64,
     /// Final front x (m), when known.
     pub final_front_x_m: Option<f64>,
     /// Time to 95 % of the final runout distance (s).
@@ -289,6 +297,7 @@ pub fn summarize(
     };
     CollapseSummary {
         final_runout: final_value(s.runout),
+        final_runout_distance: final_value(s.runout) - baseline,
         final_front_x_m: s.front_x_m.map(final_value),
         t95_s: time_to_fraction(s.time_s, s.runout, baseline, 0.95),
         mean_pressure_early_pa: early,
@@ -338,9 +347,15 @@ pub fn summary_markdown(
     let pv = |f: &dyn Fn(&PaperReference) -> String| paper.map(f).unwrap_or_else(|| "-".into());
     let _ = writeln!(
         m,
+        "| final runout distance (L - L_i)/L_i | {:.3} | {} |",
+        s.final_runout_distance,
+        pv(&|p| format!("{:.2}", p.final_runout_distance))
+    );
+    let _ = writeln!(
+        m,
         "| final runout L/L_i | {:.3} | {} |",
         s.final_runout,
-        pv(&|p| format!("{:.2}", p.final_runout))
+        pv(&|p| format!("{:.2}", 1.0 + p.final_runout_distance))
     );
     if let Some(fx) = s.final_front_x_m {
         let _ = writeln!(m, "| final front x (mm) | {:.2} | - |", fx * 1e3);
@@ -408,15 +423,16 @@ pub fn summary_markdown(
                 sign_word(p.late_pressure_sign)
             ));
         }
-        let rel = (s.final_runout - p.final_runout) / p.final_runout;
+        let rel = (s.final_runout_distance - p.final_runout_distance) / p.final_runout_distance;
         checks.push(format!(
-            "- final runout differs from the paper's by {:+.1} %",
+            "- final runout distance differs from the paper's by {:+.1} %",
             100.0 * rel
         ));
         let _ = writeln!(m, "{}\n", checks.join("\n"));
     }
     m.push_str(
-        "Definitions: runout = x_front / L_i; t95 = first time after which L - L_i stays above 95 % of \
+        "Definitions: runout = x_front / L_i, runout distance = (x_front - L_i) / L_i (the paper's \
+         Fig. 3a quantity); t95 = first time after which L - L_i stays above 95 % of \
          its final value; pressures are time averages at probe 0; deposit height = highest grain top \
          in the bin at the wall; slope = least-squares fit of the surface between 10 % and 90 % of the \
          wall height; flat top = distance over which the surface stays above 95 % of the wall height.\n",
