@@ -73,6 +73,11 @@ pub enum BenchWhich {
         /// few minutes).
         #[arg(long)]
         cache: Option<PathBuf>,
+        /// Also write the packing as a LIGGGHTS data file (atom_style granular: id, type,
+        /// diameter, density, x, y, z; then velocities), so that LIGGGHTS can time the very
+        /// same packing (`/work/shared/peers`-style input with `read_data`).
+        #[arg(long, value_name = "FILE")]
+        liggghts_data: Option<PathBuf>,
     },
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
@@ -243,6 +248,7 @@ pub fn run(args: &BenchArgs) -> i32 {
             reps,
             grains,
             cache,
+            liggghts_data,
         } => {
             let dem = match crate::dem::bench::cached_packing(*grains, 1e9, cache.as_deref()) {
                 Ok((d, _)) => d,
@@ -251,6 +257,18 @@ pub fn run(args: &BenchArgs) -> i32 {
                     return exit::FAILURE;
                 }
             };
+            println!(
+                "packing: {} grains, mean contacts per grain {:.3}",
+                dem.particles.len(),
+                dem.coordination_number()
+            );
+            if let Some(path) = liggghts_data {
+                if let Err(e) = std::fs::write(path, liggghts_data_file(&dem)) {
+                    eprintln!("error: {}: {e}", path.display());
+                    return exit::FAILURE;
+                }
+                println!("LIGGGHTS data file written to {}", path.display());
+            }
             let params = crate::dem::bench::paper_params();
             let mut rows = Vec::new();
             println!(
@@ -344,4 +362,49 @@ fn tempfile_dir() -> std::io::Result<PathBuf> {
     let d = std::env::temp_dir().join(format!("lbdem-bench-{}", std::process::id()));
     std::fs::create_dir_all(&d)?;
     Ok(d)
+}
+
+/// The packing of `dem` as a LIGGGHTS (LAMMPS) data file for `atom_style granular`: the box is
+/// the DEM domain, atoms are "id type diameter density x y z", velocities "id vx vy vz wx wy
+/// wz". Tangential springs are not carried (LIGGGHTS starts its contacts afresh).
+fn liggghts_data_file(dem: &crate::dem::Dem) -> String {
+    use std::fmt::Write as _;
+    let p = &dem.particles;
+    let s = dem.domain.size_m;
+    let mut t = String::new();
+    let _ = writeln!(t, "LIGGGHTS data file: lbdem bench dem packing\n");
+    let _ = writeln!(t, "{} atoms\n1 atom types\n", p.len());
+    for (a, name) in ["x", "y", "z"].iter().enumerate() {
+        let _ = writeln!(t, "0.0 {:.9e} {name}lo {name}hi", s[a]);
+    }
+    let _ = writeln!(t, "\nAtoms\n");
+    for k in 0..p.len() {
+        let d = 2.0 * p.radius[k];
+        let rho = p.mass[k] / (std::f64::consts::PI / 6.0 * d * d * d);
+        let x = p.pos[k];
+        let _ = writeln!(
+            t,
+            "{} 1 {d:.9e} {rho:.6} {:.9e} {:.9e} {:.9e}",
+            k + 1,
+            x.x,
+            x.y,
+            x.z
+        );
+    }
+    let _ = writeln!(t, "\nVelocities\n");
+    for k in 0..p.len() {
+        let (v, w) = (p.vel[k], p.omega[k]);
+        let _ = writeln!(
+            t,
+            "{} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e} {:.9e}",
+            k + 1,
+            v.x,
+            v.y,
+            v.z,
+            w.x,
+            w.y,
+            w.z
+        );
+    }
+    t
 }

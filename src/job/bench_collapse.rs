@@ -347,8 +347,9 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     }
     let _ = writeln!(
         m,
-        "\nPaper (20 cells/d, 100 sub-steps): final runout 1.45 (loose), 1.19 (dense); late pore \
-         pressure positive (loose), negative (dense)."
+        "\nRunouts are L/L_i. Paper (20 cells/d, 100 sub-steps): final runout distance (L - L_i)/L_i \
+         1.45 (loose), 1.19 (dense), i.e. L/L_i 2.45 and 2.19; late pore pressure positive \
+         (loose), negative (dense)."
     );
     m
 }

@@ -542,7 +542,9 @@ pub fn comparison(out_dir: &Path, runs: &[(String, RunFolder)]) -> Result<()> {
         })
         .collect();
     if curves.len() >= 2 {
-        let refs = crate::output::plot::paper_runout_lines(None, None);
+        // Each paper line in the colour of the run it compares with, found by name.
+        let find = |case: &str| curves.iter().position(|c| c.label.contains(case));
+        let refs = crate::output::plot::paper_runout_lines(find("dense"), find("loose"));
         crate::output::plot::plot_runout(&out_dir.join("runout.png"), &curves, &refs)?;
     }
     let pcurves: Vec<_> = data

@@ -128,9 +128,11 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
     exit::OK
 }
 
-/// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
-/// its own rayon pool, the threads shared out as evenly as they go (at least one each); each
-/// runs its own parents first on those threads. Where two jobs' chains of parents meet (a
+/// `lbdem run --concurrent JOB...`: the named jobs side by side, each driven from its own
+/// thread, all of them feeding their parallel loops to the one rayon pool of `--threads`
+/// workers. A shared pool balances itself: while one job runs serial code or waits, the
+/// workers take the other's chunks, and a job that ends first leaves all workers to the rest
+/// (with one pool per job, its threads would idle). Each job runs its own parents first. Where two jobs' chains of parents meet (a
 /// shared parent, or one named job the parent of another), the parents that still need
 /// running run first instead, one at a time with all threads, since a run folder admits one
 /// process. Each job is deterministic for any
@@ -165,35 +167,17 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
             }
         }
     }
-    let total = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let total = rayon::current_num_threads();
     let n_jobs = args.jobs.len();
-    let share = |k: usize| (total / n_jobs + usize::from(k < total % n_jobs)).max(1);
-    info!(
-        "running {n_jobs} jobs side by side on {total} threads ({} each)",
-        (0..n_jobs)
-            .map(|k| share(k).to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    info!("running {n_jobs} jobs side by side, sharing {total} threads");
     crate::job::progress::set_plain_lines(true);
     crate::job::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = args
             .jobs
             .iter()
-            .enumerate()
-            .map(|(k, job)| {
-                let threads = share(k);
-                scope.spawn(move || {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
-                        .build()
-                        .map_err(|e| RunError::Failed(format!("thread pool: {e}")))?;
-                    pool.install(|| run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
-                })
+            .map(|job| {
+                scope.spawn(move || run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
             })
             .collect();
         handles
