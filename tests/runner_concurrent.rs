@@ -78,7 +78,7 @@ fn concurrent_jobs_match_runs_alone() {
     assert_eq!(code(&o), 0, "{}", text(&o));
     let t = text(&o);
     assert!(
-        t.contains("running 3 jobs side by side, sharing 2 threads"),
+        t.contains("running 3 jobs side by side on 2 threads (1, 1, 1 each)"),
         "{t}"
     );
     for name in ["parent", "child-a", "child-b", "channel"] {
@@ -143,7 +143,7 @@ fn independent_chains_run_side_by_side_with_their_parents() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     assert!(
-        text(&o).contains("running 2 jobs side by side, sharing 2 threads"),
+        text(&o).contains("running 2 jobs side by side on 2 threads (1, 1 each)"),
         "{}",
         text(&o)
     );

@@ -128,16 +128,16 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
     exit::OK
 }
 
-/// `lbdem run --concurrent JOB...`: the named jobs side by side, each driven from its own
-/// thread, all of them feeding their parallel loops to the one rayon pool of `--threads`
-/// workers. A shared pool balances itself: while one job runs serial code or waits, the
-/// workers take the other's chunks, and a job that ends first leaves all workers to the rest
-/// (with one pool per job, its threads would idle). Each job runs its own parents first. Where two jobs' chains of parents meet (a
+/// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
+/// its own rayon pool, the threads shared out as evenly as they go (at least one each); each
+/// runs its own parents first on those threads. Where two jobs' chains of parents meet (a
 /// shared parent, or one named job the parent of another), the parents that still need
 /// running run first instead, one at a time with all threads, since a run folder admits one
-/// process. Each job is deterministic for any
-/// thread count, so its result is bitwise that of a run alone. The exit code is that of the
-/// first job, in command-line order, that failed, else 75 if any stopped, else 0.
+/// process. Own pools, not one shared pool: on the quick pipeline a shared 2-thread pool took
+/// 851 s against 807 s, because the dense deposition's small DEM tasks waited behind the
+/// loose collapse's (93 s against 48 s). Each job is deterministic for any thread count, so
+/// its result is bitwise that of a run alone. The exit code is that of the first job, in
+/// command-line order, that failed, else 75 if any stopped, else 0.
 fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
     // Parents go first, one at a time, only when two chains meet (a shared parent, or a named
     // job that is another's parent): otherwise each job runs its own parents on its own
@@ -167,17 +167,35 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
             }
         }
     }
-    let total = rayon::current_num_threads();
+    let total = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
     let n_jobs = args.jobs.len();
-    info!("running {n_jobs} jobs side by side, sharing {total} threads");
+    let share = |k: usize| (total / n_jobs + usize::from(k < total % n_jobs)).max(1);
+    info!(
+        "running {n_jobs} jobs side by side on {total} threads ({} each)",
+        (0..n_jobs)
+            .map(|k| share(k).to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     crate::job::progress::set_plain_lines(true);
     crate::job::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = args
             .jobs
             .iter()
-            .map(|job| {
-                scope.spawn(move || run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
+            .enumerate()
+            .map(|(k, job)| {
+                let threads = share(k);
+                scope.spawn(move || {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .map_err(|e| RunError::Failed(format!("thread pool: {e}")))?;
+                    pool.install(|| run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
+                })
             })
             .collect();
         handles
