@@ -5,34 +5,7 @@ mod common;
 use common::*;
 
 fn child(name: &str, mu: f64) -> String {
-    child_of(name, "parent.toml", mu)
-}
-
-fn child_of(name: &str, parent: &str, mu: f64) -> String {
-    format!(
-        r#"name = "{name}"
-[start]
-from = "{parent}"
-
-[particles]
-diameter = 0.8e-3
-density = 2500.0
-youngs_modulus = 1.0e7
-poisson_ratio = 0.24
-restitution = 0.65
-friction = {mu}
-time_step = "auto"
-
-[time]
-end = 0.01
-
-[checkpoint]
-every = 0.005
-
-[output]
-series_every = 0.002
-"#
-    )
+    fork_job(name, "parent.toml", mu)
 }
 
 /// Writes the parent, two forks of it and a fluid job into `dir`; returns the three job paths.
@@ -122,8 +95,8 @@ fn independent_chains_run_side_by_side_with_their_parents() {
             );
         }
         [
-            write(dir, "c1.toml", &child_of("child-1", "parent-1.toml", 0.4)),
-            write(dir, "c2.toml", &child_of("child-2", "parent-2.toml", 0.4)),
+            write(dir, "c1.toml", &fork_job("child-1", "parent-1.toml", 0.4)),
+            write(dir, "c2.toml", &fork_job("child-2", "parent-2.toml", 0.4)),
         ]
     };
     let alone = tempfile::tempdir().unwrap();

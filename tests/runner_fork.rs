@@ -70,32 +70,7 @@ fn parent_job(name: &str, friction: f64) -> String {
 fn fork_runs_parent_first_and_shares_it() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), "parent.toml", &parent_job("parent", 0.0));
-    let child = |name: &str, mu: f64| {
-        format!(
-            r#"name = "{name}"
-[start]
-from = "parent.toml"
-
-[particles]
-diameter = 0.8e-3
-density = 2500.0
-youngs_modulus = 1.0e7
-poisson_ratio = 0.24
-restitution = 0.65
-friction = {mu}
-time_step = "auto"
-
-[time]
-end = 0.01
-
-[checkpoint]
-every = 0.005
-
-[output]
-series_every = 0.002
-"#
-        )
-    };
+    let child = |name: &str, mu: f64| fork_job(name, "parent.toml", mu);
     let a = write(dir.path(), "a.toml", &child("child-a", 0.4));
     let b = write(dir.path(), "b.toml", &child("child-b", 0.8));
     let runs = dir.path().join("runs");

@@ -162,3 +162,32 @@ series_every = {ckpt_every}
 "#
     )
 }
+
+/// A dry fork of the job file `parent` (relative to the fork's folder): the parent's grains
+/// with friction `mu`, 0.01 s, checkpoints every 0.005 s.
+pub fn fork_job(name: &str, parent: &str, mu: f64) -> String {
+    format!(
+        r#"name = "{name}"
+[start]
+from = "{parent}"
+
+[particles]
+diameter = 0.8e-3
+density = 2500.0
+youngs_modulus = 1.0e7
+poisson_ratio = 0.24
+restitution = 0.65
+friction = {mu}
+time_step = "auto"
+
+[time]
+end = 0.01
+
+[checkpoint]
+every = 0.005
+
+[output]
+series_every = 0.002
+"#
+    )
+}
