@@ -117,7 +117,7 @@ fn paper_deposition_dry_auto_step() {
 
 #[test]
 fn quick_collapse_auto_substeps() {
-    // The quick job fixes 6 sub-steps (0.22 dt_R of its fluid dt of 4.44e-5 s); the same job
+    // The quick job fixes 5 sub-steps (0.26 dt_R of its fluid dt of 4.44e-5 s); the same job
     // with `auto` gets ceil(fluid dt / (0.2 dt_R)) = ceil(6.5) = 7, and the DEM step is then
     // within 0.2 dt_R.
     let (spec, _) = load_merged(jobs("quick/collapse-dense.toml")).unwrap();
@@ -125,7 +125,7 @@ fn quick_collapse_auto_substeps() {
     let f = scene.fluid.as_ref().unwrap();
     let dem = scene.dem.unwrap();
     let t_r = rayleigh_time_s(0.4e-3, 2500.0, 1e7, 0.24);
-    assert_eq!(dem.substeps, 6);
+    assert_eq!(dem.substeps, 5);
     assert!(dem.fraction_of_rayleigh() < 0.3);
     assert_eq!(f.grid, [300, 99, 15]);
 

@@ -64,14 +64,6 @@ pub struct RunContext {
 
 /// `lbdem run JOB...`: run each job in order; returns the exit code.
 pub fn run_jobs(args: &RunArgs) -> i32 {
-    if let Some(n) = args.threads {
-        if let Err(e) = rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
-            .build_global()
-        {
-            warn!("could not set {n} threads: {e}");
-        }
-    }
     let signals = match StopSignals::install() {
         Ok(s) => s,
         Err(e) => {
@@ -102,12 +94,28 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
         deadline,
         force: args.force,
     };
+    // The jobs run inside the pool (`install`), not beside it: the calling thread is then one
+    // of the pool's workers, so a fork-join of the time step wakes no other thread when the
+    // pool has one, and with more there is no idle main thread waiting on the workers
+    // (futex wake-ups were ~5 % of a 1-thread collapse step when the main thread drove the
+    // global pool).
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = args.threads {
+        builder = builder.num_threads(n.max(1));
+    }
+    let pool = match builder.build() {
+        Ok(p) => p,
+        Err(e) => {
+            error!("thread pool: {e}");
+            return exit::FAILURE;
+        }
+    };
     if args.concurrent && args.jobs.len() > 1 {
-        return run_concurrent(args, &ctx);
+        return run_concurrent(args, &ctx, &pool);
     }
     let mut finished_runs = Vec::new();
     for job in &args.jobs {
-        match run_job(job, &ctx, args.fresh, args.until, &mut Vec::new()) {
+        match pool.install(|| run_job(job, &ctx, args.fresh, args.until, &mut Vec::new())) {
             Ok((Outcome::Finished, dir)) => finished_runs.push(dir),
             Ok((Outcome::Stopped, dir)) => {
                 info!("stopped; run `lbdem run` again to resume {}", dir.display());
@@ -138,7 +146,7 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
 /// loose collapse's (93 s against 48 s). Each job is deterministic for any thread count, so
 /// its result is bitwise that of a run alone. The exit code is that of the first job, in
 /// command-line order, that failed, else 75 if any stopped, else 0.
-fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
+fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) -> i32 {
     // Parents go first, one at a time, only when two chains meet (a shared parent, or a named
     // job that is another's parent): otherwise each job runs its own parents on its own
     // threads, side by side with the others.
@@ -154,7 +162,7 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext) -> i32 {
     let mut seen = std::collections::HashSet::new();
     let chains_meet = chains.iter().flatten().any(|p| !seen.insert(p.clone()));
     for job in args.jobs.iter().filter(|_| chains_meet) {
-        match run_parents_first(job, ctx) {
+        match pool.install(|| run_parents_first(job, ctx)) {
             Ok(Outcome::Finished) => {}
             Ok(Outcome::Stopped) => {
                 info!("stopped; run `lbdem run` again to resume");

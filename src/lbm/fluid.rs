@@ -4,7 +4,7 @@
 // Index loops over directions and axes read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::kernel::{self, Geom};
+use super::kernel::{self, Desc, Geom};
 use super::lattice::{CF, Q, W};
 use super::psm::PartialSolid;
 use super::{
@@ -168,6 +168,41 @@ impl Fluid {
         self.solid.as_ref().is_some_and(|s| s[cell])
     }
 
+    /// The kernel's row descriptors of `row` for the read passes, where they give the same
+    /// locations as [`Geom::loc`]: always without obstacles (with obstacles a link to a
+    /// solid cell bounces, which only `loc` knows, so those lattices take `loc` throughout).
+    fn row_reader(&self, geom: &Geom<'_>, row: usize) -> Option<[Desc; Q]> {
+        self.solid
+            .is_none()
+            .then(|| geom.row_desc(self.steps % 2 == 1, row))
+    }
+
+    /// [`Fluid::shifted_with`] for cell x of the row `desc` was made for: one add per
+    /// population in the row's bulk instead of `loc`'s division and per-axis tests. The guard
+    /// and the mass sum read the whole lattice every ~100 steps; through `loc` alone they
+    /// were 2.5 % of a quick collapse step.
+    #[inline]
+    fn shifted_in_row(
+        &self,
+        geom: &Geom<'_>,
+        desc: Option<&[Desc; Q]>,
+        cell: usize,
+        x: usize,
+    ) -> [f64; Q] {
+        let Some(desc) = desc else {
+            return self.shifted_with(geom, cell);
+        };
+        let odd = self.steps % 2 == 1;
+        std::array::from_fn(|i| {
+            let (idx, k) = desc[i].at(x).unwrap_or_else(|| geom.loc(odd, cell, i));
+            let v = match &self.store {
+                Store::F32(d) => d[idx] as f64,
+                Store::F64(d) => d[idx],
+            };
+            v + k
+        })
+    }
+
     fn shifted_with(&self, geom: &Geom<'_>, cell: usize) -> [f64; Q] {
         let odd = self.steps % 2 == 1;
         std::array::from_fn(|i| {
@@ -201,13 +236,15 @@ impl Fluid {
             .zip(u.par_chunks_mut(nx))
             .enumerate()
             .for_each(|(row, (r, v))| {
+                let desc = self.row_reader(&geom, row);
                 for x in 0..r.len() {
                     let cell = row * nx + x;
                     if self.is_solid(cell) {
                         r[x] = 1.0;
                         v[x] = [0.0; 3];
                     } else {
-                        let (d, w) = moments(&self.shifted_with(&geom, cell), params.body_force);
+                        let g = self.shifted_in_row(&geom, desc.as_ref(), cell, x);
+                        let (d, w) = moments(&g, params.body_force);
                         r[x] = d;
                         v[x] = w;
                     }
@@ -240,11 +277,12 @@ impl Fluid {
         (0..rows)
             .into_par_iter()
             .map(|row| {
+                let desc = self.row_reader(&geom, row);
                 let mut s = 0.0;
                 for x in 0..nx {
                     let cell = row * nx + x;
                     if !self.is_solid(cell) {
-                        s += f(&self.shifted_with(&geom, cell));
+                        s += f(&self.shifted_in_row(&geom, desc.as_ref(), cell, x));
                     }
                 }
                 s
@@ -308,12 +346,13 @@ impl Fluid {
         let nx = self.grid.n[0];
         let rows = self.grid.n[1] * self.grid.n[2];
         let bad = (0..rows).into_par_iter().find_map_first(|row| {
+            let desc = self.row_reader(&geom, row);
             for x in 0..nx {
                 let cell = row * nx + x;
                 if self.is_solid(cell) {
                     continue;
                 }
-                let g = self.shifted_with(&geom, cell);
+                let g = self.shifted_in_row(&geom, desc.as_ref(), cell, x);
                 if let Some(v) = g.iter().find(|v| !v.is_finite()) {
                     return Some((cell, "non-finite distribution", *v));
                 }
@@ -478,4 +517,48 @@ fn slow_rows(grid: &Grid, solid: &[bool]) -> Vec<bool> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lbm::{FluidParams, Grid, Precision};
+
+    /// The read passes' row path gives exactly the populations `loc` gives, on both parities,
+    /// with walls on two axes (one moving), a periodic axis and a periodic x.
+    #[test]
+    fn row_reader_matches_loc() {
+        for periodic in [[false, false, true], [true, false, false]] {
+            let grid = Grid {
+                n: [7, 6, 5],
+                periodic,
+            };
+            let mut fluid = Fluid::new(grid, Precision::F64).unwrap();
+            fluid.set_equilibrium(|[x, y, z]| {
+                let a = (x * 7 + y * 3 + z) as f64;
+                (
+                    1.0 + 1e-3 * (a * 0.37).sin(),
+                    [0.01 * (a * 0.11).cos(), 0.005, -0.002],
+                )
+            });
+            let mut params = FluidParams::bgk(0.8);
+            params.face_velocity[1][1] = [0.02, 0.0, 0.01];
+            let mut psm = PartialSolid::new();
+            for _ in 0..2 {
+                fluid.step(&params, &mut psm);
+                let geom = fluid.geom(Some(&params));
+                let nx = grid.n[0];
+                for row in 0..grid.n[1] * grid.n[2] {
+                    let desc = fluid.row_reader(&geom, row);
+                    assert!(desc.is_some());
+                    for x in 0..nx {
+                        let cell = row * nx + x;
+                        let a = fluid.shifted_in_row(&geom, desc.as_ref(), cell, x);
+                        let b = fluid.shifted_with(&geom, cell);
+                        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "cell {cell}");
+                    }
+                }
+            }
+        }
+    }
 }

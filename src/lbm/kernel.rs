@@ -371,7 +371,7 @@ impl<'a> Geom<'a> {
 
     /// Row descriptors for the bulk path: element x of direction i is at `base + x + shift`,
     /// valid for x in `lo..hi`; the other x go through [`Geom::link`].
-    fn row_desc(&self, odd: bool, row: usize) -> [Desc; Q] {
+    pub(crate) fn row_desc(&self, odd: bool, row: usize) -> [Desc; Q] {
         let nx = self.n[0];
         let (ny, nz) = (self.n[1], self.n[2]);
         let (y, z) = (row % ny, row / ny);
@@ -468,13 +468,24 @@ impl Geom<'_> {
 }
 
 #[derive(Clone, Copy)]
-struct Desc {
+pub(crate) struct Desc {
     bounce: bool,
     base: usize,
     shift: isize,
     lo: usize,
     hi: usize,
     k: f64,
+}
+
+impl Desc {
+    /// Location of element x of the row in this direction, if x lies in the bulk range
+    /// (`lo..hi`); `None` sends the caller to [`Geom::loc`].
+    #[inline]
+    pub(crate) fn at(&self, x: usize) -> Option<(usize, f64)> {
+        (self.lo..self.hi)
+            .contains(&x)
+            .then(|| ((self.base as isize + self.shift) as usize + x, self.k))
+    }
 }
 
 /// Collision constants in the working precision.
