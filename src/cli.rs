@@ -85,8 +85,9 @@ pub struct RunArgs {
     /// Run even if the memory estimate exceeds the available memory.
     #[arg(long)]
     pub force: bool,
-    /// Run the named jobs side by side, the threads shared out among them, instead of one
-    /// after the other. Their parents that still need running run first, one at a time with
+    /// Run the named jobs side by side, each with a pool of all the threads (the cores are
+    /// shared by the operating system; a job that ends leaves its cores to the others), instead
+    /// of one after the other. Their parents that still need running run first, one at a time with
     /// all threads. Each job's result is bitwise the same as when run alone.
     #[arg(long)]
     pub concurrent: bool,

@@ -51,7 +51,7 @@ fn concurrent_jobs_match_runs_alone() {
     assert_eq!(code(&o), 0, "{}", text(&o));
     let t = text(&o);
     assert!(
-        t.contains("running 3 jobs side by side on 2 threads (1, 1, 1 each)"),
+        t.contains("running 3 jobs side by side, each with a pool of 2 threads"),
         "{t}"
     );
     for name in ["parent", "child-a", "child-b", "channel"] {
@@ -116,7 +116,7 @@ fn independent_chains_run_side_by_side_with_their_parents() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     assert!(
-        text(&o).contains("running 2 jobs side by side on 2 threads (1, 1 each)"),
+        text(&o).contains("running 2 jobs side by side, each with a pool of 2 threads"),
         "{}",
         text(&o)
     );

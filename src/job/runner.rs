@@ -137,15 +137,21 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
 }
 
 /// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
-/// its own rayon pool, the threads shared out as evenly as they go (at least one each); each
-/// runs its own parents first on those threads. Where two jobs' chains of parents meet (a
-/// shared parent, or one named job the parent of another), the parents that still need
-/// running run first instead, one at a time with all threads, since a run folder admits one
-/// process. Own pools, not one shared pool: on the quick pipeline a shared 2-thread pool took
-/// 851 s against 807 s, because the dense deposition's small DEM tasks waited behind the
-/// loose collapse's (93 s against 48 s). Each job is deterministic for any thread count, so
-/// its result is bitwise that of a run alone. The exit code is that of the first job, in
-/// command-line order, that failed, else 75 if any stopped, else 0.
+/// its own rayon pool of all the threads (`--threads`, or one per core); the operating system
+/// shares the cores between the pools, and when one job ends the others get its cores. Each
+/// job runs its own parents first in its pool. Where two jobs' chains of parents meet (a
+/// shared parent, or one named job the parent of another), the parents that still need running
+/// run first instead, one at a time, since a run folder admits one process.
+///
+/// Why full pools (measured on the 2-core machine, session 5): two 0.1 s windows of the quick
+/// collapses side by side took 34.9 / 32.8 s with 2 threads each against 35.9 / 32.3 s with 1
+/// each, so the oversubscription costs nothing while both run; the two quick depositions took
+/// 36.4 / 14.4 s against 44.5 / 14.7 s, the dense one finishing on both cores. Splitting the
+/// threads (session 4) left a core idle for the last 108 s of the pipeline. One pool shared
+/// by the jobs was slower still (851 s against 807 s in session 4): the dense deposition's
+/// small DEM tasks queued behind the loose collapse's. Each job is deterministic for any
+/// thread count, so its result is bitwise that of a run alone. The exit code is that of the
+/// first job, in command-line order, that failed, else 75 if any stopped, else 0.
 fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) -> i32 {
     // Parents go first, one at a time, only when two chains meet (a shared parent, or a named
     // job that is another's parent): otherwise each job runs its own parents on its own
@@ -180,26 +186,17 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let n_jobs = args.jobs.len();
-    let share = |k: usize| (total / n_jobs + usize::from(k < total % n_jobs)).max(1);
-    info!(
-        "running {n_jobs} jobs side by side on {total} threads ({} each)",
-        (0..n_jobs)
-            .map(|k| share(k).to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    info!("running {n_jobs} jobs side by side, each with a pool of {total} threads");
     crate::job::progress::set_plain_lines(true);
     crate::job::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = args
             .jobs
             .iter()
-            .enumerate()
-            .map(|(k, job)| {
-                let threads = share(k);
+            .map(|job| {
                 scope.spawn(move || {
                     let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
+                        .num_threads(total)
                         .build()
                         .map_err(|e| RunError::Failed(format!("thread pool: {e}")))?;
                     pool.install(|| run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
