@@ -181,10 +181,7 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
             }
         }
     }
-    let total = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let total = pool.current_num_threads();
     let n_jobs = args.jobs.len();
     info!("running {n_jobs} jobs side by side, each with a pool of {total} threads");
     crate::job::progress::set_plain_lines(true);
