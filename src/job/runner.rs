@@ -149,7 +149,8 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
 /// 36.4 / 14.4 s against 44.5 / 14.7 s, the dense one finishing on both cores. Splitting the
 /// threads (session 4) left a core idle for the last 108 s of the pipeline. One pool shared
 /// by the jobs was slower still (851 s against 807 s in session 4): the dense deposition's
-/// small DEM tasks queued behind the loose collapse's. Each job is deterministic for any
+/// small DEM tasks queued behind the loose collapse's. Measured only on 2 cores: on a large
+/// machine `--threads` caps every job's pool. Each job is deterministic for any
 /// thread count, so its result is bitwise that of a run alone. The exit code is that of the
 /// first job, in command-line order, that failed, else 75 if any stopped, else 0.
 fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) -> i32 {
