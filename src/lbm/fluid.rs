@@ -195,23 +195,24 @@ impl Fluid {
         let odd = self.steps % 2 == 1;
         std::array::from_fn(|i| {
             let (idx, k) = desc[i].at(x).unwrap_or_else(|| geom.loc(odd, cell, i));
-            let v = match &self.store {
-                Store::F32(d) => d[idx] as f64,
-                Store::F64(d) => d[idx],
-            };
-            v + k
+            self.stored(idx) + k
         })
+    }
+
+    /// The stored (shifted) value at lattice index `idx`, in f64.
+    #[inline]
+    fn stored(&self, idx: usize) -> f64 {
+        match &self.store {
+            Store::F32(d) => d[idx] as f64,
+            Store::F64(d) => d[idx],
+        }
     }
 
     fn shifted_with(&self, geom: &Geom<'_>, cell: usize) -> [f64; Q] {
         let odd = self.steps % 2 == 1;
         std::array::from_fn(|i| {
             let (idx, k) = geom.loc(odd, cell, i);
-            let v = match &self.store {
-                Store::F32(d) => d[idx] as f64,
-                Store::F64(d) => d[idx],
-            };
-            v + k
+            self.stored(idx) + k
         })
     }
 
