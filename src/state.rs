@@ -1044,8 +1044,8 @@ impl State {
         if let Some(f) = &self.fluid {
             let _ = h.serde(&Self::fluid_meta(f));
             match f.raw() {
-                crate::lbm::RawDistributions::F32(d) => h.f32s(d),
-                crate::lbm::RawDistributions::F64(d) => h.f64s(d),
+                crate::lbm::RawDistributions::F32(d) => h.f32_parts(&d.parts()),
+                crate::lbm::RawDistributions::F64(d) => h.f64_parts(&d.parts()),
             }
         }
         h.finish()
@@ -1106,8 +1106,12 @@ impl State {
         if let Some(f) = &self.fluid {
             w.add_serde(section::FLUID_META, &Self::fluid_meta(f))?;
             match f.raw() {
-                crate::lbm::RawDistributions::F32(d) => w.add_f32(section::FLUID_F32, d),
-                crate::lbm::RawDistributions::F64(d) => w.add_f64(section::FLUID_F64, d),
+                crate::lbm::RawDistributions::F32(d) => {
+                    w.add_f32_parts(section::FLUID_F32, d.parts().to_vec())
+                }
+                crate::lbm::RawDistributions::F64(d) => {
+                    w.add_f64_parts(section::FLUID_F64, d.parts().to_vec())
+                }
             }
         }
         w.write_atomic(path, &WriteOptions::default())

@@ -166,13 +166,20 @@ fn multi_frame_sections_round_trip_and_bytes_do_not_depend_on_threads() {
         .build()
         .unwrap();
     let mut files = Vec::new();
-    for threads in [1, 2] {
-        let path = dir.path().join(format!("big{threads}.lbdem"));
+    // The third file gives the same arrays as 19 parts (a padded lattice's packed directions):
+    // a frame boundary falls inside a part, so one frame is gathered across two parts.
+    for (threads, parts) in [(1, false), (2, false), (2, true)] {
+        let path = dir.path().join(format!("big{threads}{parts}.lbdem"));
         let mut h = Header::new("big", 1, 0.0);
         h.created_unix_s = 0;
         let mut w = CheckpointWriter::new(h);
-        w.add_f64("f64", &f64s);
-        w.add_f32("f32", &f32s);
+        if parts {
+            w.add_f64_parts("f64", f64s.chunks(f64s.len() / 19).collect());
+            w.add_f32_parts("f32", f32s.chunks(f32s.len() / 19).collect());
+        } else {
+            w.add_f64("f64", &f64s);
+            w.add_f32("f32", &f32s);
+        }
         let opts = WriteOptions {
             zstd_level: 3,
             threads,
@@ -191,6 +198,10 @@ fn multi_frame_sections_round_trip_and_bytes_do_not_depend_on_threads() {
     assert!(
         files[0] == files[1],
         "file bytes depend on the thread count"
+    );
+    assert!(
+        files[0] == files[2],
+        "a section given in parts is stored differently"
     );
 }
 

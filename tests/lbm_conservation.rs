@@ -348,8 +348,8 @@ fn trilinear_density_is_exact_for_linear_fields() {
     // clamped at walls: outside the outermost centre the value is the outermost one
     let edge = f.density_trilinear([0.1, 3.0, 2.0]);
     assert!((edge - (1.0 + 0.5e-3 - 6e-3)).abs() < 1e-13);
-    assert_eq!(
-        Fluid::memory_bytes(&grid, Precision::F32),
-        8 * 6 * 5 * 19 * 4
-    );
+    // The distributions, each direction padded by at most 1024 values (lbm::kernel,
+    // `direction_stride`).
+    let bytes = Fluid::memory_bytes(&grid, Precision::F32);
+    assert!((8 * 6 * 5 * 19 * 4..=(8 * 6 * 5 + 1024) * 19 * 4).contains(&bytes));
 }

@@ -38,23 +38,38 @@ impl StateHasher {
 
     /// Adds an f32 array (bits, little-endian).
     pub fn f32s(&mut self, v: &[f32]) {
-        self.len_tag(4, v.len());
-        for chunk in v.chunks(1 << 14) {
-            self.buf.clear();
-            self.buf
-                .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
-            self.h.update(&self.buf);
-        }
+        self.f32_parts(&[v]);
     }
 
     /// Adds an f64 array (bits, little-endian).
     pub fn f64s(&mut self, v: &[f64]) {
-        self.len_tag(8, v.len());
-        for chunk in v.chunks(1 << 13) {
-            self.buf.clear();
-            self.buf
-                .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
-            self.h.update(&self.buf);
+        self.f64_parts(&[v]);
+    }
+
+    /// Adds the concatenation of f32 arrays: the same hash as [`StateHasher::f32s`] of the
+    /// concatenated array, without building it (the padded lattice's packed directions).
+    pub fn f32_parts(&mut self, parts: &[&[f32]]) {
+        self.len_tag(4, parts.iter().map(|p| p.len()).sum());
+        for p in parts {
+            for chunk in p.chunks(1 << 14) {
+                self.buf.clear();
+                self.buf
+                    .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+                self.h.update(&self.buf);
+            }
+        }
+    }
+
+    /// Adds the concatenation of f64 arrays, as [`StateHasher::f32_parts`].
+    pub fn f64_parts(&mut self, parts: &[&[f64]]) {
+        self.len_tag(8, parts.iter().map(|p| p.len()).sum());
+        for p in parts {
+            for chunk in p.chunks(1 << 13) {
+                self.buf.clear();
+                self.buf
+                    .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+                self.h.update(&self.buf);
+            }
         }
     }
 
@@ -92,6 +107,20 @@ mod tests {
         let mut h = StateHasher::new();
         f(&mut h);
         h.finish()
+    }
+
+    #[test]
+    fn parts_hash_as_their_concatenation() {
+        let v: Vec<f32> = (0..40_000).map(|i| i as f32 * 0.5).collect();
+        let w: Vec<f64> = (0..20_000).map(|i| i as f64 * 0.25).collect();
+        let a = hash(|h| h.f32s(&v));
+        assert_eq!(
+            a,
+            hash(|h| h.f32_parts(&[&v[..7], &v[7..20_001], &v[20_001..]]))
+        );
+        assert_ne!(a, hash(|h| h.f32_parts(&[&v[..7]])));
+        let b = hash(|h| h.f64s(&w));
+        assert_eq!(b, hash(|h| h.f64_parts(&[&w[..9_999], &[], &w[9_999..]])));
     }
 
     #[test]

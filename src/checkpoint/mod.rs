@@ -349,18 +349,24 @@ pub struct WriteStats {
     pub file_hash: u64,
 }
 
+/// A float section is the concatenation of its parts (one part, or the 19 packed direction
+/// arrays of a padded lattice).
 enum Payload<'a> {
     Bytes(Cow<'a, [u8]>),
-    F32(Cow<'a, [f32]>),
-    F64(Cow<'a, [f64]>),
+    F32(Vec<Cow<'a, [f32]>>),
+    F64(Vec<Cow<'a, [f64]>>),
+}
+
+fn parts_len<T: Clone>(parts: &[Cow<'_, [T]>]) -> usize {
+    parts.iter().map(|p| p.len()).sum()
 }
 
 impl Payload<'_> {
     fn raw_len(&self) -> u64 {
         match self {
             Payload::Bytes(b) => b.len() as u64,
-            Payload::F32(v) => 4 * v.len() as u64,
-            Payload::F64(v) => 8 * v.len() as u64,
+            Payload::F32(v) => 4 * parts_len(v) as u64,
+            Payload::F64(v) => 8 * parts_len(v) as u64,
         }
     }
 }
@@ -435,22 +441,36 @@ impl<'a> CheckpointWriter<'a> {
 
     /// Adds an f32 array (borrowed); stored byte-shuffled (if enabled) and zstd-compressed.
     pub fn add_f32(&mut self, name: &str, data: &'a [f32]) {
-        self.push(name, SectionKind::F32, Payload::F32(Cow::Borrowed(data)));
+        self.add_f32_parts(name, vec![data]);
     }
 
     /// Adds an f64 array (borrowed); stored byte-shuffled (if enabled) and zstd-compressed.
     pub fn add_f64(&mut self, name: &str, data: &'a [f64]) {
-        self.push(name, SectionKind::F64, Payload::F64(Cow::Borrowed(data)));
+        self.add_f64_parts(name, vec![data]);
+    }
+
+    /// Adds the concatenation of borrowed f32 arrays as one section, stored exactly as
+    /// [`CheckpointWriter::add_f32`] of the concatenated array (the same frames and bytes)
+    /// without building it.
+    pub fn add_f32_parts(&mut self, name: &str, parts: Vec<&'a [f32]>) {
+        let parts = parts.into_iter().map(Cow::Borrowed).collect();
+        self.push(name, SectionKind::F32, Payload::F32(parts));
+    }
+
+    /// Adds the concatenation of borrowed f64 arrays, as [`CheckpointWriter::add_f32_parts`].
+    pub fn add_f64_parts(&mut self, name: &str, parts: Vec<&'a [f64]>) {
+        let parts = parts.into_iter().map(Cow::Borrowed).collect();
+        self.push(name, SectionKind::F64, Payload::F64(parts));
     }
 
     /// Adds an f32 array the writer takes ownership of.
     pub fn add_f32_owned(&mut self, name: &str, data: Vec<f32>) {
-        self.push(name, SectionKind::F32, Payload::F32(Cow::Owned(data)));
+        self.push(name, SectionKind::F32, Payload::F32(vec![Cow::Owned(data)]));
     }
 
     /// Adds an f64 array the writer takes ownership of.
     pub fn add_f64_owned(&mut self, name: &str, data: Vec<f64>) {
-        self.push(name, SectionKind::F64, Payload::F64(Cow::Owned(data)));
+        self.push(name, SectionKind::F64, Payload::F64(vec![Cow::Owned(data)]));
     }
 
     /// Sum of the raw sizes of the sections added so far.
@@ -549,10 +569,10 @@ impl<'a> CheckpointWriter<'a> {
             let frames = match &s.payload {
                 Payload::Bytes(b) => compress_frames(b, parallel, |c| compress(c, level))?,
                 Payload::F32(v) => {
-                    compress_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
+                    compress_float_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
                 }
                 Payload::F64(v) => {
-                    compress_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
+                    compress_float_frames(v, parallel, |c| compress_floats(c, shuffled, level))?
                 }
             };
             let mut hasher = Xxh3::new();
@@ -614,6 +634,60 @@ fn compress_frames<T: Sync>(
         data.par_chunks(per).map(&f).collect()
     } else {
         data.chunks(per).map(&f).collect()
+    }
+}
+
+/// [`compress_frames`] over the concatenation of `parts`: the frames are cut at the same
+/// offsets as for one array, a frame inside one part is compressed from it in place, and a
+/// frame that spans parts is gathered into a copy of one frame first (at most one such copy
+/// per worker at a time).
+fn compress_float_frames<T: Copy + Sync + Send>(
+    parts: &[Cow<'_, [T]>],
+    parallel: bool,
+    f: impl Fn(&[T]) -> io::Result<Vec<u8>> + Sync,
+) -> io::Result<Vec<Vec<u8>>> {
+    use rayon::prelude::*;
+    if let [one] = parts {
+        return compress_frames(one, parallel, f);
+    }
+    let per = frame_elems(std::mem::size_of::<T>());
+    let total = parts_len(parts);
+    let starts: Vec<usize> = parts
+        .iter()
+        .scan(0, |acc, p| {
+            let s = *acc;
+            *acc += p.len();
+            Some(s)
+        })
+        .collect();
+    let frame = |k: usize| -> io::Result<Vec<u8>> {
+        let (lo, hi) = (k * per, ((k + 1) * per).min(total));
+        // The part holding `lo` (the last part starting at or before it).
+        let first = starts.partition_point(|&s| s <= lo) - 1;
+        let off = lo - starts[first];
+        if off + (hi - lo) <= parts[first].len() {
+            return f(&parts[first][off..off + (hi - lo)]);
+        }
+        let mut buf = Vec::with_capacity(hi - lo);
+        let mut at = lo;
+        for (p, &s) in parts.iter().zip(&starts).skip(first) {
+            if at >= hi {
+                break;
+            }
+            let a = at - s;
+            let b = (hi - s).min(p.len());
+            if a < b {
+                buf.extend_from_slice(&p[a..b]);
+                at = s + b;
+            }
+        }
+        f(&buf)
+    };
+    let n = total.div_ceil(per);
+    if parallel {
+        (0..n).into_par_iter().map(frame).collect()
+    } else {
+        (0..n).map(frame).collect()
     }
 }
 

@@ -32,6 +32,9 @@ pub enum BenchWhich {
         /// Repeats (the median is reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Measure this grid instead (NXxNYxNZ, e.g. 144x127x129), periodic and with walls.
+        #[arg(long, value_parser = parse_grid)]
+        grid: Option<[usize; 3]>,
     },
     /// Checkpoint write/read MB/s and compression ratio, with and without byte shuffle, on a
     /// fluid at rest and in motion.
@@ -105,6 +108,21 @@ fn write_csv(out: &std::path::Path, name: &str, header: &str, rows: &[String]) {
     }
 }
 
+/// `NXxNYxNZ`, every axis at least one cell.
+fn parse_grid(v: &str) -> Result<[usize; 3], String> {
+    let n: Vec<usize> = v
+        .split('x')
+        .map(|a| a.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("'{v}': {e}; expected NXxNYxNZ, e.g. 144x127x129"))?;
+    match n[..] {
+        [x, y, z] if x > 0 && y > 0 && z > 0 => Ok([x, y, z]),
+        _ => Err(format!(
+            "'{v}': expected three positive cell counts NXxNYxNZ, e.g. 144x127x129"
+        )),
+    }
+}
+
 /// Run a benchmark; returns the exit code.
 pub fn run(args: &BenchArgs) -> i32 {
     match &args.which {
@@ -112,7 +130,12 @@ pub fn run(args: &BenchArgs) -> i32 {
             threads,
             steps,
             reps,
+            grid,
         } => {
+            let grids = match grid {
+                Some(n) => crate::lbm::bench::both_ways(*n),
+                None => crate::lbm::bench::standard_grids(),
+            };
             let mut rows = Vec::new();
             println!(
                 "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9}",
@@ -120,7 +143,7 @@ pub fn run(args: &BenchArgs) -> i32 {
             );
             for &t in threads {
                 let bw = crate::lbm::bench::update_bandwidth_gbs(t, 1 << 28, 3);
-                for r in crate::lbm::bench::standard(&[t], *steps, *reps) {
+                for r in crate::lbm::bench::cases(&grids, &[t], *steps, *reps) {
                     let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
                     let roof = bw * 1e9 / bytes / 1e6;
                     println!(

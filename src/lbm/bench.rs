@@ -53,7 +53,7 @@ pub fn update_bandwidth_gbs(threads: usize, bytes: usize, reps: usize) -> f64 {
     })
 }
 
-/// MLUPS of one grid: `warmup` untimed steps, then the best of `reps` runs of `steps` steps.
+/// MLUPS of one grid: two untimed steps, then the median of `reps` runs of `steps` steps.
 pub fn measure(
     grid: Grid,
     precision: Precision,
@@ -81,22 +81,24 @@ pub fn measure(
     let mut params = FluidParams::bgk(0.6);
     params.face_velocity[1][1] = [0.01, 0.0, 0.0];
     let mut psm = PartialSolid::new();
-    let best = pool.install(|| {
+    let median = pool.install(|| {
         for _ in 0..2 {
             fluid.step(&params, &mut psm);
         }
-        let mut best = f64::INFINITY;
-        for _ in 0..reps.max(1) {
-            let t = Instant::now();
-            for _ in 0..steps {
-                fluid.step(&params, &mut psm);
-            }
-            best = best.min(t.elapsed().as_secs_f64());
-        }
-        best
+        let mut times: Vec<f64> = (0..reps.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                for _ in 0..steps {
+                    fluid.step(&params, &mut psm);
+                }
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        times[times.len() / 2]
     });
     let cells = grid.cells() as f64;
-    let mlups = cells * steps as f64 / best / 1e6;
+    let mlups = cells * steps as f64 / median / 1e6;
     let name = if grid.periodic.iter().all(|&p| p) {
         format!("periodic-{}x{}x{}", grid.n[0], grid.n[1], grid.n[2])
     } else {
@@ -108,15 +110,15 @@ pub fn measure(
         precision,
         threads,
         steps,
-        seconds: best,
+        seconds: median,
         mlups,
         gbytes_s: mlups * 1e6 * (2 * 19 * precision.bytes()) as f64 / 1e9,
     }
 }
 
-/// The issue-4 cases for each thread count: periodic 128^3 and walls 256 x 128 x 64, f32 and f64.
-pub fn standard(threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResult> {
-    let grids = [
+/// The issue-4 grids: periodic 128^3 and walls 256 x 128 x 64.
+pub fn standard_grids() -> Vec<Grid> {
+    vec![
         Grid {
             n: [128, 128, 128],
             periodic: [true; 3],
@@ -125,16 +127,40 @@ pub fn standard(threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResul
             n: [256, 128, 64],
             periodic: [false; 3],
         },
-    ];
+    ]
+}
+
+/// A grid of `n` cells measured both ways: periodic on every axis, and with walls on every
+/// face (`lbdem bench lbm --grid`).
+pub fn both_ways(n: [usize; 3]) -> Vec<Grid> {
+    vec![
+        Grid {
+            n,
+            periodic: [true; 3],
+        },
+        Grid {
+            n,
+            periodic: [false; 3],
+        },
+    ]
+}
+
+/// Every grid in f32 and f64 for each thread count.
+pub fn cases(grids: &[Grid], threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResult> {
     let mut out = Vec::new();
     for &t in threads {
-        for g in grids {
+        for &g in grids {
             for p in [Precision::F32, Precision::F64] {
                 out.push(measure(g, p, t, steps, reps));
             }
         }
     }
     out
+}
+
+/// The issue-4 cases ([`standard_grids`]) for each thread count, f32 and f64.
+pub fn standard(threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResult> {
+    cases(&standard_grids(), threads, steps, reps)
 }
 
 /// A quick-collapse-like set of partially saturated cells: `grains` spheres of diameter

@@ -8,7 +8,7 @@ use super::kernel::{self, Desc, Geom};
 use super::lattice::{CF, Q, W};
 use super::psm::PartialSolid;
 use super::{
-    FluidParams, Grid, Instability, LbmError, Precision, RawDistributions, RawOwned,
+    Directions, FluidParams, Grid, Instability, LbmError, Precision, RawDistributions, RawOwned,
     StabilityLimits,
 };
 use rayon::prelude::*;
@@ -20,7 +20,8 @@ enum Store {
 }
 
 /// The fluid state: distributions of every direction of every cell (shifted by the weights,
-/// direction-major SoA, AA layout of the current parity), the number of steps done (its parity
+/// direction-major SoA with each direction's array padded to [`kernel::direction_stride`],
+/// AA layout of the current parity), the number of steps done (its parity
 /// says how to read the lattice) and the optional fixed obstacles.
 #[derive(Clone)]
 pub struct Fluid {
@@ -67,9 +68,10 @@ impl Fluid {
     /// A fluid at rest with rho = 1 everywhere.
     pub fn new(grid: Grid, precision: Precision) -> Result<Self, LbmError> {
         let cells = check_grid(&grid)?;
+        let len = Q * kernel::direction_stride(cells);
         let store = match precision {
-            Precision::F32 => Store::F32(vec![0.0; Q * cells]),
-            Precision::F64 => Store::F64(vec![0.0; Q * cells]),
+            Precision::F32 => Store::F32(vec![0.0; len]),
+            Precision::F64 => Store::F64(vec![0.0; len]),
         };
         Ok(Self {
             grid,
@@ -85,7 +87,8 @@ impl Fluid {
     /// for `lbdem check`; nothing is allocated.
     pub fn memory_bytes(grid: &Grid, precision: Precision) -> u64 {
         let cells = grid.n.iter().map(|&n| n as u64).product::<u64>();
-        cells * (Q as u64) * precision.bytes() as u64
+        let stride = kernel::direction_stride(cells as usize) as u64;
+        stride * (Q as u64) * precision.bytes() as u64
     }
 
     /// The grid.
@@ -407,11 +410,13 @@ impl Fluid {
     }
 
     /// The raw distributions (f_i - w_i, AA layout of the parity of `steps_done`), for
-    /// checkpoints and state hashes.
+    /// checkpoints and state hashes: the packed direction arrays, without the padding.
     pub fn raw(&self) -> RawDistributions<'_> {
+        let cells = self.grid.cells();
+        let stride = kernel::direction_stride(cells);
         match &self.store {
-            Store::F32(d) => RawDistributions::F32(d),
-            Store::F64(d) => RawDistributions::F64(d),
+            Store::F32(d) => RawDistributions::F32(Directions::new(d, cells, stride)),
+            Store::F64(d) => RawDistributions::F64(Directions::new(d, cells, stride)),
         }
     }
 
@@ -452,6 +457,12 @@ impl Fluid {
                 got: len,
             });
         }
+        let mut store = store;
+        let stride = kernel::direction_stride(cells);
+        match &mut store {
+            Store::F32(d) => pad_directions(d, cells, stride),
+            Store::F64(d) => pad_directions(d, cells, stride),
+        }
         let mut fluid = Self {
             grid,
             precision,
@@ -474,6 +485,21 @@ impl Fluid {
             }
         }
         Ok(fluid)
+    }
+}
+
+/// Spread packed direction arrays (`Q x cells`) to the kernel's padded layout in place: the
+/// vector grows to `Q x stride` (a reallocation, never a second lattice held beside it), the
+/// directions move up from the last one down (each move goes to a higher or the same offset),
+/// and the padding is zeroed.
+fn pad_directions<T: Copy + Default>(d: &mut Vec<T>, cells: usize, stride: usize) {
+    debug_assert_eq!(d.len(), Q * cells);
+    d.resize(Q * stride, T::default());
+    for i in (1..Q).rev() {
+        d.copy_within(i * cells..(i + 1) * cells, i * stride);
+    }
+    for i in 0..Q {
+        d[i * stride + cells..(i + 1) * stride].fill(T::default());
     }
 }
 
@@ -524,6 +550,42 @@ fn slow_rows(grid: &Grid, solid: &[bool]) -> Vec<bool> {
 mod tests {
     use super::*;
     use crate::lbm::{FluidParams, Grid, Precision};
+
+    /// The padded stride keeps every direction on its own line set, and packed raw data
+    /// round-trips through the padding with zeros left in the pads.
+    #[test]
+    fn padded_directions_round_trip() {
+        for cells in [1usize, 210, 4096, 1 << 21, 144 * 127 * 129] {
+            let s = kernel::direction_stride(cells);
+            assert!(
+                s >= cells && s.is_multiple_of(16) && (s / 16) % 64 == 27,
+                "{cells}: {s}"
+            );
+            assert!(s - cells <= 64 * 16);
+        }
+        let grid = Grid {
+            n: [7, 6, 5],
+            periodic: [true, false, true],
+        };
+        let mut a = Fluid::new(grid, Precision::F32).unwrap();
+        a.set_equilibrium(|[x, y, z]| (1.0 + 1e-3 * (x + 2 * y + 3 * z) as f64, [0.01, 0.0, 0.0]));
+        let packed = match a.raw() {
+            RawDistributions::F32(d) => d.to_vec(),
+            RawDistributions::F64(_) => unreachable!(),
+        };
+        assert_eq!(packed.len(), Q * 210);
+        let b = Fluid::from_raw(grid, Precision::F32, 0, None, RawOwned::F32(packed)).unwrap();
+        let (Store::F32(da), Store::F32(db)) = (&a.store, &b.store) else {
+            unreachable!()
+        };
+        assert_eq!(da, db);
+        let stride = kernel::direction_stride(210);
+        for i in 0..Q {
+            assert!(db[i * stride + 210..(i + 1) * stride]
+                .iter()
+                .all(|&v| v == 0.0));
+        }
+    }
 
     /// The read passes' row path gives exactly the populations `loc` gives, on both parities,
     /// with walls on two axes (one moving), a periodic axis and a periodic x.

@@ -275,11 +275,32 @@ fn cst<A: Arith>(v: f64) -> A {
     A::splat(A::S::from_f64(v))
 }
 
+/// Elements between the starts of two directions' arrays in the lattice: the cell count
+/// rounded up to 16 elements (a 64-byte line in f32), then to the next multiple of 16 whose
+/// line count is 27 modulo 64.
+///
+/// Why: with the direction arrays packed, a grid whose cell count has a large power-of-two
+/// factor (128^3, 256 x 128 x 64) puts the 19 streams of the kernel at addresses equal modulo
+/// 4 KiB, so they fall into the same set of the 8-way L1 and evict each other every chunk. An
+/// odd line count modulo 64 puts direction i at line set 27 i mod 64: 19 different sets at
+/// least 3 lines apart, and different L2 sets too. Measured on a 2-core AMD EPYC (Zen 3),
+/// one thread, packed: 144 x 128 x 128 ran at 45 / 25 MLUPS (f32 / f64), 144 x 127 x 129
+/// (not aliased) at 75 / 42 (docs/lbm-performance.md, "Direction padding"). The padding costs
+/// at most 1024 elements per direction and is never read or written by the kernel;
+/// checkpoints and state hashes see the packed arrays ([`super::Directions`]).
+pub(crate) fn direction_stride(ncell: usize) -> usize {
+    let lines = ncell.div_ceil(16);
+    let lines = lines + (27 + 64 - lines % 64) % 64;
+    lines * 16
+}
+
 /// Geometry of the lattice plus the per-face bounce-back constants of one step.
 pub(crate) struct Geom<'a> {
     pub n: [usize; 3],
     pub periodic: [bool; 3],
     pub ncell: usize,
+    /// Elements from one direction's array to the next ([`direction_stride`]).
+    pub stride: usize,
     /// `face_k[axis][side][i]` = 6 w_i c_i . u_face (tangential part), the moving-wall term.
     pub face_k: [[[f64; Q]; 2]; 3],
     pub solid: Option<&'a [bool]>,
@@ -310,6 +331,7 @@ impl<'a> Geom<'a> {
             n,
             periodic,
             ncell: n[0] * n[1] * n[2],
+            stride: direction_stride(n[0] * n[1] * n[2]),
             face_k,
             solid,
         }
@@ -347,15 +369,15 @@ impl<'a> Geom<'a> {
         }
         let own = x + self.n[0] * (y + self.n[1] * z);
         if crossed {
-            return (i * self.ncell + own, k);
+            return (i * self.stride + own, k);
         }
         let src = s[0] + self.n[0] * (s[1] + self.n[1] * s[2]);
         if let Some(solid) = self.solid {
             if solid[src] {
-                return (i * self.ncell + own, 0.0);
+                return (i * self.stride + own, 0.0);
             }
         }
-        (OPP[i] * self.ncell + src, 0.0)
+        (OPP[i] * self.stride + src, 0.0)
     }
 
     /// Location of f_i for the given parity.
@@ -365,7 +387,7 @@ impl<'a> Geom<'a> {
             let r = cell / self.n[0];
             self.link(cell % self.n[0], r % self.n[1], r / self.n[1], i)
         } else {
-            (i * self.ncell + cell, 0.0)
+            (i * self.stride + cell, 0.0)
         }
     }
 
@@ -379,7 +401,7 @@ impl<'a> Geom<'a> {
             if !odd {
                 return Desc {
                     bounce: false,
-                    base: i * self.ncell + row * nx,
+                    base: i * self.stride + row * nx,
                     shift: 0,
                     lo: 0,
                     hi: nx,
@@ -416,7 +438,7 @@ impl<'a> Geom<'a> {
             if crossed {
                 Desc {
                     bounce: true,
-                    base: i * self.ncell + row * nx,
+                    base: i * self.stride + row * nx,
                     shift: 0,
                     lo,
                     hi,
@@ -426,7 +448,7 @@ impl<'a> Geom<'a> {
                 let src_row = s[0] + ny * s[1];
                 Desc {
                     bounce: false,
-                    base: OPP[i] * self.ncell + src_row * nx,
+                    base: OPP[i] * self.stride + src_row * nx,
                     shift: -cx,
                     lo,
                     hi,
@@ -448,7 +470,7 @@ impl Geom<'_> {
             std::array::from_fn(|m| {
                 let i = X_DIRS[side][m];
                 let d = &desc[i];
-                let own = i * self.ncell + row * nx + x;
+                let own = i * self.stride + row * nx + x;
                 let kx = if self.periodic[0] {
                     0.0
                 } else {
@@ -866,7 +888,7 @@ pub(crate) fn step<T: Real>(
     psm: &mut PartialSolid,
 ) {
     let [_, ny, nz] = geom.n;
-    assert_eq!(data.len(), Q * geom.ncell);
+    assert_eq!(data.len(), Q * geom.stride);
     let rows = ny * nz;
     let n_entries = *psm.entry_start.last().unwrap_or(&0) as usize;
     psm.entry_momentum.resize(n_entries, [0.0; 3]);

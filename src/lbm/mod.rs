@@ -265,9 +265,71 @@ pub enum LbmError {
 #[derive(Clone, Copy, Debug)]
 pub enum RawDistributions<'a> {
     /// f32 storage.
-    F32(&'a [f32]),
+    F32(Directions<'a, f32>),
     /// f64 storage.
-    F64(&'a [f64]),
+    F64(Directions<'a, f64>),
+}
+
+/// The 19 direction arrays of a lattice, `cells` values each, direction-major: the packed
+/// layout checkpoints and state hashes use, read from the padded storage of the kernel
+/// (direction i starts at `i * stride`, see `kernel::direction_stride`) without a copy.
+#[derive(Clone, Copy, Debug)]
+pub struct Directions<'a, T> {
+    data: &'a [T],
+    cells: usize,
+    stride: usize,
+}
+
+impl<'a, T: Copy> Directions<'a, T> {
+    pub(crate) fn new(data: &'a [T], cells: usize, stride: usize) -> Self {
+        assert!(stride >= cells && data.len() >= (lattice::Q - 1) * stride + cells);
+        Self {
+            data,
+            cells,
+            stride,
+        }
+    }
+
+    /// Values in all directions together (19 x cells).
+    pub fn len(&self) -> usize {
+        lattice::Q * self.cells
+    }
+
+    /// Whether the lattice has no cells.
+    pub fn is_empty(&self) -> bool {
+        self.cells == 0
+    }
+
+    /// Direction i's array, one value per cell.
+    pub fn direction(&self, i: usize) -> &'a [T] {
+        &self.data[i * self.stride..i * self.stride + self.cells]
+    }
+
+    /// The 19 direction arrays in order; their concatenation is the packed layout.
+    pub fn parts(&self) -> [&'a [T]; lattice::Q] {
+        std::array::from_fn(|i| self.direction(i))
+    }
+
+    /// Every value in packed order.
+    pub fn iter(&self) -> impl Iterator<Item = &'a T> + 'a {
+        let d = *self;
+        (0..lattice::Q).flat_map(move |i| d.direction(i).iter())
+    }
+
+    /// The packed layout as one vector (what [`Fluid::from_raw`] takes back).
+    pub fn to_vec(&self) -> Vec<T> {
+        let mut v = Vec::with_capacity(self.len());
+        for p in self.parts() {
+            v.extend_from_slice(p);
+        }
+        v
+    }
+}
+
+impl<T: Copy + PartialEq> PartialEq for Directions<'_, T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.cells == other.cells && self.parts() == other.parts()
+    }
 }
 
 /// Owned raw distributions, as read back from a checkpoint.
