@@ -185,6 +185,52 @@ pub fn contact_lanes_normal(a: &BatchIn, o: &mut BatchOut) {
 #[cfg(test)]
 static FORCE_BASELINE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
+/// Tests set this to pick the contact sweep's fill: 0 as detected, 1 hardware gathers,
+/// 2 scalar loads.
+#[cfg(test)]
+static FORCE_FILL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Whether the AVX2 contact sweep fills its lanes with hardware gathers (`vgatherqpd`) rather
+/// than scalar loads. Both give the same bits (the same values reach the same lane-major
+/// contact law); which one is faster depends on the processor's gathers. Measured with
+/// `lbdem bench dem --threads 1` on the 9,000-grain packing, six alternated rounds each:
+/// on a 2-core AMD EPYC (Zen 3), the scalar fill ran the whole step 1.14-1.20 times faster
+/// (docs/dem-performance.md, session 6); the touching sweep's position gathers stay faster
+/// there (the scalar sweep was 0.71-0.77 times as fast). The hardware gathers were chosen on
+/// the Intel (AVX-512) machine of sessions 3-5 by instruction count (744 against 857 per
+/// particle-step). So: scalar fill on AMD, hardware gathers elsewhere.
+pub fn hw_gather_for_contacts() -> bool {
+    #[cfg(test)]
+    {
+        match FORCE_FILL.load(std::sync::atomic::Ordering::Relaxed) {
+            1 => return true,
+            2 => return false,
+            _ => {}
+        }
+    }
+    static HW: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *HW.get_or_init(|| !cpu_is_amd())
+}
+
+/// The CPUID vendor string is "AuthenticAMD".
+fn cpu_is_amd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: CPUID leaf 0 exists on every x86-64 processor.
+        #[allow(unused_unsafe)]
+        let r = unsafe { std::arch::x86_64::__cpuid(0) };
+        let mut v = [0u8; 12];
+        v[..4].copy_from_slice(&r.ebx.to_le_bytes());
+        v[4..8].copy_from_slice(&r.edx.to_le_bytes());
+        v[8..].copy_from_slice(&r.ecx.to_le_bytes());
+        &v == b"AuthenticAMD"
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Whether this processor has AVX2 (the step's loops then run the code compiled for it).
 pub fn detect_avx2() -> bool {
     #[cfg(test)]
@@ -297,8 +343,10 @@ mod tests {
     #[test]
     fn avx2_and_baseline_trajectories_are_bitwise_equal() {
         use crate::dem::{Dem, DemDomain, DemParams, Particles};
-        let run = |baseline: bool| {
+        // (baseline, fill): the baseline code, and the AVX2 code with either contact fill.
+        let run = |(baseline, fill): (bool, u8)| {
             FORCE_BASELINE.store(baseline, std::sync::atomic::Ordering::Relaxed);
+            FORCE_FILL.store(fill, std::sync::atomic::Ordering::Relaxed);
             let mut rng = ChaCha8Rng::seed_from_u64(9);
             let mut parts = Particles::default();
             let mut id = 0;
@@ -343,6 +391,7 @@ mod tests {
             };
             dem.step(&params, 1500).unwrap();
             FORCE_BASELINE.store(false, std::sync::atomic::Ordering::Relaxed);
+            FORCE_FILL.store(0, std::sync::atomic::Ordering::Relaxed);
             let springs = dem
                 .contacts
                 .pairs
@@ -355,13 +404,18 @@ mod tests {
                 springs,
             )
         };
-        let (fast, builds, springs) = run(false);
-        let (base, _, _) = run(true);
+        let (gathers, builds, springs) = run((false, 1));
+        let (loads, _, _) = run((false, 2));
+        let (base, _, _) = run((true, 0));
         assert!(
             builds >= 2 && springs >= 50,
             "builds {builds}, springs {springs}"
         );
-        assert!(fast == base, "AVX2 and baseline code differ");
+        assert!(
+            gathers == base,
+            "AVX2 (hardware gathers) and baseline code differ"
+        );
+        assert!(loads == base, "AVX2 (scalar fill) and baseline code differ");
     }
 
     /// The frictionless kernel gives bitwise the frictionless results of the full one (the

@@ -1363,7 +1363,13 @@ fn contact_pairs(
     {
         if kernel::detect_avx2() {
             // SAFETY: AVX2 is present (detected).
-            return unsafe { contact_pairs_avx2(ctx, touching, spring, out) };
+            return unsafe {
+                if kernel::hw_gather_for_contacts() {
+                    contact_pairs_avx2(ctx, touching, spring, out)
+                } else {
+                    contact_pairs_loads_avx2(ctx, touching, spring, out)
+                }
+            };
         }
     }
     contact_pairs_body(ctx, touching, spring, out)
@@ -1549,6 +1555,20 @@ unsafe fn contact_pairs_avx2(
         }
     }
     worst
+}
+
+/// [`contact_pairs_body`] (lanes filled by scalar loads) compiled for AVX2; faster than the
+/// hardware gathers of [`contact_pairs_avx2`] on some processors
+/// ([`kernel::hw_gather_for_contacts`]), bitwise the same results.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn contact_pairs_loads_avx2(
+    ctx: &PairCtx<'_>,
+    touching: &[u32],
+    spring: &mut [Vector3<f64>],
+    out: &mut [PairOut],
+) -> Option<(f64, usize, f64)> {
+    contact_pairs_body(ctx, touching, spring, out)
 }
 
 /// Second sweep of the pair pass over one chunk: the contact law for the `touching` pairs
