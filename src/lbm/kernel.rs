@@ -600,13 +600,22 @@ fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([
     let f = k.f.map(A::splat);
     let hf = k.hf.map(A::splat);
 
-    let mut drho = g[0];
-    unroll!(i in [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18] => {
-        drho = drho + g[i]
+    // The sum and difference of each opposite pair (directions 2p + 1, 2p + 2) give both the
+    // moments and the even / odd parts the collision relaxes, so each is formed once, and
+    // the moments are balanced sums (short dependency chains) instead of one running sum.
+    let mut sp = [zero; 9];
+    let mut dp_ = [zero; 9];
+    unroll_pairs!(p => {
+        sp[p] = g[2 * p + 1] + g[2 * p + 2];
+        dp_[p] = g[2 * p + 1] - g[2 * p + 2];
     });
-    let jx = (g[1] - g[2]) + (g[7] - g[8]) + (g[9] - g[10]) + (g[11] - g[12]) + (g[13] - g[14]);
-    let jy = (g[3] - g[4]) + (g[7] - g[8]) + (g[10] - g[9]) + (g[15] - g[16]) + (g[17] - g[18]);
-    let jz = (g[5] - g[6]) + (g[11] - g[12]) + (g[14] - g[13]) + (g[15] - g[16]) + (g[18] - g[17]);
+    let drho = g[0]
+        + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8]);
+    // Pair p's direction is (1,0,0), (0,1,0), (0,0,1), (1,1,0), (1,-1,0), (1,0,1), (1,0,-1),
+    // (0,1,1), (0,1,-1) (lattice.rs; the order of `pair_dots`).
+    let jx = ((dp_[0] + dp_[3]) + (dp_[4] + dp_[5])) + dp_[6];
+    let jy = ((dp_[1] + dp_[3]) - (dp_[4] - dp_[7])) + dp_[8];
+    let jz = ((dp_[2] + dp_[5]) - (dp_[6] - dp_[7])) - dp_[8];
     let rho = one + drho;
     let inv = one / rho;
     let ux = (jx + hf[0]) * inv;
@@ -618,21 +627,30 @@ fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([
     let cf = pair_dots(f[0], f[1], f[2]);
 
     let mut out = [zero; Q];
-    let eq0 = w0 * (drho - rho * c15 * uu);
+    let c15uu = c15 * uu;
+    let eq0 = w0 * (drho - rho * c15uu);
     out[0] = g[0] - op * (g[0] - eq0);
     if FORCE {
         out[0] = out[0] - ap * w0 * c3 * uf;
     }
+    // With s = g_i + g_-i and d = g_i - g_-i, the even part relaxes by
+    // -omega+ (s/2 - eq+) = (omega+/2) (2 eq+ - s) and the odd part by (omega-/2) (2 eq- - d):
+    // the factors 2 w_i rho and 2 w_i drho, 6 w_i rho are formed once per weight class.
+    let (oph, omh) = (op * half, om * half);
+    let two_w = [w1 + w1, w2 + w2];
+    let wr = [two_w[0] * rho, two_w[1] * rho];
+    let wd = [two_w[0] * drho, two_w[1] * drho];
+    let wr3 = [wr[0] * c3, wr[1] * c3];
     unroll_pairs!(p => {
         let i = 2 * p + 1;
+        let c = if p < 3 { 0 } else { 1 };
         let w = if p < 3 { w1 } else { w2 };
         let (gi, go) = (g[i], g[i + 1]);
-        let eqp = w * (drho + rho * (c45 * cu[p] * cu[p] - c15 * uu));
-        let eqm = w * rho * c3 * cu[p];
-        let gp = (gi + go) * half;
-        let gm = (gi - go) * half;
-        let mut dp = zero - op * (gp - eqp);
-        let mut dm = zero - om * (gm - eqm);
+        // 2 eq+ = 2 w (drho + rho (9/2 (c.u)^2 - 3/2 u^2)), 2 eq- = 6 w rho c.u.
+        let eqp2 = wd[c] + wr[c] * (c45 * cu[p] * cu[p] - c15uu);
+        let eqm2 = wr3[c] * cu[p];
+        let mut dp = oph * (eqp2 - sp[p]);
+        let mut dm = omh * (eqm2 - dp_[p]);
         if FORCE {
             dp = dp + ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
             dm = dm + am * w * c3 * cf[p];
