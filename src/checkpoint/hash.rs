@@ -49,25 +49,26 @@ impl StateHasher {
     /// Adds the concatenation of f32 arrays: the same hash as [`StateHasher::f32s`] of the
     /// concatenated array, without building it (the padded lattice's packed directions).
     pub fn f32_parts(&mut self, parts: &[&[f32]]) {
-        self.len_tag(4, parts.iter().map(|p| p.len()).sum());
-        for p in parts {
-            for chunk in p.chunks(1 << 14) {
-                self.buf.clear();
-                self.buf
-                    .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
-                self.h.update(&self.buf);
-            }
-        }
+        self.float_parts(4, parts, |x| x.to_bits().to_le_bytes());
     }
 
     /// Adds the concatenation of f64 arrays, as [`StateHasher::f32_parts`].
     pub fn f64_parts(&mut self, parts: &[&[f64]]) {
-        self.len_tag(8, parts.iter().map(|p| p.len()).sum());
+        self.float_parts(8, parts, |x| x.to_bits().to_le_bytes());
+    }
+
+    /// Length tag `width`, then every value's little-endian bits, 64 KiB of bytes at a time.
+    fn float_parts<T: Copy, const W: usize>(
+        &mut self,
+        width: u8,
+        parts: &[&[T]],
+        bytes: impl Fn(T) -> [u8; W],
+    ) {
+        self.len_tag(width, parts.iter().map(|p| p.len()).sum());
         for p in parts {
-            for chunk in p.chunks(1 << 13) {
+            for chunk in p.chunks((1 << 16) / W) {
                 self.buf.clear();
-                self.buf
-                    .extend(chunk.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+                self.buf.extend(chunk.iter().flat_map(|&x| bytes(x)));
                 self.h.update(&self.buf);
             }
         }
