@@ -669,17 +669,11 @@ fn compress_float_frames<T: Copy + Sync + Send>(
             return f(&parts[first][off..off + (hi - lo)]);
         }
         let mut buf = Vec::with_capacity(hi - lo);
-        let mut at = lo;
-        for (p, &s) in parts.iter().zip(&starts).skip(first) {
-            if at >= hi {
+        for (p, &s) in parts[first..].iter().zip(&starts[first..]) {
+            if s >= hi {
                 break;
             }
-            let a = at - s;
-            let b = (hi - s).min(p.len());
-            if a < b {
-                buf.extend_from_slice(&p[a..b]);
-                at = s + b;
-            }
+            buf.extend_from_slice(&p[lo.max(s) - s..(hi - s).min(p.len())]);
         }
         f(&buf)
     };

@@ -430,7 +430,7 @@ impl Fluid {
         data: RawOwned,
     ) -> Result<Self, LbmError> {
         let cells = check_grid(&grid)?;
-        let store = match (precision, data) {
+        let mut store = match (precision, data) {
             (Precision::F32, RawOwned::F32(d)) => Store::F32(d),
             (Precision::F64, RawOwned::F64(d)) => Store::F64(d),
             (p, RawOwned::F32(_)) => {
@@ -457,7 +457,6 @@ impl Fluid {
                 got: len,
             });
         }
-        let mut store = store;
         let stride = kernel::direction_stride(cells);
         match &mut store {
             Store::F32(d) => pad_directions(d, cells, stride),

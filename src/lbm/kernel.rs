@@ -22,8 +22,9 @@
 //! The arithmetic is written once over lane groups ([`Arith`]) and compiled as small kernels
 //! for three instruction sets (baseline, AVX2, AVX-512F with explicit intrinsics), picked once
 //! per step. Every lane runs the scalar sequence of IEEE operations (no FMA contraction), so
-//! every level, thread count and chunk path gives bitwise the same lattice; it is also bitwise
-//! that of the previous, buffered kernel. Design, bytes per update and measurements:
+//! every level, thread count and chunk path gives bitwise the same lattice. (Since session 6
+//! the collision's operation order differs from the earlier kernels', so results differ from
+//! theirs in the last bits.) Design, bytes per update and measurements:
 //! docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.

@@ -318,11 +318,7 @@ impl<'a, T: Copy> Directions<'a, T> {
 
     /// The packed layout as one vector (what [`Fluid::from_raw`] takes back).
     pub fn to_vec(&self) -> Vec<T> {
-        let mut v = Vec::with_capacity(self.len());
-        for p in self.parts() {
-            v.extend_from_slice(p);
-        }
-        v
+        self.parts().concat()
     }
 }
 
