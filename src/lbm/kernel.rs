@@ -12,19 +12,23 @@
 //! this is the AA pattern (Bailey et al. 2009): each cell reads and writes the same 19
 //! locations, and the location sets of different cells are disjoint, so the update is in place
 //! and race-free for any partition of the cells among threads. Rows of x are processed in
-//! chunks of [`CH`] = 16 cells. A direction whose 16 locations are contiguous in the lattice
-//! (all 19 in an interior chunk, 14 at the ends of a row) is loaded and stored in place by the
-//! kernel, one lane group (16 f32 or 8 f64, one AVX-512 register) at a time; only the x-leaving
-//! links of the two end cells of a row, partial chunks, and the rows next to fixed obstacles are
-//! staged in a small buffer (the last through the table-driven per-cell path [`Geom::link`]).
-//! Row-level descriptors take care of y/z walls and wrap-around.
+//! chunks of [`CH`] = 16 cells. A direction whose locations are contiguous in the lattice
+//! (all 19 in the interior chunks, 14 at the ends of a row) is loaded and stored in place by
+//! the kernel, one lane group (one SIMD register: 8 f32 or 4 f64 with AVX2, 16 or 8 with
+//! AVX-512) at a time; a row's run of interior chunks without partially saturated cells is
+//! one kernel call. Only the x-leaving links of the two end cells of a row, partial chunks,
+//! and the rows next to fixed obstacles are staged in a small buffer (the last through the
+//! table-driven per-cell path [`Geom::link`]). Row-level descriptors take care of y/z walls
+//! and wrap-around.
 //!
 //! The arithmetic is written once over lane groups ([`Arith`]) and compiled as small kernels
-//! for three instruction sets (baseline, AVX2, AVX-512F with explicit intrinsics), picked once
-//! per step. Every lane runs the scalar sequence of IEEE operations (no FMA contraction), so
-//! every level, thread count and chunk path gives bitwise the same lattice. (Since session 6
-//! the collision's operation order differs from the earlier kernels', so results differ from
-//! theirs in the last bits.) Design, bytes per update and measurements:
+//! for three instruction sets (baseline, AVX2 + FMA, AVX-512F, the last two with explicit
+//! intrinsics), picked once per step. Every lane runs the same sequence of IEEE operations,
+//! with fused multiply-adds exactly where the code calls `mul_add` (a correctly rounded
+//! library call in the baseline), so every level, thread count and chunk path gives bitwise
+//! the same lattice, and a run resumed on another machine goes on with the same bits. (The
+//! collision's operation order changed in sessions 6 and 7, so results differ from the
+//! earlier kernels' in the last bits.) Design, bytes per update and measurements:
 //! docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.
@@ -49,16 +53,23 @@ pub(crate) trait Arith:
     type S: Real;
     /// Every lane set to `v`.
     fn splat(v: Self::S) -> Self;
+    /// `self * a + b` with one rounding (IEEE fused multiply-add) on every lane: one
+    /// instruction with FMA hardware, a correctly rounded library call (`fmaf`, `fma`)
+    /// without it, so that every level gives the same bits.
+    fn mul_add(self, a: Self, b: Self) -> Self;
 }
 
 /// The storage precisions the kernel runs in (f32, f64).
 pub(crate) trait Real:
     Arith<S = Self> + Send + Sync + Default + PartialEq + 'static
 {
-    /// One vector group of this precision as plain arrays (16 f32 or 8 f64, the width of an
-    /// AVX-512 register), for the baseline and AVX2 builds.
+    /// One lane group of this precision as a plain array of the width of an SSE2 register
+    /// (4 f32 or 2 f64), for the baseline build.
     type V: Arith<S = Self> + LaneIo<Self>;
-    /// The same group as one AVX-512 register, for the AVX-512 build only.
+    /// One AVX register (8 f32 or 4 f64), for the AVX2 build only.
+    #[cfg(target_arch = "x86_64")]
+    type Y: Arith<S = Self> + LaneIo<Self>;
+    /// One AVX-512 register (16 f32 or 8 f64), for the AVX-512 build only.
     #[cfg(target_arch = "x86_64")]
     type W: Arith<S = Self> + LaneIo<Self>;
     fn from_f64(v: f64) -> Self;
@@ -83,6 +94,10 @@ impl Arith for f32 {
     fn splat(v: f32) -> Self {
         v
     }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
+    }
 }
 
 impl Arith for f64 {
@@ -91,10 +106,16 @@ impl Arith for f64 {
     fn splat(v: f64) -> Self {
         v
     }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
+    }
 }
 
 impl Real for f32 {
-    type V = Lanes<f32, 16>;
+    type V = Lanes<f32, 4>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F32x8;
     #[cfg(target_arch = "x86_64")]
     type W = x86::F32x16;
     #[inline(always)]
@@ -108,7 +129,9 @@ impl Real for f32 {
 }
 
 impl Real for f64 {
-    type V = Lanes<f64, 8>;
+    type V = Lanes<f64, 2>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F64x4;
     #[cfg(target_arch = "x86_64")]
     type W = x86::F64x8;
     #[inline(always)]
@@ -121,9 +144,10 @@ impl Real for f64 {
     }
 }
 
-/// `N` cells' values of one quantity, operated on lane by lane. Written as plain array loops
-/// that LLVM turns into one vector instruction per operation (checked with objdump: vaddps,
-/// vmulps, vdivps on zmm registers in the AVX-512 build).
+/// `N` cells' values of one quantity, operated on lane by lane: the baseline build's lane
+/// group (4 f32 or 2 f64, one SSE2 register). Written as plain array loops that LLVM turns
+/// into one vector instruction per operation; `mul_add` is one `fmaf` / `fma` call per lane
+/// (glibc picks the FMA instruction where the CPU has it).
 #[derive(Clone, Copy)]
 #[repr(transparent)]
 pub(crate) struct Lanes<T, const N: usize>(pub [T; N]);
@@ -154,6 +178,14 @@ impl<T: Real, const N: usize> Arith for Lanes<T, N> {
     fn splat(v: T) -> Self {
         Lanes([v; N])
     }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        let mut r = self.0;
+        for l in 0..N {
+            r[l] = r[l].mul_add(a.0[l], b.0[l]);
+        }
+        Lanes(r)
+    }
 }
 
 impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
@@ -168,13 +200,14 @@ impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
     }
 }
 
-/// Lane groups as AVX-512 registers, one intrinsic per operation (the same IEEE operations as
-/// the scalar code, so bitwise the same results). The array-based [`Lanes`] relies on LLVM's
-/// SLP vectoriser, which gave up on the larger kernels (the partially saturated one came out
-/// as scalar code with thousands of spills); these cannot.
+/// Lane groups as AVX-512 and AVX registers, one intrinsic per operation (the same IEEE
+/// operations as the scalar code, so bitwise the same results). The array-based [`Lanes`]
+/// relies on LLVM's SLP vectoriser, which gave up on the larger kernels (the partially
+/// saturated one came out as scalar code with thousands of spills); these cannot.
 ///
-/// Only for code compiled with `avx512f` that runs after `simd_level` found it (the
-/// `avx512` kernels): the intrinsics are called without the feature check.
+/// Only for code compiled with `avx512f` (F32x16, F64x8) or `avx2` (F32x8, F64x4) that runs
+/// after `simd_level` found that feature (the `avx512` and `avx2` kernels): the intrinsics
+/// are called without the feature check.
 // The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
@@ -188,14 +221,20 @@ mod x86 {
     #[derive(Clone, Copy)]
     #[repr(transparent)]
     pub(crate) struct F64x8(__m512d);
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F32x8(__m256);
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F64x4(__m256d);
 
     macro_rules! ops {
-        ($t:ident, $s:ty, $add:ident, $sub:ident, $mul:ident, $div:ident, $set1:ident, $load:ident, $store:ident, $n:literal) => {
+        ($t:ident, $s:ty, $add:ident, $sub:ident, $mul:ident, $div:ident, $fma:ident, $set1:ident, $load:ident, $store:ident, $n:literal) => {
             impl Add for $t {
                 type Output = Self;
                 #[inline(always)]
                 fn add(self, o: Self) -> Self {
-                    // SAFETY: only used where AVX-512F is present (module doc).
+                    // SAFETY: only used where the type's feature is present (module doc).
                     unsafe { $t($add(self.0, o.0)) }
                 }
             }
@@ -230,6 +269,12 @@ mod x86 {
                     // SAFETY: as above.
                     unsafe { $t($set1(v)) }
                 }
+                #[inline(always)]
+                fn mul_add(self, a: Self, b: Self) -> Self {
+                    // SAFETY: as above (the AVX2 kernels are compiled with, and run after a
+                    // check for, FMA too).
+                    unsafe { $t($fma(self.0, a.0, b.0)) }
+                }
             }
             impl LaneIo<$s> for $t {
                 const LANES: usize = $n;
@@ -251,6 +296,7 @@ mod x86 {
         _mm512_sub_ps,
         _mm512_mul_ps,
         _mm512_div_ps,
+        _mm512_fmadd_ps,
         _mm512_set1_ps,
         _mm512_loadu_ps,
         _mm512_storeu_ps,
@@ -263,10 +309,37 @@ mod x86 {
         _mm512_sub_pd,
         _mm512_mul_pd,
         _mm512_div_pd,
+        _mm512_fmadd_pd,
         _mm512_set1_pd,
         _mm512_loadu_pd,
         _mm512_storeu_pd,
         8
+    );
+    ops!(
+        F32x8,
+        f32,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps,
+        _mm256_div_ps,
+        _mm256_fmadd_ps,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        8
+    );
+    ops!(
+        F64x4,
+        f64,
+        _mm256_add_pd,
+        _mm256_sub_pd,
+        _mm256_mul_pd,
+        _mm256_div_pd,
+        _mm256_fmadd_pd,
+        _mm256_set1_pd,
+        _mm256_loadu_pd,
+        _mm256_storeu_pd,
+        4
     );
 }
 
@@ -551,47 +624,127 @@ macro_rules! unroll {
         })*
     };
 }
-macro_rules! unroll_q {
-    ($i:ident => $body:expr) => {
-        unroll!($i in [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18] => $body)
-    };
-}
 macro_rules! unroll_pairs {
     ($p:ident => $body:expr) => {
         unroll!($p in [0, 1, 2, 3, 4, 5, 6, 7, 8] => $body)
     };
 }
 
-/// c_i . v for the first member of each of the 9 opposite pairs (directions 1, 3, ..., 17).
+/// c_i . v for the first member of opposite pair `p` (directions 1, 3, ..., 17): pair p's
+/// direction is (1,0,0), (0,1,0), (0,0,1), (1,1,0), (1,-1,0), (1,0,1), (1,0,-1), (0,1,1),
+/// (0,1,-1) (lattice.rs). Formed per pair where it is used, so that the nine values are not
+/// all live at once (they would not fit the 16 registers of AVX2 and were spilled).
 #[inline(always)]
-fn pair_dots<A: Arith>(x: A, y: A, z: A) -> [A; 9] {
-    [x, y, z, x + y, x - y, x + z, x - z, y + z, y - z]
+fn pair_dot<A: Arith>(p: usize, x: A, y: A, z: A) -> A {
+    match p {
+        0 => x,
+        1 => y,
+        2 => z,
+        3 => x + y,
+        4 => x - y,
+        5 => x + z,
+        6 => x - z,
+        7 => y + z,
+        _ => y - z,
+    }
 }
 
-/// What the plain collision of one cell leaves for the solid collision to reuse.
+/// The moments of one lane group of cells, from pass 1 of [`collide_group`].
+#[derive(Clone, Copy)]
 struct Moments<A> {
+    drho: A,
     rho: A,
-    /// First moment sum_i c_i g_i of the pre-collision populations (no force correction).
+    /// 1 / rho.
+    inv: A,
+    /// rho u = j + F/2, the momentum with the forcing's half step (Guo et al. 2002).
+    jh: [A; 3],
+    /// First moment j = sum_i c_i g_i of the pre-collision populations (no force correction).
     j: [A; 3],
 }
 
-/// TRT collision with Guo forcing of one cell (or one lane group of cells), in shifted
-/// populations g_i = f_i - w_i. BGK is the case omega- = omega+. Equilibrium: Krüger et al.
-/// 2017 eq. 3.54; forcing: Guo, Zheng & Shi (2002), S_i = (1 - omega/2) w_i [3 (c_i - u) +
-/// 9 (c_i.u) c_i] . F, split into its even part (relaxed with omega+) and odd part (omega-) as
-/// in Seta (2013).
+/// The partially saturated cell's inputs of one lane group: B_tot and V = sum_e B_e u_e.
+struct SolidIn<A> {
+    b: A,
+    v: [A; 3],
+}
+
+/// Pass 1 of the collision of one lane group: its moments, from `load(i)` = the
+/// pre-collision g_i (shifted populations g_i = f_i - w_i).
+///
+/// The sum and difference of each opposite pair (directions 2p + 1, 2p + 2) give the moments
+/// as balanced sums (short dependency chains) instead of one running sum; pass 2 forms them
+/// again for the even and odd parts it relaxes.
 #[inline(always)]
-fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([A; Q], Moments<A>) {
-    let c15 = cst::<A>(1.5);
+fn moments<A: Arith, const FORCE: bool>(load: impl Fn(usize) -> A, k: &Consts<A::S>) -> Moments<A> {
+    let one = cst::<A>(1.0);
+    let zero = cst::<A>(0.0);
+    let g0 = load(0);
+    let mut sp = [zero; 9];
+    let mut dp_ = [zero; 9];
+    unroll_pairs!(p => {
+        let (gi, go) = (load(2 * p + 1), load(2 * p + 2));
+        sp[p] = gi + go;
+        dp_[p] = gi - go;
+    });
+    let drho =
+        g0 + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8]);
+    let j = [
+        ((dp_[0] + dp_[3]) + (dp_[4] + dp_[5])) + dp_[6],
+        ((dp_[1] + dp_[3]) - (dp_[4] - dp_[7])) + dp_[8],
+        ((dp_[2] + dp_[5]) - (dp_[6] - dp_[7])) - dp_[8],
+    ];
+    let jh = if FORCE {
+        let hf = k.hf.map(A::splat);
+        [j[0] + hf[0], j[1] + hf[1], j[2] + hf[2]]
+    } else {
+        j
+    };
+    let rho = one + drho;
+    Moments {
+        drho,
+        rho,
+        inv: one / rho,
+        jh,
+        j,
+    }
+}
+
+/// Pass 2 of the collision of one lane group of cells, whose [`moments`] are `m`: TRT with
+/// Guo forcing, in shifted populations g_i = f_i - w_i; BGK is the case omega- = omega+.
+/// Equilibrium: Krüger et al. 2017 eq. 3.54; forcing: Guo, Zheng & Shi (2002),
+/// S_i = (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i] . F, split into its even part
+/// (relaxed with omega+) and odd part (omega-) as in Seta (2013). With `solid`, the
+/// partially saturated update of [`psm_pair`] on top.
+///
+/// `load(i)` gives the pre-collision g_i again; `store(i, v)` writes v, the post-collision
+/// population of the opposite direction, to the location `load(i)` read (AA pattern, module
+/// doc). The populations are read twice, once for the moments and again, pair by pair, for
+/// the update, just before that pair's two stores, so at most a few are live at a time and
+/// the group fits the registers: holding all 19 (and their pair sums) made LLVM spill about
+/// 40 % of the AVX2 kernel's instructions to the stack (objdump, session 7). The second read
+/// hits L1. The arithmetic is the same sequence of IEEE operations on every lane whatever the
+/// group width.
+///
+/// The equilibrium is written in the momentum J = rho u instead of the velocity, so that
+/// little waits on the division 1/rho (its latency, with the ~150 operations behind it,
+/// bounded one core's rate, llvm-mca -mcpu=znver3): with c.J = rho c.u,
+/// 2 eq+ = 2 w (drho + (1/rho) (9/2 (c.J)^2 - 3/2 J^2)) and 2 eq- = 6 w c.J, and the
+/// even-part update is (omega+/2) (2 eq+ - s) = [(omega+ w) drho - (omega+/2) s]
+/// + (omega+ w / rho) (9/2 (c.J)^2 - 3/2 J^2), where only the last product waits on 1/rho.
+#[inline(always)]
+fn collide_group<A: Arith, const FORCE: bool>(
+    load: impl Fn(usize) -> A,
+    mut store: impl FnMut(usize, A),
+    m: &Moments<A>,
+    k: &Consts<A::S>,
+    solid: Option<SolidIn<A>>,
+) {
     let c3 = cst::<A>(3.0);
     let c45 = cst::<A>(4.5);
     let c9 = cst::<A>(9.0);
     let half = cst::<A>(0.5);
-    let one = cst::<A>(1.0);
-    let zero = cst::<A>(0.0);
     let w0 = cst::<A>(W[0]);
-    let w1 = cst::<A>(W[1]);
-    let w2 = cst::<A>(W[7]);
+    let w = [cst::<A>(W[1]), cst::<A>(W[7])];
     let (op, om, ap, am) = (
         A::splat(k.op),
         A::splat(k.om),
@@ -599,75 +752,73 @@ fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([
         A::splat(k.am),
     );
     let f = k.f.map(A::splat);
-    let hf = k.hf.map(A::splat);
-
-    // The sum and difference of each opposite pair (directions 2p + 1, 2p + 2) give both the
-    // moments and the even / odd parts the collision relaxes, so each is formed once, and
-    // the moments are balanced sums (short dependency chains) instead of one running sum.
-    let mut sp = [zero; 9];
-    let mut dp_ = [zero; 9];
-    unroll_pairs!(p => {
-        sp[p] = g[2 * p + 1] + g[2 * p + 2];
-        dp_[p] = g[2 * p + 1] - g[2 * p + 2];
+    let (drho, rho, inv) = (m.drho, m.rho, m.inv);
+    let [jx, jy, jz] = m.jh;
+    // Fused multiply-adds (`mul_add`) where the formula has a product plus a term: fewer
+    // instructions, one rounding instead of two; written out, so every level agrees.
+    // -3/2 J^2 and -3 J.F (the negations are exact).
+    let m15jj = cst::<A>(-1.5) * jz.mul_add(jz, jy.mul_add(jy, jx * jx));
+    let m3jf = cst::<A>(-3.0) * jz.mul_add(f[2], jy.mul_add(f[1], jx * f[0]));
+    // b j + rho V, the momentum the solid collision turns the odd part towards.
+    let sq = solid.as_ref().map(|s| {
+        [
+            s.b.mul_add(m.j[0], rho * s.v[0]),
+            s.b.mul_add(m.j[1], rho * s.v[1]),
+            s.b.mul_add(m.j[2], rho * s.v[2]),
+        ]
     });
-    let drho = g[0]
-        + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8]);
-    // Pair p's direction is (1,0,0), (0,1,0), (0,0,1), (1,1,0), (1,-1,0), (1,0,1), (1,0,-1),
-    // (0,1,1), (0,1,-1) (lattice.rs; the order of `pair_dots`).
-    let jx = ((dp_[0] + dp_[3]) + (dp_[4] + dp_[5])) + dp_[6];
-    let jy = ((dp_[1] + dp_[3]) - (dp_[4] - dp_[7])) + dp_[8];
-    let jz = ((dp_[2] + dp_[5]) - (dp_[6] - dp_[7])) - dp_[8];
-    let rho = one + drho;
-    let inv = one / rho;
-    let ux = (jx + hf[0]) * inv;
-    let uy = (jy + hf[1]) * inv;
-    let uz = (jz + hf[2]) * inv;
-    let uu = ux * ux + uy * uy + uz * uz;
-    let uf = ux * f[0] + uy * f[1] + uz * f[2];
-    let cu = pair_dots(ux, uy, uz);
-    let cf = pair_dots(f[0], f[1], f[2]);
 
-    let mut out = [zero; Q];
-    let c15uu = c15 * uu;
-    let eq0 = w0 * (drho - rho * c15uu);
-    out[0] = g[0] - op * (g[0] - eq0);
+    // The rest population: eq_0 = w_0 (drho - (3/2) J^2 / rho).
+    let g0 = load(0);
+    let eq0 = w0 * m15jj.mul_add(inv, drho);
+    let mut o0 = op.mul_add(eq0 - g0, g0);
     if FORCE {
-        out[0] = out[0] - ap * w0 * c3 * uf;
+        // - (1 - omega+/2) 3 w_0 u.F
+        o0 = (ap * w0 * inv).mul_add(m3jf, o0);
     }
-    // With s = g_i + g_-i and d = g_i - g_-i, the even part relaxes by
-    // -omega+ (s/2 - eq+) = (omega+/2) (2 eq+ - s) and the odd part by (omega-/2) (2 eq- - d):
-    // the factors 2 w_i rho and 2 w_i drho, 6 w_i rho are formed once per weight class.
-    let (oph, omh) = (op * half, om * half);
-    let two_w = [w1 + w1, w2 + w2];
-    let wr = [two_w[0] * rho, two_w[1] * rho];
-    let wd = [two_w[0] * drho, two_w[1] * drho];
-    let wr3 = [wr[0] * c3, wr[1] * c3];
+    if let Some(s) = &solid {
+        // In shifted populations f_{-i} - f_i^fluid = g_{-i} - out_i (w_i = w_{-i}).
+        o0 = s.b.mul_add(g0 - o0, o0);
+    }
+    store(0, o0);
+    // Per weight class: omega+ w drho, omega+ w / rho, and for the force (1 - omega/2) w / rho.
+    let opw = [op * w[0], op * w[1]];
+    let bw = [opw[0] * drho, opw[1] * drho];
+    let kw = [opw[0] * inv, opw[1] * inv];
+    let noph = cst::<A>(-0.5) * op;
+    let omh = om * half;
+    let w6 = [cst::<A>(6.0 * W[1]), cst::<A>(6.0 * W[7])];
     unroll_pairs!(p => {
         let i = 2 * p + 1;
         let c = if p < 3 { 0 } else { 1 };
-        let w = if p < 3 { w1 } else { w2 };
-        let (gi, go) = (g[i], g[i + 1]);
-        // 2 eq+ = 2 w (drho + rho (9/2 (c.u)^2 - 3/2 u^2)), 2 eq- = 6 w rho c.u.
-        let eqp2 = wd[c] + wr[c] * (c45 * cu[p] * cu[p] - c15uu);
-        let eqm2 = wr3[c] * cu[p];
-        let mut dp = oph * (eqp2 - sp[p]);
-        let mut dm = omh * (eqm2 - dp_[p]);
+        let (gi, go) = (load(i), load(i + 1));
+        // s and -d (d = g_i - g_-i).
+        let (s, nd) = (gi + go, go - gi);
+        let cj = pair_dot(p, jx, jy, jz);
+        // 9/2 (c.J)^2 - 3/2 J^2.
+        let t = (c45 * cj).mul_add(cj, m15jj);
+        let mut dp = kw[c].mul_add(t, noph.mul_add(s, bw[c]));
+        let mut dm = omh * w6[c].mul_add(cj, nd);
         if FORCE {
-            dp = dp + ap * w * (c9 * cu[p] * cf[p] - c3 * uf);
-            dm = dm + am * w * c3 * cf[p];
+            // Even part (1 - omega+/2) w (9 (c.u)(c.F) - 3 u.F), odd part (1 - omega-/2) 3 w c.F.
+            let cf = pair_dot(p, f[0], f[1], f[2]);
+            dp = (ap * w[c] * inv).mul_add((c9 * cj).mul_add(cf, m3jf), dp);
+            dm = (am * w[c] * c3).mul_add(cf, dm);
         }
-        out[i] = gi + dp + dm;
-        out[i + 1] = go + dp - dm;
+        let mut oi = gi + dp + dm;
+        let mut oo = go + dp - dm;
+        if let (Some(s), Some(q)) = (&solid, &sq) {
+            (oi, oo) = psm_pair(p, w[c] * c3, gi, go, oi, oo, s.b, q);
+        }
+        // The post-collision f_i goes to the location of f_{-i} and vice versa.
+        store(i + 1, oi);
+        store(i, oo);
     });
-    let m = Moments {
-        rho,
-        j: [jx, jy, jz],
-    };
-    (out, m)
 }
 
-/// The partially saturated cell of paper eq. 2.9 (Noble & Torczynski 1998) on top of the
-/// plain update `out` = f^fluid of [`collide_cell`]:
+/// The partially saturated cell of paper eq. 2.9 (Noble & Torczynski 1998) for opposite pair
+/// `p` (directions i, -i), on top of the plain update (`oi`, `oo`) = f^fluid of
+/// [`collide_group`]:
 /// f_i^out = f_i + (1 - B_tot) (f_i^fluid - f_i) + sum_e B_e Omega_i^s(u_e), with the solid
 /// collision of each entry the odd (antisymmetric) part of the paper's eq. 2.11,
 /// Omega_i^s(u_e) = f_{-i} - f_i + 3 w_i c_i . (j + rho u_e),
@@ -676,8 +827,9 @@ fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([
 /// solid) and m = rho u_e. Its moments: mass 0, momentum rho u_e - j (as eq. 2.11: a cell with
 /// B = 1 leaves with momentum rho u_s), and it does not touch the even part.
 /// Evaluated as f_i^fluid + B_tot (f_{-i} - f_i^fluid) + 3 w_i c_i . (B_tot j + rho V),
-/// V = sum_e B_e u_e, so the forcing is scaled by 1 - B_tot and a column with B = 0 gets the
-/// plain update (up to the sign of a zero).
+/// V = sum_e B_e u_e (`q` = B_tot j + rho V), so the forcing is scaled by 1 - B_tot and a
+/// column with B = 0 gets the plain update (up to the sign of a zero). The rest population
+/// gets f_0^fluid + B_tot (f_0 - f_0^fluid).
 ///
 /// Why not eq. 2.11 as printed: its even part, the quadratic terms
 /// w_i rho (9/2 ((c_i.u_s)^2 - (c_i.u)^2) - 3/2 (u_s^2 - u^2)), moves mass between directions
@@ -690,28 +842,12 @@ fn collide_cell<A: Arith, const FORCE: bool>(g: &[A; Q], k: &Consts<A::S>) -> ([
 /// the enclosed fluid of a spinning sphere then oscillates and the torque is wrong.) Drag and
 /// torque are as with eq. 2.11 to within 0.5% (d = 8, chi = 0.5; docs/accuracy.md).
 #[inline(always)]
-fn psm_correct<A: Arith>(g: &[A; Q], out: &mut [A; Q], m: &Moments<A>, b: A, v: [A; 3]) {
-    let c3 = cst::<A>(3.0);
-    let w1 = cst::<A>(W[1]);
-    let w2 = cst::<A>(W[7]);
-    let rho = m.rho;
-    // b j + rho V, the momentum the odd part is turned towards.
-    let q = [
-        b * m.j[0] + rho * v[0],
-        b * m.j[1] + rho * v[1],
-        b * m.j[2] + rho * v[2],
-    ];
-    let cv = pair_dots(q[0], q[1], q[2]);
+#[allow(clippy::too_many_arguments)]
+fn psm_pair<A: Arith>(p: usize, w3: A, gi: A, go: A, oi: A, oo: A, b: A, q: &[A; 3]) -> (A, A) {
+    // `w3` = 3 w_i.
+    let sm = w3 * pair_dot(p, q[0], q[1], q[2]);
     // In shifted populations f_{-i} - f_i^fluid = g_{-i} - out_i (w_i = w_{-i}).
-    out[0] = out[0] + b * (g[0] - out[0]);
-    unroll_pairs!(p => {
-        let i = 2 * p + 1;
-        let w = if p < 3 { w1 } else { w2 };
-        let sm = w * c3 * cv[p];
-        let (oi, oo) = (out[i], out[i + 1]);
-        out[i] = oi + b * (g[i + 1] - oi) + sm;
-        out[i + 1] = oo + b * (g[i] - oo) - sm;
-    });
+    (b.mul_add(go - oi, oi) + sm, b.mul_add(gi - oo, oo) - sm)
 }
 
 /// Per-column inputs and outputs of the partially saturated cells of one chunk (columns that
@@ -739,23 +875,96 @@ impl<T: Real> PsmCols<T> {
     }
 }
 
-/// Stream + collide one chunk of CH cells of a row, one lane group ([`Real::V`]) at a time.
+/// The locations of a run of cells (see [`collide_locs`]) and their moving-wall constants.
+struct Group<'a, T, V> {
+    loc: &'a [*mut T; Q],
+    /// Whether direction i has a non-zero constant `kv[i]`.
+    knz: [bool; Q],
+    kv: [V; Q],
+}
+
+impl<T: Real, V: Arith<S = T> + LaneIo<T>> Group<'_, T, V> {
+    /// The pre-collision g_i of the group at offset `s`.
+    ///
+    /// # Safety
+    /// `s + LANES` within the run.
+    #[inline(always)]
+    unsafe fn load(&self, s: usize, i: usize) -> V {
+        let v = unsafe { V::load(self.loc[i].add(s)) };
+        if self.knz[i] {
+            v + self.kv[i]
+        } else {
+            v
+        }
+    }
+
+    /// Write `v` back to the location of g_i of the group at offset `s`.
+    ///
+    /// # Safety
+    /// As for [`Group::load`].
+    #[inline(always)]
+    unsafe fn store(&self, s: usize, i: usize, v: V) {
+        let v = if self.knz[i] { v + self.kv[i] } else { v };
+        unsafe { v.store(self.loc[i].add(s)) }
+    }
+
+    /// Pass 2 of the group at offset `s`, whose moments are `m` (and, with `PSM`, its
+    /// partially saturated columns' inputs and outputs in `pc`).
+    ///
+    /// # Safety
+    /// As for [`Group::load`], and `s + LANES <= CH` with `PSM`.
+    #[inline(always)]
+    unsafe fn update<const FORCE: bool, const PSM: bool>(
+        &self,
+        s: usize,
+        m: &Moments<V>,
+        k: &Consts<T>,
+        pc: &mut PsmCols<T>,
+    ) {
+        let load = |i: usize| unsafe { self.load(s, i) };
+        let store = |i: usize, v: V| unsafe { self.store(s, i, v) };
+        if PSM {
+            unsafe {
+                let solid = SolidIn {
+                    b: V::load(pc.b.as_ptr().add(s)),
+                    v: [
+                        V::load(pc.v[0].as_ptr().add(s)),
+                        V::load(pc.v[1].as_ptr().add(s)),
+                        V::load(pc.v[2].as_ptr().add(s)),
+                    ],
+                };
+                collide_group::<V, FORCE>(load, store, m, k, Some(solid));
+                let zero = cst::<V>(0.0);
+                for a in 0..3 {
+                    (zero - m.j[a]).store(pc.jm[a].as_mut_ptr().add(s));
+                }
+                m.rho.store(pc.rho.as_mut_ptr().add(s));
+            }
+        } else {
+            collide_group::<V, FORCE>(load, store, m, k, None);
+        }
+    }
+}
+
+/// Stream + collide `n` consecutive cells of a row (a multiple of CH), one lane group of
+/// `V` at a time.
 ///
-/// `loc[i]` points at the CH consecutive locations that hold the chunk's pre-collision
+/// `loc[i]` points at the `n` consecutive locations that hold the cells' pre-collision
 /// population of direction i (AA pattern: each cell reads and writes the same 19 locations,
 /// see the module doc): straight into the lattice where the run is contiguous there, or into
 /// a staging buffer the caller filled (row ends, obstacles, partial chunks). `kt[i]` is the
 /// moving-wall constant of a direct location (added on load and on store where non-zero, as
 /// the staging does for staged ones). The post-collision population of the opposite
-/// direction goes back to `loc[i]`. With `PSM`, the partially saturated cells' B_tot and V
-/// come from `pc`, and their -j and rho go back to it (columns with B = 0 are plain cells).
+/// direction goes back to `loc[i]`. With `PSM` (then `n` = CH), the partially saturated
+/// cells' B_tot and V come from `pc`, and their -j and rho go back to it (columns with B = 0
+/// are plain cells).
 ///
-/// Each lane group is loaded whole before any of its stores and different groups touch
-/// disjoint locations, so direct locations need no buffer.
+/// A lane group reads each of its locations before it writes it, and different groups and
+/// directions touch disjoint locations, so direct locations need no buffer.
 ///
 /// # Safety
-/// Each `loc[i]` valid for CH reads and writes, the Q runs disjoint, no other thread touching
-/// them.
+/// Each `loc[i]` valid for `n` reads and writes, the Q runs disjoint, no other thread
+/// touching them; `n` a multiple of CH, and CH with `PSM`.
 #[inline(always)]
 unsafe fn collide_locs<
     T: Real,
@@ -768,44 +977,24 @@ unsafe fn collide_locs<
     kt: &[f64; Q],
     k: &Consts<T>,
     pc: &mut PsmCols<T>,
+    n: usize,
 ) {
-    for s in (0..CH).step_by(V::LANES) {
-        let mut g = [cst::<V>(0.0); Q];
-        unroll_q!(i => {
-            g[i] = unsafe { V::load(loc[i].add(s)) };
-            if K && kt[i] != 0.0 {
-                g[i] = g[i] + V::splat(T::from_f64(kt[i]));
-            }
-        });
-        let (mut out, m) = collide_cell::<V, FORCE>(&g, k);
-        if PSM {
-            // SAFETY: s + N <= CH (N divides CH).
-            unsafe {
-                let v = [
-                    V::load(pc.v[0].as_ptr().add(s)),
-                    V::load(pc.v[1].as_ptr().add(s)),
-                    V::load(pc.v[2].as_ptr().add(s)),
-                ];
-                let b = V::load(pc.b.as_ptr().add(s));
-                psm_correct(&g, &mut out, &m, b, v);
-                let zero = cst::<V>(0.0);
-                for a in 0..3 {
-                    (zero - m.j[a]).store(pc.jm[a].as_mut_ptr().add(s));
-                }
-                m.rho.store(pc.rho.as_mut_ptr().add(s));
-            }
+    debug_assert!(n.is_multiple_of(CH) && (!PSM || n == CH));
+    let knz: [bool; Q] = std::array::from_fn(|i| K && kt[i] != 0.0);
+    let kv: [V; Q] = std::array::from_fn(|i| V::splat(T::from_f64(kt[i])));
+    let g = Group { loc, knz, kv };
+    let mut s = 0;
+    while s < n {
+        // SAFETY: s + LANES <= n (LANES divides CH), and <= CH with PSM (then n = CH).
+        unsafe {
+            let m = moments::<V, FORCE>(|i| g.load(s, i), k);
+            g.update::<FORCE, PSM>(s, &m, k, pc);
         }
-        unroll_q!(i => {
-            let mut o = out[OPP[i]];
-            if K && kt[i] != 0.0 {
-                o = o + V::splat(T::from_f64(kt[i]));
-            }
-            unsafe { o.store(loc[i].add(s)) };
-        });
+        s += V::LANES;
     }
 }
 
-type ChunkFn<T> = unsafe fn(&[*mut T; Q], &[f64; Q], &Consts<T>, &mut PsmCols<T>);
+type ChunkFn<T> = unsafe fn(&[*mut T; Q], &[f64; Q], &Consts<T>, &mut PsmCols<T>, usize);
 
 /// The chunk kernels of one instruction set, picked once per step:
 /// `chunk[force + 2 k + 4 psm]` is [`collide_locs`] without / with body force, moving-wall
@@ -829,8 +1018,9 @@ macro_rules! level_kernels {
                 kt: &[f64; Q],
                 k: &Consts<T>,
                 pc: &mut PsmCols<T>,
+                n: usize,
             ) {
-                unsafe { collide_locs::<T, T::$v, FORCE, K, PSM>(loc, kt, k, pc) }
+                unsafe { collide_locs::<T, T::$v, FORCE, K, PSM>(loc, kt, k, pc, n) }
             }
             pub(super) fn kernels<T: Real>() -> Kernels<T> {
                 Kernels {
@@ -851,7 +1041,7 @@ macro_rules! level_kernels {
 }
 level_kernels!(base, V);
 #[cfg(target_arch = "x86_64")]
-level_kernels!(avx2, V, "avx2");
+level_kernels!(avx2, Y, "avx2,fma");
 #[cfg(target_arch = "x86_64")]
 level_kernels!(avx512, W, "avx512f");
 
@@ -962,8 +1152,9 @@ struct Ctx<'a, T> {
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
 unsafe impl<T: Send> Sync for Ctx<'_, T> {}
 
-/// 2 with AVX-512F, 1 with AVX2, 0 otherwise. Vector width changes no result (no FMA
-/// contraction, IEEE division), so every level gives bitwise the same lattice.
+/// 2 with AVX-512F, 1 with AVX2 and FMA, 0 otherwise. Vector width changes no result (the
+/// same IEEE operations on every lane, fused multiply-adds only where the code asks for
+/// them, IEEE division), so every level gives bitwise the same lattice.
 fn simd_level() -> u8 {
     #[cfg(test)]
     {
@@ -976,7 +1167,7 @@ fn simd_level() -> u8 {
     {
         if std::is_x86_feature_detected!("avx512f") {
             2
-        } else if std::is_x86_feature_detected!("avx2") {
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             1
         } else {
             0
@@ -995,7 +1186,7 @@ fn simd_level_detected() -> u8 {
         if std::is_x86_feature_detected!("avx512f") {
             return 2;
         }
-        if std::is_x86_feature_detected!("avx2") {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             return 1;
         }
     }
@@ -1041,8 +1232,32 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
         let run: [usize; Q] =
             std::array::from_fn(|i| (desc[i].base as isize + desc[i].shift) as usize);
         let row_kt: [f64; Q] = std::array::from_fn(|i| desc[i].k);
+        let row_any_k = row_kt.iter().any(|&k| k != 0.0);
+        // The end of the last interior chunk (one that holds neither x = 0 nor x = nx - 1).
+        let interior_end = (nx - 1) / CH * CH;
         let mut x0 = 0;
         while x0 < nx {
+            if !slow && x0 > 0 && x0 + CH < nx {
+                // The interior chunks up to the next partially saturated cell: one kernel call
+                // over their direct runs.
+                let next_psm = psm_ref
+                    .cells
+                    .get(cursor)
+                    .map_or(usize::MAX, |&c| c as usize - row * nx);
+                let end = interior_end.min(x0 + (next_psm - x0) / CH * CH);
+                if end > x0 {
+                    let loc: [*mut T; Q] =
+                        // SAFETY: inside the lattice: lo <= 1 and hi >= nx - 1 for every
+                        // direction, and x0 >= CH, end <= nx - 1.
+                        std::array::from_fn(|i| unsafe { ptr.get().add(run[i] + x0) });
+                    let which = consts.force as usize + 2 * row_any_k as usize;
+                    // SAFETY: these chunks' own locations (module doc); the kernels need only
+                    // the CPU features checked by `simd_level`.
+                    unsafe { (kern.chunk[which])(&loc, &row_kt, consts, &mut pc, end - x0) };
+                    x0 = end;
+                    continue;
+                }
+            }
             let len = CH.min(nx - x0);
             let cell0 = row * nx + x0;
             // ---- locations: direct runs in the lattice, or staged in `buf` ----
@@ -1131,7 +1346,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                 consts.force as usize + 2 * any_k as usize + 4 * (cursor > psm_first) as usize;
             // SAFETY: the locations are valid and this chunk's own (above); the kernels need
             // only the CPU features checked by `simd_level`.
-            unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc) };
+            unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, CH) };
             // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
             // (the first moment of the bounce-back solid collision of `psm_correct`).
             for kcell in psm_first..cursor {
@@ -1221,38 +1436,71 @@ mod tests {
     /// Test-only override of the SIMD level (u8::MAX: detect).
     pub(super) static FORCE_LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
 
-    #[test]
-    fn simd_levels_give_bitwise_identical_lattices() {
-        let run = |level: u8| {
-            FORCE_LEVEL.store(level, Ordering::Relaxed);
-            let grid = Grid {
-                n: [70, 9, 6],
-                periodic: [false, true, false],
-            };
-            let mut f = Fluid::new(grid, Precision::F32).unwrap();
-            f.set_equilibrium(|[x, y, z]| {
-                (
-                    1.0 + 0.001 * (x as f64).sin(),
-                    [0.01 * (y as f64).cos(), 0.0, 0.003 * z as f64],
-                )
-            });
-            let mut p = FluidParams::bgk(0.57);
-            p.body_force = [1e-5, 2e-6, 0.0];
-            p.face_velocity[0][1] = [0.0, 0.02, 0.01];
-            let mut psm = PartialSolid::new();
-            for _ in 0..9 {
-                f.step(&p, &mut psm);
-            }
-            let RawDistributions::F32(d) = f.raw() else {
-                unreachable!()
-            };
-            d.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    /// A lattice's bits and the entry momenta of every step, after 9 steps at one SIMD level:
+    /// moving walls, a body force, obstacles and partially saturated cells (1 or 2 entries)
+    /// on a grid whose rows hold end chunks, interior runs and a partial chunk.
+    fn fingerprint(level: u8, precision: Precision, trt: bool) -> (Vec<u64>, Vec<u64>) {
+        FORCE_LEVEL.store(level, Ordering::Relaxed);
+        let grid = Grid {
+            n: [70, 9, 6],
+            periodic: [false, true, false],
         };
-        let levels: Vec<u8> = (0..=super::simd_level_detected()).collect();
-        let base = run(0);
-        for l in levels {
-            assert!(run(l) == base, "level {l} differs");
+        let mut f = Fluid::new(grid, precision).unwrap();
+        f.set_equilibrium(|[x, y, z]| {
+            (
+                1.0 + 0.001 * (x as f64).sin(),
+                [0.01 * (y as f64).cos(), 0.0, 0.003 * z as f64],
+            )
+        });
+        let mut solid = vec![false; grid.cells()];
+        for x in 40..43 {
+            solid[grid.index(x, 4, 2)] = true;
+        }
+        f.set_obstacles(&solid).unwrap();
+        let mut p = FluidParams::bgk(0.57);
+        if trt {
+            p.collision = super::super::Collision::Trt { magic: 3.0 / 16.0 };
+        }
+        p.body_force = [1e-5, 2e-6, 0.0];
+        p.face_velocity[0][1] = [0.0, 0.02, 0.01];
+        p.face_velocity[2][0] = [0.01, -0.02, 0.0];
+        let mut psm = PartialSolid::new();
+        for c in (0..grid.cells()).filter(|&c| c % 11 == 3 && !solid[c]) {
+            for e in 0..1 + c % 2 {
+                psm.entry_particle.push(e as u32);
+                psm.entry_b.push(0.25 + 0.3 * e as f64);
+                psm.entry_us.push([0.01, -0.004 * e as f64, 0.002]);
+            }
+            psm.cells.push(c as u32);
+            psm.entry_start.push(psm.entry_b.len() as u32);
+        }
+        let mut momenta = Vec::new();
+        for _ in 0..9 {
+            f.step(&p, &mut psm);
+            momenta.extend(psm.entry_momentum.iter().flatten().map(|v| v.to_bits()));
         }
         FORCE_LEVEL.store(u8::MAX, Ordering::Relaxed);
+        let bits = match f.raw() {
+            RawDistributions::F32(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
+            RawDistributions::F64(d) => d.iter().map(|v| v.to_bits()).collect(),
+        };
+        (bits, momenta)
+    }
+
+    #[test]
+    fn simd_levels_give_bitwise_identical_lattices() {
+        for precision in [Precision::F32, Precision::F64] {
+            for trt in [false, true] {
+                let base = fingerprint(0, precision, trt);
+                assert!(base.1.len() > 1000);
+                for level in 1..=super::simd_level_detected() {
+                    let other = fingerprint(level, precision, trt);
+                    assert!(
+                        other == base,
+                        "level {level} differs from the baseline ({precision:?}, TRT {trt})"
+                    );
+                }
+            }
+        }
     }
 }
