@@ -43,6 +43,14 @@ use std::ops::{Add, Div, Mul, Sub};
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
 pub(crate) const CH: usize = 16;
 
+/// How far ahead (in values) the kernel prefetches each of the 19 runs it streams through.
+///
+/// Why: 19 read-write streams per thread are more than the hardware prefetchers keep up
+/// with. Measured on the 2-core Zen 3 (`lbdem bench lbm`, four alternated rounds, session 7):
+/// 128 values ahead gave +15-20 % at 1 thread and +6-17 % at 2 threads (medians) over none;
+/// 256 was between the two.
+const PREFETCH_AHEAD: usize = 128;
+
 /// Lane-wise arithmetic: a scalar (f32, f64) or a [`Lanes`] group of them. The collision is
 /// written once over this trait; every lane of a group runs exactly the scalar sequence of
 /// IEEE operations, so the group width changes no bit of the result.
@@ -984,7 +992,21 @@ unsafe fn collide_locs<
     let kv: [V; Q] = std::array::from_fn(|i| V::splat(T::from_f64(kt[i])));
     let g = Group { loc, knz, kv };
     let mut s = 0;
+    // One prefetch per 64-byte line of each run.
+    let pf_every = (64 / std::mem::size_of::<T>()).max(V::LANES);
     while s < n {
+        #[cfg(target_arch = "x86_64")]
+        if s.is_multiple_of(pf_every) {
+            for i in 0..Q {
+                // SAFETY: a prefetch never faults; the address may lie past the run (and is
+                // formed with wrapping arithmetic, never dereferenced).
+                unsafe {
+                    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                        loc[i].wrapping_add(s + PREFETCH_AHEAD) as *const i8,
+                    )
+                };
+            }
+        }
         // SAFETY: s + LANES <= n (LANES divides CH), and <= CH with PSM (then n = CH).
         unsafe {
             let m = moments::<V, FORCE>(|i| g.load(s, i), k);
