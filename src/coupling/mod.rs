@@ -3,7 +3,7 @@
 //! solid velocity u_s at each covered cell, and the hydrodynamic force and torque that the
 //! solid collision exerts on each particle. (The solid collision itself lives in the fluid
 //! kernel: a bounce-back form of the paper's eq. 2.11 that conserves the mass of the fluid a
-//! solid encloses; see `lbm::kernel::psm_correct`.)
+//! solid encloses; see `lbm::kernel::psm_pair`.)
 //!
 //! The coupling sits between the fluid ([`crate::lbm`]) and the particles ([`crate::dem`]) and
 //! talks to both only through slices and the [`PartialSolid`] contract of `lbm::psm`:

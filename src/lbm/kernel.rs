@@ -1370,7 +1370,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
             // only the CPU features checked by `simd_level`.
             unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, CH) };
             // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
-            // (the first moment of the bounce-back solid collision of `psm_correct`).
+            // (the first moment of the bounce-back solid collision of `psm_pair`).
             for kcell in psm_first..cursor {
                 let col = psm_ref.cells[kcell] as usize - cell0;
                 let jm = [0, 1, 2].map(|a| pc.jm[a][col].to_f64());
