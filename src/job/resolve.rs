@@ -310,7 +310,7 @@ pub fn merge_fork(parent: &JobSpec, child: &JobSpec) -> Result<JobSpec, JobError
     }
 }
 
-/// Load a job, merge it with its parent job files and build its [`Scene`]: what `lbdem check`
+/// Load a job, merge it with its parent job files and build its [`Scene`](crate::scene::Scene): what `lbdem check`
 /// and `lbdem run` start from. For a lineage rooted in a run folder or checkpoint, merge the
 /// checkpoint's resolved job in front ([`merge_fork`]) before building the scene instead.
 pub fn load_scene(

@@ -20,7 +20,7 @@ enum Store {
 }
 
 /// The fluid state: distributions of every direction of every cell (shifted by the weights,
-/// direction-major SoA with each direction's array padded to [`kernel::direction_stride`],
+/// direction-major SoA with each direction's array padded to `kernel::direction_stride`,
 /// AA layout of the current parity), the number of steps done (its parity
 /// says how to read the lattice) and the optional fixed obstacles.
 #[derive(Clone)]

@@ -57,7 +57,7 @@ pub const W: [f64; Q] = [
     1.0 / 36.0,
 ];
 
-/// Opposite direction: C[OPP[i]] = -C[i].
+/// Opposite direction: `C[OPP[i]] = -C[i]`.
 pub const OPP: [usize; Q] = [
     0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15, 18, 17,
 ];
