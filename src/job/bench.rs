@@ -142,7 +142,7 @@ pub fn run(args: &BenchArgs) -> i32 {
                 "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
             );
             for &t in threads {
-                let bw = crate::lbm::bench::update_bandwidth_gbs(t, 1 << 28, 3);
+                let bw = crate::lbm::bench::update_bandwidth_gbs(t, 1 << 28, 9);
                 for r in crate::lbm::bench::cases(&grids, &[t], *steps, *reps) {
                     let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
                     let roof = bw * 1e9 / bytes / 1e6;

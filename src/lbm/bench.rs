@@ -31,7 +31,11 @@ pub struct LbmBenchResult {
 }
 
 /// Bandwidth of a read-modify-write sweep (GB/s, counting the read and the write) over
-/// `bytes` of f64 on `threads` threads; the best of `reps` sweeps. The peer stream.c "Update".
+/// `bytes` of f64 on `threads` threads: the median of `reps` timed sweeps after one untimed
+/// one. The peer stream.c "Update" (`b[j] = s * b[j]`), done the way it does it: one
+/// contiguous block per thread (OpenMP's static schedule) and AVX2 where the CPU has it.
+/// (Until session 7 this was the best of `reps` sweeps over 512 KB chunks handed out by
+/// rayon, in SSE2 code; it read 10-20 % below STREAM's median on the same machine.)
 pub fn update_bandwidth_gbs(threads: usize, bytes: usize, reps: usize) -> f64 {
     use rayon::prelude::*;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -39,18 +43,52 @@ pub fn update_bandwidth_gbs(threads: usize, bytes: usize, reps: usize) -> f64 {
         .build()
         .expect("thread pool");
     let n = bytes / 8;
-    let mut a = vec![1.0f64; n];
+    let block = n.div_ceil(threads.max(1));
+    let mut a = vec![2.0f64; n];
+    let reps = reps.max(1);
+    let mut times = Vec::with_capacity(reps);
     pool.install(|| {
-        let mut best = f64::INFINITY;
-        for _ in 0..reps.max(1) {
+        for rep in 0..=reps {
             let t = Instant::now();
-            a.par_chunks_mut(1 << 16)
-                .for_each(|c| c.iter_mut().for_each(|v| *v *= 1.000_000_1));
-            best = best.min(t.elapsed().as_secs_f64());
+            a.par_chunks_mut(block).for_each(scale_in_place);
+            if rep > 0 {
+                times.push(t.elapsed().as_secs_f64());
+            }
         }
-        std::hint::black_box(&a);
-        2.0 * (n * 8) as f64 / best / 1e9
-    })
+    });
+    std::hint::black_box(&a);
+    times.sort_by(f64::total_cmp);
+    2.0 * (n * 8) as f64 / times[times.len() / 2] / 1e9
+}
+
+/// `v *= s` over a block, with AVX2 where the CPU has it.
+fn scale_in_place(c: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present (checked above).
+            unsafe { scale_avx2(c) };
+            return;
+        }
+    }
+    scale_plain(c);
+}
+
+#[inline(always)]
+fn scale_plain(c: &mut [f64]) {
+    for v in c.iter_mut() {
+        *v *= 1.000_000_1;
+    }
+}
+
+/// [`scale_plain`] compiled for AVX2.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scale_avx2(c: &mut [f64]) {
+    scale_plain(c);
 }
 
 /// MLUPS of one grid: two untimed steps, then the median of `reps` runs of `steps` steps.
@@ -305,5 +343,20 @@ pub fn measure_psm(
         entries: covered.entry_b.len(),
         plain_step_s: plain,
         psm_step_s: psm,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn update_sweep_reports_a_bandwidth_for_any_block_split() {
+        // 3 MB split into 1, 2 and 3 blocks (the last one shorter), including 0 repeats
+        // (taken as one): a finite, positive bandwidth, not a panic or a division by zero.
+        for threads in 1..=3 {
+            for reps in [0, 3] {
+                let gbs = super::update_bandwidth_gbs(threads, 3 << 20, reps);
+                assert!(gbs.is_finite() && gbs > 0.0, "{threads} threads: {gbs}");
+            }
+        }
     }
 }
