@@ -10,6 +10,7 @@
 //! above them; [`coupling`] imports both; [`state`] aggregates them; [`scene`], [`observe`],
 //! [`checkpoint`] and [`output`] read or build a state; [`job`] drives them all; [`cli`] is on top.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod coupling;
@@ -18,6 +19,8 @@ pub mod job;
 pub mod lbm;
 pub mod observe;
 pub mod output;
+pub mod run;
 pub mod scene;
 pub mod state;
+pub mod testing;
 pub mod units;

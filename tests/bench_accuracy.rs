@@ -9,11 +9,11 @@
 //! d = 8 "at tau near 1"; 0.8 is the largest of the measured values that meets it with margin,
 //! and it is near the paper's 0.875.
 
-use lbdem::coupling::{BWeight, SolidFractionMethod};
-use lbdem::job::bench_accuracy::{
+use lbdem::bench::accuracy::{
     drag, drag_cases, drag_markdown, sangani_acrivos, write_drag, Convergence, DragArgs, DragCase,
     DRAG_TAU,
 };
+use lbdem::coupling::{BWeight, SolidFractionMethod};
 use lbdem::lbm::{Collision, Precision};
 
 #[test]
@@ -117,7 +117,7 @@ fn bad_cases_are_refused_not_run() {
 
 #[test]
 fn precision_run_conserves_mass_and_f32_tracks_f64() {
-    use lbdem::job::bench_accuracy::{linear_fit, precision_run};
+    use lbdem::bench::accuracy::{linear_fit, precision_run};
     // The fit recovers an exact line with no scatter.
     let line: Vec<(u64, f64)> = (0..10).map(|s| (s * 100, 3.0 - 2e-3 * s as f64)).collect();
     let (_, slope, std) = linear_fit(&line);
@@ -143,7 +143,7 @@ fn precision_run_conserves_mass_and_f32_tracks_f64() {
 /// point must be the worse one.
 #[test]
 fn dense_array_drag_converges_to_zick_homsy() {
-    use lbdem::job::bench_accuracy::simple_cubic_reference;
+    use lbdem::bench::accuracy::simple_cubic_reference;
     let k_ref = simple_cubic_reference(0.95);
     // ln-interpolated between Zick & Homsy's 0.45 (28.1) and 0.343 (15.4): phi 0.4489.
     assert!((k_ref - 28.0).abs() < 0.3, "{k_ref}");

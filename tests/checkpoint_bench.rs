@@ -2,15 +2,16 @@
 //! read-back check must hold. `cargo test --release --test checkpoint_bench -- --ignored
 //! --nocapture` runs the full-size measurement and prints the numbers.
 
-use lbdem::checkpoint::bench::{self, BenchArray};
+use lbdem::bench::checkpoint::{self as bench, BenchArray};
+use lbdem::testing::fluid;
 
 fn measure(n: [usize; 3], repeats: usize, threads: u32, level: i32) {
     let dir = tempfile::tempdir().unwrap();
     for (label, f64s) in [
-        ("at rest", bench::fluid_at_rest(n, 1)),
-        ("in motion", bench::fluid_in_motion(n, 2)),
+        ("at rest", fluid::fluid_at_rest(n, 1)),
+        ("in motion", fluid::fluid_in_motion(n, 2)),
     ] {
-        let f32s = bench::to_f32(&f64s);
+        let f32s = fluid::to_f32(&f64s);
         for (precision, arrays) in [
             ("f32", vec![("f", BenchArray::F32(&f32s))]),
             ("f64", vec![("f", BenchArray::F64(&f64s))]),

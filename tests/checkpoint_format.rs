@@ -2,9 +2,10 @@
 //! atomic writes and failed writes.
 
 use lbdem::checkpoint::{
-    bench, Checkpoint, CheckpointError, CheckpointWriter, Header, Lineage, SectionKind,
-    WriteOptions, FORMAT_VERSION,
+    Checkpoint, CheckpointError, CheckpointWriter, Header, Lineage, SectionKind, WriteOptions,
+    FORMAT_VERSION,
 };
+use lbdem::testing::fluid as bench;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::path::Path;

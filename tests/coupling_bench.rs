@@ -3,11 +3,10 @@
 //! docs; the `#[ignore]`d ones print the timing tables (run with
 //! `cargo test --release --test coupling_bench -- --ignored --nocapture`).
 
-use lbdem::coupling::bench::{
-    paper_like_packing, solid_fraction_cost, time_coupling, time_step_with_coupling,
-};
+use lbdem::bench::coupling::{solid_fraction_cost, time_coupling, time_step_with_coupling};
 use lbdem::coupling::{BWeight, CouplingParams, SolidFractionMethod};
 use lbdem::lbm::Precision;
+use lbdem::testing::packing::paper_like_packing;
 
 #[test]
 fn fraction_estimates_accuracy() {
@@ -97,7 +96,7 @@ fn coupling_time_table() {
 #[test]
 #[ignore]
 fn psm_step_table() {
-    use lbdem::coupling::bench::quick_like_packing;
+    use lbdem::testing::packing::quick_like_packing;
     let reps: usize = std::env::var("PSM_REPS")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -146,9 +145,9 @@ fn psm_step_table() {
 #[test]
 #[ignore]
 fn profile_quick_phase() {
-    use lbdem::coupling::bench::{quick_like_packing, unit_lattice};
     use lbdem::coupling::Coupling;
     use lbdem::lbm::{Fluid, FluidParams, Grid, PartialSolid};
+    use lbdem::testing::packing::{quick_like_packing, unit_lattice};
     use nalgebra::Vector3;
     let phase = std::env::var("PROFILE_PHASE").unwrap_or_else(|_| "build".into());
     let reps: usize = std::env::var("PROFILE_REPS")
@@ -211,7 +210,8 @@ fn profile_quick_phase() {
 #[test]
 #[ignore]
 fn coupled_step_table() {
-    use lbdem::coupling::bench::{quick_like_packing, time_coupled_step};
+    use lbdem::bench::coupling::time_coupled_step;
+    use lbdem::testing::packing::quick_like_packing;
     let reps: usize = std::env::var("COUPLED_REPS")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -3,9 +3,9 @@
 //! the sign and mirror symmetry of the force, and exact momentum conservation of fluid plus
 //! particle in a periodic box (issue 5).
 
-use lbdem::coupling::bench::unit_lattice;
 use lbdem::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use lbdem::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision};
+use lbdem::testing::packing::unit_lattice;
 use lbdem::units::FluidUnits;
 use nalgebra::Vector3;
 use std::f64::consts::PI;

@@ -6,9 +6,9 @@
 //! at G = 1e-5, -4.97e-6 at G = 2e-5, and still falling linearly). The bounce-back solid
 //! collision of `lbm::kernel::psm_correct` keeps it constant after the start-up transient.
 
-use lbdem::coupling::bench::unit_lattice;
 use lbdem::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use lbdem::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision};
+use lbdem::testing::packing::unit_lattice;
 use nalgebra::Vector3;
 
 /// Fluid mass (sum of rho over the cells not wholly covered, B_tot < 1) at the given steps of a

@@ -1,7 +1,7 @@
 //! Run-folder lock: a second holder (another descriptor or another process) is refused at
 //! once with the holder's details; release on drop and on process death.
 
-use lbdem::job::lock::{LockError, RunLock, LOCK_FILE_NAME};
+use lbdem::run::lock::{LockError, RunLock, LOCK_FILE_NAME};
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Command, Stdio};
 

@@ -1,7 +1,7 @@
 //! Stop signals and deadlines: the first signal sets the flag with its reason, a second one
 //! exits at once with code 75; SLURM_JOB_END_TIME turns into a deadline with a margin.
 
-use lbdem::job::signals::{
+use lbdem::run::signals::{
     deadline_from_end_time, deadline_passed, earliest, DeadlineError, StopReason, StopSignals,
     EXIT_STOPPED,
 };

@@ -70,7 +70,6 @@
 //! # Ok::<(), lbdem::checkpoint::CheckpointError>(())
 //! ```
 
-pub mod bench;
 mod folder;
 mod hash;
 pub mod shuffle;

@@ -88,8 +88,6 @@
 //! clipped to one period). On a non-periodic axis the part of a sphere beyond the wall at 0 or
 //! L is ignored.
 
-pub mod bench;
-
 use crate::lbm::PartialSolid;
 use crate::units::FluidUnits;
 use nalgebra::Vector3;

@@ -50,7 +50,6 @@
 //! batches).
 
 pub mod append;
-pub mod bench;
 pub mod contact;
 pub mod kernel;
 pub mod layout;

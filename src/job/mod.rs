@@ -4,24 +4,10 @@
 //! `job` is the only layer that reads job files and writes run folders; it turns a job into a
 //! [`crate::scene::Scene`] and hands the physics plain data.
 
-pub mod bench;
-pub mod bench_accuracy;
-pub mod bench_collapse;
-pub mod bench_permeability;
-pub mod bench_stability;
 pub mod check;
-pub mod commands;
 pub mod duration;
 pub mod error;
-pub mod folder;
-pub mod lock;
-pub mod logging;
-pub mod outputs;
-pub mod progress;
 pub mod resolve;
-pub mod runner;
-pub mod schedule;
-pub mod signals;
 pub mod spec;
 pub mod validate;
 

@@ -54,7 +54,6 @@
 //! assert!(u[0] > 0.0 && (rho - 1.0).abs() < 1e-6);
 //! ```
 
-pub mod bench;
 mod fluid;
 mod kernel;
 pub mod lattice;

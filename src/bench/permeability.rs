@@ -20,11 +20,11 @@
 //! (the coupling's own solid fractions summed). The finest resolution run is the second
 //! reference: the error of a coarse lattice is also reported against it.
 
+use crate::bench::accuracy::AccuracyError;
 use crate::checkpoint::Checkpoint;
-use crate::coupling::bench::unit_lattice;
 use crate::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
-use crate::job::bench_accuracy::AccuracyError;
 use crate::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision, StabilityLimits};
+use crate::testing::packing::unit_lattice;
 use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -349,7 +349,7 @@ pub fn run(a: &PermeabilityArgs, out: &Path) -> Result<(), AccuracyError> {
                     "d = {:>4}  tau {:<5} {:<7} phi {:.4}  k/d^2 = {:.3e} (Kozeny-Carman {:.3e}, ratio {:.2})  {} steps{}  {:.1} s",
                     d,
                     tau,
-                    crate::job::bench_accuracy::weight_name(w),
+                    crate::bench::accuracy::weight_name(w),
                     r.phi,
                     r.k_over_d2,
                     r.k_kc_over_d2,
@@ -387,7 +387,7 @@ fn write(out: &Path, results: &[PermeabilityResult]) -> Result<(), AccuracyError
             .find(|f| f.d_cells == finest && f.tau == r.tau && f.weight == r.weight)
             .map(|f| r.k_over_d2 / f.k_over_d2)
             .unwrap_or(f64::NAN);
-        let w = crate::job::bench_accuracy::weight_name(r.weight);
+        let w = crate::bench::accuracy::weight_name(r.weight);
         let _ = writeln!(
             csv,
             "{},{},{},{},{},{},{},{},{},{},{},{}",

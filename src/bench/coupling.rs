@@ -9,94 +9,13 @@
 //! fraction of the lattice the particles cover, which sets the coupling-to-fluid ratio, stays
 //! the paper's. All quantities are in lattice units (dx = 1 m, dt = 1 s).
 
-use super::{cell_solid_fraction, Coupling, CouplingParams, SolidFractionMethod};
+use crate::coupling::{cell_solid_fraction, Coupling, CouplingParams, SolidFractionMethod};
 use crate::lbm::{Fluid, FluidParams, Grid, PartialSolid, Precision};
-use crate::units::FluidUnits;
+use crate::testing::packing::{unit_lattice, Packing};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
-
-/// Grains in the paper's column: phi 0.6 of 25 x 20 x 8 mm in grains of 0.8 mm.
-pub const PAPER_GRAINS: usize = 8952;
-
-/// A static packing on a lattice, in lattice units.
-#[derive(Clone, Debug)]
-pub struct BenchScene {
-    /// Lattice size.
-    pub grid_n: [usize; 3],
-    /// Periodic axes (the paper's tank: z only).
-    pub periodic: [bool; 3],
-    /// Centres (lattice units).
-    pub pos: Vec<Vector3<f64>>,
-    /// Velocities (lattice units), small random values so u_s is exercised.
-    pub vel: Vec<Vector3<f64>>,
-    /// Angular velocities (rad per step).
-    pub omega: Vec<Vector3<f64>>,
-    /// Radii (lattice units).
-    pub radius: Vec<f64>,
-}
-
-/// Lattice units as SI with dx = 1 m, dt = 1 s, rho = 1 (what the benches and tests use).
-pub fn unit_lattice(tau: f64) -> FluidUnits {
-    FluidUnits {
-        dx_m: 1.0,
-        dt_s: 1.0,
-        rho_kg_m3: 1.0,
-        nu_m2_s: (tau - 0.5) / 3.0,
-        tau,
-    }
-}
-
-/// A paper-like column of about `grains` grains at `cells_per_diameter` (module docs).
-pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> BenchScene {
-    let d = cells_per_diameter;
-    let depth = 10usize; // 8 mm / 0.8 mm
-    let per_layer = (grains as f64 / depth as f64).max(1.0);
-    // Column width : height = 25 : 20 in grains.
-    let ny_g = (per_layer / 1.25).sqrt().round().max(1.0) as usize;
-    let nx_g = (per_layer / ny_g as f64).round().max(1.0) as usize;
-    // Tank: 80/25 of the column length, 30/20 of its height.
-    let nx = ((nx_g as f64 * d) * 80.0 / 25.0).ceil() as usize;
-    let ny = ((ny_g as f64 * d) * 30.0 / 20.0).ceil() as usize;
-    let nz = (depth as f64 * d).round() as usize;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut s = BenchScene {
-        grid_n: [nx, ny, nz],
-        periodic: [false, false, true],
-        pos: Vec::new(),
-        vel: Vec::new(),
-        omega: Vec::new(),
-        radius: Vec::new(),
-    };
-    for k in 0..depth {
-        for j in 0..ny_g {
-            for i in 0..nx_g {
-                // Sub-cell jitter so the grains sample different offsets against the lattice.
-                let jitter = Vector3::new(
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                ) * 0.02
-                    * d;
-                s.pos.push(
-                    Vector3::new(
-                        (i as f64 + 0.5) * d,
-                        (j as f64 + 0.5) * d,
-                        (k as f64 + 0.5) * d,
-                    ) + jitter,
-                );
-                s.vel.push(
-                    Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0) * 0.02,
-                );
-                s.omega
-                    .push(Vector3::new(0.0, 0.0, rng.random::<f64>() - 0.5) * 0.01);
-                s.radius.push(0.5 * d * 0.98);
-            }
-        }
-    }
-    s
-}
 
 /// Wall-clock time of the coupling pass on one scene.
 #[derive(Clone, Copy, Debug)]
@@ -123,7 +42,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// Time `build` and `forces` (median of `reps` after one warm-up pass). The psm is returned
 /// too so a caller can time a fluid step with it.
 pub fn time_coupling(
-    scene: &BenchScene,
+    scene: &Packing,
     params: &CouplingParams,
     reps: usize,
 ) -> (CouplingTiming, PartialSolid) {
@@ -260,7 +179,7 @@ impl StepTiming {
 /// Time a plain fluid step, a fluid step with the scene's covered cells, and the coupling pass
 /// (median of `reps` each, interleaved so that machine load affects both alike).
 pub fn time_step_with_coupling(
-    scene: &BenchScene,
+    scene: &Packing,
     params: &CouplingParams,
     precision: Precision,
     reps: usize,
@@ -290,52 +209,6 @@ pub fn time_step_with_coupling(
         plain_step_s: median(&mut tp),
         psm_step_s: median(&mut ts),
     }
-}
-
-/// A packing like the quick collapse job's (jobs/quick/collapse-*.toml) at its start: grains of
-/// d = 5 cells (0.8 mm at dx = 0.16 mm) filling the 25 x 20 x 4 mm column (156 x 125 x 25 cells)
-/// at the left of the 48 x 28.8 x 4 mm tank (300 x 180 x 25 cells, periodic in z), about 4,450
-/// grains at solid fraction about 0.6. The grains sit on a jittered lattice at spacing d in z
-/// and 0.93 d in x and y, so neighbours overlap slightly and the cells between them carry two
-/// entries, as in a dense random packing where grains touch.
-pub fn quick_like_packing(seed: u64) -> BenchScene {
-    let d = 5.0;
-    let (nx_g, ny_g, nz_g) = (33usize, 27usize, 5usize);
-    let sxy = 156.0 / nx_g as f64;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut s = BenchScene {
-        grid_n: [300, 180, 25],
-        periodic: [false, false, true],
-        pos: Vec::new(),
-        vel: Vec::new(),
-        omega: Vec::new(),
-        radius: Vec::new(),
-    };
-    for k in 0..nz_g {
-        for j in 0..ny_g {
-            for i in 0..nx_g {
-                let jitter = Vector3::new(
-                    rng.random::<f64>() - 0.5,
-                    rng.random::<f64>() - 0.5,
-                    rng.random::<f64>() - 0.5,
-                ) * 0.1;
-                s.pos.push(
-                    Vector3::new(
-                        (i as f64 + 0.5) * sxy,
-                        (j as f64 + 0.5) * sxy,
-                        (k as f64 + 0.5) * d,
-                    ) + jitter,
-                );
-                s.vel.push(
-                    Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0) * 0.02,
-                );
-                s.omega
-                    .push(Vector3::new(0.0, 0.0, rng.random::<f64>() - 0.5) * 0.01);
-                s.radius.push(0.5 * d * 0.98);
-            }
-        }
-    }
-    s
 }
 
 /// One coupled fluid step of a scene, phase by phase (median seconds of interleaved reps).
@@ -370,13 +243,14 @@ impl CoupledStepTiming {
 /// The coupling works in lattice units (the scene's), the DEM in SI; the grains do not move
 /// between reps of the coupling (only the DEM copy does), so each rep sees the same packing.
 pub fn time_coupled_step(
-    scene: &BenchScene,
+    scene: &Packing,
     params: &CouplingParams,
     precision: Precision,
     substeps: usize,
     reps: usize,
 ) -> Result<CoupledStepTiming, crate::dem::DemError> {
-    use crate::dem::{bench::paper_material, critical_time_step_s, Dem, DemDomain, Particles};
+    use crate::dem::{critical_time_step_s, Dem, DemDomain, Particles};
+    use crate::testing::grains::paper_material;
     let units = unit_lattice(params.tau);
     let r_lattice = scene.radius.first().copied().unwrap_or(1.0);
     let dx_m = 0.8e-3 / (2.0 * r_lattice / 0.98);
@@ -389,7 +263,7 @@ pub fn time_coupled_step(
         periodic: scene.periodic,
     };
     let mut dem = Dem::new(domain, parts, vec![]);
-    let mut dp = crate::dem::bench::paper_params();
+    let mut dp = crate::testing::grains::paper_params();
     dp.materials = vec![paper_material(1e7, 0.4)];
     dp.fluid_density_kg_m3 = 1000.0;
     dp.dt_s = 0.2 * critical_time_step_s(&dem.particles, &dp.materials);

@@ -1,7 +1,7 @@
 //! `lbdem check`, `inspect` and `plot`.
 
 use crate::cli::exit;
-use crate::job::folder::RunFolder;
+use crate::run::folder::RunFolder;
 use std::path::{Path, PathBuf};
 
 /// `lbdem check JOB`: validate and print every derived parameter and estimate.
@@ -209,7 +209,7 @@ pub fn plot(run_dirs: &[PathBuf]) -> i32 {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        if let Err(e) = crate::job::outputs::plots_for_run(&folder, &name) {
+        if let Err(e) = crate::run::outputs::plots_for_run(&folder, &name) {
             eprintln!("error: {}: {e}", d.display());
             code = exit::FAILURE;
         } else {
@@ -240,7 +240,7 @@ pub fn comparison_plots(runs_dir: &Path, run_dirs: &[PathBuf]) -> Result<(), Str
         })
         .collect();
     let out = runs_dir.join("compare");
-    crate::job::outputs::comparison(&out, &runs).map_err(|e| e.to_string())?;
+    crate::run::outputs::comparison(&out, &runs).map_err(|e| e.to_string())?;
     println!("comparison plots written to {}", out.display());
     Ok(())
 }

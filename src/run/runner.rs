@@ -8,9 +8,9 @@
 
 use crate::checkpoint;
 use crate::cli::{exit, RunArgs};
-use crate::job::folder::RunFolder;
-use crate::job::progress::Progress;
-use crate::job::signals::StopSignals;
+use crate::run::folder::RunFolder;
+use crate::run::progress::Progress;
+use crate::run::signals::StopSignals;
 use crate::state::{Model, State};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -73,7 +73,7 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
     };
     let start = Instant::now();
     let mut deadline = args.max_wall.map(|d| start + d);
-    match crate::job::signals::slurm_deadline(Duration::from_secs(120)) {
+    match crate::run::signals::slurm_deadline(Duration::from_secs(120)) {
         Ok(Some(end)) => {
             let left = end
                 .duration_since(std::time::SystemTime::now())
@@ -129,7 +129,7 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
         }
     }
     if finished_runs.len() >= 2 {
-        if let Err(e) = crate::job::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
+        if let Err(e) = crate::cli::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
             warn!("comparison plots: {e}");
         }
     }
@@ -185,8 +185,8 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
     let total = pool.current_num_threads();
     let n_jobs = args.jobs.len();
     info!("running {n_jobs} jobs side by side, each with a pool of {total} threads");
-    crate::job::progress::set_plain_lines(true);
-    crate::job::logging::set_single_run(false);
+    crate::run::progress::set_plain_lines(true);
+    crate::run::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = args
             .jobs
@@ -209,8 +209,8 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
             })
             .collect()
     });
-    crate::job::progress::set_plain_lines(false);
-    crate::job::logging::set_single_run(true);
+    crate::run::progress::set_plain_lines(false);
+    crate::run::logging::set_single_run(true);
     let mut code = exit::OK;
     let mut finished_runs = Vec::new();
     for (job, r) in args.jobs.iter().zip(results) {
@@ -232,7 +232,7 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
         }
     }
     if code == exit::OK && finished_runs.len() >= 2 {
-        if let Err(e) = crate::job::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
+        if let Err(e) = crate::cli::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
             warn!("comparison plots: {e}");
         }
     }
@@ -342,7 +342,7 @@ pub fn run_job(
 
     // Memory: refuse before allocating anything if it cannot fit.
     let need = model.memory_estimate_bytes(&scene);
-    if let Some(avail) = crate::job::folder::available_memory_bytes() {
+    if let Some(avail) = crate::run::folder::available_memory_bytes() {
         if need > avail && !ctx.force {
             return Err(RunError::Invalid(format!(
                 "{name}: the memory estimate is {:.2} GB but only {:.2} GB are available; reduce the job or pass --force",
@@ -355,9 +355,9 @@ pub fn run_job(
     folder
         .create()
         .map_err(|e| RunError::Failed(format!("{}: {e}", folder.dir().display())))?;
-    let _lock = crate::job::lock::RunLock::acquire(folder.dir())
+    let _lock = crate::run::lock::RunLock::acquire(folder.dir())
         .map_err(|e| RunError::Failed(e.to_string()))?;
-    crate::job::logging::set_run_log(Some(&folder.run_log()))
+    crate::run::logging::set_run_log(Some(&folder.run_log()))
         .map_err(|e| RunError::Failed(format!("run.log: {e}")))?;
     let result = run_locked(
         &job,
@@ -369,7 +369,7 @@ pub fn run_job(
         fresh,
         until_s,
     );
-    let _ = crate::job::logging::set_run_log(None);
+    let _ = crate::run::logging::set_run_log(None);
     result.map(|o| (o, folder.dir().to_path_buf()))
 }
 
@@ -463,9 +463,9 @@ fn run_locked(
         }
     };
     let mut writer =
-        crate::job::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)
+        crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)
             .map_err(|e| RunError::Failed(e.to_string()))?;
-    let sched = crate::job::schedule::Schedule::from_job(&job.spec, model);
+    let sched = crate::run::schedule::Schedule::from_job(&job.spec, model);
     let until_step = until_s.map(|t| model.steps_for(t));
     let wall_start = Instant::now();
     let mut last_ckpt_wall = Instant::now();
@@ -604,7 +604,7 @@ fn write_checkpoint(
     model: &Model,
     folder: &RunFolder,
     job: &crate::job::LoadedJob,
-    sched: &crate::job::schedule::Schedule,
+    sched: &crate::run::schedule::Schedule,
     final_: bool,
 ) -> Result<(), RunError> {
     state

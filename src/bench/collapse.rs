@@ -17,11 +17,11 @@
 //! across such restarts.
 
 use crate::cli::exit;
-use crate::job::runner::{run_job, Outcome, RunContext, RunError};
-use crate::job::signals::StopSignals;
 use crate::output::plot::{plot_pore_pressure, plot_runout, Curve};
 use crate::output::series::read_series;
 use crate::output::summary::{summarize, CollapseSeries};
+use crate::run::runner::{run_job, Outcome, RunContext, RunError};
+use crate::run::signals::StopSignals;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -442,7 +442,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
         // The parent first, outside the timing (it runs once for all variants).
         if let Ok(Some(crate::job::StartSource::ParentJob(parent))) = loaded.start_source() {
             let done = crate::job::load_job(&parent).is_ok_and(|p| {
-                crate::job::folder::RunFolder::new(&runs_dir, p.name())
+                crate::run::folder::RunFolder::new(&runs_dir, p.name())
                     .final_checkpoint()
                     .exists()
             });

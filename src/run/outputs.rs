@@ -2,10 +2,10 @@
 //! snapshots and the end-of-run plots and summary. It reads the state (never writes it) and hands
 //! plain arrays to [`crate::output`].
 
-use crate::job::folder::RunFolder;
 use crate::observe;
 use crate::output::series::{SeriesLayout, SeriesWriter};
 use crate::output::vtk::{self, DataArray, PvdCollection, PvdEntry, Values};
+use crate::run::folder::RunFolder;
 use crate::scene::Scene;
 use crate::state::{Model, State};
 use std::path::Path;

@@ -28,10 +28,10 @@
 //! CSV, Markdown and PNG.
 
 use crate::cli::exit;
-use crate::coupling::bench::unit_lattice;
 use crate::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use crate::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision, StabilityLimits};
 use crate::output::plot::{pareto_front, plot_xy, Curve, XyPlot};
+use crate::testing::packing::unit_lattice;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 use std::fmt::Write as _;
@@ -259,7 +259,7 @@ pub struct DragResult {
 }
 
 /// Superficial velocity along x: sum (1 - eps) u_x / N (see
-/// [`crate::job::bench_permeability::superficial_velocity`]; a plain mean over all cells would
+/// [`crate::bench::permeability::superficial_velocity`]; a plain mean over all cells would
 /// count the F/2 that Guo forcing reports inside the fixed sphere, a bias of phi G / 2 that
 /// reaches ~14 % of U in the densest arrays).
 fn mean_velocity(
@@ -270,7 +270,7 @@ fn mean_velocity(
     u: &mut [[f64; 3]],
 ) -> f64 {
     fluid.macroscopic(params, rho, u);
-    crate::job::bench_permeability::superficial_velocity(u, eps, 0)
+    crate::bench::permeability::superficial_velocity(u, eps, 0)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -369,7 +369,7 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
     let cells = grid.cells();
     let mut rho = vec![0.0; cells];
     let mut u = vec![[0.0; 3]; cells];
-    let eps = crate::job::bench_permeability::solid_fraction_field(
+    let eps = crate::bench::permeability::solid_fraction_field(
         grid.n,
         grid.periodic,
         &centre,
@@ -638,7 +638,7 @@ pub enum Which {
     Precision(PrecisionArgs),
     /// Darcy permeability of a deposit (a deposition checkpoint) at several resolutions and B
     /// weights against Kozeny-Carman (permeability.csv, permeability.md).
-    Permeability(crate::job::bench_permeability::PermeabilityArgs),
+    Permeability(crate::bench::permeability::PermeabilityArgs),
 }
 
 /// Arguments of `lbdem bench accuracy drag`.
@@ -967,7 +967,7 @@ pub fn run(args: &Args, out: &Path) -> i32 {
     let res = match &args.which {
         Which::Drag(a) => run_drag(a, out),
         Which::Precision(a) => run_precision(a, out),
-        Which::Permeability(a) => crate::job::bench_permeability::run(a, out),
+        Which::Permeability(a) => crate::bench::permeability::run(a, out),
     };
     match res {
         Ok(()) => exit::OK,

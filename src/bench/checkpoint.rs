@@ -6,9 +6,7 @@
 //! bitwise against the input. The runner feeds it a realistic state; [`fluid_at_rest`] and
 //! [`fluid_in_motion`] make synthetic D3Q19 distributions for a quick measurement.
 
-use super::{Checkpoint, CheckpointError, CheckpointWriter, Header, WriteOptions};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Header, WriteOptions};
 use std::path::Path;
 use std::time::Instant;
 
@@ -129,99 +127,4 @@ pub fn format_results(results: &[BenchResult]) -> String {
         );
     }
     s
-}
-
-/// D3Q19 lattice velocities and weights (Krüger et al. 2017, table 3.3).
-const C: [[i32; 3]; 19] = [
-    [0, 0, 0],
-    [1, 0, 0],
-    [-1, 0, 0],
-    [0, 1, 0],
-    [0, -1, 0],
-    [0, 0, 1],
-    [0, 0, -1],
-    [1, 1, 0],
-    [-1, -1, 0],
-    [1, -1, 0],
-    [-1, 1, 0],
-    [1, 0, 1],
-    [-1, 0, -1],
-    [1, 0, -1],
-    [-1, 0, 1],
-    [0, 1, 1],
-    [0, -1, -1],
-    [0, 1, -1],
-    [0, -1, 1],
-];
-
-fn weight(i: usize) -> f64 {
-    match i {
-        0 => 1.0 / 3.0,
-        1..=6 => 1.0 / 18.0,
-        _ => 1.0 / 36.0,
-    }
-}
-
-/// Second-order equilibrium minus the rest weight, `f_i^eq - w_i` (Krüger et al. eq. 3.54).
-fn feq_shifted(i: usize, rho: f64, u: [f64; 3]) -> f64 {
-    let cu = C[i][0] as f64 * u[0] + C[i][1] as f64 * u[1] + C[i][2] as f64 * u[2];
-    let uu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
-    let w = weight(i);
-    w * rho * (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * uu) - w
-}
-
-/// Distributions `f_i - w_i` of a fluid at rest on an `n[0] x n[1] x n[2]` grid, direction-major
-/// (`f[i * cells + cell]`): density `1 + delta` with `|delta| < 1e-7` per cell and per-direction
-/// noise below 1e-8, like round-off of a settled lattice.
-pub fn fluid_at_rest(n: [usize; 3], seed: u64) -> Vec<f64> {
-    let cells = n[0] * n[1] * n[2];
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut f = vec![0.0; 19 * cells];
-    let delta: Vec<f64> = (0..cells)
-        .map(|_| 1e-7 * rng.random_range(-1.0..1.0))
-        .collect();
-    for i in 0..19 {
-        for (c, d) in delta.iter().enumerate() {
-            f[i * cells + c] = weight(i) * d + 1e-8 * rng.random_range(-1.0..1.0);
-        }
-    }
-    f
-}
-
-/// Distributions `f_i - w_i` of a fluid in motion: a smooth periodic velocity field of
-/// amplitude 0.05 (lattice units, Mach ~0.09), a density wave of 1e-3, and non-equilibrium
-/// noise of relative size 1e-5.
-pub fn fluid_in_motion(n: [usize; 3], seed: u64) -> Vec<f64> {
-    let cells = n[0] * n[1] * n[2];
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut f = vec![0.0; 19 * cells];
-    let tau = std::f64::consts::TAU;
-    for z in 0..n[2] {
-        for y in 0..n[1] {
-            for x in 0..n[0] {
-                let c = x + n[0] * (y + n[1] * z);
-                let (sx, sy, sz) = (
-                    tau * x as f64 / n[0] as f64,
-                    tau * y as f64 / n[1] as f64,
-                    tau * z as f64 / n[2] as f64,
-                );
-                let u = [
-                    0.05 * sy.sin() * sz.cos(),
-                    0.025 * sx.cos(),
-                    0.01 * (sx + sy).sin(),
-                ];
-                let rho = 1.0 + 1e-3 * sx.cos() * sy.sin();
-                for i in 0..19 {
-                    f[i * cells + c] =
-                        feq_shifted(i, rho, u) + 1e-5 * weight(i) * rng.random_range(-1.0..1.0);
-                }
-            }
-        }
-    }
-    f
-}
-
-/// Converts to f32 (the default lattice precision).
-pub fn to_f32(v: &[f64]) -> Vec<f32> {
-    v.iter().map(|&x| x as f32).collect()
 }

@@ -2,6 +2,15 @@
 //! table and written as CSV under `bench-results/`. Long accuracy-versus-cost studies live here
 //! too (not in the test suite).
 
+pub mod accuracy;
+pub mod checkpoint;
+pub mod collapse;
+pub mod coupling;
+pub mod dem;
+pub mod lbm;
+pub mod permeability;
+pub mod stability;
+
 use crate::cli::exit;
 use std::io::Write;
 use std::path::PathBuf;
@@ -49,14 +58,14 @@ pub enum BenchWhich {
     /// Accuracy against cost (issue 7): drag on a simple-cubic array against Sangani & Acrivos
     /// for several resolutions, collision operators, precisions and solid-fraction methods; f32
     /// against f64 over long runs.
-    Accuracy(crate::job::bench_accuracy::Args),
+    Accuracy(crate::bench::accuracy::Args),
     /// Stability maps (issue 7): fluid (tau x lattice speed, BGK/TRT) and DEM (time step in
     /// Rayleigh times).
-    Stability(crate::job::bench_stability::Args),
+    Stability(crate::bench::stability::Args),
     /// The column collapse against resolution and DEM sub-steps (issue 7): runs variants of
     /// collapse jobs and tabulates final runout, pore pressure and wall time per simulated
     /// second (collapse.csv, collapse.md, runout.png, pore_pressure.png).
-    Collapse(crate::job::bench_collapse::CollapseArgs),
+    Collapse(crate::bench::collapse::CollapseArgs),
     /// DEM speed (issue 3): particle-steps per second on a settled packing of the paper's
     /// grains (friction 0.4, dt 1e-7 s, skin 0.2 mm), neighbour-list maintenance included.
     Dem {
@@ -89,7 +98,7 @@ pub enum BenchWhich {
         #[arg(long, value_delimiter = ',', default_value = "8,20")]
         cells_per_diameter: Vec<f64>,
         /// Number of grains.
-        #[arg(long, default_value_t = crate::coupling::bench::PAPER_GRAINS)]
+        #[arg(long, default_value_t = crate::testing::packing::PAPER_GRAINS)]
         grains: usize,
     },
 }
@@ -133,8 +142,8 @@ pub fn run(args: &BenchArgs) -> i32 {
             grid,
         } => {
             let grids = match grid {
-                Some(n) => crate::lbm::bench::both_ways(*n),
-                None => crate::lbm::bench::standard_grids(),
+                Some(n) => crate::bench::lbm::both_ways(*n),
+                None => crate::bench::lbm::standard_grids(),
             };
             let mut rows = Vec::new();
             println!(
@@ -142,8 +151,8 @@ pub fn run(args: &BenchArgs) -> i32 {
                 "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
             );
             for &t in threads {
-                let bw = crate::lbm::bench::update_bandwidth_gbs(t, 1 << 28, 9);
-                for r in crate::lbm::bench::cases(&grids, &[t], *steps, *reps) {
+                let bw = crate::bench::lbm::update_bandwidth_gbs(t, 1 << 28, 9);
+                for r in crate::bench::lbm::cases(&grids, &[t], *steps, *reps) {
                     let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
                     let roof = bw * 1e9 / bytes / 1e6;
                     println!(
@@ -183,22 +192,22 @@ pub fn run(args: &BenchArgs) -> i32 {
             for (label, data) in [
                 (
                     "fluid at rest",
-                    crate::checkpoint::bench::fluid_at_rest(dims, 1),
+                    crate::testing::fluid::fluid_at_rest(dims, 1),
                 ),
                 (
                     "fluid in motion",
-                    crate::checkpoint::bench::fluid_in_motion(dims, 1),
+                    crate::testing::fluid::fluid_in_motion(dims, 1),
                 ),
             ] {
-                let f32s = crate::checkpoint::bench::to_f32(&data);
+                let f32s = crate::testing::fluid::to_f32(&data);
                 let arrays = [(
                     "fluid_f32",
-                    crate::checkpoint::bench::BenchArray::F32(&f32s),
+                    crate::bench::checkpoint::BenchArray::F32(&f32s),
                 )];
-                match crate::checkpoint::bench::run(&dir, &arrays, 3, 2, 3) {
+                match crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3) {
                     Ok(res) => {
                         println!("{label} ({} cells, f32):", n * n * n);
-                        println!("{}", crate::checkpoint::bench::format_results(&res));
+                        println!("{}", crate::bench::checkpoint::format_results(&res));
                         for r in res {
                             rows.push(format!(
                                 "{label},{},{},{},{},{},{}",
@@ -224,16 +233,16 @@ pub fn run(args: &BenchArgs) -> i32 {
                     Ok(f32s) => {
                         let arrays = [(
                             "fluid_f32",
-                            crate::checkpoint::bench::BenchArray::F32(&f32s),
+                            crate::bench::checkpoint::BenchArray::F32(&f32s),
                         )];
-                        match crate::checkpoint::bench::run(&dir, &arrays, 3, 2, 3) {
+                        match crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3) {
                             Ok(res) => {
                                 println!(
                                     "{} (real state, {} values, f32):",
                                     path.display(),
                                     f32s.len()
                                 );
-                                println!("{}", crate::checkpoint::bench::format_results(&res));
+                                println!("{}", crate::bench::checkpoint::format_results(&res));
                                 for r in res {
                                     rows.push(format!(
                                         "{},{},{},{},{},{},{}",
@@ -262,9 +271,9 @@ pub fn run(args: &BenchArgs) -> i32 {
             );
             exit::OK
         }
-        BenchWhich::Accuracy(a) => crate::job::bench_accuracy::run(a, &args.out),
-        BenchWhich::Stability(a) => crate::job::bench_stability::run(a, &args.out),
-        BenchWhich::Collapse(a) => crate::job::bench_collapse::run(a, &args.out),
+        BenchWhich::Accuracy(a) => crate::bench::accuracy::run(a, &args.out),
+        BenchWhich::Stability(a) => crate::bench::stability::run(a, &args.out),
+        BenchWhich::Collapse(a) => crate::bench::collapse::run(a, &args.out),
         BenchWhich::Dem {
             threads,
             steps,
@@ -273,7 +282,7 @@ pub fn run(args: &BenchArgs) -> i32 {
             cache,
             liggghts_data,
         } => {
-            let dem = match crate::dem::bench::cached_packing(*grains, 1e9, cache.as_deref()) {
+            let dem = match crate::testing::grains::cached_packing(*grains, 1e9, cache.as_deref()) {
                 Ok((d, _)) => d,
                 Err(e) => {
                     eprintln!("error: {e}");
@@ -292,7 +301,7 @@ pub fn run(args: &BenchArgs) -> i32 {
                 }
                 println!("LIGGGHTS data file written to {}", path.display());
             }
-            let params = crate::dem::bench::paper_params();
+            let params = crate::testing::grains::paper_params();
             let mut rows = Vec::new();
             println!(
                 "{:>7} {:>7} {:>6} {:>14} {:>12}",
@@ -302,7 +311,7 @@ pub fn run(args: &BenchArgs) -> i32 {
                 let mut rates = Vec::new();
                 let mut builds = 0;
                 for _ in 0..(*reps).max(1) {
-                    match crate::dem::bench::measure(&dem, &params, *steps, &[t]) {
+                    match crate::bench::dem::measure(&dem, &params, *steps, &[t]) {
                         Ok(r) => {
                             rates.push(r.runs[0].particle_steps_per_s);
                             builds = r.runs[0].neighbour_builds;
@@ -339,14 +348,14 @@ pub fn run(args: &BenchArgs) -> i32 {
         } => {
             let mut rows = Vec::new();
             for &c in cells_per_diameter {
-                let scene = crate::coupling::bench::paper_like_packing(*grains, c, 1);
+                let scene = crate::testing::packing::paper_like_packing(*grains, c, 1);
                 let params = crate::coupling::CouplingParams::paper(1.0);
-                let (t, _) = crate::coupling::bench::time_coupling(&scene, &params, 3);
+                let (t, _) = crate::bench::coupling::time_coupling(&scene, &params, 3);
                 let grid = crate::lbm::Grid {
                     n: scene.grid_n,
                     periodic: scene.periodic,
                 };
-                let fluid = crate::lbm::bench::measure(
+                let fluid = crate::bench::lbm::measure(
                     grid,
                     crate::lbm::Precision::F32,
                     rayon::current_num_threads(),

@@ -3,6 +3,8 @@
 //! This layer only parses arguments, sets up logging and threads, and maps results to exit
 //! codes; the work is in [`crate::job`].
 
+pub mod commands;
+
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -58,7 +60,7 @@ pub enum Command {
         run_dirs: Vec<PathBuf>,
     },
     /// Speed and accuracy-versus-cost benchmarks.
-    Bench(crate::job::bench::BenchArgs),
+    Bench(crate::bench::BenchArgs),
 }
 
 /// Arguments of `lbdem run`.
@@ -107,16 +109,16 @@ pub fn main() -> i32 {
             };
         }
     };
-    crate::job::logging::init_stderr();
+    crate::run::logging::init_stderr();
     match cli.command {
-        Command::Run(args) => crate::job::runner::run_jobs(&args),
-        Command::Check { job } => crate::job::commands::check(&job),
+        Command::Run(args) => crate::run::runner::run_jobs(&args),
+        Command::Check { job } => crate::cli::commands::check(&job),
         Command::Inspect {
             path,
             json,
             particles,
-        } => crate::job::commands::inspect(&path, json, particles),
-        Command::Plot { run_dirs } => crate::job::commands::plot(&run_dirs),
-        Command::Bench(args) => crate::job::bench::run(&args),
+        } => crate::cli::commands::inspect(&path, json, particles),
+        Command::Plot { run_dirs } => crate::cli::commands::plot(&run_dirs),
+        Command::Bench(args) => crate::bench::run(&args),
     }
 }

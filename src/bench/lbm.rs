@@ -6,7 +6,7 @@
 //! read-modify-write sweep in the same process (the in-place AA kernel moves 2 x 19 x the float
 //! size bytes per cell update, so roofline MLUPS = bandwidth / (38 x size)).
 
-use super::{Fluid, FluidParams, Grid, PartialSolid, Precision};
+use crate::lbm::{Fluid, FluidParams, Grid, PartialSolid, Precision};
 use std::time::Instant;
 
 /// One measured case.
