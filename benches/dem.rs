@@ -1,9 +1,9 @@
 //! DEM speed: particle-steps per second on a settled packing of the paper's grains with 1 and
-//! 2 threads (issue 3). `cargo bench --bench dem`; environment: `DEM_BENCH_N` (grains, default
-//! 9000), `DEM_BENCH_STEPS` (timed steps, default 3000), `DEM_BENCH_THREADS` (default "1,2"),
-//! `DEM_BENCH_CACHE` (a file to keep the settled packing in between runs), `DEM_BENCH_QUICK=1`
-//! (the quick collapses' load instead: E = 1e7 Pa grains, dt = 0.29 dt_R, 20 steps per
-//! `Dem::step` call as the coupled run's sub-steps; use `DEM_BENCH_N=5000` and its own cache),
+//! 2 threads (docs/dem-performance.md). `cargo bench --bench dem`; environment: `DEM_BENCH_N`
+//! (grains, default 9000), `DEM_BENCH_STEPS` (timed steps, default 3000), `DEM_BENCH_THREADS`
+//! (default "1,2"), `DEM_BENCH_CACHE` (a file to keep the settled packing in between runs), `DEM_BENCH_QUICK=1`
+//! (a quick-collapse-like load instead: E = 1e7 Pa grains, dt = 0.29 dt_R, 20 steps per
+//! `Dem::step` call as a coupled run's sub-steps; use `DEM_BENCH_N=5000` and its own cache),
 //! `DEM_BENCH_MORTON=1` (reorder the packing's particles in Morton order first).
 
 use lbdem::dem::bench;

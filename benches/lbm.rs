@@ -1,4 +1,5 @@
-//! `cargo bench --bench lbm`: MLUPS of the fluid kernel on the issue-4 cases next to the
+//! `cargo bench --bench lbm`: MLUPS of the fluid kernel on the standard cases (periodic 128^3,
+//! walls 256 x 128 x 64; f32 and f64) next to the
 //! read-modify-write bandwidth roofline measured in the same process.
 //! Environment: LBM_BENCH_THREADS (default "1,2"), LBM_BENCH_STEPS (default 20),
 //! LBM_BENCH_REPS (default 3). LBM_BENCH_PSM set: also the fluid step of the quick collapse

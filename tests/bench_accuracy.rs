@@ -1,13 +1,13 @@
-//! Two points of the accuracy curve of `lbdem bench accuracy drag` (issue 7, CI subset): the
-//! drag on a simple-cubic array of fixed spheres at chi = 0.5 with BGK, f32, the cell
+//! Two points of the accuracy curve of `lbdem bench accuracy drag` (a subset small enough for
+//! CI): the drag on a simple-cubic array of fixed spheres at chi = 0.5 with BGK, f32, the cell
 //! decomposition and eq. 2.10, at d = 6 and d = 8 cells per diameter, against Sangani &
-//! Acrivos (1982) K = 2.8420 (validation.md §2).
+//! Acrivos (1982) K = 2.8420 (docs/validation.md, "Drag on a simple-cubic array of spheres").
 //!
 //! tau = 0.8 (the bench default, [`DRAG_TAU`]): with eq. 2.10 the IMB sphere acts smaller than
-//! its nominal radius, the more so the larger tau (the coupling engineer measured K = 2.470,
-//! -13%, at tau = 1 and d = 8, against 2.630, -7.5%, at tau = 0.8). Issue 5 asks for 10% at
-//! d = 8 "at tau near 1"; 0.8 is the largest of the measured values that meets it with margin,
-//! and it is near the paper's 0.875.
+//! its nominal radius, the more so the larger tau (measured on 2026-12-13: K = 2.470, -13%, at
+//! tau = 1 and d = 8, against 2.630, -7.5%, at tau = 0.8). The accuracy target is 10% at d = 8
+//! "at tau near 1"; 0.8 is the largest of the measured values that meets it with margin, and it
+//! is near the paper's 0.875.
 
 use lbdem::coupling::{BWeight, SolidFractionMethod};
 use lbdem::job::bench_accuracy::{
@@ -54,7 +54,8 @@ fn drag_error_shrinks_with_resolution_and_meets_issue_5_at_d8() {
         );
         results.push(r);
     }
-    // Issue 5: within 10% at d = 8. The IMB sphere under-predicts the drag (acts smaller).
+    // The accuracy target: within 10% at d = 8. The IMB sphere under-predicts the drag (acts
+    // smaller).
     let e8 = results[1].rel_error;
     assert!(e8 < 0.0 && e8.abs() < 0.10, "d = 8: {e8}");
     // The error shrinks as d grows.

@@ -1,4 +1,4 @@
-//! `lbdem bench collapse` (issue 7 item 2): variants of a collapse job against resolution and DEM
+//! `lbdem bench collapse`: variants of a collapse job against resolution and DEM
 //! sub-steps run through the ordinary runner, share one parent, and are tabulated.
 
 mod common;

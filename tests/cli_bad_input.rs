@@ -1,5 +1,5 @@
 //! Bad input through the command line: exit 2, a message naming the key and line, nothing
-//! written (issue 2). The full catalogue of malformed jobs is in tests/job_spec.rs at library
+//! written. The full catalogue of malformed jobs is in tests/job_spec.rs at library
 //! level; these check the end-to-end contract.
 
 mod common;

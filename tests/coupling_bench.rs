@@ -91,7 +91,7 @@ fn coupling_time_table() {
     }
 }
 
-/// Per-step times on the quick-collapse-like packing and the issue's 8 and 20 cells per
+/// Per-step times on the quick-collapse-like packing and at 8 and 20 cells per
 /// diameter (fewer grains than the paper's at 8 and 20 cells/d, in a tank scaled with them, so
 /// the lattice fits this machine; the covered fraction stays the paper's).
 #[test]
@@ -203,8 +203,9 @@ fn profile_quick_phase() {
     );
 }
 
-/// Issue 5's performance numbers in one interleaved run: per fluid step, the coupling (build,
-/// forces, extra cost of the solid collision) against the plain fluid step, and the DEM
+/// The coupling's cost against its target (at most 50 % of the fluid step) in one interleaved
+/// run: per fluid step, the coupling (build, forces, extra cost of the solid collision) against
+/// the plain fluid step, and the DEM
 /// sub-steps, for the quick-collapse-like packing and paper-like packings at 8 and 20 cells
 /// per diameter (`cargo test --release --test coupling_bench coupled_step_table -- --ignored
 /// --nocapture`; COUPLED_REPS sets the repetitions).

@@ -1,7 +1,8 @@
 //! The coupling with the fluid kernel: drag on a simple-cubic array of fixed spheres against
-//! Sangani & Acrivos (validation.md §2), torque on a rotating sphere against 8 pi mu a^3 omega,
+//! Sangani & Acrivos (docs/validation.md, "Drag on a simple-cubic array of spheres"), torque on a
+//! rotating sphere against 8 pi mu a^3 omega,
 //! the sign and mirror symmetry of the force, and exact momentum conservation of fluid plus
-//! particle in a periodic box (issue 5).
+//! particle in a periodic box.
 
 use lbdem::coupling::bench::unit_lattice;
 use lbdem::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
@@ -10,7 +11,8 @@ use lbdem::units::FluidUnits;
 use nalgebra::Vector3;
 use std::f64::consts::PI;
 
-/// Sangani & Acrivos (1982) eq. 60 coefficients (validation.md §2).
+/// Sangani & Acrivos (1982) eq. 60 coefficients (docs/validation.md, "Drag on a simple-cubic
+/// array of spheres").
 const SA_Q: [f64; 31] = [
     1.000000, 1.418649, 2.012564, 2.331523, 2.564809, 2.584787, 2.873609, 3.340163, 3.536763,
     3.504092, 3.253622, 2.689757, 2.037769, 1.809341, 1.877347, 1.534685, 0.9034708, 0.2857896,
@@ -105,13 +107,13 @@ fn array_drag(d: f64, chi: f64, collision: Collision, tau: f64, cp: CouplingPara
 
 #[test]
 fn drag_on_simple_cubic_array() {
-    // Measured with this code (d = cells per diameter, chi = 0.5, K_ref = 2.8420; f64, cell
-    // decomposition n = 8; the solid collision of lbm::kernel::psm_correct):
+    // Measured on 2026-12-13 (d = cells per diameter, chi = 0.5, K_ref = 2.8420; f64, cell
+    // decomposition n = 8; the solid collision of lbm::kernel::psm_pair):
     //   eq. 2.10, BGK tau = 0.8: d = 8: 2.636 (-7.2%)
     //   eq. 2.10, TRT tau = 0.8: d = 8: 2.578 (-9.3%)
     //   eq. 2.10, BGK tau = 1:   d = 6: 2.247 (-21%), d = 8: 2.479 (-12.8%)
     //   B = eps,  BGK tau = 1:   d = 8: 2.741 (-3.5%); TRT tau = 1: d = 8: 2.776 (-2.3%)
-    // At tau near 1 eq. 2.10 misses issue 5's 10% at d = 8 and B = eps meets it (and 5% at
+    // At tau near 1 eq. 2.10 misses the 10% target at d = 8 and B = eps meets it (and 5% at
     // d = 16: +1.5% BGK, +2.0% TRT, `lbdem bench accuracy drag --tau 1 --d 16`, f32). The IMB
     // sphere acts slightly smaller than its nominal radius with eq. 2.10, more so at larger
     // tau; the error falls with resolution.

@@ -1,5 +1,5 @@
 //! Coupling geometry without a fluid: solid fractions, B weights, solid velocity, CSR layout,
-//! capping of shared cells, periodic wrap, determinism and the force reduction (issue 5).
+//! capping of shared cells, periodic wrap, determinism and the force reduction.
 
 use lbdem::coupling::{
     auto_substeps, b_weight, BWeight, Coupling, CouplingParams, SolidFractionMethod,
@@ -85,7 +85,7 @@ fn check_csr(psm: &PartialSolid, ncells_total: usize) {
 fn volume_sum_within_one_percent() {
     // Sum of eps over the cells vs 4/3 pi R^3, 40 random centres per radius. The sub-sampled
     // cell decomposition with n = 8 resolves 1/512 of a cell; the linear estimate is unbiased
-    // on average by construction (module docs) and its per-position scatter is what we bound.
+    // on average by construction (module docs) and its per-position scatter is what is bounded.
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let n = [24, 24, 24];
     for method in [

@@ -1,10 +1,10 @@
-//! Mass of the fluid around a fixed sphere in a body-force-driven flow (issue 5 defect).
+//! Mass of the fluid around a fixed sphere in a body-force-driven flow.
 //!
 //! With the paper's non-equilibrium bounce-back (eq. 2.11) the fluid lost mass into the cells
 //! wholly covered by the sphere (B = 1) at a constant rate, quadratic in the flow speed
 //! (measured before the fix, f64, this set-up: fluid mass -1.44e-6 relative after 4,000 steps
 //! at G = 1e-5, -4.97e-6 at G = 2e-5, and still falling linearly). The bounce-back solid
-//! collision of `lbm::kernel::psm_correct` keeps it constant after the start-up transient.
+//! collision of `lbm::kernel::psm_pair` keeps it constant after the start-up transient.
 
 use lbdem::coupling::bench::unit_lattice;
 use lbdem::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};

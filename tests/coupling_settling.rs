@@ -1,5 +1,5 @@
 //! A sphere settling under its buoyant weight in a closed box reaches a steady speed, and that
-//! speed converges as the resolution grows (issue 5). The particle is advanced by a small
+//! speed converges as the resolution grows. The particle is advanced by a small
 //! explicit integrator, one step per fluid step, with the hydrodynamic force of eq. 2.12.
 
 use lbdem::coupling::{Coupling, CouplingParams};

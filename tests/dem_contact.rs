@@ -1,5 +1,6 @@
 //! Hertz contact against the analytic solutions of Chung & Ooi (2011), Granular Matter 13,
-//! tests 1-3 (validation.md §3), and the tangential spring's elastic unloading.
+//! tests 1-3 (docs/validation.md, "Hertz contact" and "Restitution"), and the tangential
+//! spring's elastic unloading.
 
 use lbdem::dem::{Dem, DemDomain, DemParams, Material, Particles};
 use nalgebra::Vector3;
@@ -25,7 +26,7 @@ fn params(dt_s: f64, materials: Vec<Material>) -> DemParams {
     }
 }
 
-/// Analytic elastic impact (validation.md §3): (delta_max, F_max, t_c).
+/// Analytic elastic impact (docs/validation.md, "Hertz contact"): (delta_max, F_max, t_c).
 fn analytic(e_star: f64, r_star: f64, m_star: f64, v: f64) -> (f64, f64, f64) {
     let delta = (15.0 * m_star * v * v / (16.0 * e_star * r_star.sqrt())).powf(0.4);
     let f = 4.0 / 3.0 * e_star * r_star.sqrt() * delta.powf(1.5);
@@ -82,7 +83,8 @@ fn close(name: &str, got: f64, want: f64, rel: f64) {
 
 #[test]
 fn chung_ooi_test1_sphere_sphere() {
-    // Glass and limestone, R = 10 mm, +-10 m/s (relative 20 m/s). Table values of validation.md.
+    // Glass and limestone, R = 10 mm, +-10 m/s (relative 20 m/s). Table values of Chung & Ooi
+    // (docs/validation.md, "Hertz contact").
     let cases = [
         (4.8e10, 0.20, 2800.0, 2.7411e-4, 10697.0, 4.0340e-5),
         (2.0e10, 0.25, 2500.0, 3.6830e-4, 7108.2, 5.4201e-5),
@@ -185,7 +187,7 @@ fn chung_ooi_test2_sphere_rigid_plane() {
 #[test]
 fn chung_ooi_test3_restitution() {
     // R = 2.5 mm at 3.9 m/s onto a rigid plane, friction 0. The normal force is not clamped at
-    // zero, so the realised rebound ratio is the input e (validation.md §3).
+    // zero, so the realised rebound ratio is the input e (docs/validation.md, "Restitution").
     for (e, nu, rho) in [(3.8e11, 0.23, 4000.0), (1.0e11, 0.25, 7000.0)] {
         for restitution in [0.2, 0.4, 0.6, 0.8, 1.0] {
             let (_, rebound) = wall_impact(2.5e-3, e, nu, rho, restitution, 3.9, 2000.0);

@@ -1,4 +1,5 @@
-//! Derived parameters of jobs against hand-computed values (DESIGN §2, validation.md §4-5), the
+//! Derived parameters of jobs against hand-computed values (docs/design.md, "Units";
+//! docs/validation.md, "Rayleigh time" and "The paper's column collapse"), the
 //! sum types, durations, fork merging and the check warnings.
 
 use std::path::Path;
@@ -57,7 +58,7 @@ fn paper_collapse_derived_parameters() {
     let dem = scene.dem.unwrap();
     assert_eq!(dem.substeps, 100);
     assert!(rel(dem.dt_s, dt / 100.0) < 1e-12);
-    // validation.md §4: dt_R = 3.42e-6 s for the paper's grains.
+    // dt_R = 3.42e-6 s for the paper's grains (docs/validation.md, "Rayleigh time").
     assert!((dem.rayleigh_time_s - 3.42e-6).abs() < 0.01e-6);
     let p = scene.particles.as_ref().unwrap();
     assert_eq!(p.materials[0].friction, 0.4);

@@ -1,6 +1,7 @@
 //! Channel flows between halfway bounce-back walls against their exact solutions
-//! (validation.md §1.1): body-force Poiseuille flow with the slip F (16 Lambda - 3)/(24 nu),
-//! TRT at Lambda = 3/16 exact, and Couette flow with a moving wall exact.
+//! (docs/validation.md, "Poiseuille flow between halfway bounce-back walls" and "Couette flow"):
+//! body-force Poiseuille flow with the slip F (16 Lambda - 3)/(24 nu), TRT at Lambda = 3/16
+//! exact, and Couette flow with a moving wall exact.
 
 use lbdem::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision};
 
@@ -75,7 +76,7 @@ fn slip_check(p: FluidParams, lambda: f64) {
 
 #[test]
 fn poiseuille_bgk_tau_0_6_slip() {
-    // validation.md example: H = 12, F = 1e-6, tau = 0.6 -> slip -3.550e-6.
+    // The reference example: H = 12, F = 1e-6, tau = 0.6 -> slip -3.550e-6.
     let p = params(0.6, Collision::Bgk);
     let lambda = (0.6f64 - 0.5).powi(2);
     let slip = F * (16.0 * lambda - 3.0) / (24.0 * p.nu());

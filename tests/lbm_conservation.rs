@@ -91,7 +91,7 @@ fn f32_matches_f64() {
 
 #[test]
 fn guard_stops_unstable_run_before_non_finite() {
-    // tau = 0.5001 with lattice speed 0.3 (issue 4): BGK is linearly unstable here. The flow
+    // tau = 0.5001 with lattice speed 0.3: BGK is linearly unstable here. The flow
     // starts just below the speed limit (0.28 plus a small transverse perturbation) so that the
     // guard has to catch the growth, not the initial condition.
     let grid = Grid {

@@ -1,4 +1,5 @@
-//! Viscosity from decaying flows converges at second order in 1/N (validation.md §1.2):
+//! Viscosity from decaying flows converges at second order in 1/N (docs/validation.md,
+//! "Decaying shear wave and Taylor-Green vortex"):
 //! a shear wave u_x = U sin(k y) (decay exp(-nu k^2 t)) and a 2-D Taylor-Green vortex
 //! (decay exp(-2 nu k^2 t)), N = 16, 32, 64, tau = 0.6 and 0.8, BGK, f64.
 
@@ -10,7 +11,7 @@ const U: f64 = 0.01;
 /// Relative error of the viscosity measured from the decay of the mode amplitude between t1
 /// and t2 = T (T one e-folding time), in an N x N periodic box. The shear wave is measured from
 /// t1 = T/4 (after the initial layer of the equilibrium start); the Taylor-Green vortex from
-/// t1 = 0, as validation.md's reference errors are (its late-time error has a near-cancelling
+/// t1 = 0, as the reference errors are (its late-time error has a near-cancelling
 /// 1/N^2 term at tau = 0.6 that falls to the compressibility floor by N = 64).
 fn viscosity_error(n: usize, tau: f64, tgv: bool) -> f64 {
     let grid = if tgv {

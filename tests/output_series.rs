@@ -1,5 +1,5 @@
 //! series.csv: columns from the scene, exact round trip of values, and resume trimming so that
-//! each output time appears exactly once after any number of resumes (issue 2 item 9).
+//! each output time appears exactly once after any number of resumes.
 
 use lbdem::output::series::{format_value, read_series, SeriesLayout, SeriesWriter};
 use lbdem::output::OutputError;

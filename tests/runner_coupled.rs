@@ -1,4 +1,4 @@
-//! Bitwise resume and thread independence of a coupled (fluid + particles) run (issue 2): grains
+//! Bitwise resume and thread independence of a coupled (fluid + particles) run: grains
 //! settling through a fluid, stopped with `--until` and resumed, against one straight run.
 
 mod common;

@@ -1,4 +1,4 @@
-//! Crash safety (issue 2): kill -9 at random moments never leaves a loadable partial checkpoint
+//! Crash safety: kill -9 at random moments never leaves a loadable partial checkpoint
 //! and the resumed run ends bitwise where the uninterrupted one ends; corrupt or truncated
 //! checkpoints are detected and skipped; a second runner on a busy folder exits at once.
 

@@ -1,4 +1,4 @@
-//! Forks and spring history through the command line (issue 2 items 7 and the spring test):
+//! Forks and spring history through the command line:
 //! a fork runs its parent first, restarts its time at 0 and records its lineage; two forks share
 //! one parent; a fork may not change the domain; a sliding contact's spring survives a
 //! checkpoint bitwise.

@@ -1,4 +1,4 @@
-//! Bitwise resume (issue 2): a run stopped by SIGTERM or `--until` and resumed ends with the
+//! Bitwise resume: a run stopped by SIGTERM or `--until` and resumed ends with the
 //! same state_hash as an uninterrupted run; thread count does not change the result; series.csv
 //! holds each output time exactly once after any number of resumes.
 

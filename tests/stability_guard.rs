@@ -1,4 +1,4 @@
-//! The guards stop a run cleanly (issue 7 item 3): `lbdem run` exits 3 with the guard's
+//! The guards stop a run cleanly: `lbdem run` exits 3 with the guard's
 //! message naming the step and the cell (fluid) or the particles (DEM), the last good
 //! checkpoint is kept, and no checkpoint or series.csv value is non-finite.
 //!
