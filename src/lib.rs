@@ -21,6 +21,6 @@ pub mod observe;
 pub mod output;
 pub mod run;
 pub mod scene;
-pub mod state;
+pub mod sim;
 pub mod testing;
 pub mod units;

@@ -270,7 +270,7 @@ fn coupled_step_table() {
 fn quick_collapse_breakdown() {
     use lbdem::coupling::Coupling;
     use lbdem::lbm::PartialSolid;
-    use lbdem::state::{Model, State};
+    use lbdem::sim::{Model, State};
     use std::path::Path;
     use std::time::Instant;
     let env = |k: &str, d: &str| std::env::var(k).unwrap_or_else(|_| d.to_string());

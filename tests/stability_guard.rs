@@ -16,7 +16,7 @@ mod common;
 
 use lbdem::checkpoint::Checkpoint;
 use lbdem::lbm::RawDistributions;
-use lbdem::state::State;
+use lbdem::sim::State;
 use std::path::Path;
 
 const CHANNEL: &str = r#"name = "channel"

@@ -164,7 +164,7 @@ fn grains(path: &Path, bx: [f64; 4]) -> Result<BoxGrains, AccuracyError> {
     let ck = Checkpoint::open(path)
         .and_then(|c| c.verify().map(|_| c))
         .map_err(|e| bad(e.to_string()))?;
-    let state = crate::state::State::from_checkpoint_any(&ck).map_err(|e| bad(e.to_string()))?;
+    let state = crate::sim::State::from_checkpoint_any(&ck).map_err(|e| bad(e.to_string()))?;
     let dem = state
         .dem
         .as_ref()

@@ -73,6 +73,7 @@
 mod folder;
 mod hash;
 pub mod shuffle;
+pub mod state;
 
 pub use folder::{
     checkpoint_file_name, is_temp_file_name, list_checkpoints, newest_valid, newest_valid_report,
@@ -111,20 +112,7 @@ fn bincode_config() -> bincode::config::Configuration {
     bincode::config::standard()
 }
 
-/// Where a forked run came from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Lineage {
-    /// [`Checkpoint::file_hash`] of the parent checkpoint.
-    pub parent_hash: u64,
-    /// Path of the parent checkpoint as it was when the fork started.
-    pub parent_path: String,
-    /// Job name recorded in the parent's header.
-    pub parent_job_name: String,
-    /// Step and time of the parent checkpoint.
-    pub parent_step: u64,
-    /// Simulated time of the parent checkpoint, counted from the parent's own start (s).
-    pub parent_time_s: f64,
-}
+pub use crate::sim::Lineage;
 
 /// Metadata at the front of every checkpoint, readable without decoding any section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -65,7 +65,7 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
             eprintln!("error: {}: {e}", file.display());
             return exit::FAILURE;
         }
-        let state = match crate::state::State::from_checkpoint_any(&ck) {
+        let state = match crate::sim::State::from_checkpoint_any(&ck) {
             Ok(s) => s,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -99,7 +99,7 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
     let recomputed = verify
         .as_ref()
         .ok()
-        .and_then(|_| crate::state::State::from_checkpoint_any(&ck).ok())
+        .and_then(|_| crate::sim::State::from_checkpoint_any(&ck).ok())
         .map(|s| s.state_hash());
     let h = ck.header();
     if json {

@@ -1,5 +1,5 @@
 //! The batch runner: the job file (schema, validation, fork resolution), the run folder, the
-//! lock, signals, schedules, progress, and the run loop that drives a [`crate::state::State`].
+//! lock, signals, schedules, progress, and the run loop that drives a [`crate::sim::State`].
 //!
 //! `job` is the only layer that reads job files and writes run folders; it turns a job into a
 //! [`crate::scene::Scene`] and hands the physics plain data.

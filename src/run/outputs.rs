@@ -7,7 +7,7 @@ use crate::output::series::{SeriesLayout, SeriesWriter};
 use crate::output::vtk::{self, DataArray, PvdCollection, PvdEntry, Values};
 use crate::run::folder::RunFolder;
 use crate::scene::Scene;
-use crate::state::{Model, State};
+use crate::sim::{Model, State};
 use std::path::Path;
 
 /// Times (s) of the paper's Fig. 2 snapshots.
@@ -423,7 +423,7 @@ fn xy_displacement(state: &State, missing: f64) -> Vec<f64> {
 }
 
 /// Solid fraction from the summed weight B of a cell (inverse of eq. 2.10, or B = eps).
-fn eps_from_b(b: f64, fm: &crate::state::FluidModel) -> f64 {
+fn eps_from_b(b: f64, fm: &crate::sim::FluidModel) -> f64 {
     match fm.coupling.b_weight {
         crate::coupling::BWeight::Epsilon => b,
         crate::coupling::BWeight::NobleTorczynski => {

@@ -1,7 +1,7 @@
 //! Progress on stderr: a bar on a terminal (simulated time, ETA, speeds), plain periodic log
 //! lines otherwise (batch logs).
 
-use crate::state::{Model, State};
+use crate::sim::{Model, State};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};

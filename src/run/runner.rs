@@ -1,7 +1,7 @@
 //! The batch runner: turns job files into runs, with resume, fork, schedules, signals and
 //! exit codes (DESIGN §4-7).
 //!
-//! The runner never touches a distribution function: it drives [`crate::state::State`]
+//! The runner never touches a distribution function: it drives [`crate::sim::State`]
 //! through `advance`, asks it for observations and checkpoint sections, and decides *when*
 //! things happen. All schedules are in integer steps (time = step x dt), so a resumed run hits
 //! exactly the same output and checkpoint steps as an uninterrupted one.
@@ -11,7 +11,7 @@ use crate::cli::{exit, RunArgs};
 use crate::run::folder::RunFolder;
 use crate::run::progress::Progress;
 use crate::run::signals::StopSignals;
-use crate::state::{Model, State};
+use crate::sim::{Model, State};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};

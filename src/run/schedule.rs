@@ -65,7 +65,7 @@ impl Schedule {
 
 impl Schedule {
     /// The schedule of a job: its `[checkpoint]` and `[output]` tables over the model's step.
-    pub fn from_job(spec: &crate::job::spec::JobSpec, model: &crate::state::Model) -> Self {
+    pub fn from_job(spec: &crate::job::spec::JobSpec, model: &crate::sim::Model) -> Self {
         let dt = model.dt_s;
         let end_s = model.end_step as f64 * dt;
         // Without `series_every`, about 500 rows over the run.

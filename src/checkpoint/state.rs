@@ -1,0 +1,192 @@
+//! The checkpoint encoding of a [`State`]: one section per state component, the fluid's
+//! distributions as raw arrays, and the state hash over the same data in the same order.
+
+use crate::checkpoint::{Checkpoint, CheckpointError, StateHasher, WriteStats};
+use crate::dem::Dem;
+use crate::lbm::{Fluid, Grid};
+use crate::sim::{Clock, Lineage, Model, ObserverState, PendingInsert, Stage, State, StateError};
+use serde::{Deserialize, Serialize};
+
+/// Fluid state metadata stored next to the raw distributions in a checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct FluidMeta {
+    grid: Grid,
+    precision: crate::lbm::Precision,
+    steps_done: u64,
+    obstacles: Option<Vec<bool>>,
+}
+
+/// Checkpoint section names (one per state component).
+mod section {
+    pub const CLOCK: &str = "clock";
+    pub const STAGE: &str = "stage";
+    pub const OBSERVERS: &str = "observers";
+    pub const LINEAGE: &str = "lineage";
+    pub const DEPOSITION: &str = "deposition";
+    pub const DEM: &str = "dem";
+    pub const FLUID_META: &str = "fluid_meta";
+    pub const FLUID_F32: &str = "fluid_f32";
+    pub const FLUID_F64: &str = "fluid_f64";
+}
+
+impl State {
+    /// Hash of all evolving state in a fixed order (xxh3-64): clock, stage, observers, DEM
+    /// (particles, contacts with springs, walls), fluid metadata and every distribution.
+    pub fn state_hash(&self) -> u64 {
+        let mut h = StateHasher::new();
+        // Encoding these plain-data types cannot fail; an error would only drop a piece.
+        let _ = h.serde(&self.clock);
+        let _ = h.serde(&self.stage);
+        let _ = h.serde(&self.observers);
+        let _ = h.serde(&(&self.pending, self.settle_from_step));
+        if let Some(d) = &self.dem {
+            let _ = h.serde(d);
+        }
+        if let Some(f) = &self.fluid {
+            let _ = h.serde(&fluid_meta(f));
+            match f.raw() {
+                crate::lbm::RawDistributions::F32(d) => h.f32_parts(&d.parts()),
+                crate::lbm::RawDistributions::F64(d) => h.f64_parts(&d.parts()),
+            }
+        }
+        h.finish()
+    }
+
+    /// Write the whole state as a checkpoint (atomically).
+    pub fn write_checkpoint(
+        &self,
+        path: &std::path::Path,
+        job_name: &str,
+        job_text: &str,
+    ) -> Result<WriteStats, CheckpointError> {
+        use crate::checkpoint::{CheckpointWriter, Header, WriteOptions};
+        let mut header = Header::new(job_name, self.clock.step, self.clock.time_s());
+        header.lineage_time_s = self.clock.lineage_time_s();
+        header.lineage = self.lineage.clone();
+        header.job_text = job_text.to_string();
+        header.state_hash = self.state_hash();
+        if let Some(f) = &self.fluid {
+            header.extra.push((
+                "grid".into(),
+                format!("{} x {} x {}", f.grid().n[0], f.grid().n[1], f.grid().n[2]),
+            ));
+            header.extra.push((
+                "precision".into(),
+                format!("{:?}", f.precision()).to_lowercase(),
+            ));
+        }
+        if let Some(d) = &self.dem {
+            header
+                .extra
+                .push(("particles".into(), d.particles.len().to_string()));
+            header
+                .extra
+                .push(("contacts".into(), d.contacts.pairs.len().to_string()));
+        }
+        header
+            .extra
+            .push(("stage".into(), format!("{:?}", self.stage)));
+        let mut w = CheckpointWriter::new(header);
+        w.add_serde(section::CLOCK, &self.clock)?;
+        w.add_serde(section::STAGE, &self.stage)?;
+        w.add_serde(section::OBSERVERS, &self.observers)?;
+        w.add_serde(section::LINEAGE, &self.lineage)?;
+        w.add_serde(section::DEPOSITION, &(&self.pending, self.settle_from_step))?;
+        if let Some(d) = &self.dem {
+            w.add_serde(section::DEM, d)?;
+        }
+        if let Some(f) = &self.fluid {
+            w.add_serde(section::FLUID_META, &fluid_meta(f))?;
+            match f.raw() {
+                crate::lbm::RawDistributions::F32(d) => {
+                    w.add_f32_parts(section::FLUID_F32, d.parts().to_vec())
+                }
+                crate::lbm::RawDistributions::F64(d) => {
+                    w.add_f64_parts(section::FLUID_F64, d.parts().to_vec())
+                }
+            }
+        }
+        w.write_atomic(path, &WriteOptions::default())
+    }
+
+    /// Restore a state from a verified checkpoint, for any job (used for fork parents and
+    /// `inspect`).
+    pub fn from_checkpoint_any(ck: &Checkpoint) -> Result<Self, StateError> {
+        let err = |e: CheckpointError| StateError::Checkpoint(e.to_string());
+        let clock: Clock = ck.read_serde(section::CLOCK).map_err(err)?;
+        let stage: Stage = ck.read_serde(section::STAGE).map_err(err)?;
+        let observers: ObserverState = ck.read_serde(section::OBSERVERS).map_err(err)?;
+        let lineage: Option<Lineage> = ck.read_serde(section::LINEAGE).map_err(err)?;
+        let dem: Option<Dem> = match ck.section(section::DEM) {
+            Some(_) => Some(ck.read_serde(section::DEM).map_err(err)?),
+            None => None,
+        };
+        let fluid = match ck.section(section::FLUID_META) {
+            Some(_) => {
+                let meta: FluidMeta = ck.read_serde(section::FLUID_META).map_err(err)?;
+                let raw = match meta.precision {
+                    crate::lbm::Precision::F32 => {
+                        crate::lbm::RawOwned::F32(ck.read_f32(section::FLUID_F32).map_err(err)?)
+                    }
+                    crate::lbm::Precision::F64 => {
+                        crate::lbm::RawOwned::F64(ck.read_f64(section::FLUID_F64).map_err(err)?)
+                    }
+                };
+                Some(
+                    Fluid::from_raw(
+                        meta.grid,
+                        meta.precision,
+                        meta.steps_done,
+                        meta.obstacles,
+                        raw,
+                    )
+                    .map_err(|e| StateError::Checkpoint(e.to_string()))?,
+                )
+            }
+            None => None,
+        };
+        let (pending, settle_from_step): (Option<PendingInsert>, u64) =
+            ck.read_serde(section::DEPOSITION).map_err(err)?;
+        let mut s = Self::assemble(clock, stage, dem, fluid, observers);
+        s.lineage = lineage;
+        s.pending = pending;
+        s.settle_from_step = settle_from_step;
+        Ok(s)
+    }
+
+    /// Restore a state for this job's model, checking that it fits (same lattice, same step).
+    pub fn from_checkpoint(ck: &Checkpoint, model: &Model) -> Result<Self, StateError> {
+        let mut s = Self::from_checkpoint_any(ck)?;
+        if (s.clock.dt_s - model.dt_s).abs() > 1e-12 * model.dt_s {
+            return Err(StateError::Checkpoint(format!(
+                "the checkpoint's step is {} s but the job's is {} s; the job changed since it was written (use --fresh or a new name)",
+                s.clock.dt_s, model.dt_s
+            )));
+        }
+        s.clock.dt_s = model.dt_s;
+        match (&s.fluid, &model.fluid) {
+            (Some(f), Some(fm)) if *f.grid() == fm.grid && f.precision() == fm.precision => {}
+            (None, None) => {}
+            _ => {
+                return Err(StateError::Checkpoint(
+                    "the checkpoint's fluid does not match the job's".into(),
+                ))
+            }
+        }
+        if s.dem.is_some() != model.dem.is_some() {
+            return Err(StateError::Checkpoint(
+                "the checkpoint's particles do not match the job's".into(),
+            ));
+        }
+        Ok(s)
+    }
+}
+
+fn fluid_meta(f: &Fluid) -> FluidMeta {
+    FluidMeta {
+        grid: *f.grid(),
+        precision: f.precision(),
+        steps_done: f.steps_done(),
+        obstacles: f.obstacles().map(|o| o.to_vec()),
+    }
+}
