@@ -27,7 +27,6 @@
 //! All physics calls are the library's; this file only sets cases up, times them and writes
 //! CSV, Markdown and PNG.
 
-use crate::cli::exit;
 use crate::coupling::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use crate::lbm::{Collision, Fluid, FluidParams, Grid, PartialSolid, Precision, StabilityLimits};
 use crate::output::plot::{pareto_front, plot_xy, Curve, XyPlot};
@@ -962,27 +961,12 @@ pub fn write_precision(out: &Path, results: &[PrecisionResult]) -> Result<(), Ac
     Ok(())
 }
 
-/// Run `lbdem bench accuracy`; returns the exit code.
-pub fn run(args: &Args, out: &Path) -> i32 {
-    let res = match &args.which {
+/// Run `lbdem bench accuracy`.
+pub fn run(args: &Args, out: &Path) -> Result<(), AccuracyError> {
+    match &args.which {
         Which::Drag(a) => run_drag(a, out),
         Which::Precision(a) => run_precision(a, out),
         Which::Permeability(a) => crate::bench::permeability::run(a, out),
-    };
-    match res {
-        Ok(()) => exit::OK,
-        Err(e @ AccuracyError::Invalid(_)) => {
-            eprintln!("error: {e}");
-            exit::INVALID
-        }
-        Err(e @ AccuracyError::Unstable(_)) => {
-            eprintln!("error: {e}");
-            exit::UNSTABLE
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            exit::FAILURE
-        }
     }
 }
 

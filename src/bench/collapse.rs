@@ -16,7 +16,7 @@
 //! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
 //! across such restarts.
 
-use crate::cli::exit;
+use crate::bench::BenchError;
 use crate::output::plot::{plot_pore_pressure, plot_runout, Curve};
 use crate::output::series::read_series;
 use crate::output::summary::{summarize, CollapseSeries};
@@ -359,47 +359,37 @@ fn wall_file(runs_dir: &Path, name: &str) -> PathBuf {
 }
 
 /// Run the study; returns the exit code.
-pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
+pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     let subs: Vec<SubstepsChoice> = if args.dem_substeps.is_empty() {
         vec![SubstepsChoice::Job]
     } else {
-        match args
-            .dem_substeps
+        args.dem_substeps
             .iter()
             .map(|s| SubstepsChoice::parse(s))
             .collect::<Result<Vec<_>, _>>()
-        {
-            Ok(v) => v,
-            Err(e) => {
-                eprintln!("error: {e}");
-                return exit::INVALID;
-            }
-        }
+            .map_err(|e| BenchError::Invalid(vec![e]))?
     };
     if let Some(c) = args
         .cells_per_diameter
         .iter()
         .find(|c| !(c.is_finite() && **c >= 2.0))
     {
-        eprintln!("error: --cells-per-diameter {c}: at least 2");
-        return exit::INVALID;
+        return Err(BenchError::Invalid(vec![format!(
+            "--cells-per-diameter {c}: at least 2"
+        )]));
     }
     if let Some(e) = args.end.filter(|e| !(e.is_finite() && *e > 0.0)) {
-        eprintln!("error: --end {e}: a positive time in seconds");
-        return exit::INVALID;
+        return Err(BenchError::Invalid(vec![format!(
+            "--end {e}: a positive time in seconds"
+        )]));
     }
     let cpds: Vec<Option<f64>> = if args.cells_per_diameter.is_empty() {
         vec![None]
     } else {
         args.cells_per_diameter.iter().map(|&c| Some(c)).collect()
     };
-    let signals = match StopSignals::install() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: cannot install signal handlers: {e}");
-            return exit::FAILURE;
-        }
-    };
+    let signals =
+        StopSignals::install().map_err(BenchError::io("cannot install signal handlers"))?;
     let runs_dir = args.runs.clone().unwrap_or_else(|| out.join("runs"));
     let jobs_dir = out.join("jobs");
     let ctx = RunContext {
@@ -432,10 +422,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
         }
     }
     if !problems.is_empty() {
-        for p in &problems {
-            eprintln!("error: {p}");
-        }
-        return exit::INVALID;
+        return Err(BenchError::Invalid(problems));
     }
     let mut results = Vec::new();
     for (path, name, base, cpd_used, sub, loaded) in &variants {
@@ -448,9 +435,8 @@ pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
             });
             if done {
                 // Shared with an earlier variant or study.
-            } else if let Err(e) = run_job(&parent, &ctx, false, None, &mut Vec::new()) {
-                eprintln!("error: parent {}: {e}", parent.display());
-                return e.exit_code();
+            } else {
+                run_job(&parent, &ctx, false, None, &mut Vec::new())?;
             }
         }
         println!(
@@ -466,11 +452,13 @@ pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
             .and_then(|s| s.trim().parse().ok())
             .unwrap_or(0.0);
         let wall = before + elapsed;
-        let _ = std::fs::write(&wf, format!("{wall}\n"));
+        // The wall time so far, kept so that a study resumed later adds to it.
+        std::fs::write(&wf, format!("{wall}\n"))
+            .map_err(BenchError::io(wf.display().to_string()))?;
         let status = match &outcome {
             Ok((Outcome::Finished, _)) => "finished".to_string(),
             Ok((Outcome::Stopped, _)) => "stopped".to_string(),
-            Err(RunError::Unstable(m)) => format!("unstable: {m}"),
+            Err(e @ RunError::Unstable { .. }) => format!("unstable: {e}"),
             Err(e) => format!("failed: {e}"),
         };
         let r = read_result(
@@ -499,24 +487,19 @@ pub fn run(args: &CollapseArgs, out: &Path) -> i32 {
             break;
         }
     }
-    if let Err(e) = write_results(out, &results) {
-        eprintln!("error: {e}");
-        return exit::FAILURE;
-    }
+    write_results(out, &results)?;
     print!("{}", markdown(&results));
-    exit::OK
+    Ok(())
 }
 
-fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), BenchError> {
+    std::fs::create_dir_all(out).map_err(BenchError::io(out.display().to_string()))?;
     let mut csv = String::new();
     let _ = writeln!(csv, "{COLLAPSE_CSV_HEADER}");
     for r in results {
         let _ = writeln!(csv, "{}", csv_row(r));
     }
-    let w = |name: &str, body: &str| {
-        crate::output::write_atomic(&out.join(name), body.as_bytes()).map_err(|e| e.to_string())
-    };
+    let w = |name: &str, body: &str| crate::output::write_atomic(&out.join(name), body.as_bytes());
     w("collapse.csv", &csv)?;
     w("collapse.md", &markdown(results))?;
     let labels: Vec<String> = results
@@ -534,7 +517,7 @@ fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), String> {
         })
         .collect();
     if !runout.is_empty() {
-        plot_runout(&out.join("runout.png"), &runout, &[]).map_err(|e| e.to_string())?;
+        plot_runout(&out.join("runout.png"), &runout, &[])?;
     }
     let pressure: Vec<Curve<'_>> = results
         .iter()
@@ -548,8 +531,7 @@ fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), String> {
         })
         .collect();
     if !pressure.is_empty() {
-        plot_pore_pressure(&out.join("pore_pressure.png"), &pressure, "at probe 0")
-            .map_err(|e| e.to_string())?;
+        plot_pore_pressure(&out.join("pore_pressure.png"), &pressure, "at probe 0")?;
     }
     println!("(written to {})", out.display());
     Ok(())

@@ -11,8 +11,6 @@ pub mod lbm;
 pub mod permeability;
 pub mod stability;
 
-use crate::cli::exit;
-use std::io::Write;
 use std::path::PathBuf;
 
 /// Arguments of `lbdem bench`.
@@ -103,18 +101,74 @@ pub enum BenchWhich {
     },
 }
 
-fn write_csv(out: &std::path::Path, name: &str, header: &str, rows: &[String]) {
-    if std::fs::create_dir_all(out).is_err() {
-        return;
+/// Why a benchmark failed. The command line maps [`BenchError::Invalid`] (and an invalid job of
+/// a collapse study) to exit 2, an unstable case to 3, everything else to 1.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// The arguments (or a study's job variants) are invalid; one problem per line.
+    #[error("{}", .0.join("\nerror: "))]
+    Invalid(Vec<String>),
+    /// A measured case became unstable where it must not.
+    #[error("{0}")]
+    Unstable(String),
+    /// A run of the study failed.
+    #[error("{0}")]
+    Run(#[from] crate::run::runner::RunError),
+    /// An accuracy study failed.
+    #[error("{0}")]
+    Accuracy(#[from] accuracy::AccuracyError),
+    /// The DEM failed (settling a packing, a timed run).
+    #[error("{0}")]
+    Dem(#[from] crate::dem::DemError),
+    /// A checkpoint could not be read or written.
+    #[error("{}: {source}", .path.display())]
+    Checkpoint {
+        /// The file or folder.
+        path: PathBuf,
+        /// What failed.
+        source: crate::checkpoint::CheckpointError,
+    },
+    /// A plot or result file could not be written.
+    #[error("{0}")]
+    Output(#[from] crate::output::OutputError),
+    /// A result file could not be written.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being written.
+        context: String,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// A measured result contradicts what the benchmark guarantees.
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl BenchError {
+    pub(crate) fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
+        let context = context.into();
+        move |source| BenchError::Io { context, source }
     }
+}
+
+/// Write `rows` under `header` as `out/name`.
+pub(crate) fn write_csv(
+    out: &std::path::Path,
+    name: &str,
+    header: &str,
+    rows: &[String],
+) -> Result<(), BenchError> {
     let path = out.join(name);
-    if let Ok(mut f) = std::fs::File::create(&path) {
-        let _ = writeln!(f, "{header}");
-        for r in rows {
-            let _ = writeln!(f, "{r}");
-        }
-        println!("(written to {})", path.display());
+    let mut text = format!("{header}\n");
+    for r in rows {
+        text.push_str(r);
+        text.push('\n');
     }
+    std::fs::create_dir_all(out)
+        .and_then(|_| std::fs::write(&path, text))
+        .map_err(BenchError::io(path.display().to_string()))?;
+    println!("(written to {})", path.display());
+    Ok(())
 }
 
 /// `NXxNYxNZ`, every axis at least one cell.
@@ -132,85 +186,164 @@ fn parse_grid(v: &str) -> Result<[usize; 3], String> {
     }
 }
 
-/// Run a benchmark; returns the exit code.
-pub fn run(args: &BenchArgs) -> i32 {
+/// Run a benchmark.
+pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
+    let out = args.out.as_path();
     match &args.which {
         BenchWhich::Lbm {
             threads,
             steps,
             reps,
             grid,
-        } => {
-            let grids = match grid {
-                Some(n) => crate::bench::lbm::both_ways(*n),
-                None => crate::bench::lbm::standard_grids(),
-            };
-            let mut rows = Vec::new();
+        } => lbm_table(threads, steps, reps, grid, out),
+        BenchWhich::Checkpoint { n, from } => checkpoint_table(n, from, out),
+        BenchWhich::Accuracy(a) => Ok(crate::bench::accuracy::run(a, out)?),
+        BenchWhich::Stability(a) => crate::bench::stability::run(a, out),
+        BenchWhich::Collapse(a) => crate::bench::collapse::run(a, out),
+        BenchWhich::Dem {
+            threads,
+            steps,
+            reps,
+            grains,
+            cache,
+            liggghts_data,
+        } => dem_table(
+            threads,
+            *steps,
+            *reps,
+            *grains,
+            cache.as_deref(),
+            liggghts_data.as_deref(),
+            out,
+        ),
+        BenchWhich::Coupling {
+            cells_per_diameter,
+            grains,
+        } => coupling_table(cells_per_diameter, *grains, out),
+    }
+}
+
+/// `lbdem bench lbm`: MLUPS of each case next to the roofline measured at each thread count.
+fn lbm_table(
+    threads: &[usize],
+    steps: &u64,
+    reps: &usize,
+    grid: &Option<[usize; 3]>,
+    out: &std::path::Path,
+) -> Result<(), BenchError> {
+    let grids = match grid {
+        Some(n) => crate::bench::lbm::both_ways(*n),
+        None => crate::bench::lbm::standard_grids(),
+    };
+    let mut rows = Vec::new();
+    println!(
+        "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9}",
+        "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
+    );
+    for &t in threads {
+        let bw = crate::bench::lbm::update_bandwidth_gbs(t, 1 << 28, 9);
+        for r in crate::bench::lbm::cases(&grids, &[t], *steps, *reps) {
+            let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
+            let roof = bw * 1e9 / bytes / 1e6;
             println!(
-                "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9}",
-                "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
+                "{:<22} {:>5} {:>7} {:>9.1} {:>8.1} {:>10.1} {:>8.0}%",
+                r.case,
+                format!("{:?}", r.precision).to_lowercase(),
+                r.threads,
+                r.mlups,
+                r.gbytes_s,
+                roof,
+                100.0 * r.mlups / roof
             );
-            for &t in threads {
-                let bw = crate::bench::lbm::update_bandwidth_gbs(t, 1 << 28, 9);
-                for r in crate::bench::lbm::cases(&grids, &[t], *steps, *reps) {
-                    let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
-                    let roof = bw * 1e9 / bytes / 1e6;
-                    println!(
-                        "{:<22} {:>5} {:>7} {:>9.1} {:>8.1} {:>10.1} {:>8.0}%",
-                        r.case,
-                        format!("{:?}", r.precision).to_lowercase(),
-                        r.threads,
-                        r.mlups,
-                        r.gbytes_s,
-                        roof,
-                        100.0 * r.mlups / roof
-                    );
+            rows.push(format!(
+                "{},{:?},{},{},{},{},{}",
+                r.case, r.precision, r.threads, r.mlups, r.gbytes_s, bw, roof
+            ));
+        }
+    }
+    write_csv(
+        out,
+        "lbm.csv",
+        "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups",
+        &rows,
+    )
+}
+
+/// `lbdem bench checkpoint`: write and read throughput and ratio, synthetic and real states.
+fn checkpoint_table(
+    n: &usize,
+    from: &Option<PathBuf>,
+    out: &std::path::Path,
+) -> Result<(), BenchError> {
+    let dims = [*n, *n, *n];
+    let dir = tempfile_dir().map_err(BenchError::io("scratch folder"))?;
+    let mut rows = Vec::new();
+    for (label, data) in [
+        (
+            "fluid at rest",
+            crate::testing::fluid::fluid_at_rest(dims, 1),
+        ),
+        (
+            "fluid in motion",
+            crate::testing::fluid::fluid_in_motion(dims, 1),
+        ),
+    ] {
+        let f32s = crate::testing::fluid::to_f32(&data);
+        let arrays = [(
+            "fluid_f32",
+            crate::bench::checkpoint::BenchArray::F32(&f32s),
+        )];
+        let res = crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3).map_err(|source| {
+            BenchError::Checkpoint {
+                path: dir.clone(),
+                source,
+            }
+        })?;
+        {
+            {
+                println!("{label} ({} cells, f32):", n * n * n);
+                println!("{}", crate::bench::checkpoint::format_results(&res));
+                for r in res {
                     rows.push(format!(
-                        "{},{:?},{},{},{},{},{}",
-                        r.case, r.precision, r.threads, r.mlups, r.gbytes_s, bw, roof
+                        "{label},{},{},{},{},{},{}",
+                        r.shuffle, r.raw_bytes, r.stored_bytes, r.ratio, r.write_mb_s, r.read_mb_s
                     ));
                 }
             }
-            write_csv(
-                &args.out,
-                "lbm.csv",
-                "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups",
-                &rows,
-            );
-            exit::OK
         }
-        BenchWhich::Checkpoint { n, from } => {
-            let dims = [*n, *n, *n];
-            let dir = match tempfile_dir() {
-                Ok(d) => d,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return exit::FAILURE;
-                }
-            };
-            let mut rows = Vec::new();
-            for (label, data) in [
-                (
-                    "fluid at rest",
-                    crate::testing::fluid::fluid_at_rest(dims, 1),
-                ),
-                (
-                    "fluid in motion",
-                    crate::testing::fluid::fluid_in_motion(dims, 1),
-                ),
-            ] {
-                let f32s = crate::testing::fluid::to_f32(&data);
+    }
+    if let Some(path) = from {
+        let f32s = crate::checkpoint::Checkpoint::open(path)
+            .and_then(|c| c.read_f32("fluid_f32"))
+            .map_err(|source| BenchError::Checkpoint {
+                path: path.clone(),
+                source,
+            })?;
+        {
+            {
                 let arrays = [(
                     "fluid_f32",
                     crate::bench::checkpoint::BenchArray::F32(&f32s),
                 )];
-                match crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3) {
-                    Ok(res) => {
-                        println!("{label} ({} cells, f32):", n * n * n);
+                let res =
+                    crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3).map_err(|source| {
+                        BenchError::Checkpoint {
+                            path: dir.clone(),
+                            source,
+                        }
+                    })?;
+                {
+                    {
+                        println!(
+                            "{} (real state, {} values, f32):",
+                            path.display(),
+                            f32s.len()
+                        );
                         println!("{}", crate::bench::checkpoint::format_results(&res));
                         for r in res {
                             rows.push(format!(
-                                "{label},{},{},{},{},{},{}",
+                                "{},{},{},{},{},{},{}",
+                                path.display(),
                                 r.shuffle,
                                 r.raw_bytes,
                                 r.stored_bytes,
@@ -220,174 +353,116 @@ pub fn run(args: &BenchArgs) -> i32 {
                             ));
                         }
                     }
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        return exit::FAILURE;
-                    }
                 }
             }
-            if let Some(path) = from {
-                let real =
-                    crate::checkpoint::Checkpoint::open(path).and_then(|c| c.read_f32("fluid_f32"));
-                match real {
-                    Ok(f32s) => {
-                        let arrays = [(
-                            "fluid_f32",
-                            crate::bench::checkpoint::BenchArray::F32(&f32s),
-                        )];
-                        match crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3) {
-                            Ok(res) => {
-                                println!(
-                                    "{} (real state, {} values, f32):",
-                                    path.display(),
-                                    f32s.len()
-                                );
-                                println!("{}", crate::bench::checkpoint::format_results(&res));
-                                for r in res {
-                                    rows.push(format!(
-                                        "{},{},{},{},{},{},{}",
-                                        path.display(),
-                                        r.shuffle,
-                                        r.raw_bytes,
-                                        r.stored_bytes,
-                                        r.ratio,
-                                        r.write_mb_s,
-                                        r.read_mb_s
-                                    ));
-                                }
-                            }
-                            Err(e) => eprintln!("error: {e}"),
-                        }
-                    }
-                    Err(e) => eprintln!("error: {}: {e}", path.display()),
-                }
-            }
-            let _ = std::fs::remove_dir_all(&dir);
-            write_csv(
-                &args.out,
-                "checkpoint.csv",
-                "state,shuffle,raw_bytes,stored_bytes,ratio,write_mb_s,read_mb_s",
-                &rows,
-            );
-            exit::OK
-        }
-        BenchWhich::Accuracy(a) => crate::bench::accuracy::run(a, &args.out),
-        BenchWhich::Stability(a) => crate::bench::stability::run(a, &args.out),
-        BenchWhich::Collapse(a) => crate::bench::collapse::run(a, &args.out),
-        BenchWhich::Dem {
-            threads,
-            steps,
-            reps,
-            grains,
-            cache,
-            liggghts_data,
-        } => {
-            let dem = match crate::testing::grains::cached_packing(*grains, 1e9, cache.as_deref()) {
-                Ok((d, _)) => d,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return exit::FAILURE;
-                }
-            };
-            println!(
-                "packing: {} grains, mean contacts per grain {:.3}",
-                dem.particles.len(),
-                dem.coordination_number()
-            );
-            if let Some(path) = liggghts_data {
-                if let Err(e) = std::fs::write(path, liggghts_data_file(&dem)) {
-                    eprintln!("error: {}: {e}", path.display());
-                    return exit::FAILURE;
-                }
-                println!("LIGGGHTS data file written to {}", path.display());
-            }
-            let params = crate::testing::grains::paper_params();
-            let mut rows = Vec::new();
-            println!(
-                "{:>7} {:>7} {:>6} {:>14} {:>12}",
-                "threads", "grains", "steps", "M p-steps/s", "list builds"
-            );
-            for &t in threads {
-                let mut rates = Vec::new();
-                let mut builds = 0;
-                for _ in 0..(*reps).max(1) {
-                    match crate::bench::dem::measure(&dem, &params, *steps, &[t]) {
-                        Ok(r) => {
-                            rates.push(r.runs[0].particle_steps_per_s);
-                            builds = r.runs[0].neighbour_builds;
-                        }
-                        Err(e) => {
-                            eprintln!("error: {e}");
-                            return exit::FAILURE;
-                        }
-                    }
-                }
-                rates.sort_by(|a, b| a.total_cmp(b));
-                let median = rates[rates.len() / 2];
-                println!(
-                    "{t:>7} {:>7} {steps:>6} {:>14.3} {builds:>12}",
-                    dem.particles.len(),
-                    median / 1e6
-                );
-                rows.push(format!(
-                    "{t},{},{steps},{median},{builds}",
-                    dem.particles.len()
-                ));
-            }
-            write_csv(
-                &args.out,
-                "dem.csv",
-                "threads,grains,steps,particle_steps_per_s,list_builds",
-                &rows,
-            );
-            exit::OK
-        }
-        BenchWhich::Coupling {
-            cells_per_diameter,
-            grains,
-        } => {
-            let mut rows = Vec::new();
-            for &c in cells_per_diameter {
-                let scene = crate::testing::packing::paper_like_packing(*grains, c, 1);
-                let params = crate::coupling::CouplingParams::paper(1.0);
-                let (t, _) = crate::bench::coupling::time_coupling(&scene, &params, 3);
-                let grid = crate::lbm::Grid {
-                    n: scene.grid_n,
-                    periodic: scene.periodic,
-                };
-                let fluid = crate::bench::lbm::measure(
-                    grid,
-                    crate::lbm::Precision::F32,
-                    rayon::current_num_threads(),
-                    3,
-                    1,
-                );
-                let fluid_step_s = t.lattice_cells as f64 / (fluid.mlups * 1e6);
-                let ratio = (t.build_s + t.forces_s) / fluid_step_s;
-                println!(
-                    "{c} cells/d: {} grains, {} cells, {} covered, build {:.4} s + forces {:.4} s per step; plain fluid step {:.4} s; coupling / fluid = {:.2}",
-                    t.grains, t.lattice_cells, t.covered_cells, t.build_s, t.forces_s, fluid_step_s, ratio
-                );
-                rows.push(format!(
-                    "{c},{},{},{},{},{},{},{}",
-                    t.grains,
-                    t.lattice_cells,
-                    t.covered_cells,
-                    t.build_s,
-                    t.forces_s,
-                    fluid_step_s,
-                    ratio
-                ));
-            }
-            write_csv(
-                &args.out,
-                "coupling.csv",
-                "cells_per_diameter,grains,cells,covered_cells,build_s,forces_s,fluid_step_s,ratio",
-                &rows,
-            );
-            exit::OK
         }
     }
+    // The scratch folder only held the benchmark's own files.
+    if let Err(e) = std::fs::remove_dir_all(&dir) {
+        tracing::warn!("{}: {e}", dir.display());
+    }
+    write_csv(
+        out,
+        "checkpoint.csv",
+        "state,shuffle,raw_bytes,stored_bytes,ratio,write_mb_s,read_mb_s",
+        &rows,
+    )
+}
+
+/// `lbdem bench dem`: particle-steps per second on a settled packing.
+fn dem_table(
+    threads: &[usize],
+    steps: usize,
+    reps: usize,
+    grains: usize,
+    cache: Option<&std::path::Path>,
+    liggghts_data: Option<&std::path::Path>,
+    out: &std::path::Path,
+) -> Result<(), BenchError> {
+    let (dem, _) = crate::testing::grains::cached_packing(grains, 1e9, cache)?;
+    println!(
+        "packing: {} grains, mean contacts per grain {:.3}",
+        dem.particles.len(),
+        dem.coordination_number()
+    );
+    if let Some(path) = liggghts_data {
+        std::fs::write(path, liggghts_data_file(&dem))
+            .map_err(BenchError::io(path.display().to_string()))?;
+        println!("LIGGGHTS data file written to {}", path.display());
+    }
+    let params = crate::testing::grains::paper_params();
+    let mut rows = Vec::new();
+    println!(
+        "{:>7} {:>7} {:>6} {:>14} {:>12}",
+        "threads", "grains", "steps", "M p-steps/s", "list builds"
+    );
+    for &t in threads {
+        let mut rates = Vec::new();
+        let mut builds = 0;
+        for _ in 0..reps.max(1) {
+            let r = crate::bench::dem::measure(&dem, &params, steps, &[t])?;
+            rates.push(r.runs[0].particle_steps_per_s);
+            builds = r.runs[0].neighbour_builds;
+        }
+        rates.sort_by(|a, b| a.total_cmp(b));
+        let median = rates[rates.len() / 2];
+        println!(
+            "{t:>7} {:>7} {steps:>6} {:>14.3} {builds:>12}",
+            dem.particles.len(),
+            median / 1e6
+        );
+        rows.push(format!(
+            "{t},{},{steps},{median},{builds}",
+            dem.particles.len()
+        ));
+    }
+    write_csv(
+        out,
+        "dem.csv",
+        "threads,grains,steps,particle_steps_per_s,list_builds",
+        &rows,
+    )
+}
+
+/// `lbdem bench coupling`: the coupling pass against a plain fluid step of the same lattice.
+fn coupling_table(
+    cells_per_diameter: &[f64],
+    grains: usize,
+    out: &std::path::Path,
+) -> Result<(), BenchError> {
+    let mut rows = Vec::new();
+    for &c in cells_per_diameter {
+        let scene = crate::testing::packing::paper_like_packing(grains, c, 1);
+        let params = crate::coupling::CouplingParams::paper(1.0);
+        let (t, _) = crate::bench::coupling::time_coupling(&scene, &params, 3);
+        let grid = crate::lbm::Grid {
+            n: scene.grid_n,
+            periodic: scene.periodic,
+        };
+        let fluid = crate::bench::lbm::measure(
+            grid,
+            crate::lbm::Precision::F32,
+            rayon::current_num_threads(),
+            3,
+            1,
+        );
+        let fluid_step_s = t.lattice_cells as f64 / (fluid.mlups * 1e6);
+        let ratio = (t.build_s + t.forces_s) / fluid_step_s;
+        println!(
+            "{c} cells/d: {} grains, {} cells, {} covered, build {:.4} s + forces {:.4} s per step; plain fluid step {:.4} s; coupling / fluid = {:.2}",
+            t.grains, t.lattice_cells, t.covered_cells, t.build_s, t.forces_s, fluid_step_s, ratio
+        );
+        rows.push(format!(
+            "{c},{},{},{},{},{},{},{}",
+            t.grains, t.lattice_cells, t.covered_cells, t.build_s, t.forces_s, fluid_step_s, ratio
+        ));
+    }
+    write_csv(
+        out,
+        "coupling.csv",
+        "cells_per_diameter,grains,cells,covered_cells,build_s,forces_s,fluid_step_s,ratio",
+        &rows,
+    )
 }
 
 fn tempfile_dir() -> std::io::Result<PathBuf> {

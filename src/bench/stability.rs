@@ -37,6 +37,7 @@
 //! The measured maps are in docs/stability.md; `lbdem check` encodes their boundary
 //! (src/job/check.rs).
 
+use crate::bench::BenchError;
 use std::f64::consts::PI;
 use std::io::Write;
 use std::path::Path;
@@ -44,7 +45,6 @@ use std::path::Path;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 
-use crate::cli::exit;
 use crate::dem::{critical_time_step_s, Dem, DemDomain, DemError, DemParams, Material};
 use crate::lbm::{
     Collision, Fluid, FluidParams, Grid, PartialSolid, Precision, StabilityLimits,
@@ -610,16 +610,14 @@ pub fn dem_case(packing: &Dem, args: &DemArgs, fraction: f64) -> DemCase {
     }
 }
 
-fn write_file(out: &Path, name: &str, text: &str) {
-    if std::fs::create_dir_all(out).is_err() {
-        eprintln!("error: cannot create {}", out.display());
-        return;
-    }
+fn write_file(out: &Path, name: &str, text: &str) -> Result<(), BenchError> {
     let path = out.join(name);
-    match std::fs::File::create(&path).and_then(|mut f| f.write_all(text.as_bytes())) {
-        Ok(()) => println!("(written to {})", path.display()),
-        Err(e) => eprintln!("error: {}: {e}", path.display()),
-    }
+    std::fs::create_dir_all(out)
+        .and_then(|_| std::fs::File::create(&path))
+        .and_then(|mut f| f.write_all(text.as_bytes()))
+        .map_err(BenchError::io(path.display().to_string()))?;
+    println!("(written to {})", path.display());
+    Ok(())
 }
 
 fn csv_escape(s: &str) -> String {
@@ -751,13 +749,14 @@ fn fluid_png(path: &Path, cases: &[FluidCase], taus: &[f64], speeds: &[f64]) -> 
     root.present().map_err(|e| e.to_string())
 }
 
-fn run_fluid(a: &FluidArgs, out: &Path) -> i32 {
+fn run_fluid(a: &FluidArgs, out: &Path) -> Result<(), BenchError> {
     let precision = match a.precision.as_str() {
         "f32" => Precision::F32,
         "f64" => Precision::F64,
         other => {
-            eprintln!("error: --precision must be f32 or f64, got {other:?}");
-            return exit::INVALID;
+            return Err(BenchError::Invalid(vec![format!(
+                "--precision must be f32 or f64, got {other:?}"
+            )]))
         }
     };
     let run = CaseRun {
@@ -827,7 +826,7 @@ fn run_fluid(a: &FluidArgs, out: &Path) -> i32 {
         );
     }
     let stem = format!("stability-fluid-{}", a.precision);
-    write_file(out, &format!("{stem}.csv"), &csv);
+    write_file(out, &format!("{stem}.csv"), &csv)?;
     let md = format!(
         "# Fluid stability map ({}, N = {}, guard every {} steps, limits: density [0.5, 2], |u| <= 0.3)\n\n{}\nNon-finite samples that escaped the guard: {escaped}\n",
         a.precision,
@@ -835,29 +834,25 @@ fn run_fluid(a: &FluidArgs, out: &Path) -> i32 {
         a.guard_every,
         fluid_markdown(&cases, &a.tau, &a.speed)
     );
-    write_file(out, &format!("{stem}.md"), &md);
+    write_file(out, &format!("{stem}.md"), &md)?;
     println!("{md}");
     let png = out.join(format!("{stem}.png"));
-    match fluid_png(&png, &cases, &a.tau, &a.speed) {
-        Ok(()) => println!("(written to {})", png.display()),
-        Err(e) => eprintln!("error: {}: {e}", png.display()),
-    }
+    fluid_png(&png, &cases, &a.tau, &a.speed).map_err(|e| BenchError::Io {
+        context: png.display().to_string(),
+        source: std::io::Error::other(e),
+    })?;
+    println!("(written to {})", png.display());
     if escaped > 0 {
-        eprintln!("error: {escaped} non-finite samples escaped the guard");
-        return exit::FAILURE;
+        return Err(BenchError::Failed(format!(
+            "{escaped} non-finite samples escaped the guard"
+        )));
     }
-    exit::OK
+    Ok(())
 }
 
-fn run_dem(a: &DemArgs, out: &Path) -> i32 {
+fn run_dem(a: &DemArgs, out: &Path) -> Result<(), BenchError> {
     let t0 = std::time::Instant::now();
-    let packing = match settled_frictionless_packing(a.grains, a.youngs_modulus) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: settling the packing: {e}");
-            return exit::FAILURE;
-        }
-    };
+    let packing = settled_frictionless_packing(a.grains, a.youngs_modulus)?;
     println!(
         "packing: {} grains, E = {:.1e} Pa, coordination {:.2}, KE {:.2e} J, settled in {:.1} s",
         packing.particles.len(),
@@ -925,14 +920,14 @@ fn run_dem(a: &DemArgs, out: &Path) -> i32 {
             }
         );
     }
-    write_file(out, "stability-dem.csv", &csv);
-    write_file(out, "stability-dem.md", &md);
+    write_file(out, "stability-dem.csv", &csv)?;
+    write_file(out, "stability-dem.md", &md)?;
     println!("{md}");
-    exit::OK
+    Ok(())
 }
 
-/// Run it; returns the exit code.
-pub fn run(args: &Args, out: &Path) -> i32 {
+/// Run it.
+pub fn run(args: &Args, out: &Path) -> Result<(), BenchError> {
     match &args.which {
         Which::Fluid(a) => run_fluid(a, out),
         Which::Dem(a) => run_dem(a, out),

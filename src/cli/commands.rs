@@ -1,99 +1,121 @@
-//! `lbdem check`, `inspect` and `plot`.
+//! `lbdem check`, `inspect` and `plot`: each prints its report on standard output and returns
+//! a typed error; [`super::main`] maps it to the exit code.
 
-use crate::cli::exit;
+use crate::checkpoint::{Checkpoint, CheckpointError};
+use crate::job::JobError;
 use crate::run::folder::RunFolder;
 use std::path::{Path, PathBuf};
 
+/// Why `check`, `inspect` or `plot` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandError {
+    /// The job file is invalid (exit 2).
+    #[error("{0}")]
+    Job(#[from] JobError),
+    /// A folder holds no valid checkpoint.
+    #[error("{}: no valid checkpoint", .0.display())]
+    NoCheckpoint(PathBuf),
+    /// A checkpoint cannot be opened, read or verified.
+    #[error("{}: {source}", .path.display())]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: CheckpointError,
+    },
+    /// The checkpoint's sections do not decode into a state.
+    #[error("{}: {source}", .path.display())]
+    State {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: crate::sim::StateError,
+    },
+    /// The state hash recomputed from the sections differs from the header's.
+    #[error("{}: the state hash recomputed from the sections does not match the header", .0.display())]
+    HashMismatch(PathBuf),
+    /// Plots could not be written.
+    #[error("{}: {source}", .path.display())]
+    Plot {
+        /// The run folder (or the comparison folder).
+        path: PathBuf,
+        /// What failed.
+        source: crate::output::OutputError,
+    },
+}
+
 /// `lbdem check JOB`: validate and print every derived parameter and estimate.
-pub fn check(path: &Path) -> i32 {
-    let job = match crate::job::load_job(path) {
-        Ok(j) => j,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return exit::INVALID;
-        }
-    };
-    let scene = match job.to_scene() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return exit::INVALID;
-        }
-    };
+pub fn check(path: &Path) -> Result<(), CommandError> {
+    let job = crate::job::load_job(path)?;
+    let scene = job.to_scene()?;
     let report = crate::job::check::report(&job.spec, &scene);
     println!("{report}");
-    exit::OK
+    Ok(())
 }
 
 /// Resolve PATH to a checkpoint file: itself, or a run folder's newest valid checkpoint.
-fn checkpoint_of(path: &Path) -> Result<PathBuf, String> {
-    if path.is_dir() {
-        let dir = if path.join("checkpoints").is_dir() {
-            path.join("checkpoints")
-        } else {
-            path.to_path_buf()
-        };
-        match crate::checkpoint::newest_valid(&dir) {
-            Ok(Some((p, _))) => Ok(p),
-            Ok(None) => Err(format!("{}: no valid checkpoint", dir.display())),
-            Err(e) => Err(e.to_string()),
-        }
+fn checkpoint_of(path: &Path) -> Result<PathBuf, CommandError> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let dir = if path.join("checkpoints").is_dir() {
+        path.join("checkpoints")
     } else {
-        Ok(path.to_path_buf())
+        path.to_path_buf()
+    };
+    match crate::checkpoint::newest_valid(&dir) {
+        Ok(Some((p, _))) => Ok(p),
+        Ok(None) => Err(CommandError::NoCheckpoint(dir)),
+        Err(source) => Err(CommandError::Checkpoint { path: dir, source }),
     }
 }
 
-/// `lbdem inspect PATH [--json] [--particles]`.
-pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
-    let file = match checkpoint_of(path) {
-        Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return exit::FAILURE;
+/// `lbdem inspect PATH --particles`: the particle table as CSV.
+fn print_particles(file: &Path, ck: &Checkpoint) -> Result<(), CommandError> {
+    let state =
+        crate::sim::State::from_checkpoint_any(ck).map_err(|source| CommandError::State {
+            path: file.to_path_buf(),
+            source,
+        })?;
+    println!("id,x,y,z,vx,vy,vz,wx,wy,wz,diameter");
+    if let Some(d) = &state.dem {
+        let p = &d.particles;
+        for k in 0..p.len() {
+            let (x, v, w) = (p.pos[k], p.vel[k], p.omega[k]);
+            println!(
+                "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                p.id[k],
+                x.x,
+                x.y,
+                x.z,
+                v.x,
+                v.y,
+                v.z,
+                w.x,
+                w.y,
+                w.z,
+                2.0 * p.radius[k]
+            );
         }
-    };
-    let ck = match crate::checkpoint::Checkpoint::open(&file) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {}: {e}", file.display());
-            return exit::FAILURE;
-        }
-    };
+    }
+    Ok(())
+}
+
+/// `lbdem inspect PATH [--json] [--particles]`: the report is printed even for a damaged
+/// file; the error then says what is wrong with it.
+pub fn inspect(path: &Path, json: bool, particles: bool) -> Result<(), CommandError> {
+    let file = checkpoint_of(path)?;
+    let ck = Checkpoint::open(&file).map_err(|source| CommandError::Checkpoint {
+        path: file.clone(),
+        source,
+    })?;
     let verify = ck.verify();
     if particles {
-        if let Err(e) = &verify {
-            eprintln!("error: {}: {e}", file.display());
-            return exit::FAILURE;
-        }
-        let state = match crate::sim::State::from_checkpoint_any(&ck) {
-            Ok(s) => s,
-            Err(e) => {
-                eprintln!("error: {e}");
-                return exit::FAILURE;
-            }
-        };
-        println!("id,x,y,z,vx,vy,vz,wx,wy,wz,diameter");
-        if let Some(d) = &state.dem {
-            let p = &d.particles;
-            for k in 0..p.len() {
-                let (x, v, w) = (p.pos[k], p.vel[k], p.omega[k]);
-                println!(
-                    "{},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
-                    p.id[k],
-                    x.x,
-                    x.y,
-                    x.z,
-                    v.x,
-                    v.y,
-                    v.z,
-                    w.x,
-                    w.y,
-                    w.z,
-                    2.0 * p.radius[k]
-                );
-            }
-        }
-        return exit::OK;
+        verify.map_err(|source| CommandError::Checkpoint {
+            path: file.clone(),
+            source,
+        })?;
+        return print_particles(&file, &ck);
     }
     // Recompute the state hash from the sections, as an end-to-end check of the content.
     let recomputed = verify
@@ -193,54 +215,56 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> i32 {
             );
         }
     }
-    if verify.is_ok() && recomputed.is_some_and(|r| r == h.state_hash) {
-        exit::OK
-    } else {
-        exit::FAILURE
+    match verify {
+        Err(source) => Err(CommandError::Checkpoint { path: file, source }),
+        Ok(()) if recomputed != Some(h.state_hash) => Err(CommandError::HashMismatch(file)),
+        Ok(()) => Ok(()),
     }
 }
 
-/// `lbdem plot RUN_DIR...`.
-pub fn plot(run_dirs: &[PathBuf]) -> i32 {
-    let mut code = exit::OK;
+/// `lbdem plot RUN_DIR...`: every run's plots, then the comparison of several runs. A run
+/// that fails does not stop the others; the first failure is returned.
+pub fn plot(run_dirs: &[PathBuf]) -> Result<(), CommandError> {
+    let mut first_error = None;
     for d in run_dirs {
         let folder = RunFolder::at(d);
         let name = d
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        if let Err(e) = crate::run::outputs::plots_for_run(&folder, &name) {
-            eprintln!("error: {}: {e}", d.display());
-            code = exit::FAILURE;
-        } else {
-            println!("plots written to {}", folder.plots().display());
+        match crate::run::outputs::plots_for_run(&folder, &name) {
+            Ok(()) => println!("plots written to {}", folder.plots().display()),
+            Err(source) => {
+                let e = CommandError::Plot {
+                    path: d.clone(),
+                    source,
+                };
+                // The first failure is the command's error; later ones are only reported.
+                if first_error.is_some() {
+                    eprintln!("error: {e}");
+                } else {
+                    first_error = Some(e);
+                }
+            }
         }
     }
     if run_dirs.len() >= 2 {
         let runs_dir = run_dirs[0].parent().unwrap_or(Path::new("."));
-        if let Err(e) = comparison_plots(runs_dir, run_dirs) {
-            eprintln!("error: comparison: {e}");
-            code = exit::FAILURE;
+        match crate::run::outputs::comparison_plots(runs_dir, run_dirs) {
+            Ok(out) => println!("comparison plots written to {}", out.display()),
+            Err(source) => {
+                let e = CommandError::Plot {
+                    path: runs_dir.join("compare"),
+                    source,
+                };
+                // The first failure is the command's error; later ones are only reported.
+                if first_error.is_some() {
+                    eprintln!("error: {e}");
+                } else {
+                    first_error = Some(e);
+                }
+            }
         }
     }
-    code
-}
-
-/// The comparison figures of several runs in `runs_dir/compare/`.
-pub fn comparison_plots(runs_dir: &Path, run_dirs: &[PathBuf]) -> Result<(), String> {
-    let runs: Vec<(String, RunFolder)> = run_dirs
-        .iter()
-        .map(|d| {
-            (
-                d.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                RunFolder::at(d),
-            )
-        })
-        .collect();
-    let out = runs_dir.join("compare");
-    crate::run::outputs::comparison(&out, &runs).map_err(|e| e.to_string())?;
-    println!("comparison plots written to {}", out.display());
-    Ok(())
+    first_error.map_or(Ok(()), Err)
 }

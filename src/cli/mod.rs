@@ -5,6 +5,11 @@
 
 pub mod commands;
 
+use crate::bench::accuracy::AccuracyError;
+use crate::bench::BenchError;
+use crate::run::runner::{Outcome, RunError, RunOptions};
+use commands::CommandError;
+
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -95,11 +100,13 @@ pub struct RunArgs {
     pub concurrent: bool,
 }
 
-/// Entry point of the binary; returns the process exit code.
+/// Entry point of the binary; returns the process exit code. The only place where an error
+/// becomes an exit code (the table in README.md, "Exit codes").
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
+            // Printing the usage message to a closed terminal is all that can fail here.
             let _ = e.print();
             return match e.kind() {
                 clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion => {
@@ -110,15 +117,84 @@ pub fn main() -> i32 {
         }
     };
     crate::run::logging::init_stderr();
-    match cli.command {
-        Command::Run(args) => crate::run::runner::run_jobs(&args),
-        Command::Check { job } => crate::cli::commands::check(&job),
+    let result = match cli.command {
+        Command::Run(args) => match crate::run::runner::run_jobs(&args.options()) {
+            Ok(Outcome::Finished) => return exit::OK,
+            Ok(Outcome::Stopped) => return exit::STOPPED,
+            Err(e) => Err(Failure::Run(e)),
+        },
+        Command::Check { job } => commands::check(&job).map_err(Failure::Command),
         Command::Inspect {
             path,
             json,
             particles,
-        } => crate::cli::commands::inspect(&path, json, particles),
-        Command::Plot { run_dirs } => crate::cli::commands::plot(&run_dirs),
-        Command::Bench(args) => crate::bench::run(&args),
+        } => commands::inspect(&path, json, particles).map_err(Failure::Command),
+        Command::Plot { run_dirs } => commands::plot(&run_dirs).map_err(Failure::Command),
+        Command::Bench(args) => crate::bench::run(&args).map_err(Failure::Bench),
+    };
+    match result {
+        Ok(()) => exit::OK,
+        Err(f) => {
+            eprintln!("error: {f}");
+            f.exit_code()
+        }
+    }
+}
+
+/// A failed command, whatever its kind.
+#[derive(Debug, thiserror::Error)]
+enum Failure {
+    #[error("{0}")]
+    Run(RunError),
+    #[error("{0}")]
+    Command(CommandError),
+    #[error("{0}")]
+    Bench(BenchError),
+}
+
+impl Failure {
+    fn exit_code(&self) -> i32 {
+        match self {
+            Failure::Run(e) => run_exit_code(e),
+            Failure::Command(CommandError::Job(_)) => exit::INVALID,
+            Failure::Command(_) => exit::FAILURE,
+            Failure::Bench(e) => match e {
+                BenchError::Invalid(_) => exit::INVALID,
+                BenchError::Unstable(_) => exit::UNSTABLE,
+                BenchError::Run(r) => run_exit_code(r),
+                BenchError::Accuracy(AccuracyError::Invalid(_)) => exit::INVALID,
+                BenchError::Accuracy(AccuracyError::Unstable(_)) => exit::UNSTABLE,
+                _ => exit::FAILURE,
+            },
+        }
+    }
+}
+
+/// A job the runner refuses is invalid input (2); an unstable state is 3; the rest is 1.
+fn run_exit_code(e: &RunError) -> i32 {
+    match e {
+        RunError::Job(_)
+        | RunError::Scene { .. }
+        | RunError::ParentCycle(_)
+        | RunError::Memory { .. }
+        | RunError::Incompatible(_) => exit::INVALID,
+        RunError::Unstable { .. } | RunError::UnsoundCheckpoint(_) => exit::UNSTABLE,
+        _ => exit::FAILURE,
+    }
+}
+
+impl RunArgs {
+    /// The runner's options.
+    fn options(&self) -> RunOptions {
+        RunOptions {
+            jobs: self.jobs.clone(),
+            runs_dir: self.runs.clone(),
+            threads: self.threads,
+            fresh: self.fresh,
+            until_s: self.until,
+            max_wall: self.max_wall,
+            force: self.force,
+            concurrent: self.concurrent,
+        }
     }
 }

@@ -566,3 +566,24 @@ pub fn comparison(out_dir: &Path, runs: &[(String, RunFolder)]) -> Result<()> {
     }
     Ok(())
 }
+
+/// The comparison figures of several runs in `runs_dir/compare/`; returns that folder.
+pub fn comparison_plots(
+    runs_dir: &Path,
+    run_dirs: &[std::path::PathBuf],
+) -> Result<std::path::PathBuf> {
+    let runs: Vec<(String, RunFolder)> = run_dirs
+        .iter()
+        .map(|d| {
+            (
+                d.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                RunFolder::at(d),
+            )
+        })
+        .collect();
+    let out = runs_dir.join("compare");
+    comparison(&out, &runs)?;
+    Ok(out)
+}

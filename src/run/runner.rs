@@ -6,37 +6,117 @@
 //! things happen. All schedules are in integer steps (time = step x dt), so a resumed run hits
 //! exactly the same output and checkpoint steps as an uninterrupted one.
 
-use crate::checkpoint;
-use crate::cli::{exit, RunArgs};
+use crate::checkpoint::{self, CheckpointError};
+use crate::job::JobError;
 use crate::run::folder::RunFolder;
 use crate::run::progress::Progress;
 use crate::run::signals::StopSignals;
-use crate::sim::{Model, State};
+use crate::sim::{Model, State, StateError, Unstable};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
-/// Why a run did not finish.
+/// Why a run did not finish. The command line maps each kind to its exit code: a job the
+/// runner refuses (invalid, too large, incompatible with its checkpoints) to 2, an unstable
+/// state to 3, everything else to 1.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    /// Bad job file or usage (exit 2).
+    /// The job file is invalid.
     #[error("{0}")]
-    Invalid(String),
-    /// Numerical instability (exit 3).
-    #[error("numerical instability: {0}")]
-    Unstable(String),
-    /// Anything else (exit 1).
+    Job(#[from] JobError),
+    /// The job's scene cannot become a simulation (nothing to simulate, insertion cannot fit,
+    /// a fork that changes the domain or lattice).
+    #[error("{job}: {source}")]
+    Scene {
+        /// Job name.
+        job: String,
+        /// What is wrong.
+        source: StateError,
+    },
+    /// The job's parents form a cycle.
+    #[error("cycle of parent jobs through {}", .0.display())]
+    ParentCycle(PathBuf),
+    /// The memory estimate exceeds the available memory.
+    #[error("{job}: the memory estimate is {:.2} GB but only {:.2} GB are available; reduce the job or pass --force", *.need_bytes as f64 / 1e9, *.available_bytes as f64 / 1e9)]
+    Memory {
+        /// Job name.
+        job: String,
+        /// Estimated need (bytes).
+        need_bytes: u64,
+        /// Available (bytes).
+        available_bytes: u64,
+    },
+    /// The job's physics changed since its newest checkpoint was written.
     #[error("{0}")]
-    Failed(String),
+    Incompatible(String),
+    /// The guard stopped the run; the last good checkpoint is kept.
+    #[error("numerical instability: {job}: {source}; the last good checkpoint in {} is kept", .checkpoints.display())]
+    Unstable {
+        /// Job name.
+        job: String,
+        /// What the guard saw.
+        source: Unstable,
+        /// The run's checkpoint folder.
+        checkpoints: PathBuf,
+    },
+    /// A checkpoint would have been written from an unsound state; none was.
+    #[error("numerical instability: {0}; no checkpoint written from this state")]
+    UnsoundCheckpoint(Unstable),
+    /// A checkpoint could not be read, verified or written.
+    #[error("{}: {source}", .path.display())]
+    Checkpoint {
+        /// The file (or folder).
+        path: PathBuf,
+        /// What failed.
+        source: CheckpointError,
+    },
+    /// A checkpoint holds a state that does not fit this job.
+    #[error("{}: {source}", .path.display())]
+    Restore {
+        /// The checkpoint.
+        path: PathBuf,
+        /// What does not fit.
+        source: StateError,
+    },
+    /// A run folder holds checkpoint files but none is valid.
+    #[error("{job}: {} holds checkpoint files but none is valid; refusing to overwrite them (inspect them with `lbdem inspect`, or pass --fresh to start over)", .checkpoints.display())]
+    NoValidCheckpoint {
+        /// Job name.
+        job: String,
+        /// The checkpoint folder.
+        checkpoints: PathBuf,
+    },
+    /// The run folder is held by another runner, or its lock cannot be taken.
+    #[error("{0}")]
+    Lock(#[from] crate::run::lock::LockError),
+    /// An output (series, VTK, plots, summary) could not be written.
+    #[error("{0}")]
+    Output(#[from] crate::output::OutputError),
+    /// Any other I/O failure, with what was being done.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being done.
+        context: String,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// The thread pool could not be built.
+    #[error("thread pool: {0}")]
+    ThreadPool(#[from] rayon::ThreadPoolBuildError),
+    /// A job's thread panicked.
+    #[error("a job's thread panicked")]
+    Panicked,
 }
 
 impl RunError {
-    /// The process exit code of DESIGN §4.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            RunError::Invalid(_) => exit::INVALID,
-            RunError::Unstable(_) => exit::UNSTABLE,
-            RunError::Failed(_) => exit::FAILURE,
+    fn io(context: impl Into<String>) -> impl FnOnce(std::io::Error) -> RunError {
+        let context = context.into();
+        move |source| RunError::Io { context, source }
+    }
+    fn checkpoint(path: &Path) -> impl FnOnce(CheckpointError) -> RunError + '_ {
+        move |source| RunError::Checkpoint {
+            path: path.to_path_buf(),
+            source,
         }
     }
 }
@@ -48,6 +128,27 @@ pub enum Outcome {
     Finished,
     /// Stopped by a signal, `--until` or the wall-clock limit, after a checkpoint (exit 75).
     Stopped,
+}
+
+/// What `lbdem run` was asked to do.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Job files, run in order.
+    pub jobs: Vec<PathBuf>,
+    /// Folder holding the run folders.
+    pub runs_dir: PathBuf,
+    /// Worker threads (None: all cores).
+    pub threads: Option<usize>,
+    /// Delete the named jobs' checkpoints and outputs first.
+    pub fresh: bool,
+    /// Stop with a checkpoint once this much simulated time of the job is done (s).
+    pub until_s: Option<f64>,
+    /// Stop with a checkpoint after this much wall time.
+    pub max_wall: Option<Duration>,
+    /// Run even if the memory estimate exceeds the available memory.
+    pub force: bool,
+    /// Run the named jobs side by side.
+    pub concurrent: bool,
 }
 
 /// What every job of one `lbdem run` shares.
@@ -62,17 +163,12 @@ pub struct RunContext {
     pub force: bool,
 }
 
-/// `lbdem run JOB...`: run each job in order; returns the exit code.
-pub fn run_jobs(args: &RunArgs) -> i32 {
-    let signals = match StopSignals::install() {
-        Ok(s) => s,
-        Err(e) => {
-            error!("cannot install signal handlers: {e}");
-            return exit::FAILURE;
-        }
-    };
+/// `lbdem run JOB...`: run each job in order, or side by side with `concurrent`. `Stopped` when
+/// a job stopped with a checkpoint before its end; the first error otherwise.
+pub fn run_jobs(opts: &RunOptions) -> Result<Outcome, RunError> {
+    let signals = StopSignals::install().map_err(RunError::io("cannot install signal handlers"))?;
     let start = Instant::now();
-    let mut deadline = args.max_wall.map(|d| start + d);
+    let mut deadline = opts.max_wall.map(|d| start + d);
     match crate::run::signals::slurm_deadline(Duration::from_secs(120)) {
         Ok(Some(end)) => {
             let left = end
@@ -89,51 +185,46 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
         Err(e) => warn!("ignoring SLURM_JOB_END_TIME: {e}"),
     }
     let ctx = RunContext {
-        runs_dir: args.runs.clone(),
+        runs_dir: opts.runs_dir.clone(),
         signals,
         deadline,
-        force: args.force,
+        force: opts.force,
     };
     // The jobs run inside the pool (`install`), not beside it: the calling thread is then one
     // of the pool's workers, so a fork-join of the time step wakes no other thread when the
-    // pool has one, and with more there is no idle main thread waiting on the workers
-    // (futex wake-ups were ~5 % of a 1-thread collapse step when the main thread drove the
-    // global pool).
+    // pool has one, and with more there is no idle main thread waiting on the workers.
     let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = args.threads {
+    if let Some(n) = opts.threads {
         builder = builder.num_threads(n.max(1));
     }
-    let pool = match builder.build() {
-        Ok(p) => p,
-        Err(e) => {
-            error!("thread pool: {e}");
-            return exit::FAILURE;
-        }
-    };
-    if args.concurrent && args.jobs.len() > 1 {
-        return run_concurrent(args, &ctx, &pool);
+    let pool = builder.build()?;
+    if opts.concurrent && opts.jobs.len() > 1 {
+        return run_concurrent(opts, &ctx, &pool);
     }
     let mut finished_runs = Vec::new();
-    for job in &args.jobs {
-        match pool.install(|| run_job(job, &ctx, args.fresh, args.until, &mut Vec::new())) {
-            Ok((Outcome::Finished, dir)) => finished_runs.push(dir),
-            Ok((Outcome::Stopped, dir)) => {
-                info!("stopped; run `lbdem run` again to resume {}", dir.display());
-                return exit::STOPPED;
-            }
-            Err(e) => {
-                error!("{}: {e}", job.display());
-                eprintln!("error: {e}");
-                return e.exit_code();
-            }
+    for job in &opts.jobs {
+        let (outcome, dir) = pool
+            .install(|| run_job(job, &ctx, opts.fresh, opts.until_s, &mut Vec::new()))
+            .inspect_err(|e| error!("{}: {e}", job.display()))?;
+        if outcome == Outcome::Stopped {
+            info!("stopped; run `lbdem run` again to resume {}", dir.display());
+            return Ok(Outcome::Stopped);
         }
+        finished_runs.push(dir);
     }
+    comparison_plots(&ctx.runs_dir, &finished_runs);
+    Ok(Outcome::Finished)
+}
+
+/// The comparison figure of two or more finished runs; a failure is logged, not fatal (the
+/// runs themselves are complete).
+fn comparison_plots(runs_dir: &Path, finished_runs: &[PathBuf]) {
     if finished_runs.len() >= 2 {
-        if let Err(e) = crate::cli::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
-            warn!("comparison plots: {e}");
+        match crate::run::outputs::comparison_plots(runs_dir, finished_runs) {
+            Ok(out) => println!("comparison plots written to {}", out.display()),
+            Err(e) => warn!("comparison plots: {e}"),
         }
     }
-    exit::OK
 }
 
 /// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
@@ -143,21 +234,19 @@ pub fn run_jobs(args: &RunArgs) -> i32 {
 /// shared parent, or one named job the parent of another), the parents that still need running
 /// run first instead, one at a time, since a run folder admits one process.
 ///
-/// Why full pools (measured on the 2-core machine, session 5): two 0.1 s windows of the quick
-/// collapses side by side took 34.9 / 32.8 s with 2 threads each against 35.9 / 32.3 s with 1
-/// each, so the oversubscription costs nothing while both run; the two quick depositions took
-/// 36.4 / 14.4 s against 44.5 / 14.7 s, the dense one finishing on both cores. Splitting the
-/// threads (session 4) left a core idle for the last 108 s of the pipeline. One pool shared
-/// by the jobs was slower still (851 s against 807 s in session 4): the dense deposition's
-/// small DEM tasks queued behind the loose collapse's. Measured only on 2 cores: on a large
-/// machine `--threads` caps every job's pool. Each job is deterministic for any
-/// thread count, so its result is bitwise that of a run alone. The exit code is that of the
-/// first job, in command-line order, that failed, else 75 if any stopped, else 0.
-fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) -> i32 {
+/// Full pools rather than a share of the threads each: the measurements behind the choice are
+/// in docs/architecture.md ("Concurrent jobs"). Each job is deterministic for any thread
+/// count, so its result is bitwise that of a run alone. The error is that of the first job,
+/// in command-line order, that failed, else `Stopped` if any stopped.
+fn run_concurrent(
+    opts: &RunOptions,
+    ctx: &RunContext,
+    pool: &rayon::ThreadPool,
+) -> Result<Outcome, RunError> {
     // Parents go first, one at a time, only when two chains meet (a shared parent, or a named
     // job that is another's parent): otherwise each job runs its own parents on its own
     // threads, side by side with the others.
-    let chains: Vec<Vec<PathBuf>> = args
+    let chains: Vec<Vec<PathBuf>> = opts
         .jobs
         .iter()
         .map(|j| {
@@ -168,75 +257,62 @@ fn run_concurrent(args: &RunArgs, ctx: &RunContext, pool: &rayon::ThreadPool) ->
         .collect();
     let mut seen = std::collections::HashSet::new();
     let chains_meet = chains.iter().flatten().any(|p| !seen.insert(p.clone()));
-    for job in args.jobs.iter().filter(|_| chains_meet) {
-        match pool.install(|| run_parents_first(job, ctx)) {
-            Ok(Outcome::Finished) => {}
-            Ok(Outcome::Stopped) => {
-                info!("stopped; run `lbdem run` again to resume");
-                return exit::STOPPED;
-            }
-            Err(e) => {
-                error!("{}: {e}", job.display());
-                eprintln!("error: {e}");
-                return e.exit_code();
-            }
+    for job in opts.jobs.iter().filter(|_| chains_meet) {
+        let outcome = pool
+            .install(|| run_parents_first(job, ctx))
+            .inspect_err(|e| error!("{}: {e}", job.display()))?;
+        if outcome == Outcome::Stopped {
+            info!("stopped; run `lbdem run` again to resume");
+            return Ok(Outcome::Stopped);
         }
     }
     let total = pool.current_num_threads();
-    let n_jobs = args.jobs.len();
+    let n_jobs = opts.jobs.len();
     info!("running {n_jobs} jobs side by side, each with a pool of {total} threads");
     crate::run::progress::set_plain_lines(true);
     crate::run::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = args
+        let handles: Vec<_> = opts
             .jobs
             .iter()
             .map(|job| {
                 scope.spawn(move || {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(total)
-                        .build()
-                        .map_err(|e| RunError::Failed(format!("thread pool: {e}")))?;
-                    pool.install(|| run_job(job, ctx, args.fresh, args.until, &mut Vec::new()))
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(total).build()?;
+                    pool.install(|| run_job(job, ctx, opts.fresh, opts.until_s, &mut Vec::new()))
                 })
             })
             .collect();
         handles
             .into_iter()
-            .map(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(RunError::Failed("a job's thread panicked".into())))
-            })
+            .map(|h| h.join().unwrap_or(Err(RunError::Panicked)))
             .collect()
     });
     crate::run::progress::set_plain_lines(false);
     crate::run::logging::set_single_run(true);
-    let mut code = exit::OK;
+    let mut first_error = None;
+    let mut stopped = false;
     let mut finished_runs = Vec::new();
-    for (job, r) in args.jobs.iter().zip(results) {
+    for (job, r) in opts.jobs.iter().zip(results) {
         match r {
             Ok((Outcome::Finished, dir)) => finished_runs.push(dir),
             Ok((Outcome::Stopped, dir)) => {
                 info!("stopped; run `lbdem run` again to resume {}", dir.display());
-                if code == exit::OK {
-                    code = exit::STOPPED;
-                }
+                stopped = true;
             }
             Err(e) => {
                 error!("{}: {e}", job.display());
-                eprintln!("error: {e}");
-                if code == exit::OK || code == exit::STOPPED {
-                    code = e.exit_code();
-                }
+                first_error.get_or_insert(e);
             }
         }
     }
-    if code == exit::OK && finished_runs.len() >= 2 {
-        if let Err(e) = crate::cli::commands::comparison_plots(&ctx.runs_dir, &finished_runs) {
-            warn!("comparison plots: {e}");
-        }
+    if let Some(e) = first_error {
+        return Err(e);
     }
-    code
+    if stopped {
+        return Ok(Outcome::Stopped);
+    }
+    comparison_plots(&ctx.runs_dir, &finished_runs);
+    Ok(Outcome::Finished)
 }
 
 /// The parent job files of `job_path`, nearest first, canonicalised (only `[start] from` a job
@@ -265,13 +341,9 @@ fn ancestors(job_path: &Path) -> Vec<PathBuf> {
 /// its own parents first); nothing for a job that starts fresh or from a checkpoint.
 /// `Stopped` when a parent was stopped (signal, deadline) before its end.
 fn run_parents_first(job_path: &Path, ctx: &RunContext) -> Result<Outcome, RunError> {
-    let job = crate::job::load_job(job_path).map_err(|e| RunError::Invalid(e.to_string()))?;
-    if let Some(crate::job::StartSource::ParentJob(parent)) = job
-        .start_source()
-        .map_err(|e| RunError::Invalid(e.to_string()))?
-    {
-        let parent_job =
-            crate::job::load_job(&parent).map_err(|e| RunError::Invalid(e.to_string()))?;
+    let job = crate::job::load_job(job_path)?;
+    if let Some(crate::job::StartSource::ParentJob(parent)) = job.start_source()? {
+        let parent_job = crate::job::load_job(&parent)?;
         if !RunFolder::new(&ctx.runs_dir, parent_job.name())
             .final_checkpoint()
             .exists()
@@ -293,26 +365,19 @@ pub fn run_job(
     until_s: Option<f64>,
     chain: &mut Vec<PathBuf>,
 ) -> Result<(Outcome, PathBuf), RunError> {
-    let job = crate::job::load_job(job_path).map_err(|e| RunError::Invalid(e.to_string()))?;
+    let job = crate::job::load_job(job_path)?;
     let name = job.name().to_string();
     let folder = RunFolder::new(&ctx.runs_dir, &name);
 
     // The parent, when this is a fork: a checkpoint to start from.
-    let parent_ckpt = match job
-        .start_source()
-        .map_err(|e| RunError::Invalid(e.to_string()))?
-    {
+    let parent_ckpt = match job.start_source()? {
         None => None,
         Some(crate::job::StartSource::ParentJob(parent)) => {
             let canon = parent.canonicalize().unwrap_or(parent.clone());
             if chain.contains(&canon) {
-                return Err(RunError::Invalid(format!(
-                    "cycle of parent jobs through {}",
-                    canon.display()
-                )));
+                return Err(RunError::ParentCycle(canon));
             }
-            let parent_job =
-                crate::job::load_job(&parent).map_err(|e| RunError::Invalid(e.to_string()))?;
+            let parent_job = crate::job::load_job(&parent)?;
             let parent_folder = RunFolder::new(&ctx.runs_dir, parent_job.name());
             let final_ckpt = parent_folder.final_checkpoint();
             if !final_ckpt.exists() {
@@ -335,30 +400,29 @@ pub fn run_job(
         Some(crate::job::StartSource::Checkpoint(file)) => Some(file),
     };
 
-    let scene = job
-        .to_scene()
-        .map_err(|e| RunError::Invalid(e.to_string()))?;
-    let model = Model::from_scene(&scene).map_err(|e| RunError::Invalid(e.to_string()))?;
+    let scene = job.to_scene()?;
+    let model = Model::from_scene(&scene).map_err(|source| RunError::Scene {
+        job: name.clone(),
+        source,
+    })?;
 
     // Memory: refuse before allocating anything if it cannot fit.
     let need = model.memory_estimate_bytes(&scene);
     if let Some(avail) = crate::run::folder::available_memory_bytes() {
         if need > avail && !ctx.force {
-            return Err(RunError::Invalid(format!(
-                "{name}: the memory estimate is {:.2} GB but only {:.2} GB are available; reduce the job or pass --force",
-                need as f64 / 1e9,
-                avail as f64 / 1e9
-            )));
+            return Err(RunError::Memory {
+                job: name,
+                need_bytes: need,
+                available_bytes: avail,
+            });
         }
     }
 
     folder
         .create()
-        .map_err(|e| RunError::Failed(format!("{}: {e}", folder.dir().display())))?;
-    let _lock = crate::run::lock::RunLock::acquire(folder.dir())
-        .map_err(|e| RunError::Failed(e.to_string()))?;
-    crate::run::logging::set_run_log(Some(&folder.run_log()))
-        .map_err(|e| RunError::Failed(format!("run.log: {e}")))?;
+        .map_err(RunError::io(folder.dir().display().to_string()))?;
+    let _lock = crate::run::lock::RunLock::acquire(folder.dir())?;
+    crate::run::logging::set_run_log(Some(&folder.run_log())).map_err(RunError::io("run.log"))?;
     let result = run_locked(
         &job,
         &scene,
@@ -369,10 +433,129 @@ pub fn run_job(
         fresh,
         until_s,
     );
-    let _ = crate::run::logging::set_run_log(None);
+    if let Err(e) = crate::run::logging::set_run_log(None) {
+        warn!("run.log: {e}");
+    }
     result.map(|o| (o, folder.dir().to_path_buf()))
 }
 
+/// Where a run starts: the newest valid checkpoint, a fork of the parent's, or the scene.
+/// Returns the state and whether it was resumed.
+fn starting_state(
+    job: &crate::job::LoadedJob,
+    scene: &crate::scene::Scene,
+    model: &Model,
+    folder: &RunFolder,
+    parent_ckpt: Option<&Path>,
+) -> Result<(State, bool), RunError> {
+    let name = job.name();
+    let newest = checkpoint::newest_valid(&folder.checkpoints())
+        .map_err(RunError::checkpoint(&folder.checkpoints()))?;
+    if let Some((path, ck)) = newest {
+        crate::job::check_resume_compatible(job, &ck).map_err(RunError::Incompatible)?;
+        let state = State::from_checkpoint(&ck, model).map_err(|source| RunError::Restore {
+            path: path.clone(),
+            source,
+        })?;
+        info!(
+            "{name}: resuming from {} (step {}, t = {:.6} s)",
+            path.display(),
+            state.clock.step,
+            state.clock.time_s()
+        );
+        return Ok((state, true));
+    }
+    if folder.has_checkpoint_files() {
+        return Err(RunError::NoValidCheckpoint {
+            job: name.to_string(),
+            checkpoints: folder.checkpoints(),
+        });
+    }
+    let scene_err = |source| RunError::Scene {
+        job: name.to_string(),
+        source,
+    };
+    let state = match parent_ckpt {
+        None => State::from_scene(scene, model).map_err(scene_err)?,
+        Some(p) => {
+            let ck = checkpoint::Checkpoint::open(p)
+                .and_then(|c| c.verify().map(|_| c))
+                .map_err(RunError::checkpoint(p))?;
+            let parent = State::from_checkpoint_any(&ck).map_err(|source| RunError::Restore {
+                path: p.to_path_buf(),
+                source,
+            })?;
+            info!(
+                "{name}: forking {} (parent step {}, lineage t = {:.6} s)",
+                p.display(),
+                parent.clock.step,
+                parent.clock.lineage_time_s()
+            );
+            let lineage = checkpoint::Lineage {
+                parent_hash: ck.file_hash(),
+                parent_path: p.display().to_string(),
+                parent_job_name: ck.header().job_name.clone(),
+                parent_step: ck.header().step,
+                parent_time_s: ck.header().time_s,
+            };
+            let mut st = State::fork(parent, scene, model).map_err(scene_err)?;
+            st.lineage = Some(lineage);
+            st
+        }
+    };
+    info!(
+        "{name}: starting fresh ({})",
+        if parent_ckpt.is_some() {
+            "fork"
+        } else {
+            "new scene"
+        }
+    );
+    folder
+        .write_job_toml(&job.resolved_text())
+        .map_err(RunError::io(folder.job_toml().display().to_string()))?;
+    Ok((state, false))
+}
+
+/// Why the runner must stop now, if it must: a signal or the wall-clock deadline.
+fn stop_reason(ctx: &RunContext) -> Option<String> {
+    ctx.signals
+        .stop_requested()
+        .map(|r| r.to_string())
+        .or_else(|| {
+            ctx.deadline
+                .filter(|d| Instant::now() >= *d)
+                .map(|_| "the wall-clock limit".to_string())
+        })
+}
+
+/// The next step at which the runner must look at the state: an output, a checkpoint, a
+/// stage's end, a settle check, a snapshot or `--until`.
+fn next_event_step(
+    state: &State,
+    model: &Model,
+    sched: &crate::run::schedule::Schedule,
+    writer: &crate::run::outputs::Outputs,
+    until_step: Option<u64>,
+) -> u64 {
+    let now = state.clock.step;
+    let mut next = sched.next_event(now, state.stage_end_step(model));
+    if model.deposition.is_some() {
+        next = next.min((now / sched.settle_check_every + 1) * sched.settle_check_every);
+    }
+    if let Some(s) = writer
+        .snapshot_steps
+        .iter()
+        .copied()
+        .filter(|&s| s > now)
+        .min()
+    {
+        next = next.min(s);
+    }
+    until_step.map_or(next, |u| next.min(u))
+}
+
+/// The run loop of one job whose run folder this process holds.
 #[allow(clippy::too_many_arguments)]
 fn run_locked(
     job: &crate::job::LoadedJob,
@@ -386,144 +569,49 @@ fn run_locked(
 ) -> Result<Outcome, RunError> {
     let name = job.name();
     if fresh {
-        folder
-            .clear_outputs()
-            .map_err(|e| RunError::Failed(format!("--fresh: {e}")))?;
+        folder.clear_outputs().map_err(RunError::io("--fresh"))?;
         info!("{name}: --fresh: previous checkpoints and outputs removed");
     }
-
-    // Resume from the newest valid checkpoint, or start (fresh scene or fork of the parent).
-    let newest = checkpoint::newest_valid(&folder.checkpoints())
-        .map_err(|e| RunError::Failed(e.to_string()))?;
-    let (mut state, resumed) = match newest {
-        Some((path, ck)) => {
-            crate::job::check_resume_compatible(job, &ck).map_err(RunError::Invalid)?;
-            let state = State::from_checkpoint(&ck, model)
-                .map_err(|e| RunError::Failed(format!("{}: {e}", path.display())))?;
-            info!(
-                "{name}: resuming from {} (step {}, t = {:.6} s)",
-                path.display(),
-                state.clock.step,
-                state.clock.time_s()
-            );
-            (state, true)
-        }
-        None => {
-            if folder.has_checkpoint_files() {
-                return Err(RunError::Failed(format!(
-                    "{name}: {} holds checkpoint files but none is valid; refusing to overwrite them (inspect them with `lbdem inspect`, or pass --fresh to start over)",
-                    folder.checkpoints().display()
-                )));
-            }
-            let state = match parent_ckpt {
-                None => State::from_scene(scene, model)
-                    .map_err(|e| RunError::Invalid(format!("{name}: {e}")))?,
-                Some(p) => {
-                    let ck = checkpoint::Checkpoint::open(p)
-                        .and_then(|c| c.verify().map(|_| c))
-                        .map_err(|e| {
-                            RunError::Failed(format!(
-                                "{name}: parent checkpoint {}: {e}",
-                                p.display()
-                            ))
-                        })?;
-                    let parent = State::from_checkpoint_any(&ck)
-                        .map_err(|e| RunError::Failed(format!("{}: {e}", p.display())))?;
-                    info!(
-                        "{name}: forking {} (parent step {}, lineage t = {:.6} s)",
-                        p.display(),
-                        parent.clock.step,
-                        parent.clock.lineage_time_s()
-                    );
-                    let lineage = checkpoint::Lineage {
-                        parent_hash: ck.file_hash(),
-                        parent_path: p.display().to_string(),
-                        parent_job_name: ck.header().job_name.clone(),
-                        parent_step: ck.header().step,
-                        parent_time_s: ck.header().time_s,
-                    };
-                    let mut st = State::fork(parent, scene, model)
-                        .map_err(|e| RunError::Invalid(format!("{name}: {e}")))?;
-                    st.lineage = Some(lineage);
-                    st
-                }
-            };
-            info!(
-                "{name}: starting fresh ({})",
-                if parent_ckpt.is_some() {
-                    "fork"
-                } else {
-                    "new scene"
-                }
-            );
-            folder
-                .write_job_toml(&job.resolved_text())
-                .map_err(|e| RunError::Failed(e.to_string()))?;
-            (state, false)
-        }
-    };
+    let (mut state, resumed) = starting_state(job, scene, model, folder, parent_ckpt)?;
     let mut writer =
-        crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)
-            .map_err(|e| RunError::Failed(e.to_string()))?;
+        crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)?;
     let sched = crate::run::schedule::Schedule::from_job(&job.spec, model);
     let until_step = until_s.map(|t| model.steps_for(t));
     let wall_start = Instant::now();
     let mut last_ckpt_wall = Instant::now();
     let mut progress = Progress::new(name, sched.end_step, state.clock.step, model);
     let first_step = state.clock.step;
+    let unstable = |source| RunError::Unstable {
+        job: name.to_string(),
+        source,
+        checkpoints: folder.checkpoints(),
+    };
 
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
-        writer
-            .observe(&state, model)
-            .map_err(|e| RunError::Failed(e.to_string()))?;
+        writer.observe(&state, model)?;
         if sched.vtk_every.is_some() {
-            writer
-                .vtk(&state, model)
-                .map_err(|e| RunError::Failed(e.to_string()))?;
+            writer.vtk(&state, model)?;
         }
     }
 
-    loop {
-        if state.is_done() {
-            break;
-        }
-        // Where the next event is, in steps.
+    while !state.is_done() {
         let now = state.clock.step;
-        let mut next = sched.next_event(now, state.stage_end_step(model));
-        if model.deposition.is_some() {
-            next = next.min((now / sched.settle_check_every + 1) * sched.settle_check_every);
-        }
-        if let Some(s) = writer
-            .snapshot_steps
-            .iter()
-            .copied()
-            .filter(|&s| s > now)
-            .min()
-        {
-            next = next.min(s);
-        }
-        if let Some(u) = until_step {
-            if now >= u {
-                write_checkpoint(&state, model, folder, job, &sched, false)?;
-                info!(
-                    "{name}: reached --until at t = {:.6} s",
-                    state.clock.time_s()
-                );
-                return Ok(Outcome::Stopped);
-            }
-            next = next.min(u);
+        if until_step.is_some_and(|u| now >= u) {
+            write_checkpoint(&state, model, folder, job, &sched, false)?;
+            info!(
+                "{name}: reached --until at t = {:.6} s",
+                state.clock.time_s()
+            );
+            return Ok(Outcome::Stopped);
         }
         // Advance in chunks so signals and the wall clock are checked often.
-        let chunk = model.chunk_steps().max(1);
-        let target = next.min(now + chunk);
+        let next = next_event_step(&state, model, &sched, &writer, until_step);
+        let target = next.min(now + model.chunk_steps().max(1));
         state.advance(model, target - now).map_err(|e| {
-            let msg = format!(
-                "{name}: {e}; the last good checkpoint in {} is kept",
-                folder.checkpoints().display()
-            );
-            error!("{msg}");
-            RunError::Unstable(msg)
+            let e = unstable(e);
+            error!("{e}");
+            e
         })?;
         state.apply_stage_transitions(model, sched.settle_check_every);
         progress.update(&state, model);
@@ -532,29 +620,20 @@ fn run_locked(
         let series_due = sched.is_series_step(step) || state.stage_just_changed();
         if series_due || sched.is_vtk_step(step) {
             // The guard runs before every output, not only every `guard_every` steps, so no
-            // non-finite or out-of-limit value reaches series.csv or a VTK file (issue 7).
+            // non-finite or out-of-limit value reaches series.csv or a VTK file.
             state.check_sound(model).map_err(|e| {
-                let msg = format!(
-                    "{name}: {e}; the last good checkpoint in {} is kept",
-                    folder.checkpoints().display()
-                );
-                error!("{msg}");
-                RunError::Unstable(msg)
+                let e = unstable(e);
+                error!("{e}");
+                e
             })?;
         }
         if series_due {
-            writer
-                .observe(&state, model)
-                .map_err(|e| RunError::Failed(e.to_string()))?;
+            writer.observe(&state, model)?;
         }
         if sched.is_vtk_step(step) {
-            writer
-                .vtk(&state, model)
-                .map_err(|e| RunError::Failed(e.to_string()))?;
+            writer.vtk(&state, model)?;
         }
-        writer
-            .snapshot_if_due(&state, model)
-            .map_err(|e| RunError::Failed(e.to_string()))?;
+        writer.snapshot_if_due(&state, model)?;
         let wall_due = sched
             .every_wall
             .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
@@ -562,17 +641,7 @@ fn run_locked(
             write_checkpoint(&state, model, folder, job, &sched, false)?;
             last_ckpt_wall = Instant::now();
         }
-        // Stop requests: signals, --max-wall, SLURM end time.
-        let reason = ctx
-            .signals
-            .stop_requested()
-            .map(|r| r.to_string())
-            .or_else(|| {
-                ctx.deadline
-                    .filter(|d| Instant::now() >= *d)
-                    .map(|_| "the wall-clock limit".to_string())
-            });
-        if let Some(reason) = reason {
+        if let Some(reason) = stop_reason(ctx) {
             if !state.is_done() {
                 write_checkpoint(&state, model, folder, job, &sched, false)?;
                 info!("{name}: stopped by {reason} at step {step} (t = {:.6} s) after writing a checkpoint; run again to resume", state.clock.time_s());
@@ -583,13 +652,11 @@ fn run_locked(
     }
     progress.finish();
     write_checkpoint(&state, model, folder, job, &sched, true)?;
-    writer
-        .finish(&state, model)
-        .map_err(|e| RunError::Failed(e.to_string()))?;
+    writer.finish(&state, model)?;
     let wall = wall_start.elapsed().as_secs_f64();
     let steps = state.clock.step - first_step;
     info!(
-        "{name}: finished at t = {:.6} s ({} steps this session) in {:.1} s wall; {}",
+        "{name}: finished at t = {:.6} s ({} steps in this process) in {:.1} s wall; {}",
         state.clock.time_s(),
         steps,
         wall,
@@ -609,7 +676,7 @@ fn write_checkpoint(
 ) -> Result<(), RunError> {
     state
         .check_sound(model)
-        .map_err(|e| RunError::Unstable(format!("{e}; no checkpoint written from this state")))?;
+        .map_err(RunError::UnsoundCheckpoint)?;
     let path = if final_ {
         folder.final_checkpoint()
     } else {
@@ -620,7 +687,7 @@ fn write_checkpoint(
     let t0 = Instant::now();
     let stats = state
         .write_checkpoint(&path, job.name(), &job.resolved_text())
-        .map_err(|e| RunError::Failed(format!("checkpoint {}: {e}", path.display())))?;
+        .map_err(RunError::checkpoint(&path))?;
     info!(
         "checkpoint {} ({:.1} MB raw -> {:.1} MB, {:.2} s)",
         path.display(),
@@ -629,6 +696,6 @@ fn write_checkpoint(
         t0.elapsed().as_secs_f64()
     );
     checkpoint::prune(&folder.checkpoints(), sched.keep)
-        .map_err(|e| RunError::Failed(e.to_string()))?;
+        .map_err(RunError::checkpoint(&folder.checkpoints()))?;
     Ok(())
 }
