@@ -1,14 +1,17 @@
 //! lbdem: a D3Q19 lattice Boltzmann fluid coupled to a discrete element model of spheres
 //! through Noble & Torczynski's immersed moving boundary, packaged as a batch-job runner.
 //!
-//! Data flows one way (see `../shared/DESIGN.md` and `docs/architecture.md`): a job file
-//! ([`job`]) becomes a [`scene::Scene`] (pure data), the scene becomes a [`state::State`]
-//! (everything that evolves), and the runner advances the state and hands snapshots of it to
-//! the [`checkpoint`] and [`output`] writers.
+//! Data flows one way (docs/design.md, docs/architecture.md): a job file ([`job`]) becomes a
+//! [`scene::Scene`] (pure data); the scene becomes a [`sim::Model`] (what is fixed) and a
+//! [`sim::State`] (what evolves); the runner ([`run`]) advances the state and hands it to the
+//! [`checkpoint`] and [`output`] writers.
 //!
-//! Imports run downwards only: [`lbm`] and [`dem`] import neither each other nor anything
-//! above them; [`coupling`] imports both; [`state`] aggregates them; [`scene`], [`observe`],
-//! [`checkpoint`] and [`output`] read or build a state; [`job`] drives them all; [`cli`] is on top.
+//! Imports run one way: [`units`] and [`simd`] import nothing of the crate; [`lbm`] and
+//! [`dem`] import neither each other nor anything above them; [`coupling`] imports both;
+//! [`scene`] builds on [`dem`]; [`sim`] aggregates the physics; [`observe`] and [`output`] read
+//! plain data; [`checkpoint`] encodes a [`sim::State`]; [`job`] reads job files into scenes;
+//! [`run`] drives a job; [`testing`] holds fixtures; [`bench`] measures; [`cli`] is on top and
+//! alone decides exit codes.
 
 pub mod bench;
 pub mod checkpoint;

@@ -1,6 +1,6 @@
-//! `lbdem bench accuracy`: accuracy against cost, measured (issue 7 items 1 and 5).
+//! `lbdem bench accuracy`: accuracy against cost, measured.
 //!
-//! * `drag`: the Stokes drag on a simple-cubic array of fixed spheres (validation.md §2) for
+//! * `drag`: the Stokes drag on a simple-cubic array of fixed spheres (docs/validation.md, "Drag on a simple-cubic array of spheres") for
 //!   several resolutions d (cells per diameter), both collision operators, both precisions, both
 //!   solid-fraction estimates and both B weights. Each case reports the relative error of the
 //!   dimensionless drag K against Sangani & Acrivos (1982, eq. 60; K = 2.8420 at chi = 0.5) and
@@ -37,7 +37,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-/// Sangani & Acrivos (1982) eq. 60 coefficients q_s (validation.md §2).
+/// Sangani & Acrivos (1982) eq. 60 coefficients q_s (docs/validation.md, "Drag on a simple-cubic array of spheres").
 const SA_Q: [f64; 31] = [
     1.000000, 1.418649, 2.012564, 2.331523, 2.564809, 2.584787, 2.873609, 3.340163, 3.536763,
     3.504092, 3.253622, 2.689757, 2.037769, 1.809341, 1.877347, 1.534685, 0.9034708, 0.2857896,
@@ -53,11 +53,11 @@ pub const DRAG_REYNOLDS: f64 = 0.04;
 pub const DRAG_TOLERANCE: f64 = 1e-5;
 
 /// Default relaxation time of the drag study. tau = 0.8 is the value at which eq. 2.10 meets
-/// issue 5's tolerances (10% at d = 8, 5% at d = 16) with BGK; the IMB sphere shrinks as tau
+/// the drag tests' tolerances (10% at d = 8, 5% at d = 16) with BGK; the IMB sphere shrinks as tau
 /// grows (tau = 1 gives -13% at d = 8), and 0.8 is close to the paper's 0.875.
 pub const DRAG_TAU: f64 = 0.8;
 
-/// Zick & Homsy (1982, J. Fluid Mech. 115, Table 2; validation.md §2): (phi, K) of a
+/// Zick & Homsy (1982, J. Fluid Mech. 115, Table 2; docs/validation.md): (phi, K) of a
 /// simple-cubic array up to touching spheres (phi = pi/6).
 const ZICK_HOMSY: [(f64, f64); 7] = [
     (0.027, 2.008),

@@ -1,5 +1,4 @@
-//! `lbdem bench collapse`: the column collapse against resolution and DEM sub-steps (issue 7,
-//! item 2).
+//! `lbdem bench collapse`: the column collapse against resolution and DEM sub-steps.
 //!
 //! For each collapse job given (typically jobs/quick/collapse-dense.toml and -loose.toml) and
 //! each combination of `--cells-per-diameter` and `--dem-substeps`, the study writes a variant

@@ -1,8 +1,8 @@
 //! Benchmarks of the coupling: accuracy versus cost of the solid-fraction estimates, and the
 //! time of one coupling pass (build + forces) per fluid step for a paper-like packing,
-//! relative to a plain fluid step on the same lattice (issue 5, "Performance").
+//! relative to a plain fluid step on the same lattice (docs/coupling-performance.md).
 //!
-//! The packing imitates the paper's column (validation.md §5): grains of diameter d on a simple
+//! The packing imitates the paper's column (docs/validation.md, "The paper's column collapse"): grains of diameter d on a simple
 //! cubic arrangement at spacing d (touching) fill a column whose footprint keeps the paper's
 //! proportions (25 x 20 mm of an 80 x 30 mm tank, 8 mm = 10 d periodic depth); for fewer grains
 //! than the paper's ~9,000 the column and the tank shrink together in x and y, so the

@@ -9,8 +9,8 @@
 //! blowing the packing apart. Preparing 9,000 grains costs a few 1e8 particle-steps; the timed
 //! part is [`measure`].
 //!
-//! Reference (issue 3): LIGGGHTS 3.8 runs a settled packing of 9,952 such grains at 3.4-4.0 M
-//! particle-steps/s on one core of the development machine and 6.3 M on two MPI ranks.
+//! The same packing can be timed in LIGGGHTS (`--liggghts-data`, assets/liggghts/); the
+//! comparison is in docs/dem-performance.md.
 
 use std::time::Instant;
 

@@ -34,8 +34,6 @@ pub struct LbmBenchResult {
 /// `bytes` of f64 on `threads` threads: the median of `reps` timed sweeps after one untimed
 /// one. The peer stream.c "Update" (`b[j] = s * b[j]`), done the way it does it: one
 /// contiguous block per thread (OpenMP's static schedule) and AVX2 where the CPU has it.
-/// (Until session 7 this was the best of `reps` sweeps over 512 KB chunks handed out by
-/// rayon, in SSE2 code; it read 10-20 % below STREAM's median on the same machine.)
 pub fn update_bandwidth_gbs(threads: usize, bytes: usize, reps: usize) -> f64 {
     use rayon::prelude::*;
     let pool = rayon::ThreadPoolBuilder::new()

@@ -53,18 +53,18 @@ pub enum BenchWhich {
         #[arg(long)]
         from: Option<PathBuf>,
     },
-    /// Accuracy against cost (issue 7): drag on a simple-cubic array against Sangani & Acrivos
+    /// Accuracy against cost: drag on a simple-cubic array against Sangani & Acrivos
     /// for several resolutions, collision operators, precisions and solid-fraction methods; f32
     /// against f64 over long runs.
     Accuracy(crate::bench::accuracy::Args),
-    /// Stability maps (issue 7): fluid (tau x lattice speed, BGK/TRT) and DEM (time step in
+    /// Stability maps: fluid (tau x lattice speed, BGK/TRT) and DEM (time step in
     /// Rayleigh times).
     Stability(crate::bench::stability::Args),
-    /// The column collapse against resolution and DEM sub-steps (issue 7): runs variants of
+    /// The column collapse against resolution and DEM sub-steps: runs variants of
     /// collapse jobs and tabulates final runout, pore pressure and wall time per simulated
     /// second (collapse.csv, collapse.md, runout.png, pore_pressure.png).
     Collapse(crate::bench::collapse::CollapseArgs),
-    /// DEM speed (issue 3): particle-steps per second on a settled packing of the paper's
+    /// DEM speed: particle-steps per second on a settled packing of the paper's
     /// grains (friction 0.4, dt 1e-7 s, skin 0.2 mm), neighbour-list maintenance included.
     Dem {
         /// Thread counts to measure.
@@ -85,9 +85,20 @@ pub enum BenchWhich {
         cache: Option<PathBuf>,
         /// Also write the packing as a LIGGGHTS data file (atom_style granular: id, type,
         /// diameter, density, x, y, z; then velocities), so that LIGGGHTS can time the very
-        /// same packing (`/work/shared/peers`-style input with `read_data`).
+        /// same packing (assets/liggghts/same-packing.in reads it with `read_data`).
         #[arg(long, value_name = "FILE")]
         liggghts_data: Option<PathBuf>,
+        /// The quick collapses' load instead: grains at E = 1e7 Pa, dt = 0.29 dt_R, 20 steps per
+        /// `Dem::step` call as the coupled run's sub-steps (use its own --cache).
+        #[arg(long)]
+        quick: bool,
+        /// Reorder the packing's particles in Morton order first.
+        #[arg(long)]
+        morton: bool,
+        /// Print fingerprints (xxh3) of the state after this many steps, to compare two builds
+        /// bit for bit.
+        #[arg(long, value_name = "STEPS")]
+        hash_steps: Option<usize>,
     },
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
@@ -207,13 +218,21 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             grains,
             cache,
             liggghts_data,
+            quick,
+            morton,
+            hash_steps,
         } => dem_table(
-            threads,
-            *steps,
-            *reps,
-            *grains,
-            cache.as_deref(),
-            liggghts_data.as_deref(),
+            &DemTable {
+                threads,
+                steps: *steps,
+                reps: *reps,
+                grains: *grains,
+                cache: cache.as_deref(),
+                liggghts_data: liggghts_data.as_deref(),
+                quick: *quick,
+                morton: *morton,
+                hash_steps: *hash_steps,
+            },
             out,
         ),
         BenchWhich::Coupling {
@@ -369,28 +388,75 @@ fn checkpoint_table(
     )
 }
 
-/// `lbdem bench dem`: particle-steps per second on a settled packing.
-fn dem_table(
-    threads: &[usize],
+/// What `lbdem bench dem` measures.
+struct DemTable<'a> {
+    threads: &'a [usize],
     steps: usize,
     reps: usize,
     grains: usize,
-    cache: Option<&std::path::Path>,
-    liggghts_data: Option<&std::path::Path>,
-    out: &std::path::Path,
-) -> Result<(), BenchError> {
-    let (dem, _) = crate::testing::grains::cached_packing(grains, 1e9, cache)?;
+    cache: Option<&'a std::path::Path>,
+    liggghts_data: Option<&'a std::path::Path>,
+    quick: bool,
+    morton: bool,
+    hash_steps: Option<usize>,
+}
+
+/// Fingerprints (xxh3 of the bincode encoding) of a packing after `k` steps.
+fn dem_fingerprints(
+    dem: &crate::dem::Dem,
+    params: &crate::dem::DemParams,
+    k: usize,
+) -> Result<String, BenchError> {
+    let mut d = dem.clone();
+    d.invalidate_neighbours();
+    d.step(params, k)?;
+    let cfg = bincode::config::standard();
+    let h = |v: Result<Vec<u8>, bincode::error::EncodeError>| {
+        v.map(|b| format!("{:016x}", xxhash_rust::xxh3::xxh3_64(&b)))
+            .map_err(|e| BenchError::Failed(format!("encoding the packing: {e}")))
+    };
+    Ok(format!(
+        "hash after {k} steps: pos {} vel {} omega {} orient {} force {} contacts {}",
+        h(bincode::serde::encode_to_vec(&d.particles.pos, cfg))?,
+        h(bincode::serde::encode_to_vec(&d.particles.vel, cfg))?,
+        h(bincode::serde::encode_to_vec(&d.particles.omega, cfg))?,
+        h(bincode::serde::encode_to_vec(&d.particles.orient, cfg))?,
+        h(bincode::serde::encode_to_vec(
+            &d.particles.force_contact,
+            cfg
+        ))?,
+        h(bincode::serde::encode_to_vec(&d.contacts, cfg))?,
+    ))
+}
+
+/// `lbdem bench dem`: particle-steps per second on a settled packing.
+fn dem_table(t: &DemTable<'_>, out: &std::path::Path) -> Result<(), BenchError> {
+    let modulus = if t.quick { 1e7 } else { 1e9 };
+    let (mut dem, _) = crate::testing::grains::cached_packing(t.grains, modulus, t.cache)?;
+    if t.morton {
+        let mut order = Vec::new();
+        crate::dem::layout::morton_order(&dem.particles.pos, 0.8e-3, &mut order);
+        dem.permute_particles(&order)?;
+    }
+    let (params, calls) = if t.quick {
+        (crate::testing::grains::quick_collapse_params(&dem), 20)
+    } else {
+        (crate::testing::grains::paper_params(), t.steps.max(1))
+    };
+    if let Some(k) = t.hash_steps {
+        println!("{}", dem_fingerprints(&dem, &params, k)?);
+    }
+    let (threads, steps, reps) = (t.threads, t.steps, t.reps);
     println!(
         "packing: {} grains, mean contacts per grain {:.3}",
         dem.particles.len(),
         dem.coordination_number()
     );
-    if let Some(path) = liggghts_data {
+    if let Some(path) = t.liggghts_data {
         std::fs::write(path, liggghts_data_file(&dem))
             .map_err(BenchError::io(path.display().to_string()))?;
         println!("LIGGGHTS data file written to {}", path.display());
     }
-    let params = crate::testing::grains::paper_params();
     let mut rows = Vec::new();
     println!(
         "{:>7} {:>7} {:>6} {:>14} {:>12}",
@@ -400,7 +466,7 @@ fn dem_table(
         let mut rates = Vec::new();
         let mut builds = 0;
         for _ in 0..reps.max(1) {
-            let r = crate::bench::dem::measure(&dem, &params, steps, &[t])?;
+            let r = crate::bench::dem::measure_calls(&dem, &params, steps, calls, &[t])?;
             rates.push(r.runs[0].particle_steps_per_s);
             builds = r.runs[0].neighbour_builds;
         }

@@ -1,4 +1,4 @@
-//! `lbdem bench stability`: measured stability maps (issue 7 items 3 and 4).
+//! `lbdem bench stability`: measured stability maps (docs/stability.md).
 //!
 //! **Fluid** (`lbdem bench stability fluid`): for each relaxation time tau, lattice speed U0 and
 //! collision operator (BGK, TRT with Lambda = 3/16) two periodic flows with a known viscous
@@ -6,7 +6,7 @@
 //! ([`StabilityLimits::default`]: density in [0.5, 2], |u| <= 0.3):
 //! - a 2-D Taylor-Green vortex on an N x N x 1 lattice, u = U0 (-cos kx sin ky, sin kx cos ky),
 //!   with its pressure p = -U0^2/4 (cos 2kx + cos 2ky) in the initial density; its kinetic energy
-//!   decays as exp(-4 nu k^2 t) (validation.md §1.2, velocity decay exp(-2 nu k^2 t));
+//!   decays as exp(-4 nu k^2 t) (docs/validation.md, "Decaying shear wave and Taylor-Green vortex": velocity decay exp(-2 nu k^2 t));
 //! - a parallel double shear layer on a 2 x 2N x 1 lattice, u_x = U0 tanh((y - L/4)/w) below
 //!   L/2 and U0 tanh((3L/4 - y)/w) above (Minion & Brown 1997's profile, without their
 //!   perturbation so that the exact solution is 1-D viscous diffusion), w = 2 cells. Its exact

@@ -1,5 +1,5 @@
 //! Checkpoint folder policy: file names, listing newest first, picking the newest valid one,
-//! and pruning old ones (DESIGN.md §5-6).
+//! and pruning old ones (docs/design.md, "Checkpoints").
 //!
 //! Periodic checkpoints are `ckpt-<step, 10 digits>.lbdem`; the one written when a job ends is
 //! `final.lbdem`. Temporary files of an interrupted write (`.<name>.tmp-<pid>-<n>`) are never

@@ -1,4 +1,4 @@
-//! `state_hash`: a fast hash of all evolving state in a fixed order (DESIGN.md §7).
+//! `state_hash`: a fast hash of all evolving state in a fixed order (docs/design.md, "Guarantees").
 //!
 //! Bitwise resume and thread-count independence are checked by comparing one number, so the
 //! hash must see every bit of every float (no tolerance, `-0.0 != 0.0`, NaN payloads count)

@@ -1,5 +1,5 @@
 //! The checkpoint file format: a versioned header, named sections, byte shuffle + zstd, a
-//! checksum per section, and atomic writes (DESIGN.md §6).
+//! checksum per section, and atomic writes (docs/design.md, "Checkpoints").
 //!
 //! The container is generic: it knows sections, not physics. The runner maps the simulation
 //! state onto sections (one per state component: `serde` sections encoded with bincode 2,

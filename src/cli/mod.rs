@@ -1,4 +1,4 @@
-//! The command line: `run`, `check`, `inspect`, `plot`, `bench` (DESIGN §4).
+//! The command line: `run`, `check`, `inspect`, `plot`, `bench` (docs/design.md, "Command line").
 //!
 //! This layer only parses arguments, sets up logging and threads, and maps results to exit
 //! codes; the work is in [`crate::job`].
@@ -13,7 +13,7 @@ use commands::CommandError;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
-/// Exit codes of DESIGN §4.
+/// The exit codes (README.md, "Exit codes").
 pub mod exit {
     /// Finished.
     pub const OK: i32 = 0;

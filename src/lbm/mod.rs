@@ -31,7 +31,7 @@
 //!   flow, into the wholly covered cells without bound (kernel::psm_pair, tests/coupling_mass.rs).
 //! - BGK is run as TRT with omega- = omega+. Guo forcing is split into its even and odd parts,
 //!   relaxed with omega+ and omega- respectively (Seta 2013), which gives the Poiseuille slip
-//!   F (16 Lambda - 3) / (24 nu) of validation.md §1.1 exactly.
+//!   F (16 Lambda - 3) / (24 nu) of docs/validation.md ("Poiseuille flow between halfway bounce-back walls") exactly.
 //! - Moving walls use rho_w = 1 in the bounce-back term 6 w_i c_i . u_w (exact mass
 //!   conservation for tangential motion); a link crossing two walls (an edge) adds both faces'
 //!   terms. Only the tangential part of a face velocity is used.
@@ -116,7 +116,7 @@ impl Precision {
 }
 
 /// Default TRT magic parameter Lambda = 3/16: halfway bounce-back walls sit exactly halfway
-/// between nodes for Poiseuille flow (Ginzburg & Adler 1994; validation.md §1.1).
+/// between nodes for Poiseuille flow (Ginzburg & Adler 1994; docs/validation.md).
 pub const TRT_MAGIC_DEFAULT: f64 = 3.0 / 16.0;
 
 fn default_magic() -> f64 {
@@ -183,7 +183,7 @@ impl FluidParams {
     }
 }
 
-/// Limits checked by [`Fluid::check_stability`] (issue 4: density in [0.5, 2], speed <= 0.3).
+/// Limits checked by [`Fluid::check_stability`] (by default density in [0.5, 2], speed <= 0.3).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StabilityLimits {
     /// Smallest allowed lattice density.

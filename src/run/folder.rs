@@ -1,4 +1,4 @@
-//! The run folder of DESIGN §5: `runs/<name>/` with job.toml, checkpoints/, series.csv, vtk/,
+//! The run folder (docs/design.md, "Run folder"): `runs/<name>/` with job.toml, checkpoints/, series.csv, vtk/,
 //! plots/, run.log and lock.
 
 use std::io;

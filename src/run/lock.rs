@@ -1,4 +1,4 @@
-//! The run-folder lock: one runner per run folder (issue 2, DESIGN.md §5).
+//! The run-folder lock: one runner per run folder (docs/design.md, "Run folder").
 //!
 //! [`RunLock::acquire`] takes an exclusive, non-blocking `flock(2)` on `<run_dir>/lock` and
 //! writes who holds it (host, pid, SLURM_JOB_ID, start time) into the file. A second runner

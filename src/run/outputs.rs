@@ -309,7 +309,7 @@ impl Outputs {
     }
 
     /// deposition.md: packing fraction in the measuring box and over the whole column, mean
-    /// coordination number, grain count and column height (issue 3).
+    /// coordination number, grain count and column height.
     fn write_deposition_summary(&mut self, state: &State, model: &Model) -> Result<()> {
         let (Some(d), Some(dm)) = (&state.dem, &model.dem) else {
             return Ok(());

@@ -1,5 +1,5 @@
 //! The batch runner: turns job files into runs, with resume, fork, schedules, signals and
-//! exit codes (DESIGN §4-7).
+//! stop requests (docs/design.md, "Command line", "Run folder" and "Guarantees").
 //!
 //! The runner never touches a distribution function: it drives [`crate::sim::State`]
 //! through `advance`, asks it for observations and checkpoint sections, and decides *when*

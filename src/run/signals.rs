@@ -1,4 +1,4 @@
-//! Stop requests: SIGTERM, SIGINT and SIGUSR1, and the Slurm end-of-job deadline (issue 2).
+//! Stop requests: SIGTERM, SIGINT and SIGUSR1, and the Slurm end-of-job deadline.
 //!
 //! Batch schedulers preempt with SIGTERM (then SIGKILL after a grace period), users press
 //! Ctrl-C (SIGINT), and `sbatch --signal=B:USR1@300` sends SIGUSR1 five minutes before the

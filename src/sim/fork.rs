@@ -6,7 +6,7 @@ use crate::lbm::Fluid;
 use crate::scene::Scene;
 
 impl State {
-    /// Fork a parent's state into this job (DESIGN §3, issue 2 item 7): time restarts at 0,
+    /// Fork a parent's state into this job (docs/design.md, "Job files": a fork changes what it names): time restarts at 0,
     /// materials come from this job, named walls are replaced by this job's, a fluid at rest fills
     /// the tank around the particles when this job adds one.
     pub fn fork(parent: State, scene: &Scene, model: &Model) -> Result<Self, StateError> {

@@ -18,7 +18,7 @@ pub struct Clock {
     /// Length of one step (s). Time is `step * dt_s`, never accumulated, so it does not drift.
     pub dt_s: f64,
     /// Simulated time along the whole lineage before this job started (s): a fork restarts its
-    /// own time at 0 (DESIGN §3) but records where its parent ended.
+    /// own time at 0 but records where its parent ended.
     pub lineage_offset_s: f64,
 }
 impl Clock {
