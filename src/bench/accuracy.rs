@@ -290,8 +290,8 @@ fn case_k_guess(chi: f64) -> f64 {
     }
 }
 
-/// Run one drag case to steady state (module docs) and measure K and the cost.
-pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyError> {
+/// The ranges a drag case must lie in, with what is allowed.
+fn validate_drag_case(case: &DragCase, conv: &Convergence) -> Result<(), AccuracyError> {
     let d = case.d_cells;
     if !(2.0..=64.0).contains(&d) {
         return Err(AccuracyError::Invalid(format!(
@@ -314,6 +314,13 @@ pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyE
     if !(conv.tolerance > 0.0 && conv.window_viscous_times > 0.0 && conv.max_viscous_times > 0.0) {
         return Err(AccuracyError::Invalid(format!("{conv:?}")));
     }
+    Ok(())
+}
+
+/// Run one drag case to steady state (module docs) and measure K and the cost.
+pub fn drag(case: &DragCase, conv: &Convergence) -> Result<DragResult, AccuracyError> {
+    validate_drag_case(case, conv)?;
+    let d = case.d_cells;
     let l = (d / case.chi).round() as usize;
     if (l as f64) <= d {
         return Err(AccuracyError::Invalid(format!(

@@ -259,28 +259,10 @@ pub struct CaseRun {
     pub guard_every: u64,
 }
 
-/// Runs one fluid case (see the module docs).
-pub fn fluid_case(flow: Flow, trt: bool, tau: f64, speed: f64, run: &CaseRun) -> FluidCase {
-    let CaseRun {
-        n,
-        precision,
-        steps_range,
-        guard_every,
-    } = *run;
-    let collision = if trt {
-        Collision::Trt {
-            magic: TRT_MAGIC_DEFAULT,
-        }
-    } else {
-        Collision::Bgk
-    };
-    let params = FluidParams {
-        collision,
-        ..FluidParams::bgk(tau)
-    };
-    let nu = params.nu();
-    let limits = StabilityLimits::default();
-    let (grid, coeffs, slow_rate) = match flow {
+/// The lattice of a fluid case, the squared Fourier amplitudes of its initial profile (shear
+/// layer only) and the decay rate of its slowest mode.
+fn fluid_case_grid(flow: Flow, n: usize, speed: f64, nu: f64) -> (Grid, Vec<(f64, f64)>, f64) {
+    match flow {
         Flow::TaylorGreen => {
             let k = 2.0 * PI / n as f64;
             (
@@ -320,7 +302,52 @@ pub fn fluid_case(flow: Flow, trt: bool, tau: f64, speed: f64, run: &CaseRun) ->
                 2.0 * nu * k1 * k1,
             )
         }
+    }
+}
+
+/// The initial field of a fluid case: the Taylor-Green vortex with its pressure, or the shear
+/// layer's profile, at equilibrium.
+fn set_initial_field(fluid: &mut Fluid, flow: Flow, n: usize, speed: f64) {
+    let k = 2.0 * PI / n as f64;
+    let pos = |i: usize| (i as f64 + 0.5) * k;
+    fluid.set_equilibrium(|[x, y, _]| match flow {
+        Flow::TaylorGreen => {
+            let pr = -speed * speed / 4.0 * ((2.0 * pos(x)).cos() + (2.0 * pos(y)).cos());
+            (
+                1.0 + 3.0 * pr,
+                [
+                    -speed * pos(x).cos() * pos(y).sin(),
+                    speed * pos(x).sin() * pos(y).cos(),
+                    0.0,
+                ],
+            )
+        }
+        Flow::ShearLayer => (1.0, [shear_profile(y, 2 * n, 2.0, speed), 0.0, 0.0]),
+    });
+}
+
+/// Runs one fluid case (see the module docs).
+pub fn fluid_case(flow: Flow, trt: bool, tau: f64, speed: f64, run: &CaseRun) -> FluidCase {
+    let CaseRun {
+        n,
+        precision,
+        steps_range,
+        guard_every,
+    } = *run;
+    let collision = if trt {
+        Collision::Trt {
+            magic: TRT_MAGIC_DEFAULT,
+        }
+    } else {
+        Collision::Bgk
     };
+    let params = FluidParams {
+        collision,
+        ..FluidParams::bgk(tau)
+    };
+    let nu = params.nu();
+    let limits = StabilityLimits::default();
+    let (grid, coeffs, slow_rate) = fluid_case_grid(flow, n, speed, nu);
     let steps = ((1.0 / slow_rate).ceil() as u64).clamp(steps_range.0, steps_range.1);
     let t1 = steps / 4;
     let rate_exact = match flow {
@@ -353,22 +380,7 @@ pub fn fluid_case(flow: Flow, trt: bool, tau: f64, speed: f64, run: &CaseRun) ->
             }
         }
     };
-    let k = 2.0 * PI / n as f64;
-    let pos = |i: usize| (i as f64 + 0.5) * k;
-    fluid.set_equilibrium(|[x, y, _]| match flow {
-        Flow::TaylorGreen => {
-            let pr = -speed * speed / 4.0 * ((2.0 * pos(x)).cos() + (2.0 * pos(y)).cos());
-            (
-                1.0 + 3.0 * pr,
-                [
-                    -speed * pos(x).cos() * pos(y).sin(),
-                    speed * pos(x).sin() * pos(y).cos(),
-                    0.0,
-                ],
-            )
-        }
-        Flow::ShearLayer => (1.0, [shear_profile(y, 2 * n, 2.0, speed), 0.0, 0.0]),
-    });
+    set_initial_field(&mut fluid, flow, n, speed);
     let cells = grid.cells();
     let mut rho = vec![0.0; cells];
     let mut u = vec![[0.0; 3]; cells];
