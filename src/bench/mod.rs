@@ -42,6 +42,11 @@ pub enum BenchWhich {
         /// Measure this grid instead (NXxNYxNZ, e.g. 144x127x129), periodic and with walls.
         #[arg(long, value_parser = parse_grid)]
         grid: Option<[usize; 3]>,
+        /// Also time the fluid step with the partially saturated cells of a packed column (the
+        /// quick collapse's load: 240 x 144 x 20 cells, 5,000 grains of 4 cells) against the
+        /// plain step of the same lattice.
+        #[arg(long)]
+        covered: bool,
     },
     /// Checkpoint write/read MB/s and compression ratio, with and without byte shuffle, on a
     /// fluid at rest and in motion.
@@ -206,7 +211,13 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             steps,
             reps,
             grid,
-        } => lbm_table(threads, steps, reps, grid, out),
+            covered,
+        } => {
+            if *covered {
+                covered_cells_table(threads, *reps);
+            }
+            lbm_table(threads, steps, reps, grid, out)
+        }
         BenchWhich::Checkpoint { n, from } => checkpoint_table(n, from, out),
         BenchWhich::Accuracy(a) => Ok(crate::bench::accuracy::run(a, out)?),
         BenchWhich::Stability(a) => crate::bench::stability::run(a, out),
@@ -286,6 +297,35 @@ fn lbm_table(
         "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups",
         &rows,
     )
+}
+
+/// `lbdem bench lbm --covered`: the fluid step with and without the covered cells of a packed
+/// column, interleaved, best of `reps`.
+fn covered_cells_table(threads: &[usize], reps: usize) {
+    let grid = crate::lbm::Grid {
+        n: [240, 144, 20],
+        periodic: [false, false, true],
+    };
+    for &t in threads {
+        let r = crate::bench::lbm::measure_psm(
+            grid,
+            crate::lbm::Precision::F32,
+            t,
+            5000,
+            4.0,
+            10,
+            reps,
+        );
+        println!(
+            "covered cells, f32, {t} threads: {} covered cells ({} entries) of {}; step {:.2} ms plain, {:.2} ms with the covered cells ({:.2}x)",
+            r.covered_cells,
+            r.entries,
+            grid.cells(),
+            1e3 * r.plain_step_s,
+            1e3 * r.psm_step_s,
+            r.psm_step_s / r.plain_step_s
+        );
+    }
 }
 
 /// `lbdem bench checkpoint`: write and read throughput and ratio, synthetic and real states.

@@ -450,16 +450,6 @@ impl<'a> CheckpointWriter<'a> {
         self.push(name, SectionKind::F64, Payload::F64(parts));
     }
 
-    /// Adds an f32 array the writer takes ownership of.
-    pub fn add_f32_owned(&mut self, name: &str, data: Vec<f32>) {
-        self.push(name, SectionKind::F32, Payload::F32(vec![Cow::Owned(data)]));
-    }
-
-    /// Adds an f64 array the writer takes ownership of.
-    pub fn add_f64_owned(&mut self, name: &str, data: Vec<f64>) {
-        self.push(name, SectionKind::F64, Payload::F64(vec![Cow::Owned(data)]));
-    }
-
     /// Sum of the raw sizes of the sections added so far.
     pub fn raw_bytes(&self) -> u64 {
         self.sections.iter().map(|s| s.payload.raw_len()).sum()
