@@ -87,9 +87,11 @@ impl StateHasher {
     }
 
     /// Adds a serde value through its bincode-2 encoding (as stored in checkpoints).
-    pub fn serde<T: Serialize + ?Sized>(&mut self, value: &T) -> Result<(), String> {
-        let b = bincode::serde::encode_to_vec(value, bincode::config::standard())
-            .map_err(|e| e.to_string())?;
+    pub fn serde<T: Serialize + ?Sized>(
+        &mut self,
+        value: &T,
+    ) -> Result<(), bincode::error::EncodeError> {
+        let b = bincode::serde::encode_to_vec(value, bincode::config::standard())?;
         self.bytes(&b);
         Ok(())
     }

@@ -500,6 +500,7 @@ impl<'a> CheckpointWriter<'a> {
         let (stored_bytes, file_hash) = match result {
             Ok(v) => v,
             Err(e) => {
+                // Best effort: the write's own error is the one to report.
                 let _ = std::fs::remove_file(&tmp);
                 return Err(e);
             }

@@ -29,21 +29,25 @@ mod section {
     pub const FLUID_F64: &str = "fluid_f64";
 }
 
+/// Bincode encodes these plain-data types into a vector without error (no maps with
+/// non-string keys, no custom serializers); a failure would be a defect, never a skipped piece.
+const ENCODES: &str = "the state's plain data encodes with bincode";
+
 impl State {
     /// Hash of all evolving state in a fixed order (xxh3-64): clock, stage, observers, DEM
     /// (particles, contacts with springs, walls), fluid metadata and every distribution.
     pub fn state_hash(&self) -> u64 {
         let mut h = StateHasher::new();
-        // Encoding these plain-data types cannot fail; an error would only drop a piece.
-        let _ = h.serde(&self.clock);
-        let _ = h.serde(&self.stage);
-        let _ = h.serde(&self.observers);
-        let _ = h.serde(&(&self.pending, self.settle_from_step));
+        h.serde(&self.clock).expect(ENCODES);
+        h.serde(&self.stage).expect(ENCODES);
+        h.serde(&self.observers).expect(ENCODES);
+        h.serde(&(&self.pending, self.settle_from_step))
+            .expect(ENCODES);
         if let Some(d) = &self.dem {
-            let _ = h.serde(d);
+            h.serde(d).expect(ENCODES);
         }
         if let Some(f) = &self.fluid {
-            let _ = h.serde(&fluid_meta(f));
+            h.serde(&fluid_meta(f)).expect(ENCODES);
             match f.raw() {
                 crate::lbm::RawDistributions::F32(d) => h.f32_parts(&d.parts()),
                 crate::lbm::RawDistributions::F64(d) => h.f64_parts(&d.parts()),

@@ -23,7 +23,6 @@ pub struct Outputs {
     column_x_range_m: [f64; 2],
     probes: usize,
     has_particles: bool,
-    has_fluid: bool,
     /// Steps at which a Fig. 2 snapshot is drawn (collapse runs).
     pub snapshot_steps: Vec<u64>,
     plots: bool,
@@ -109,7 +108,6 @@ impl Outputs {
             column_x_range_m,
             probes,
             has_particles,
-            has_fluid,
             snapshot_steps,
             plots: spec.output.plots,
             scratch: Vec::new(),
@@ -399,7 +397,6 @@ impl Outputs {
         if model.deposition.is_some() {
             self.write_deposition_summary(state, model)?;
         }
-        let _ = self.has_fluid;
         Ok(())
     }
 }
