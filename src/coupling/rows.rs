@@ -1,0 +1,314 @@
+//! The two passes of [`Coupling::build`](super::Coupling::build) over one chunk of lattice rows.
+//!
+//! The first pass ([`RowChunk::measure`]) computes every row's pieces (one per particle chord,
+//! in particle order) and their solid fractions, and counts the chunk's covered cells and
+//! entries. Prefix sums over the chunks, in chunk order, place each chunk in the CSR. The second
+//! pass ([`RowChunk::write`]) writes the chunk straight into the final arrays: a per-cell
+//! counter along the row gives each covered cell its entry slots, and the pieces, visited in
+//! particle order, fill them. Cells therefore come out strictly increasing (x + nx (y + ny z),
+//! rows in increasing y + ny z) with each cell's entries by particle index, the canonical CSR
+//! order of `PartialSolid` whatever the thread count or chunking, and every value is a pure
+//! function of one cell and one particle.
+
+use super::build::{CsrOut, Geometry, LatticeParticle};
+use super::grid::{ceil_i64, floor_i64, interval_distance, min_image};
+use super::solid_fraction::piece_fractions;
+use super::weight::{b_weight, cap_b_sum};
+use super::SolidFractionMethod;
+
+/// One particle's chord in one row: cells `x0..x0+len` (already wrapped into the box), and the
+/// x of the particle's centre image that this piece uses.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Piece {
+    /// First cell (x) of the piece.
+    pub(super) x0: u32,
+    /// Number of cells.
+    pub(super) len: u32,
+    /// Index of the particle.
+    pub(super) particle: u32,
+    /// x of the particle's centre image (lattice).
+    pub(super) xc: f64,
+    /// Row centre minus particle centre in y and z (lattice, minimum image).
+    pub(super) dy: f64,
+    pub(super) dz: f64,
+    /// Where the piece's `len` solid fractions start in `RowChunk::eps`.
+    pub(super) eps_off: u32,
+}
+
+/// One chunk of rows of the build: its scratch (kept between steps, so no allocation once the
+/// largest configuration has been seen) and where its output goes in the CSR.
+#[derive(Clone, Debug, Default)]
+pub(super) struct RowChunk {
+    /// The pieces of every row of the chunk, row after row, in particle order within a row.
+    pieces: Vec<Piece>,
+    /// Per row of the chunk: the end of its pieces in `pieces`.
+    row_end: Vec<u32>,
+    /// Per row of the chunk: the end of its covered cells in `covered`.
+    row_cover_end: Vec<u32>,
+    /// The chunk's covered cells, row after row, x increasing: (x, entry count).
+    covered: Vec<[u32; 2]>,
+    /// Solid fraction of every cell of every piece (from `Piece::eps_off`).
+    eps: Vec<f64>,
+    /// Covered cells and entries of the chunk (counted in the first pass).
+    pub(super) ncells: usize,
+    pub(super) nentries: usize,
+    /// The chunk's first cell and first entry in the CSR (prefix sums over the chunks).
+    pub(super) cell_base: usize,
+    pub(super) entry_base: usize,
+    /// Per cell of a row (length nx): entries counted, then the next entry slot; all zero
+    /// between rows.
+    slot: Vec<u32>,
+    /// The cells of the row being written that hold several entries: (first entry, count).
+    multi: Vec<(u32, u32)>,
+    /// Piece scratch: the cut cells of one piece (indices into `eps`).
+    cut: Vec<u32>,
+    /// Piece scratch: sub-sample counts per cell of a piece, and their difference array.
+    part: Vec<i64>,
+    diff: Vec<i64>,
+}
+
+impl RowChunk {
+    /// First pass over rows `rows`: the pieces of each row (particle order), their solid
+    /// fractions, and the counts of covered cells and entries of the chunk.
+    #[inline(never)]
+    pub(super) fn measure(
+        &mut self,
+        rows: std::ops::Range<usize>,
+        row_start: &[u32],
+        row_particles: &[u32],
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+    ) {
+        let nx = geo.n[0];
+        self.pieces.clear();
+        self.row_end.clear();
+        self.row_cover_end.clear();
+        self.covered.clear();
+        self.eps.clear();
+        self.ncells = 0;
+        self.nentries = 0;
+        if self.slot.len() != nx {
+            self.slot.clear();
+            self.slot.resize(nx, 0);
+        }
+        for row in rows {
+            let list = &row_particles[row_start[row] as usize..row_start[row + 1] as usize];
+            let p0 = self.pieces.len();
+            if !list.is_empty() {
+                self.push_pieces(row, list, particles, geo);
+            }
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            for qi in p0..self.pieces.len() {
+                let off = self.eps.len() as u32;
+                let q = &mut self.pieces[qi];
+                q.eps_off = off;
+                lo = lo.min(q.x0);
+                hi = hi.max(q.x0 + q.len);
+                let q = *q;
+                let lp = &particles[q.particle as usize];
+                piece_fractions(
+                    &q,
+                    lp,
+                    geo.params.method,
+                    &mut self.eps,
+                    &mut self.cut,
+                    &mut self.part,
+                    &mut self.diff,
+                );
+                let eps = &self.eps[off as usize..];
+                let slot = &mut self.slot[q.x0 as usize..(q.x0 + q.len) as usize];
+                for (s, &e) in slot.iter_mut().zip(eps) {
+                    let hit = (e > 0.0) as u32;
+                    *s += hit;
+                    self.nentries += hit as usize;
+                }
+            }
+            for x in lo..hi {
+                let n = self.slot[x as usize];
+                if n > 0 {
+                    self.covered.push([x, n]);
+                    self.slot[x as usize] = 0;
+                }
+            }
+            self.row_end.push(self.pieces.len() as u32);
+            self.row_cover_end.push(self.covered.len() as u32);
+        }
+        self.ncells = self.covered.len();
+    }
+
+    /// Second pass: write the chunk's cells (increasing) and entries (by particle index within
+    /// a cell) into `out` at `cell_base` and `entry_base`, rows from `r0` on as measured. Every
+    /// value is a function of one cell and one particle only; a cell whose B sum exceeds 1 is
+    /// scaled down proportionally (`weight::cap_b_sum`).
+    ///
+    /// # Safety
+    /// `out` must be valid for the chunk's ranges, which no other writer touches.
+    #[inline(never)]
+    pub(super) unsafe fn write(
+        &mut self,
+        r0: usize,
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+        out: CsrOut,
+    ) {
+        let nx = geo.n[0];
+        // The chunk's own parts of the CSR, as slices (no other writer, no aliasing).
+        let (cells, start, particle, bw, us) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
+            )
+        };
+        let (tau, weight) = (geo.params.tau, geo.params.b_weight);
+        let entry_base = self.entry_base as u32;
+        // Next cell and entry of the chunk (local indices).
+        let mut c = 0usize;
+        let mut e = 0u32;
+        let (mut p0, mut k0) = (0usize, 0usize);
+        let slot = &mut self.slot;
+        for (ri, (&end, &kend)) in self.row_end.iter().zip(&self.row_cover_end).enumerate() {
+            let pieces = &self.pieces[p0..end as usize];
+            let cover = &self.covered[k0..kend as usize];
+            p0 = end as usize;
+            k0 = kend as usize;
+            if cover.is_empty() {
+                continue;
+            }
+            // The row's covered cells (increasing, counted by the first pass); each cell's
+            // counter becomes its next entry slot.
+            let base = ((r0 + ri) * nx) as u32;
+            self.multi.clear();
+            for &[x, n] in cover {
+                cells[c] = base + x;
+                start[c] = entry_base + e;
+                if n > 1 {
+                    self.multi.push((e, n));
+                }
+                slot[x as usize] = e;
+                e += n;
+                c += 1;
+            }
+            // Entries: pieces in particle order, so each cell's entries come out by particle.
+            for q in pieces {
+                let lp = &particles[q.particle as usize];
+                let (v0, w) = (lp.vel, lp.omega);
+                let (xc, dy, dz) = (q.xc, q.dy, q.dz);
+                let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
+                let s = &mut slot[q.x0 as usize..(q.x0 + q.len) as usize];
+                for (i, (&v, s)) in eps.iter().zip(s.iter_mut()).enumerate() {
+                    if v <= 0.0 {
+                        continue;
+                    }
+                    let k = *s as usize;
+                    *s += 1;
+                    let d = [(q.x0 + i as u32) as f64 + 0.5 - xc, dy, dz];
+                    particle[k] = q.particle;
+                    bw[k] = b_weight(v, tau, weight);
+                    us[k] = [
+                        v0[0] + w[1] * d[2] - w[2] * d[1],
+                        v0[1] + w[2] * d[0] - w[0] * d[2],
+                        v0[2] + w[0] * d[1] - w[1] * d[0],
+                    ];
+                }
+            }
+            // Cells shared by several particles: cap the B sum at 1.
+            for &(first, n) in &self.multi {
+                cap_b_sum(&mut bw[first as usize..(first + n) as usize]);
+            }
+            for &[x, _] in cover {
+                slot[x as usize] = 0;
+            }
+        }
+        debug_assert!(c == self.ncells && e as usize == self.nentries);
+    }
+
+    /// The pieces of one row: every listed particle's chord, split at the box edges on a
+    /// periodic x axis, in particle order.
+    #[inline(never)]
+    fn push_pieces(
+        &mut self,
+        row: usize,
+        list: &[u32],
+        particles: &[LatticeParticle],
+        geo: &Geometry,
+    ) {
+        let [nx, ny, nz] = geo.n;
+        let j = row % ny;
+        let k = row / ny;
+        for &p in list {
+            let lp = &particles[p as usize];
+            let dy = min_image(j as f64 + 0.5 - lp.centre[1], ny as f64, geo.periodic[1]);
+            let dz = min_image(k as f64 + 0.5 - lp.centre[2], nz as f64, geo.periodic[2]);
+            let dyz = interval_distance(dy).powi(2) + interval_distance(dz).powi(2);
+            let r2 = lp.radius * lp.radius;
+            if dyz >= r2 {
+                continue;
+            }
+            let hw = (r2 - dyz).sqrt();
+            let xc = lp.centre[0];
+            let mut lo = floor_i64(xc - hw);
+            let mut hi = ceil_i64(xc + hw) - 1;
+            let n = nx as i64;
+            if geo.periodic[0] && hi - lo + 1 > n {
+                hi = lo + n - 1;
+            }
+            if let SolidFractionMethod::Analytic = geo.params.method {
+                // Only cells with centre distance below R_eff + 1/2 get eps > 0 (the linear
+                // estimate); a relative margin of 1e-9, far above round-off, keeps every cell
+                // whose computed eps could be positive, so only cells of eps 0 are dropped.
+                let top = lp.r_eff + 0.5;
+                let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
+                if t2.is_nan() || t2 <= 0.0 {
+                    continue;
+                }
+                let h = t2.sqrt();
+                lo = lo.max(floor_i64(xc - 0.5 - h));
+                hi = hi.min(ceil_i64(xc - 0.5 + h));
+                if hi < lo {
+                    continue;
+                }
+            }
+            self.push_chord(p, lo, hi, n, geo.periodic[0], [xc, dy, dz]);
+        }
+    }
+
+    /// Push the chord of particle `p` over cells `lo..=hi` of a row of `n` cells: on a periodic
+    /// x axis split at the box edges into wrapped pieces, each keeping its centre image; on a
+    /// wall-bounded one clipped to the box. `c` is (x of the centre, dy, dz).
+    fn push_chord(&mut self, p: u32, lo: i64, hi: i64, n: i64, periodic: bool, c: [f64; 3]) {
+        let [xc, dy, dz] = c;
+        if periodic {
+            let mut a = lo;
+            while a <= hi {
+                let shift = a.div_euclid(n);
+                let end = hi.min((shift + 1) * n - 1);
+                self.pieces.push(Piece {
+                    x0: (a - shift * n) as u32,
+                    len: (end - a + 1) as u32,
+                    particle: p,
+                    xc: xc - (shift * n) as f64,
+                    dy,
+                    dz,
+                    eps_off: 0,
+                });
+                a = end + 1;
+            }
+        } else {
+            let (lo, hi) = (lo.max(0), hi.min(n - 1));
+            if hi >= lo {
+                self.pieces.push(Piece {
+                    x0: lo as u32,
+                    len: (hi - lo + 1) as u32,
+                    particle: p,
+                    xc,
+                    dy,
+                    dz,
+                    eps_off: 0,
+                });
+            }
+        }
+    }
+}
