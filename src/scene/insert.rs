@@ -1,5 +1,4 @@
-//! Seeded random insertion of non-overlapping spheres (the start of a gravitational deposition,
-//! issue 3).
+//! Seeded random insertion of non-overlapping spheres (the start of a gravitational deposition).
 //!
 //! Random sequential addition: candidate centres are drawn uniformly (ChaCha8, seeded from the
 //! job) in the axis-aligned region, kept at least a radius inside every non-periodic domain face
@@ -89,7 +88,39 @@ pub fn insert_random(
     domain: &DemDomain,
     walls: &[Wall],
 ) -> Result<Particles, InsertError> {
-    let d_max = spec.diameter.max_m();
+    validate(spec, domain)?;
+    let mut grid = SearchGrid::new(spec, domain);
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(spec.count);
+    let mut rad: Vec<f64> = Vec::with_capacity(spec.count);
+    for placed in 0..spec.count {
+        let r = draw_radius(spec.diameter, &mut rng);
+        let mut attempts = 0;
+        let x = loop {
+            if attempts >= spec.max_attempts_per_grain {
+                return Err(InsertError::DoesNotFit {
+                    placed,
+                    count: spec.count,
+                    attempts,
+                });
+            }
+            attempts += 1;
+            let Some(x) = draw_centre(spec, domain, walls, r, &mut rng) else {
+                continue;
+            };
+            if !grid.overlaps(&x, r, &pos, &rad, domain) {
+                break x;
+            }
+        };
+        grid.insert(&x, pos.len());
+        pos.push(x);
+        rad.push(r);
+    }
+    Ok(in_locality_order(spec, &grid, &pos, &rad))
+}
+
+/// The specification's diameters, density and region, and the domain's size, must be positive.
+fn validate(spec: &InsertSpec, domain: &DemDomain) -> Result<(), InsertError> {
     let valid_d = match spec.diameter {
         Diameter::Mono(d) => d > 0.0 && d.is_finite(),
         Diameter::Uniform { min_m, max_m } => min_m > 0.0 && max_m >= min_m && max_m.is_finite(),
@@ -120,123 +151,169 @@ pub fn insert_random(
             )));
         }
     }
-    // Grid over the domain with cells no smaller than the largest diameter.
-    // Periodic axes span the domain, the others the region (grown by a diameter).
-    let mut lo = [0.0; 3];
-    let mut len = domain.size_m;
+    Ok(())
+}
+
+/// The radius of the next grain: half the diameter, drawn first for each grain (one draw for a
+/// uniform distribution, none for one diameter).
+fn draw_radius(diameter: Diameter, rng: &mut ChaCha8Rng) -> f64 {
+    match diameter {
+        Diameter::Mono(d) => 0.5 * d,
+        Diameter::Uniform { min_m, max_m } => 0.5 * (min_m + (max_m - min_m) * rng.random::<f64>()),
+    }
+}
+
+/// One candidate centre for a grain of radius `r`: three draws (x, y, z) uniform in the region,
+/// wrapped on periodic axes. `None` when the grain would cross a non-periodic domain face or lie
+/// behind an active wall.
+fn draw_centre(
+    spec: &InsertSpec,
+    domain: &DemDomain,
+    walls: &[Wall],
+    r: f64,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vector3<f64>> {
+    let mut x = Vector3::zeros();
     for a in 0..3 {
-        if !domain.periodic[a] {
-            lo[a] = spec.region_min_m[a] - d_max;
-            len[a] = spec.region_max_m[a] - spec.region_min_m[a] + 2.0 * d_max;
+        x[a] = spec.region_min_m[a]
+            + (spec.region_max_m[a] - spec.region_min_m[a]) * rng.random::<f64>();
+    }
+    let mut ok = true;
+    for a in 0..3 {
+        if domain.periodic[a] {
+            x[a] = x[a].rem_euclid(domain.size_m[a]);
+        } else if x[a] < r || x[a] > domain.size_m[a] - r {
+            ok = false;
         }
     }
-    let mut n = [1usize; 3];
-    for a in 0..3 {
-        n[a] = ((len[a] / d_max).floor() as usize).clamp(1, 4096);
-    }
-    let cap = (8 * spec.count).max(27) as f64;
-    let total = (n[0] * n[1] * n[2]) as f64;
-    if total > cap {
-        let f = (cap / total).cbrt();
-        for v in n.iter_mut() {
-            *v = ((*v as f64 * f).floor() as usize).max(1);
+    let behind_wall = || {
+        walls
+            .iter()
+            .any(|w| w.active && (x - w.point).dot(&w.normal) < r)
+    };
+    (ok && !behind_wall()).then_some(x)
+}
+
+/// A grid of cells no smaller than the largest diameter, listing the grains placed so far, so
+/// that a candidate is tested against the grains of its own and the 26 neighbouring cells only.
+/// Periodic axes span the domain, the others the region grown by a diameter.
+struct SearchGrid {
+    lo: [f64; 3],
+    len: [f64; 3],
+    n: [usize; 3],
+    cells: Vec<Vec<u32>>,
+}
+
+impl SearchGrid {
+    fn new(spec: &InsertSpec, domain: &DemDomain) -> Self {
+        let d_max = spec.diameter.max_m();
+        let mut lo = [0.0; 3];
+        let mut len = domain.size_m;
+        for a in 0..3 {
+            if !domain.periodic[a] {
+                lo[a] = spec.region_min_m[a] - d_max;
+                len[a] = spec.region_max_m[a] - spec.region_min_m[a] + 2.0 * d_max;
+            }
+        }
+        let mut n = [1usize; 3];
+        for a in 0..3 {
+            n[a] = ((len[a] / d_max).floor() as usize).clamp(1, 4096);
+        }
+        // At most about 8 cells per grain (and 27 in all): coarser cells, same neighbourhood.
+        let cap = (8 * spec.count).max(27) as f64;
+        let total = (n[0] * n[1] * n[2]) as f64;
+        if total > cap {
+            let f = (cap / total).cbrt();
+            for v in n.iter_mut() {
+                *v = ((*v as f64 * f).floor() as usize).max(1);
+            }
+        }
+        Self {
+            lo,
+            len,
+            n,
+            cells: vec![Vec::new(); n[0] * n[1] * n[2]],
         }
     }
-    let cell_of = |x: &Vector3<f64>| -> [usize; 3] {
+
+    /// The cell of `x`, clamped to the grid.
+    fn cell_of(&self, x: &Vector3<f64>) -> [usize; 3] {
         let mut c = [0; 3];
         for a in 0..3 {
-            let v = ((x[a] - lo[a]) / len[a] * n[a] as f64).floor();
+            let v = ((x[a] - self.lo[a]) / self.len[a] * self.n[a] as f64).floor();
             c[a] = if v < 0.0 {
                 0
             } else {
-                (v as usize).min(n[a] - 1)
+                (v as usize).min(self.n[a] - 1)
             };
         }
         c
-    };
-    let flat = |c: [usize; 3]| (c[2] * n[1] + c[1]) * n[0] + c[0];
-    let mut cells: Vec<Vec<u32>> = vec![Vec::new(); n[0] * n[1] * n[2]];
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(spec.count);
-    let mut rad: Vec<f64> = Vec::with_capacity(spec.count);
-    for placed in 0..spec.count {
-        let r = match spec.diameter {
-            Diameter::Mono(d) => 0.5 * d,
-            Diameter::Uniform { min_m, max_m } => {
-                0.5 * (min_m + (max_m - min_m) * rng.random::<f64>())
-            }
-        };
-        let mut attempts = 0;
-        loop {
-            if attempts >= spec.max_attempts_per_grain {
-                return Err(InsertError::DoesNotFit {
-                    placed,
-                    count: spec.count,
-                    attempts,
-                });
-            }
-            attempts += 1;
-            let mut x = Vector3::zeros();
-            for a in 0..3 {
-                x[a] = spec.region_min_m[a]
-                    + (spec.region_max_m[a] - spec.region_min_m[a]) * rng.random::<f64>();
-            }
-            let mut ok = true;
-            for a in 0..3 {
-                if domain.periodic[a] {
-                    x[a] = x[a].rem_euclid(domain.size_m[a]);
-                } else if x[a] < r || x[a] > domain.size_m[a] - r {
-                    ok = false;
-                }
-            }
-            if !ok
-                || walls
-                    .iter()
-                    .any(|w| w.active && (x - w.point).dot(&w.normal) < r)
-            {
-                continue;
-            }
-            let c = cell_of(&x);
-            'search: for dz in -1isize..=1 {
-                for dy in -1isize..=1 {
-                    for dx in -1isize..=1 {
-                        let mut cc = [0usize; 3];
-                        for (a, d) in [dx, dy, dz].into_iter().enumerate() {
-                            let v = c[a] as isize + d;
-                            cc[a] = if v < 0 || v >= n[a] as isize {
-                                if !domain.periodic[a] {
-                                    continue;
-                                }
-                                v.rem_euclid(n[a] as isize) as usize
-                            } else {
-                                v as usize
-                            };
-                        }
-                        for &k in &cells[flat(cc)] {
-                            let k = k as usize;
-                            let s = r + rad[k];
-                            if min_image(pos[k] - x, domain.size_m, domain.periodic).norm_squared()
-                                < s * s
-                            {
-                                ok = false;
-                                break 'search;
+    }
+
+    fn flat(&self, c: [usize; 3]) -> usize {
+        (c[2] * self.n[1] + c[1]) * self.n[0] + c[0]
+    }
+
+    /// List grain `k`, centred at `x`.
+    fn insert(&mut self, x: &Vector3<f64>, k: usize) {
+        let i = self.flat(self.cell_of(x));
+        self.cells[i].push(k as u32);
+    }
+
+    /// Whether a grain of radius `r` at `x` overlaps a grain already placed (minimum image
+    /// across periodic axes). A neighbour index beyond a non-periodic edge keeps index 0 on that
+    /// axis, so an extra cell is searched there, never one too few.
+    fn overlaps(
+        &self,
+        x: &Vector3<f64>,
+        r: f64,
+        pos: &[Vector3<f64>],
+        rad: &[f64],
+        domain: &DemDomain,
+    ) -> bool {
+        let c = self.cell_of(x);
+        for dz in -1isize..=1 {
+            for dy in -1isize..=1 {
+                for dx in -1isize..=1 {
+                    let mut cc = [0usize; 3];
+                    for (a, d) in [dx, dy, dz].into_iter().enumerate() {
+                        let v = c[a] as isize + d;
+                        cc[a] = if v < 0 || v >= self.n[a] as isize {
+                            if !domain.periodic[a] {
+                                continue;
                             }
+                            v.rem_euclid(self.n[a] as isize) as usize
+                        } else {
+                            v as usize
+                        };
+                    }
+                    for &k in &self.cells[self.flat(cc)] {
+                        let k = k as usize;
+                        let s = r + rad[k];
+                        if min_image(pos[k] - x, domain.size_m, domain.periodic).norm_squared()
+                            < s * s
+                        {
+                            return true;
                         }
                     }
                 }
             }
-            if ok {
-                cells[flat(c)].push(pos.len() as u32);
-                pos.push(x);
-                rad.push(r);
-                break;
-            }
         }
+        false
     }
-    // Locality order: by grid cell (y, z, x), then by draw order.
+}
+
+/// The grains as particles, ordered by grid cell (y, z, x), then by draw order, for memory
+/// locality during the DEM, and numbered from `spec.first_id` in that order.
+fn in_locality_order(
+    spec: &InsertSpec,
+    grid: &SearchGrid,
+    pos: &[Vector3<f64>],
+    rad: &[f64],
+) -> Particles {
     let mut order: Vec<usize> = (0..pos.len()).collect();
     order.sort_by_key(|&k| {
-        let c = cell_of(&pos[k]);
+        let c = grid.cell_of(&pos[k]);
         (c[1], c[2], c[0], k)
     });
     let mut parts = Particles::default();
@@ -249,7 +326,7 @@ pub fn insert_random(
             spec.material,
         );
     }
-    Ok(parts)
+    parts
 }
 
 #[cfg(test)]
