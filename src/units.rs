@@ -1,8 +1,8 @@
 //! Physical <-> lattice conversion, in one place.
 //!
 //! Job files are in SI (m, s, kg, Pa); the fluid works in lattice units (dx = dt = 1,
-//! rho_0 = 1). This module derives dx, dt and tau from the job (DESIGN §2) and converts
-//! velocities, forces, torques, pressures and accelerations across the boundary.
+//! rho_0 = 1). This module derives dx, dt and tau from the job (docs/design.md, "Units") and
+//! converts velocities, forces, torques, pressures and accelerations across the boundary.
 //!
 //! Lattice relations used: nu_lattice = c_s^2 (tau - 1/2) = (tau - 1/2) / 3 and
 //! nu_lattice = nu_m2_s dt / dx^2 (Krüger et al., *The Lattice Boltzmann Method*, 2017, §3.3/§7.1).
@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub const CS2: f64 = 1.0 / 3.0;
 
 /// Default lattice speed targeted by `max_velocity` (|u| <= 0.1 in lattice units is the usual
-/// accuracy practice, validation.md §1.3).
+/// accuracy practice; docs/stability.md for what is stable).
 pub const DEFAULT_LATTICE_SPEED: f64 = 0.1;
 
 /// Conversion factors between SI and lattice units for one fluid.
@@ -46,7 +46,7 @@ impl FluidUnits {
     }
 
     /// Units from the largest expected velocity: dt = u_lattice dx / u_max, so that
-    /// `max_velocity_m_s` maps to `lattice_speed` (DESIGN §2), then tau from nu.
+    /// `max_velocity_m_s` maps to `lattice_speed` (docs/design.md, "Units"), then tau from nu.
     pub fn from_max_velocity(
         dx_m: f64,
         rho_kg_m3: f64,
@@ -114,7 +114,7 @@ pub fn shear_modulus_pa(youngs_modulus_pa: f64, poisson_ratio: f64) -> f64 {
 }
 
 /// Rayleigh critical time step of a sphere, dt_R = pi R sqrt(rho / G) / (0.1631 nu + 0.8766)
-/// (validation.md §4; Li, Xu & Thornton 2005).
+/// (Li, Xu & Thornton 2005; docs/validation.md, "Rayleigh time").
 pub fn rayleigh_time_s(
     radius_m: f64,
     density_kg_m3: f64,
@@ -131,7 +131,8 @@ mod tests {
 
     #[test]
     fn paper_rayleigh_time() {
-        // validation.md §4: d = 0.8 mm, rho = 2500, E = 1e9, nu = 0.24 -> dt_R = 3.42e-6 s.
+        // docs/validation.md, "Rayleigh time": d = 0.8 mm, rho = 2500, E = 1e9, nu = 0.24
+        // -> dt_R = 3.42e-6 s.
         let t = rayleigh_time_s(0.4e-3, 2500.0, 1e9, 0.24);
         assert!((t - 3.42e-6).abs() < 0.01e-6, "{t}");
     }

@@ -3,11 +3,11 @@
 //!
 //! Everything here takes plain data (slices and the small structs defined in these modules),
 //! never the simulation `State`, so that output does not depend on the physics modules and can
-//! be tested on synthetic data; the runner adapts its state to these inputs (DESIGN §1, §5).
-//! There is no physics here.
+//! be tested on synthetic data; the runner adapts its state to these inputs (docs/design.md,
+//! "Layers" and "Run folder"). There is no physics here.
 //!
 //! - [`series`]: `series.csv` writer that survives any number of resumes with each output
-//!   time present exactly once (issue 2 item 9), and a reader for plots.
+//!   time present exactly once, and a reader for plots.
 //! - [`vtk`]: XML VTK (`.vtp` particles, `.vti` fluid with stride or sub-box, `.pvd` collection).
 //! - [`plot`]: PNG figures with an embedded DejaVu Sans font (a fresh machine has no fonts).
 //! - [`summary`]: Markdown summary of a collapse next to the paper's values.
@@ -128,7 +128,9 @@ impl AtomicFile {
         f.sync_all().map_err(io_err(&self.tmp))?;
         drop(f);
         fs::rename(&self.tmp, &self.path).map_err(io_err(&self.path))?;
-        // fsync of the folder makes the rename durable; some filesystems refuse it, ignore that.
+        // fsync of the folder makes the rename durable. Deliberately best-effort: some
+        // filesystems refuse to open or fsync a folder, and the file itself is already durable
+        // and in place, so failing the write here would only lose a good file.
         if let Ok(d) = File::open(parent_dir(&self.path)) {
             let _ = d.sync_all();
         }
@@ -139,6 +141,8 @@ impl AtomicFile {
 impl Drop for AtomicFile {
     fn drop(&mut self) {
         if self.writer.take().is_some() {
+            // Best-effort cleanup on an error path (drop cannot report): a leftover temporary
+            // is harmless, the final file is untouched.
             let _ = fs::remove_file(&self.tmp);
         }
     }
@@ -159,17 +163,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     f.commit()
 }
 
-/// `particles_<step, 10 digits>.vtp` (DESIGN §5).
+/// `particles_<step, 10 digits>.vtp` (docs/design.md, "Run folder").
 pub fn particles_vtp_name(step: u64) -> String {
     format!("particles_{step:010}.vtp")
 }
 
-/// `fluid_<step, 10 digits>.vti` (DESIGN §5).
+/// `fluid_<step, 10 digits>.vti` (docs/design.md, "Run folder").
 pub fn fluid_vti_name(step: u64) -> String {
     format!("fluid_{step:010}.vti")
 }
 
-/// `snapshot_<time in s, 3 decimals>.png` (DESIGN §5), e.g. `snapshot_0.224.png`.
+/// `snapshot_<time in s, 3 decimals>.png` (docs/design.md, "Run folder"), e.g.
+/// `snapshot_0.224.png`.
 pub fn snapshot_png_name(time_s: f64) -> String {
     format!("snapshot_{time_s:.3}.png")
 }

@@ -1,13 +1,14 @@
 //! `runs/<name>/series.csv`: one row per output time, columns fixed when the run starts.
 //!
-//! Columns (DESIGN §5), in this order, each present only when the scene has the quantity:
+//! Columns (docs/design.md, "Run folder"), in this order, each present only when the scene has
+//! the quantity:
 //! `time` (s, simulated time of this job), `step` (fluid or DEM step count), `runout`
 //! (x_front / L_i), `front_x` (m), `kinetic_energy` (J, particles), `max_speed` (m/s, largest
 //! grain speed), `packing_fraction`, `pore_pressure_0..` (Pa, excess pore pressure at each
 //! probe), `mass_drift` (relative change of the total fluid mass), then any extra named columns.
 //! [`SeriesLayout::columns`] builds that list.
 //!
-//! Resume safety (issue 2 item 9): [`SeriesWriter::open_for_resume`] keeps the header and the
+//! Resume safety: [`SeriesWriter::open_for_resume`] keeps the header and the
 //! rows with `time <= resume_time_s`, drops the rest (rows written after the checkpoint the run
 //! resumes from, and a half-written last row of a killed run), rewrites the file atomically and
 //! appends from there; the writer also refuses a row whose time is not after the last one kept.
@@ -119,6 +120,7 @@ fn validate_columns(columns: &[String]) -> Result<()> {
 
 /// Format a value so that parsing it back gives the same `f64` bits (NaN aside).
 pub fn format_value(v: f64, out: &mut String) {
+    // `write!` into a `String` cannot fail, so its `Ok(())` is dropped.
     if v.is_finite() && v == v.trunc() && v.abs() < 1e15 {
         // Integers (step counts, 0) without exponent or decimal point; `-0` keeps its sign.
         let _ = write!(out, "{v}");

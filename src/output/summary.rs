@@ -1,5 +1,6 @@
 //! One-page Markdown summary of a column collapse, from its series and final grain positions,
-//! next to the paper's values (Yang, Jing, Kwok & Sobral; `shared/reference/validation.md` §5).
+//! next to the paper's values (Yang, Jing, Kwok & Sobral; docs/validation.md, "The paper's column
+//! collapse").
 //!
 //! Definitions (all over plain data, no physics):
 //! - final runout: the last value of `runout` (L/L_i); the final runout distance is its advance
@@ -333,6 +334,7 @@ pub fn summary_markdown(
     s: &CollapseSummary,
     paper: Option<&PaperReference>,
 ) -> String {
+    // `writeln!` into a `String` cannot fail, so its `Ok(())` is dropped throughout.
     let mut m = String::new();
     let _ = writeln!(m, "# Collapse summary: {run_name}\n");
     if let Some(p) = paper {

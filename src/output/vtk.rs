@@ -5,9 +5,8 @@
 //! `UInt64` byte count followed by the raw little-endian values, encoded as one base64 stream
 //! (the VTK XML file format, "inline binary, uncompressed"; `header_type="UInt64"`). This keeps
 //! files about 4/3 of the raw size, needs no appended section, and is read by ParaView and by
-//! VTK's own readers. A hand-written writer (about 300 lines) was preferred to the `vtkio`
-//! crate (0.7 is a release candidate and pulls in its own XML stack) because only writing is
-//! needed.
+//! VTK's own readers. The writer is hand-written rather than the `vtkio` crate (0.7 is a
+//! release candidate and pulls in its own XML stack) because only writing is needed.
 //!
 //! Fluid fields are taken on the full lattice in a stated memory order ([`MemoryOrder`]) and
 //! written for a [`Sampling`]: a sub-box of cells (for instance a z slab) and a stride. With
@@ -634,6 +633,7 @@ impl PvdCollection {
         for e in &self.entries {
             let mut t = String::new();
             super::series::format_value(e.time_s, &mut t);
+            // Into a `String`: cannot fail.
             let _ = writeln!(
                 xml,
                 "    <DataSet timestep=\"{t}\" group=\"\" part=\"{}\" name=\"{}\" file=\"{}\"/>",

@@ -3,9 +3,9 @@
 //! A job file (`crate::job::spec::JobSpec`) is validated and converted into a [`Scene`], in SI
 //! units with every derived quantity resolved (lattice spacing and time step, grid size in
 //! cells, DEM time step and sub-steps per fluid step). The scene builders (`crate::scene`) turn
-//! it into a `State`. Nothing here does I/O, and `scene` never imports `job` (DESIGN §1): the
-//! small enums shared by both (collision, precision, ...) live here and the job schema reuses
-//! them.
+//! it into a `State`. Nothing here does I/O, and `scene` never imports `job` (docs/design.md,
+//! "Layers"): the small enums shared by both (collision, precision, ...) live here and the job
+//! schema reuses them.
 
 use serde::{Deserialize, Serialize};
 
@@ -60,7 +60,7 @@ impl Face {
 }
 
 /// The box `[0, size]` with its periodic axes; every non-periodic face is a no-slip wall for the
-/// fluid and a contact plane for the particles (DESIGN §2).
+/// fluid and a contact plane for the particles (docs/design.md, "Fluid" and "Particles").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Domain {
     /// Edge lengths (m).
@@ -92,7 +92,8 @@ pub enum Collision {
     Bgk,
     /// TRT with tau+ = `FluidUnits::tau` and tau- from Lambda = (tau+ - 1/2)(tau- - 1/2).
     Trt {
-        /// Lambda; 3/16 puts halfway bounce-back walls exactly mid-way (validation.md §1.1).
+        /// Lambda; 3/16 puts halfway bounce-back walls exactly mid-way (docs/validation.md,
+        /// "Poiseuille flow between halfway bounce-back walls").
         magic: f64,
     },
 }
@@ -174,7 +175,7 @@ impl FluidScene {
     }
 }
 
-/// Contact material of the grains (Hertz-Mindlin, DESIGN §2).
+/// Contact material of the grains (simplified Hertz-Mindlin, docs/design.md, "Particles").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Material {
     /// Grain density (kg/m^3).
@@ -280,7 +281,7 @@ pub struct ParticleScene {
     pub skin_m: f64,
 }
 
-/// A plane acting on particles only (the gate, DESIGN §3 `[[walls]]`).
+/// A plane acting on particles only (the gate; `[[walls]]` in docs/job-reference.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Wall {
     /// Name, unique in the job.
@@ -302,7 +303,7 @@ pub struct DemTiming {
     pub dt_s: f64,
     /// DEM steps per fluid step (1 in a dry job).
     pub substeps: u32,
-    /// Rayleigh time of the smallest grain (s), validation.md §4.
+    /// Rayleigh time of the smallest grain (s), docs/validation.md, "Rayleigh time".
     pub rayleigh_time_s: f64,
 }
 
@@ -313,8 +314,8 @@ impl DemTiming {
     }
 }
 
-/// The stages of a gravitational deposition (issue 3): settle until the kinetic energy falls below
-/// the threshold (or the end time), trim the grains above `trim_above_m`, settle again.
+/// The stages of a gravitational deposition: settle until the kinetic energy falls below the
+/// threshold (or the end time), trim the grains above `trim_above_m`, settle again.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Deposition {
     /// Total kinetic energy (J) below which the packing counts as settled.
@@ -324,7 +325,8 @@ pub struct Deposition {
     pub trim_above_m: Option<f64>,
 }
 
-/// Limits the runner checks every step (DESIGN §7).
+/// Limits of the fluid and DEM guards that stop a run (docs/design.md, "Guard" under "Fluid"
+/// and "Particles"; docs/stability.md).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StabilityLimits {
     /// Largest lattice Mach number |u| / c_s before the run is stopped.
@@ -337,9 +339,10 @@ pub struct StabilityLimits {
 
 impl Default for StabilityLimits {
     fn default() -> Self {
-        // Mach 0.3 (|u| ~ 0.17 lattice) is past the accuracy practice of validation.md §1.3 but
-        // below the linear-stability bound; 10 % density swings mean compressibility errors
-        // dominate; a 5 % Hertz overlap means the DEM step is far too large for the stiffness.
+        // Mach 0.3 (|u| ~ 0.17 lattice) is past the usual accuracy practice (|u| <= 0.1) but
+        // below the linear-stability bound (docs/stability.md); 10 % density swings mean
+        // compressibility errors dominate; a 5 % Hertz overlap means the DEM step is far too
+        // large for the stiffness.
         Self {
             max_lattice_mach: 0.3,
             max_density_deviation: 0.1,
