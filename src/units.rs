@@ -78,14 +78,6 @@ impl FluidUnits {
     pub fn velocity_to_si(&self, u_lattice: f64) -> f64 {
         u_lattice * self.dx_m / self.dt_s
     }
-    /// Metres -> lattice lengths.
-    pub fn length_to_lattice(&self, x_m: f64) -> f64 {
-        x_m / self.dx_m
-    }
-    /// Angular velocity rad/s -> rad per lattice step.
-    pub fn angular_velocity_to_lattice(&self, w_rad_s: f64) -> f64 {
-        w_rad_s * self.dt_s
-    }
     /// Force scale rho_f dx^4 / dt^2 (N per lattice force unit).
     pub fn force_scale_n(&self) -> f64 {
         self.rho_kg_m3 * self.dx_m.powi(4) / (self.dt_s * self.dt_s)
@@ -101,10 +93,6 @@ impl FluidUnits {
     /// Body-force density N/m^3 -> lattice force density (per unit lattice volume).
     pub fn force_density_to_lattice(&self, f_n_m3: f64) -> f64 {
         f_n_m3 * self.dt_s * self.dt_s / (self.rho_kg_m3 * self.dx_m)
-    }
-    /// Lattice Mach number of a lattice speed, u / c_s.
-    pub fn mach(&self, u_lattice: f64) -> f64 {
-        u_lattice / CS2.sqrt()
     }
 }
 

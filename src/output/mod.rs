@@ -163,18 +163,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     f.commit()
 }
 
-/// `particles_<step, 10 digits>.vtp` (docs/design.md, "Run folder").
-pub fn particles_vtp_name(step: u64) -> String {
-    format!("particles_{step:010}.vtp")
-}
-
 /// `fluid_<step, 10 digits>.vti` (docs/design.md, "Run folder").
 pub fn fluid_vti_name(step: u64) -> String {
     format!("fluid_{step:010}.vti")
-}
-
-/// `snapshot_<time in s, 3 decimals>.png` (docs/design.md, "Run folder"), e.g.
-/// `snapshot_0.224.png`.
-pub fn snapshot_png_name(time_s: f64) -> String {
-    format!("snapshot_{time_s:.3}.png")
 }

@@ -130,10 +130,6 @@ impl<'a> DataArray<'a> {
     pub fn vec3_f64(name: &'a str, v: &'a [[f64; 3]]) -> Self {
         Self::interleaved(name, Values::F64(v.as_flattened()), 3)
     }
-    /// A 3-vector array from `&[[f32; 3]]`.
-    pub fn vec3_f32(name: &'a str, v: &'a [[f32; 3]]) -> Self {
-        Self::interleaved(name, Values::F32(v.as_flattened()), 3)
-    }
 
     /// The array's name.
     pub fn name(&self) -> &str {
