@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use serde::de::{self, Deserializer, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize, Serializer};
 
-use crate::job::error::{issue_from_toml, JobError, SourceMap};
+use crate::job::error::{issue_from_toml, Issue, JobError, SourceMap};
 use crate::job::validate;
 use crate::scene::description::{
     BWeight, Collision, CollisionKind, DemTiming, Deposition, DiameterDistribution, Domain, Face,
@@ -736,9 +736,10 @@ impl JobSpec {
         toml::to_string(self).unwrap_or_default()
     }
 
-    /// Convert to a [`Scene`], deriving dx, dt, tau, grid and DEM timing (DESIGN §2). A fork must
-    /// have been merged with its parent first (`crate::job::resolve::merge_fork`) so that its
-    /// domain is known.
+    /// Convert to a [`Scene`], deriving dx, dt, tau, grid and DEM timing (docs/design.md,
+    /// "Units"). A fork must have been merged with its parent first
+    /// (`crate::job::resolve::merge_fork`) so that its domain is known. Every problem found in
+    /// the derived values is reported in one [`JobError::Invalid`].
     pub fn to_scene(&self) -> Result<Scene, JobError> {
         let text = self.origin.as_ref().map(|o| o.text.as_str()).unwrap_or("");
         let map = SourceMap::new(text);
@@ -749,241 +750,57 @@ impl JobSpec {
                 map.issue("domain", None, "missing table [domain]: a fresh job needs `size`; a fork takes its parent's (merge it first)"),
             ));
         };
-        let mut face_velocity_m_s = [[0.0; 3]; 6];
-        for (face, v) in &dom.face_velocity {
-            face_velocity_m_s[face.index()] = *v;
-        }
-        let domain = Domain {
-            size_m: dom.size,
-            periodic: dom.periodic,
-            gravity_m_s2: dom.gravity,
-            face_velocity_m_s,
-        };
-
-        let particles = self.particles.as_ref().map(|p| {
-            let diameter = p.diameter.distribution();
-            let material = Material {
-                density_kg_m3: p.density,
-                youngs_modulus_pa: p.youngs_modulus,
-                poisson_ratio: p.poisson_ratio,
-                restitution: p.restitution,
-                friction: p.friction,
-            };
-            let insertion = p.insert.as_ref().map(|ins| Insertion {
-                min_m: ins.region.min,
-                max_m: ins.region.max,
-                count: ins.count as usize,
-                seed: ins.seed,
-                wave_height_m: ins.wave_height,
-            });
-            let placed = p
-                .place
-                .iter()
-                .map(|pl| PlacedParticle {
-                    position_m: pl.position,
-                    velocity_m_s: pl.velocity,
-                    angular_velocity_rad_s: pl.angular_velocity,
-                    diameter_m: pl.diameter.unwrap_or(diameter.min_m()),
-                    fixed: pl.fixed,
-                })
-                .collect();
-            ParticleScene {
-                materials: vec![material],
-                diameter,
-                insertion,
-                placed,
-                skin_m: p.skin.unwrap_or(DEFAULT_SKIN_DIAMETERS * diameter.max_m()),
-            }
-        });
-
-        // The smallest grain sets both the Rayleigh time and `cells_per_diameter`.
-        let d_min = particles.as_ref().map(|p| {
-            let placed_min = p
-                .placed
-                .iter()
-                .map(|q| q.diameter_m)
-                .fold(f64::INFINITY, f64::min);
-            if p.insertion.is_some() || p.placed.is_empty() {
-                p.diameter.min_m().min(placed_min)
-            } else {
-                placed_min
-            }
-        });
-
-        let fluid = match &self.fluid {
-            None => None,
-            Some(f) => {
-                let dx_m = match f.resolution() {
-                    Some(Resolution::CellSize(dx)) => Some(dx),
-                    Some(Resolution::CellsPerDiameter(n)) => match d_min {
-                        Some(d) => Some(d / n),
-                        None => {
-                            issues.push(map.issue(
-                                "fluid.cells_per_diameter",
-                                None,
-                                "needs a [particles] table to take the diameter from; give `cell_size` (m) instead",
-                            ));
-                            None
-                        }
-                    },
-                    None => None, // reported by validation
-                };
-                let units = match (dx_m, f.time_scale()) {
-                    (Some(dx), Some(TimeScale::Tau(tau))) => {
-                        Some(FluidUnits::from_tau(dx, f.density, f.viscosity, tau))
-                    }
-                    (Some(dx), Some(TimeScale::MaxVelocity(u))) => {
-                        Some(FluidUnits::from_max_velocity(
-                            dx,
-                            f.density,
-                            f.viscosity,
-                            u,
-                            f.lattice_speed.unwrap_or(DEFAULT_LATTICE_SPEED),
-                        ))
-                    }
-                    _ => None,
-                };
-                match units {
-                    None => None,
-                    Some(units) => {
-                        let mut grid = [0usize; 3];
-                        for (a, cells) in grid.iter_mut().enumerate() {
-                            let n = dom.size[a] / units.dx_m;
-                            let r = n.round();
-                            if r < 1.0 || (n - r).abs() > 1e-6 * n.max(1.0) {
-                                issues.push(map.issue(
-                                    &format!("domain.size[{a}]"),
-                                    Some(format!("{}", dom.size[a])),
-                                    format!(
-                                        "is {n:.4} cells of dx = {:.6e} m; it must be a whole number of cells (change the size or the resolution)",
-                                        units.dx_m
-                                    ),
-                                ));
-                            }
-                            *cells = r.max(1.0) as usize;
-                        }
-                        let total = grid.iter().fold(1.0f64, |acc, &n| acc * n as f64);
-                        if total > MAX_CELLS {
-                            issues.push(map.issue(
-                                "fluid",
-                                None,
-                                format!("the grid {grid:?} has {total:.3e} cells; at most {MAX_CELLS:e} are allowed (coarsen the resolution)"),
-                            ));
-                        }
-                        if units.tau <= 0.5 {
-                            issues.push(map.issue(
-                                "fluid",
-                                None,
-                                format!("derived tau = {} must exceed 0.5", units.tau),
-                            ));
-                        }
-                        Some(FluidScene {
-                            units,
-                            grid,
-                            collision: match f.collision {
-                                CollisionKind::Bgk => Collision::Bgk,
-                                CollisionKind::Trt => Collision::Trt {
-                                    magic: f.trt_magic.unwrap_or(DEFAULT_TRT_MAGIC),
-                                },
-                            },
-                            precision: f.precision,
-                            probes_m: f.probes.clone(),
-                            body_force_n_m3: f.body_force,
-                            solid_fraction: match f.solid_fraction {
-                                SolidFractionKind::Cells => SolidFraction::Cells {
-                                    subsamples: f.subsamples.unwrap_or(DEFAULT_SUBSAMPLES),
-                                },
-                                SolidFractionKind::Analytic => SolidFraction::Analytic,
-                            },
-                            b_weight: f.b_weight,
-                            max_velocity_m_s: f.max_velocity,
-                        })
-                    }
-                }
-            }
-        };
-
+        let particles = self.particles.as_ref().map(particle_scene);
+        let d_min = particles.as_ref().map(smallest_diameter_m);
+        let fluid = self
+            .fluid
+            .as_ref()
+            .and_then(|f| fluid_scene(f, dom, d_min, &map, &mut issues));
         let dem = match (&self.particles, d_min) {
             (Some(p), Some(d)) if d.is_finite() => {
-                let t_r = rayleigh_time_s(0.5 * d, p.density, p.youngs_modulus, p.poisson_ratio);
-                match &fluid {
-                    Some(fl) => {
-                        let dt_f = fl.units.dt_s;
-                        if let TimeStep::Seconds(_) = p.time_step {
-                            issues.push(map.issue(
-                                "particles.time_step",
-                                None,
-                                "with a [fluid] the DEM step is the fluid step / `dem_substeps`; set `time_step = \"auto\"` or remove it",
-                            ));
-                        }
-                        let n = match p.dem_substeps {
-                            Substeps::Count(n) => n,
-                            Substeps::Auto => {
-                                let n = (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0);
-                                if n.is_nan() || n > MAX_AUTO_SUBSTEPS {
-                                    issues.push(map.issue(
-                                        "particles.dem_substeps",
-                                        None,
-                                        format!("\"auto\" needs {n:.3e} DEM steps per fluid step (fluid dt {dt_f:.3e} s, Rayleigh time {t_r:.3e} s); at most {MAX_AUTO_SUBSTEPS:e}: shorten the fluid step"),
-                                    ));
-                                }
-                                n.min(MAX_AUTO_SUBSTEPS) as u32
-                            }
-                        };
-                        Some(DemTiming {
-                            dt_s: dt_f / n as f64,
-                            substeps: n,
-                            rayleigh_time_s: t_r,
-                        })
-                    }
-                    None => {
-                        let dt = match p.time_step {
-                            TimeStep::Auto => AUTO_RAYLEIGH_FRACTION * t_r,
-                            TimeStep::Seconds(t) => t,
-                        };
-                        Some(DemTiming {
-                            dt_s: dt,
-                            substeps: 1,
-                            rayleigh_time_s: t_r,
-                        })
-                    }
-                }
+                Some(dem_timing(p, d, fluid.as_ref(), &map, &mut issues))
             }
             _ => None,
         };
+        if !issues.is_empty() {
+            return Err(JobError::Invalid {
+                file: self.file(),
+                issues,
+            });
+        }
+        Ok(Scene {
+            name: self.name(),
+            domain: domain_scene(dom),
+            fluid,
+            particles,
+            dem,
+            walls: self.walls.iter().map(wall_scene).collect(),
+            deposition: self.deposition(),
+            end_time_s: self.time.end,
+            stability: self.stability_limits(),
+            forked: self.is_fork(),
+        })
+    }
 
-        let walls = self
-            .walls
-            .iter()
-            .map(|w| {
-                let n = (w.normal[0] * w.normal[0]
-                    + w.normal[1] * w.normal[1]
-                    + w.normal[2] * w.normal[2])
-                    .sqrt();
-                Wall {
-                    name: w.name.clone(),
-                    point_m: w.point,
-                    normal: [w.normal[0] / n, w.normal[1] / n, w.normal[2] / n],
-                    remove_at_s: w.remove_at,
-                    velocity_m_s: w.velocity,
-                }
-            })
-            .collect();
-
+    /// Settling and trimming, when the job asks for either.
+    fn deposition(&self) -> Option<Deposition> {
         let trim = self
             .particles
             .as_ref()
             .and_then(|p| p.insert.as_ref())
             .and_then(|i| i.trim_above);
-        let deposition = if self.time.settle_kinetic_energy.is_some() || trim.is_some() {
+        if self.time.settle_kinetic_energy.is_some() || trim.is_some() {
             Some(Deposition {
                 settle_kinetic_energy_j: self.time.settle_kinetic_energy,
                 trim_above_m: trim,
             })
         } else {
             None
-        };
+        }
+    }
 
+    /// `[stability]` over the defaults.
+    fn stability_limits(&self) -> StabilityLimits {
         let mut stability = StabilityLimits::default();
         if let Some(s) = &self.stability {
             stability.max_lattice_mach = s.max_lattice_mach.unwrap_or(stability.max_lattice_mach);
@@ -994,24 +811,248 @@ impl JobSpec {
                 .max_overlap_fraction
                 .unwrap_or(stability.max_overlap_fraction);
         }
+        stability
+    }
+}
 
-        if !issues.is_empty() {
-            return Err(JobError::Invalid {
-                file: self.file(),
-                issues,
-            });
-        }
-        Ok(Scene {
-            name: self.name(),
-            domain,
-            fluid,
-            particles,
-            dem,
-            walls,
-            deposition,
-            end_time_s: self.time.end,
-            stability,
-            forked: self.is_fork(),
+// ----- the steps of `to_scene` -----
+
+fn domain_scene(dom: &DomainSpec) -> Domain {
+    let mut face_velocity_m_s = [[0.0; 3]; 6];
+    for (face, v) in &dom.face_velocity {
+        face_velocity_m_s[face.index()] = *v;
+    }
+    Domain {
+        size_m: dom.size,
+        periodic: dom.periodic,
+        gravity_m_s2: dom.gravity,
+        face_velocity_m_s,
+    }
+}
+
+/// `[particles]` as one material, its diameters, the insertion and the placed grains (a placed
+/// grain without a diameter takes the smallest).
+fn particle_scene(p: &ParticlesSpec) -> ParticleScene {
+    let diameter = p.diameter.distribution();
+    let material = Material {
+        density_kg_m3: p.density,
+        youngs_modulus_pa: p.youngs_modulus,
+        poisson_ratio: p.poisson_ratio,
+        restitution: p.restitution,
+        friction: p.friction,
+    };
+    let insertion = p.insert.as_ref().map(|ins| Insertion {
+        min_m: ins.region.min,
+        max_m: ins.region.max,
+        count: ins.count as usize,
+        seed: ins.seed,
+        wave_height_m: ins.wave_height,
+    });
+    let placed = p
+        .place
+        .iter()
+        .map(|pl| PlacedParticle {
+            position_m: pl.position,
+            velocity_m_s: pl.velocity,
+            angular_velocity_rad_s: pl.angular_velocity,
+            diameter_m: pl.diameter.unwrap_or(diameter.min_m()),
+            fixed: pl.fixed,
         })
+        .collect();
+    ParticleScene {
+        materials: vec![material],
+        diameter,
+        insertion,
+        placed,
+        skin_m: p.skin.unwrap_or(DEFAULT_SKIN_DIAMETERS * diameter.max_m()),
+    }
+}
+
+/// The smallest grain of a scene (m): it sets both the Rayleigh time and `cells_per_diameter`.
+/// The table's diameters count when grains are inserted or none is placed (a fork's grains are
+/// its parent's); otherwise only the placed grains exist.
+pub(crate) fn smallest_diameter_m(p: &ParticleScene) -> f64 {
+    let placed_min = p
+        .placed
+        .iter()
+        .map(|q| q.diameter_m)
+        .fold(f64::INFINITY, f64::min);
+    if p.insertion.is_some() || p.placed.is_empty() {
+        p.diameter.min_m().min(placed_min)
+    } else {
+        placed_min
+    }
+}
+
+/// `[fluid]` with its units and grid; None when the resolution or the time scale is missing
+/// (reported by validation) or `cells_per_diameter` has no grain to refer to.
+fn fluid_scene(
+    f: &FluidSpec,
+    dom: &DomainSpec,
+    d_min: Option<f64>,
+    map: &SourceMap<'_>,
+    issues: &mut Vec<Issue>,
+) -> Option<FluidScene> {
+    let dx_m = lattice_spacing(f, d_min, map, issues)?;
+    let units = match f.time_scale()? {
+        TimeScale::Tau(tau) => FluidUnits::from_tau(dx_m, f.density, f.viscosity, tau),
+        TimeScale::MaxVelocity(u) => FluidUnits::from_max_velocity(
+            dx_m,
+            f.density,
+            f.viscosity,
+            u,
+            f.lattice_speed.unwrap_or(DEFAULT_LATTICE_SPEED),
+        ),
+    };
+    let grid = grid(dom, &units, map, issues);
+    if units.tau <= 0.5 {
+        issues.push(map.issue(
+            "fluid",
+            None,
+            format!("derived tau = {} must exceed 0.5", units.tau),
+        ));
+    }
+    Some(FluidScene {
+        units,
+        grid,
+        collision: match f.collision {
+            CollisionKind::Bgk => Collision::Bgk,
+            CollisionKind::Trt => Collision::Trt {
+                magic: f.trt_magic.unwrap_or(DEFAULT_TRT_MAGIC),
+            },
+        },
+        precision: f.precision,
+        probes_m: f.probes.clone(),
+        body_force_n_m3: f.body_force,
+        solid_fraction: match f.solid_fraction {
+            SolidFractionKind::Cells => SolidFraction::Cells {
+                subsamples: f.subsamples.unwrap_or(DEFAULT_SUBSAMPLES),
+            },
+            SolidFractionKind::Analytic => SolidFraction::Analytic,
+        },
+        b_weight: f.b_weight,
+        max_velocity_m_s: f.max_velocity,
+    })
+}
+
+/// dx (m): `cell_size`, or the smallest grain over `cells_per_diameter`.
+fn lattice_spacing(
+    f: &FluidSpec,
+    d_min: Option<f64>,
+    map: &SourceMap<'_>,
+    issues: &mut Vec<Issue>,
+) -> Option<f64> {
+    match f.resolution()? {
+        Resolution::CellSize(dx) => Some(dx),
+        Resolution::CellsPerDiameter(n) => match d_min {
+            Some(d) => Some(d / n),
+            None => {
+                issues.push(map.issue(
+                    "fluid.cells_per_diameter",
+                    None,
+                    "needs a [particles] table to take the diameter from; give `cell_size` (m) instead",
+                ));
+                None
+            }
+        },
+    }
+}
+
+/// Cells per axis: each edge must be a whole number of cells, and the grid at most
+/// [`MAX_CELLS`].
+fn grid(
+    dom: &DomainSpec,
+    units: &FluidUnits,
+    map: &SourceMap<'_>,
+    issues: &mut Vec<Issue>,
+) -> [usize; 3] {
+    let mut grid = [0usize; 3];
+    for (a, cells) in grid.iter_mut().enumerate() {
+        let n = dom.size[a] / units.dx_m;
+        let r = n.round();
+        if r < 1.0 || (n - r).abs() > 1e-6 * n.max(1.0) {
+            issues.push(map.issue(
+                &format!("domain.size[{a}]"),
+                Some(format!("{}", dom.size[a])),
+                format!(
+                    "is {n:.4} cells of dx = {:.6e} m; it must be a whole number of cells (change the size or the resolution)",
+                    units.dx_m
+                ),
+            ));
+        }
+        *cells = r.max(1.0) as usize;
+    }
+    let total = grid.iter().fold(1.0f64, |acc, &n| acc * n as f64);
+    if total > MAX_CELLS {
+        issues.push(map.issue(
+            "fluid",
+            None,
+            format!("the grid {grid:?} has {total:.3e} cells; at most {MAX_CELLS:e} are allowed (coarsen the resolution)"),
+        ));
+    }
+    grid
+}
+
+/// The DEM step for grains whose smallest diameter is `d_min`: with a fluid, the fluid step
+/// over `dem_substeps` (`"auto"`: the fewest sub-steps that keep the DEM step within
+/// [`AUTO_RAYLEIGH_FRACTION`] of the Rayleigh time); dry, `time_step`.
+fn dem_timing(
+    p: &ParticlesSpec,
+    d_min: f64,
+    fluid: Option<&FluidScene>,
+    map: &SourceMap<'_>,
+    issues: &mut Vec<Issue>,
+) -> DemTiming {
+    let t_r = rayleigh_time_s(0.5 * d_min, p.density, p.youngs_modulus, p.poisson_ratio);
+    let Some(fl) = fluid else {
+        let dt = match p.time_step {
+            TimeStep::Auto => AUTO_RAYLEIGH_FRACTION * t_r,
+            TimeStep::Seconds(t) => t,
+        };
+        return DemTiming {
+            dt_s: dt,
+            substeps: 1,
+            rayleigh_time_s: t_r,
+        };
+    };
+    let dt_f = fl.units.dt_s;
+    if let TimeStep::Seconds(_) = p.time_step {
+        issues.push(map.issue(
+            "particles.time_step",
+            None,
+            "with a [fluid] the DEM step is the fluid step / `dem_substeps`; set `time_step = \"auto\"` or remove it",
+        ));
+    }
+    let n = match p.dem_substeps {
+        Substeps::Count(n) => n,
+        Substeps::Auto => {
+            let n = (dt_f / (AUTO_RAYLEIGH_FRACTION * t_r)).ceil().max(1.0);
+            if n.is_nan() || n > MAX_AUTO_SUBSTEPS {
+                issues.push(map.issue(
+                    "particles.dem_substeps",
+                    None,
+                    format!("\"auto\" needs {n:.3e} DEM steps per fluid step (fluid dt {dt_f:.3e} s, Rayleigh time {t_r:.3e} s); at most {MAX_AUTO_SUBSTEPS:e}: shorten the fluid step"),
+                ));
+            }
+            n.min(MAX_AUTO_SUBSTEPS) as u32
+        }
+    };
+    DemTiming {
+        dt_s: dt_f / n as f64,
+        substeps: n,
+        rayleigh_time_s: t_r,
+    }
+}
+
+/// A wall with its normal made a unit vector (validation demands a non-zero one).
+fn wall_scene(w: &WallSpec) -> Wall {
+    let n =
+        (w.normal[0] * w.normal[0] + w.normal[1] * w.normal[1] + w.normal[2] * w.normal[2]).sqrt();
+    Wall {
+        name: w.name.clone(),
+        point_m: w.point,
+        normal: [w.normal[0] / n, w.normal[1] / n, w.normal[2] / n],
+        remove_at_s: w.remove_at,
+        velocity_m_s: w.velocity,
     }
 }
