@@ -1,14 +1,14 @@
 //! `lbdem check`: every derived parameter of a job, memory and run-time estimates, warnings.
 //!
 //! The report is computed from the validated spec and its [`Scene`]; it does no I/O and
-//! allocates nothing of the simulation. Memory is estimated from the storage the design
-//! prescribes (one distribution array with in-place streaming, DESIGN §2), run time from kernel
+//! allocates nothing of the simulation. Memory is estimated from the storage the fluid uses
+//! (one distribution array, streamed in place: docs/design.md, "Fluid"), run time from kernel
 //! speeds passed in ([`Speeds`]): fluid cell updates at `mlups` and particle steps at
 //! `particle_steps_per_s`, summed (the coupling's cost is not modelled separately).
 
 use std::fmt;
 
-use crate::job::spec::{JobSpec, WARN_RAYLEIGH_FRACTION};
+use crate::job::spec::{smallest_diameter_m, JobSpec, WARN_RAYLEIGH_FRACTION};
 use crate::scene::description::Scene;
 use crate::units::CS2;
 
@@ -25,7 +25,7 @@ impl Default for Speeds {
     /// Speeds measured on this project's 2-core machine (2026-12-13, while shared, so
     /// conservative): the fused D3Q19 kernel ran 40-60 MLUPS in f32 on a 128^3 periodic box
     /// (`lbdem bench lbm`), the DEM 5.0-5.4 million particle-steps per CPU-second on a settled
-    /// packing of 9,000 paper grains (`cargo bench --bench dem`). The coupling adds to the fluid
+    /// packing of 9,000 paper grains (`lbdem bench dem`). The coupling adds to the fluid
     /// step (`lbdem bench coupling`; not included here).
     fn default() -> Self {
         Self {
@@ -35,16 +35,15 @@ impl Default for Speeds {
     }
 }
 
-/// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
-/// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
-/// displacement since the fork) plus id and material.
 /// Smallest ratio of the lattice fluid's bulk modulus to the buoyant stress under a bed as tall
-/// as the tank before `check` warns (see the artificial-compressibility check in
-/// [`report_with`]). Measured on the quick dense collapse (docs/accuracy.md, "Artificial
+/// as the tank before `check` warns. Measured on the quick dense collapse (docs/accuracy.md, "Artificial
 /// compressibility"): the suction at the probe grew from -7 Pa at a ratio of 5 to -18 Pa at 21
 /// and -30 Pa at 74, and only the stiffest fluid kept the column standing as in the paper.
 pub const COMPRESSIBILITY_RATIO_MIN: f64 = 50.0;
 
+/// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
+/// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
+/// displacement since the fork) plus id and material.
 pub const BYTES_PER_PARTICLE: usize = 40 * 8 + 16;
 /// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
 pub const BYTES_PER_CONTACT: usize = 48;
@@ -182,122 +181,21 @@ pub fn report_with(
     speeds: Speeds,
     particle_hint: Option<usize>,
 ) -> CheckReport {
-    let mut warnings = Vec::new();
     let fluid = scene.fluid.as_ref();
     let units = fluid.map(|f| f.units);
-    let grid = fluid.map(|f| f.grid);
     let cells = fluid.map(|f| f.cell_count()).unwrap_or(0);
-    let d_min = scene.particles.as_ref().map(|p| {
-        let placed = p
-            .placed
-            .iter()
-            .map(|q| q.diameter_m)
-            .fold(f64::INFINITY, f64::min);
-        if p.insertion.is_some() || p.placed.is_empty() {
-            p.diameter.min_m().min(placed)
-        } else {
-            placed
-        }
-    });
-
-    // Expected speed: the job's max_velocity, else a Poiseuille estimate from the body force
-    // u_max = F H^2 / (8 mu) over the narrowest wall-bounded extent, else a settling estimate
-    // sqrt(g d |rho_p/rho_f - 1|) for grains in the fluid.
-    let mut expected = None;
-    if let (Some(f), Some(fs)) = (fluid, spec.fluid.as_ref()) {
-        if let Some(u) = fs.max_velocity {
-            expected = Some((u, "max_velocity"));
-        } else {
-            let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let h = (0..3)
-                .filter(|&a| !scene.domain.periodic[a])
-                .map(|a| scene.domain.size_m[a])
-                .fold(f64::INFINITY, f64::min);
-            let mu = f.units.nu_m2_s * f.units.rho_kg_m3;
-            if fmag > 0.0 && h.is_finite() {
-                expected = Some((
-                    fmag * h * h / (8.0 * mu),
-                    "Poiseuille estimate F H^2/(8 mu)",
-                ));
-            } else if let (Some(d), Some(p)) = (d_min, scene.particles.as_ref()) {
-                let g = scene
-                    .domain
-                    .gravity_m_s2
-                    .iter()
-                    .map(|x| x * x)
-                    .sum::<f64>()
-                    .sqrt();
-                let r = (p.materials[0].density_kg_m3 / f.units.rho_kg_m3 - 1.0).abs();
-                if g > 0.0 {
-                    expected = Some((
-                        (g * d * r).sqrt(),
-                        "settling estimate sqrt(g d |rho_p/rho_f - 1|)",
-                    ));
-                }
-            }
-        }
-    }
+    let d_min = scene.particles.as_ref().map(smallest_diameter_m);
+    let expected = expected_speed(spec, scene, d_min);
     let expected_mach = match (expected, units) {
         (Some((u, _)), Some(un)) => Some(un.velocity_to_lattice(u) / CS2.sqrt()),
         _ => None,
     };
-
-    if let Some(un) = units {
-        if un.tau < 0.51 {
-            warnings.push(format!(
-                "tau = {:.4} is close to 1/2: BGK is marginally stable there (validation.md §1.3)",
-                un.tau
-            ));
-        }
-        if un.tau > 2.0 {
-            warnings.push(format!(
-                "tau = {:.3} is large: halfway bounce-back walls slip by O((tau-1/2)^2/H^2) (validation.md §1.1); consider TRT or a smaller dt",
-                un.tau
-            ));
-        }
-    }
-    if let (Some(m), Some(un), Some(f)) = (expected_mach, units, fluid) {
-        let speed = m * CS2.sqrt();
-        let trt = matches!(
-            f.collision,
-            crate::scene::description::Collision::Trt { .. }
-        );
-        let op = if trt { "TRT" } else { "BGK" };
-        match measured_class(trt, un.tau, speed) {
-            None => warnings.push(format!(
-                "tau = {:.4} is below the measured stability map (tau >= 0.501, docs/stability.md): raise tau",
-                un.tau
-            )),
-            Some('G') => warnings.push(format!(
-                "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map stops the run (docs/stability.md): lower max_velocity (smaller dt) or raise tau{}",
-                un.tau,
-                if trt && un.tau < 0.51 { ", or use BGK (TRT with Lambda = 3/16 grows at tau = 0.501)" } else { "" }
-            )),
-            Some('I') => warnings.push(format!(
-                "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map finds errors above 5 % in the viscous decay (docs/stability.md): raise tau or lower max_velocity{}",
-                un.tau,
-                if trt { ", or use BGK" } else { ", or use TRT" }
-            )),
-            _ => {}
-        }
-    }
-    if let Some(m) = expected_mach {
-        if m > scene.stability.max_lattice_mach {
-            warnings.push(format!(
-                "expected lattice Mach {m:.3} exceeds the stability limit {} (the run will stop): raise resolution or lower dt",
-                scene.stability.max_lattice_mach
-            ));
-        } else if m > 0.1 / CS2.sqrt() {
-            warnings.push(format!(
-                "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, validation.md §1.3)",
-                m * CS2.sqrt()
-            ));
-        }
-    }
     let cpd = match (units, d_min) {
         (Some(un), Some(d)) if d.is_finite() => Some(d / un.dx_m),
         _ => None,
     };
+    let mut warnings = Vec::new();
+    lattice_warnings(scene, expected_mach, &mut warnings);
     if let Some(n) = cpd {
         if n < 5.0 {
             warnings.push(format!(
@@ -305,100 +203,274 @@ pub fn report_with(
             ));
         }
     }
-    if let Some(dem) = &scene.dem {
-        let fr = dem.fraction_of_rayleigh();
-        if fr >= MEASURED_DEM_BLOWUP_FRACTION {
+    dem_warnings(scene, &mut warnings);
+    grain_warnings(scene, &mut warnings);
+    compressibility_warning(scene, &mut warnings);
+    deposition_warnings(scene, &mut warnings);
+
+    let (particles, after_trim) = particle_counts(scene, particle_hint);
+    let end = scene.end_time_s;
+    let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
+    let dem_steps = match (&scene.dem, units) {
+        (Some(d), Some(_)) => fluid_steps.saturating_mul(d.substeps as u64),
+        (Some(d), None) => (end / d.dt_s).ceil() as u64,
+        _ => 0,
+    };
+    let fluid_time = cells as f64 * fluid_steps as f64 / (speeds.mlups * 1e6);
+    // A deposition runs mostly before trimming: its full count; a fork: the hint (post-trim).
+    let dem_time = if scene.particles.is_some() {
+        particles as f64 * dem_steps as f64 / speeds.particle_steps_per_s
+    } else {
+        0.0
+    };
+
+    CheckReport {
+        name: scene.name.clone(),
+        forked: scene.forked,
+        dx_m: units.map(|u| u.dx_m),
+        cells_per_diameter: cpd,
+        fluid_dt_s: units.map(|u| u.dt_s),
+        tau: units.map(|u| u.tau),
+        nu_lattice: units.map(|u| u.nu_lattice()),
+        expected_velocity_m_s: expected,
+        expected_mach,
+        grid: fluid.map(|f| f.grid),
+        cells,
+        dem_dt_s: scene.dem.map(|d| d.dt_s),
+        rayleigh_time_s: scene.dem.map(|d| d.rayleigh_time_s),
+        dem_rayleigh_fraction: scene.dem.map(|d| d.fraction_of_rayleigh()),
+        substeps: scene.dem.filter(|_| fluid.is_some()).map(|d| d.substeps),
+        particles,
+        particles_after_trim: after_trim,
+        particles_unknown: scene.forked && particle_hint.is_none(),
+        fluid_steps,
+        dem_steps,
+        memory: memory_estimate(scene, cells, particles),
+        runtime_s: fluid_time + dem_time,
+        speeds,
+        end_s: end,
+        warnings,
+    }
+}
+
+/// The largest fluid speed to expect (m/s) and where the figure comes from: the job's
+/// `max_velocity`, else a Poiseuille estimate from the body force u_max = F H^2 / (8 mu) over
+/// the narrowest wall-bounded extent, else a settling estimate sqrt(g d |rho_p/rho_f - 1|) for
+/// grains in the fluid.
+fn expected_speed(
+    spec: &JobSpec,
+    scene: &Scene,
+    d_min: Option<f64>,
+) -> Option<(f64, &'static str)> {
+    let (Some(f), Some(fs)) = (scene.fluid.as_ref(), spec.fluid.as_ref()) else {
+        return None;
+    };
+    if let Some(u) = fs.max_velocity {
+        return Some((u, "max_velocity"));
+    }
+    let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let h = (0..3)
+        .filter(|&a| !scene.domain.periodic[a])
+        .map(|a| scene.domain.size_m[a])
+        .fold(f64::INFINITY, f64::min);
+    let mu = f.units.nu_m2_s * f.units.rho_kg_m3;
+    if fmag > 0.0 && h.is_finite() {
+        return Some((
+            fmag * h * h / (8.0 * mu),
+            "Poiseuille estimate F H^2/(8 mu)",
+        ));
+    }
+    let (Some(d), Some(p)) = (d_min, scene.particles.as_ref()) else {
+        return None;
+    };
+    let g = gravity_magnitude(scene);
+    let r = (p.materials[0].density_kg_m3 / f.units.rho_kg_m3 - 1.0).abs();
+    (g > 0.0).then(|| {
+        (
+            (g * d * r).sqrt(),
+            "settling estimate sqrt(g d |rho_p/rho_f - 1|)",
+        )
+    })
+}
+
+fn gravity_magnitude(scene: &Scene) -> f64 {
+    scene
+        .domain
+        .gravity_m_s2
+        .iter()
+        .map(|x| x * x)
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The fluid's tau and expected lattice speed against the theory's limits, the measured
+/// stability map and the run's Mach limit.
+fn lattice_warnings(scene: &Scene, expected_mach: Option<f64>, warnings: &mut Vec<String>) {
+    let Some(f) = scene.fluid.as_ref() else {
+        return;
+    };
+    let un = f.units;
+    if un.tau < 0.51 {
+        warnings.push(format!(
+            "tau = {:.4} is close to 1/2: BGK is marginally stable there (validation.md §1.3)",
+            un.tau
+        ));
+    }
+    if un.tau > 2.0 {
+        warnings.push(format!(
+            "tau = {:.3} is large: halfway bounce-back walls slip by O((tau-1/2)^2/H^2) (validation.md §1.1); consider TRT or a smaller dt",
+            un.tau
+        ));
+    }
+    let Some(m) = expected_mach else {
+        return;
+    };
+    let speed = m * CS2.sqrt();
+    let trt = matches!(
+        f.collision,
+        crate::scene::description::Collision::Trt { .. }
+    );
+    let op = if trt { "TRT" } else { "BGK" };
+    match measured_class(trt, un.tau, speed) {
+        None => warnings.push(format!(
+            "tau = {:.4} is below the measured stability map (tau >= 0.501, docs/stability.md): raise tau",
+            un.tau
+        )),
+        Some('G') => warnings.push(format!(
+            "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map stops the run (docs/stability.md): lower max_velocity (smaller dt) or raise tau{}",
+            un.tau,
+            if trt && un.tau < 0.51 { ", or use BGK (TRT with Lambda = 3/16 grows at tau = 0.501)" } else { "" }
+        )),
+        Some('I') => warnings.push(format!(
+            "tau = {:.4} at an expected lattice speed {speed:.3} with {op} lies where the measured stability map finds errors above 5 % in the viscous decay (docs/stability.md): raise tau or lower max_velocity{}",
+            un.tau,
+            if trt { ", or use BGK" } else { ", or use TRT" }
+        )),
+        _ => {}
+    }
+    if m > scene.stability.max_lattice_mach {
+        warnings.push(format!(
+            "expected lattice Mach {m:.3} exceeds the stability limit {} (the run will stop): raise resolution or lower dt",
+            scene.stability.max_lattice_mach
+        ));
+    } else if m > 0.1 / CS2.sqrt() {
+        warnings.push(format!(
+            "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, validation.md §1.3)",
+            m * CS2.sqrt()
+        ));
+    }
+}
+
+/// The DEM step against the measured map of docs/stability.md and usual practice.
+fn dem_warnings(scene: &Scene, warnings: &mut Vec<String>) {
+    let Some(dem) = &scene.dem else {
+        return;
+    };
+    let fr = dem.fraction_of_rayleigh();
+    if fr >= MEASURED_DEM_BLOWUP_FRACTION {
+        warnings.push(format!(
+            "DEM step is {fr:.2} of the Rayleigh time: the measured packing blows up from {MEASURED_DEM_BLOWUP_FRACTION} and the overlap guard stops the run (docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
+        ));
+    } else if fr > MEASURED_DEM_STABLE_FRACTION {
+        warnings.push(format!(
+            "DEM step is {fr:.2} of the Rayleigh time, beyond the measured stable {MEASURED_DEM_STABLE_FRACTION} (energy drift 46 % at 1.5, docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
+        ));
+    } else if fr > WARN_RAYLEIGH_FRACTION {
+        warnings.push(format!(
+            "DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (validation.md §4)"
+        ));
+    }
+}
+
+/// Grains that will not settle, not sink, or not fit their insertion region at random.
+fn grain_warnings(scene: &Scene, warnings: &mut Vec<String>) {
+    let Some(p) = &scene.particles else {
+        return;
+    };
+    let g2: f64 = scene.domain.gravity_m_s2.iter().map(|x| x * x).sum();
+    if g2 == 0.0 && p.insertion.is_some() {
+        warnings.push("gravity is zero: inserted grains will not settle".to_string());
+    }
+    if let Some(f) = &scene.fluid {
+        if p.materials[0].density_kg_m3 <= f.units.rho_kg_m3 {
+            warnings.push(
+                "grains are not denser than the fluid: they will float or stay suspended"
+                    .to_string(),
+            );
+        }
+    }
+    if let Some(ins) = &p.insertion {
+        let vol: f64 = (0..3).map(|a| ins.max_m[a] - ins.min_m[a]).product();
+        let phi = ins.count as f64 * p.diameter.mean_volume_m3() / vol;
+        if phi > 0.38 {
             warnings.push(format!(
-                "DEM step is {fr:.2} of the Rayleigh time: the measured packing blows up from {MEASURED_DEM_BLOWUP_FRACTION} and the overlap guard stops the run (docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
+                "insertion fills {phi:.3} of its region: above ~0.38 random sequential insertion stalls; the inserter must use a lattice with jitter"
             ));
-        } else if fr > MEASURED_DEM_STABLE_FRACTION {
+        }
+    }
+}
+
+/// Artificial compressibility (Krüger et al. 2017 §4.5; docs/accuracy.md, "Artificial
+/// compressibility"): the lattice fluid's bulk modulus is K_f = rho_f c_s^2 (dx/dt)^2, a few
+/// hundred Pa at coarse time steps, while the stress at the base of a grain bed as tall as the
+/// tank is phi (rho_p - rho_f) g H. A dilating (contracting) bed must suck in (expel) pore
+/// fluid; when K_f is not large against that stress the lattice fluid expands or compresses
+/// instead and the excess pore pressure that controls the collapse (the paper's dense/loose
+/// contrast) is damped. The measured threshold is [`COMPRESSIBILITY_RATIO_MIN`]; the paper's own
+/// parameters (dt = 2e-5 s at dx = 40 um) give a ratio of 5.0 over its 30 mm tank.
+fn compressibility_warning(scene: &Scene, warnings: &mut Vec<String>) {
+    let (Some(f), Some(p)) = (scene.fluid.as_ref(), scene.particles.as_ref()) else {
+        return;
+    };
+    let g = gravity_magnitude(scene);
+    let axis = (0..3)
+        .max_by(|&a, &b| {
+            scene.domain.gravity_m_s2[a]
+                .abs()
+                .total_cmp(&scene.domain.gravity_m_s2[b].abs())
+        })
+        .unwrap_or(1);
+    let drho = p.materials[0].density_kg_m3 - f.units.rho_kg_m3;
+    if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] {
+        // A settled bed, phi = 0.6.
+        let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
+        let c = f.units.dx_m / f.units.dt_s;
+        let k_f = f.units.rho_kg_m3 * CS2 * c * c;
+        if k_f < COMPRESSIBILITY_RATIO_MIN * sigma {
             warnings.push(format!(
-                "DEM step is {fr:.2} of the Rayleigh time, beyond the measured stable {MEASURED_DEM_STABLE_FRACTION} (energy drift 46 % at 1.5, docs/stability.md): lower time_step (or raise dem_substeps) to 0.1-0.3 of it"
+                "the lattice fluid's bulk modulus rho c_s^2 (dx/dt)^2 = {k_f:.0} Pa is only {:.1} times the buoyant stress under a bed as tall as the tank ({sigma:.0} Pa): dilation and contraction will compress the fluid instead of driving pore pressure, damping the pore-pressure feedback; shorten dt to {:.2e} s or less (raise max_velocity, or lower tau) for {COMPRESSIBILITY_RATIO_MIN}x",
+                k_f / sigma,
+                f.units.dx_m / (COMPRESSIBILITY_RATIO_MIN * sigma / (f.units.rho_kg_m3 * CS2)).sqrt()
             ));
-        } else if fr > WARN_RAYLEIGH_FRACTION {
-            warnings.push(format!("DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (validation.md §4)"));
         }
     }
-    if let Some(p) = &scene.particles {
-        let g2: f64 = scene.domain.gravity_m_s2.iter().map(|x| x * x).sum();
-        if g2 == 0.0 && p.insertion.is_some() {
-            warnings.push("gravity is zero: inserted grains will not settle".to_string());
-        }
-        if let Some(f) = fluid {
-            if p.materials[0].density_kg_m3 <= f.units.rho_kg_m3 {
-                warnings.push(
-                    "grains are not denser than the fluid: they will float or stay suspended"
-                        .to_string(),
-                );
-            }
-        }
-        if let Some(ins) = &p.insertion {
-            let vol: f64 = (0..3).map(|a| ins.max_m[a] - ins.min_m[a]).product();
-            let phi = ins.count as f64 * p.diameter.mean_volume_m3() / vol;
-            if phi > 0.38 {
-                warnings.push(format!(
-                    "insertion fills {phi:.3} of its region: above ~0.38 random sequential insertion stalls; the inserter must use a lattice with jitter"
-                ));
-            }
-        }
-    }
-    // Artificial compressibility (Krüger et al. 2017 §4.5): the lattice fluid's bulk modulus is
-    // K_f = rho_f c_s^2 (dx/dt)^2, a few hundred Pa at coarse quick-run time steps, while the
-    // stress at the base of a grain bed as tall as the tank is phi (rho_p - rho_f) g H. A
-    // dilating (contracting) bed must suck in (expel) pore fluid; when K_f is not large
-    // against that stress the lattice fluid expands or compresses instead and the excess pore
-    // pressure that controls the collapse (the paper's dense/loose contrast) is damped. The
-    // undrained pore pressure of a dilation of 5 % of the pore volume is ~0.05 K_f; it must be
-    // able to reach the effective stress, hence K_f >= ~5 sigma (the paper's own parameters,
-    // dt = 2e-5 s at dx = 40 um, give 5.0 over its 30 mm tank; the quick jobs before this
-    // check 1.3, with pore pressures ten times smaller than at 5.2).
-    if let (Some(f), Some(p)) = (fluid, scene.particles.as_ref()) {
-        let g = scene
-            .domain
-            .gravity_m_s2
-            .iter()
-            .map(|x| x * x)
-            .sum::<f64>()
-            .sqrt();
-        let axis = (0..3)
-            .max_by(|&a, &b| {
-                scene.domain.gravity_m_s2[a]
-                    .abs()
-                    .total_cmp(&scene.domain.gravity_m_s2[b].abs())
-            })
-            .unwrap_or(1);
-        let drho = p.materials[0].density_kg_m3 - f.units.rho_kg_m3;
-        if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] {
-            let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
-            let c = f.units.dx_m / f.units.dt_s;
-            let k_f = f.units.rho_kg_m3 * CS2 * c * c;
-            if k_f < COMPRESSIBILITY_RATIO_MIN * sigma {
-                warnings.push(format!(
-                    "the lattice fluid's bulk modulus rho c_s^2 (dx/dt)^2 = {k_f:.0} Pa is only {:.1} times the buoyant stress under a bed as tall as the tank ({sigma:.0} Pa): dilation and contraction will compress the fluid instead of driving pore pressure, damping the pore-pressure feedback; shorten dt to {:.2e} s or less (raise max_velocity, or lower tau) for {COMPRESSIBILITY_RATIO_MIN}x",
-                    k_f / sigma,
-                    f.units.dx_m / (COMPRESSIBILITY_RATIO_MIN * sigma / (f.units.rho_kg_m3 * CS2)).sqrt()
-                ));
-            }
-        }
-    }
+}
+
+/// Trimming without a settling criterion, and probes a grain may cover.
+fn deposition_warnings(scene: &Scene, warnings: &mut Vec<String>) {
     if let Some(dep) = &scene.deposition {
         if dep.trim_above_m.is_some() && dep.settle_kinetic_energy_j.is_none() {
             warnings.push("trim_above without time.settle_kinetic_energy: trimming happens only at the end time".to_string());
         }
     }
-    if let Some(f) = fluid {
-        for (i, p) in f.probes_m.iter().enumerate() {
-            if let Some(ins) = scene.particles.as_ref().and_then(|p| p.insertion.as_ref()) {
-                if (0..3).all(|a| p[a] >= ins.min_m[a] && p[a] <= ins.max_m[a]) {
-                    warnings.push(format!(
-                        "probe {i} lies in the insertion region: it may be covered by a grain"
-                    ));
-                }
-            }
+    let (Some(f), Some(ins)) = (
+        scene.fluid.as_ref(),
+        scene.particles.as_ref().and_then(|p| p.insertion.as_ref()),
+    ) else {
+        return;
+    };
+    for (i, p) in f.probes_m.iter().enumerate() {
+        if (0..3).all(|a| p[a] >= ins.min_m[a] && p[a] <= ins.max_m[a]) {
+            warnings.push(format!(
+                "probe {i} lies in the insertion region: it may be covered by a grain"
+            ));
         }
     }
+}
 
-    // Particle count.
+/// The particles the run advances (inserted and placed, or `hint` for a fork) and, when the
+/// job trims, an estimate of those left after trimming at [`ASSUMED_SETTLED_PACKING`].
+fn particle_counts(scene: &Scene, hint: Option<usize>) -> (usize, Option<usize>) {
     let (mut particles, mut after_trim) = (0usize, None);
     if let Some(p) = &scene.particles {
         particles = p.placed.len() + p.insertion.as_ref().map(|i| i.count).unwrap_or(0);
@@ -412,62 +484,21 @@ pub fn report_with(
             after_trim = Some((keep as usize).min(ins.count) + p.placed.len());
         }
     }
-    let particles_unknown = scene.forked && particle_hint.is_none();
-    if let Some(h) = particle_hint {
-        particles = h;
-    }
-    // A deposition runs mostly before trimming: its full count; a fork: the hint (post-trim).
-    let n_run = particles;
+    (hint.unwrap_or(particles), after_trim)
+}
 
-    // Steps and run time.
-    let end = scene.end_time_s;
-    let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
-    let dem_steps = match (&scene.dem, units) {
-        (Some(d), Some(_)) => fluid_steps.saturating_mul(d.substeps as u64),
-        (Some(d), None) => (end / d.dt_s).ceil() as u64,
-        _ => 0,
-    };
-    let fluid_time = cells as f64 * fluid_steps as f64 / (speeds.mlups * 1e6);
-    let dem_time = if scene.particles.is_some() {
-        n_run as f64 * dem_steps as f64 / speeds.particle_steps_per_s
-    } else {
-        0.0
-    };
-
-    let fsize = fluid.map(|f| f.precision.bytes()).unwrap_or(0);
-    let memory = MemoryEstimate {
+/// Memory of the fluid's `cells` (distributions and fields) and of `particles` grains.
+fn memory_estimate(scene: &Scene, cells: usize, particles: usize) -> MemoryEstimate {
+    let fsize = scene
+        .fluid
+        .as_ref()
+        .map(|f| f.precision.bytes())
+        .unwrap_or(0);
+    MemoryEstimate {
         distributions: cells.saturating_mul(19 * fsize),
         fluid_fields: cells.saturating_mul(4 * fsize + 4 + 4),
         particles: particles.saturating_mul(BYTES_PER_PARTICLE + 4 * NEIGHBOURS_PER_PARTICLE),
         contacts: particles.saturating_mul(CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT),
-    };
-
-    CheckReport {
-        name: scene.name.clone(),
-        forked: scene.forked,
-        dx_m: units.map(|u| u.dx_m),
-        cells_per_diameter: cpd,
-        fluid_dt_s: units.map(|u| u.dt_s),
-        tau: units.map(|u| u.tau),
-        nu_lattice: units.map(|u| u.nu_lattice()),
-        expected_velocity_m_s: expected,
-        expected_mach,
-        grid,
-        cells,
-        dem_dt_s: scene.dem.map(|d| d.dt_s),
-        rayleigh_time_s: scene.dem.map(|d| d.rayleigh_time_s),
-        dem_rayleigh_fraction: scene.dem.map(|d| d.fraction_of_rayleigh()),
-        substeps: scene.dem.filter(|_| fluid.is_some()).map(|d| d.substeps),
-        particles,
-        particles_after_trim: after_trim,
-        particles_unknown,
-        fluid_steps,
-        dem_steps,
-        memory,
-        runtime_s: fluid_time + dem_time,
-        speeds,
-        end_s: end,
-        warnings,
     }
 }
 
