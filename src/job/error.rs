@@ -67,6 +67,17 @@ pub enum JobError {
         /// The jobs along the chain, the first repeated at the end.
         chain: Vec<PathBuf>,
     },
+    /// A resume would run other physics than the checkpoint's: only `[time]`, `[checkpoint]`,
+    /// `[output]`, `[stability]` and `name` may change.
+    #[error("{}: the job's physics changed since {} was written (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name", job.display(), checkpoint.display())]
+    PhysicsChanged {
+        /// The job being resumed.
+        job: PathBuf,
+        /// The checkpoint it would resume.
+        checkpoint: PathBuf,
+        /// The top-level keys (tables) that differ, sorted.
+        changed: Vec<String>,
+    },
 }
 
 fn render_invalid(file: &std::path::Path, issues: &[Issue]) -> String {
@@ -111,7 +122,7 @@ impl JobError {
         match self {
             JobError::Invalid { issues, .. } => issues.iter().map(|i| i.key.as_str()).collect(),
             JobError::Cycle { .. } => vec!["start.from"],
-            JobError::Io { .. } => vec![],
+            JobError::Io { .. } | JobError::PhysicsChanged { .. } => vec![],
         }
     }
 

@@ -90,11 +90,12 @@ fn parent_job_text(src: &StartSource) -> Option<String> {
 }
 
 /// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;
-/// `[time]`, `[checkpoint]` and `[output]` may change between sessions (e.g. a longer end time).
+/// `[time]`, `[checkpoint]` and `[output]` may change between runs (e.g. a longer end time),
+/// and so may `name` and `[stability]`.
 pub fn check_resume_compatible(
     job: &LoadedJob,
     ck: &crate::checkpoint::Checkpoint,
-) -> Result<(), String> {
+) -> Result<(), JobError> {
     fn physics(text: &str) -> Option<toml::Table> {
         let mut t: toml::Table = toml::from_str(text).ok()?;
         for k in ["time", "checkpoint", "output", "name", "stability"] {
@@ -102,14 +103,24 @@ pub fn check_resume_compatible(
         }
         Some(t)
     }
-    let old = physics(&ck.header().job_text);
-    let new = physics(&job.resolved_text());
-    if old.is_some() && old != new {
-        return Err(format!(
-            "{}: the job's physics changed since {} was written (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name",
-            job.path.display(),
-            ck.path().display()
-        ));
+    let Some(old) = physics(&ck.header().job_text) else {
+        return Ok(());
+    };
+    let new = physics(&job.resolved_text()).expect("`JobSpec::to_toml` writes TOML");
+    if old != new {
+        let mut changed: Vec<String> = old
+            .keys()
+            .chain(new.keys())
+            .filter(|k| old.get(*k) != new.get(*k))
+            .cloned()
+            .collect();
+        changed.sort();
+        changed.dedup();
+        return Err(JobError::PhysicsChanged {
+            job: job.path.clone(),
+            checkpoint: ck.path().to_path_buf(),
+            changed,
+        });
     }
     Ok(())
 }

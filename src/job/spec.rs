@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use serde::de::{self, Deserializer, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize, Serializer};
 
+use crate::job::duration::{sum_units, UnitError};
 use crate::job::error::{issue_from_toml, Issue, JobError, SourceMap};
 use crate::job::validate;
 use crate::scene::description::{
@@ -583,37 +584,42 @@ pub struct WallDuration {
     pub seconds: f64,
 }
 
+/// What `checkpoint.every_wall` may be, as its error message says it.
+const WALL_DURATION_EXPECTED: &str =
+    "a duration such as \"90s\", \"30m\", \"1h\" or \"23h50m\" (units d, h, m, s)";
+
+/// Why [`WallDuration::parse`] refuses a text; the job-file error adds the text and what is
+/// allowed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum WallDurationError {
+    /// Nothing but white space.
+    #[error("empty duration")]
+    Empty,
+    /// A character that is neither a digit, a '.' nor one of the units d, h, m, s.
+    #[error("unknown unit `{0}`")]
+    UnknownUnit(char),
+    /// A unit with no number (or a malformed one) before it.
+    #[error("no number before `{0}`")]
+    MissingNumber(char),
+    /// Digits at the end without a unit, or no unit at all.
+    #[error("a number without a unit (d, h, m or s)")]
+    NoUnit,
+}
+
 impl WallDuration {
-    /// Parse `"23h50m"`-style text: one or more `<number><unit>` with units d, h, m, s.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    /// Parse `"23h50m"`-style text: one or more `<number><unit>` with units d, h, m, s (a bare
+    /// number is accepted only as a TOML number, not as a string).
+    pub fn parse(text: &str) -> Result<Self, WallDurationError> {
         let t = text.trim();
         if t.is_empty() {
-            return Err("empty duration".into());
+            return Err(WallDurationError::Empty);
         }
-        let mut total = 0.0;
-        let mut num = String::new();
-        let mut any = false;
-        for c in t.chars() {
-            if c.is_ascii_digit() || c == '.' {
-                num.push(c);
-            } else {
-                let unit = match c {
-                    'd' => 86400.0,
-                    'h' => 3600.0,
-                    'm' => 60.0,
-                    's' => 1.0,
-                    _ => return Err(format!("unknown unit `{c}`")),
-                };
-                let v: f64 = num.parse().map_err(|_| format!("no number before `{c}`"))?;
-                total += v * unit;
-                num.clear();
-                any = true;
-            }
-        }
-        if !num.is_empty() || !any {
-            return Err("a number without a unit (d, h, m or s)".into());
-        }
-        Ok(Self { seconds: total })
+        let seconds = sum_units(t).map_err(|e| match e {
+            UnitError::UnknownUnit(c) => WallDurationError::UnknownUnit(c),
+            UnitError::MissingNumber(c) => WallDurationError::MissingNumber(c),
+            UnitError::NoUnit => WallDurationError::NoUnit,
+        })?;
+        Ok(Self { seconds })
     }
 }
 
@@ -648,9 +654,7 @@ impl<'de> Deserialize<'de> for WallDuration {
         impl Visitor<'_> for V {
             type Value = WallDuration;
             fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                f.write_str(
-                    "a duration such as \"90s\", \"30m\", \"1h\" or \"23h50m\" (units d, h, m, s)",
-                )
+                f.write_str(WALL_DURATION_EXPECTED)
             }
             fn visit_f64<E: de::Error>(self, v: f64) -> Result<WallDuration, E> {
                 Ok(WallDuration { seconds: v })
@@ -662,7 +666,11 @@ impl<'de> Deserialize<'de> for WallDuration {
                 Ok(WallDuration { seconds: v as f64 })
             }
             fn visit_str<E: de::Error>(self, v: &str) -> Result<WallDuration, E> {
-                WallDuration::parse(v).map_err(|why| E::custom(format!("invalid duration \"{v}\": {why}; expected {}", "a duration such as \"90s\", \"30m\", \"1h\" or \"23h50m\" (units d, h, m, s)")))
+                WallDuration::parse(v).map_err(|why| {
+                    E::custom(format!(
+                        "invalid duration \"{v}\": {why}; expected {WALL_DURATION_EXPECTED}"
+                    ))
+                })
             }
         }
         d.deserialize_any(V)

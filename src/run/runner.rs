@@ -397,7 +397,8 @@ fn run_locked(
         .map_err(|e| RunError::Failed(e.to_string()))?;
     let (mut state, resumed) = match newest {
         Some((path, ck)) => {
-            crate::job::check_resume_compatible(job, &ck).map_err(RunError::Invalid)?;
+            crate::job::check_resume_compatible(job, &ck)
+                .map_err(|e| RunError::Invalid(e.to_string()))?;
             let state = State::from_checkpoint(&ck, model)
                 .map_err(|e| RunError::Failed(format!("{}: {e}", path.display())))?;
             info!(
