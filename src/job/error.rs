@@ -67,6 +67,26 @@ pub enum JobError {
         /// The jobs along the chain, the first repeated at the end.
         chain: Vec<PathBuf>,
     },
+    /// The checkpoint a fork starts from (a run folder's final checkpoint, or a checkpoint
+    /// file) does not open, so the job stored in it cannot be inherited.
+    #[error("{}: `start.from`: {source}", job.display())]
+    ParentCheckpoint {
+        /// The job whose `[start] from` names it.
+        job: PathBuf,
+        /// Why it does not open (the message names the checkpoint).
+        source: Box<crate::checkpoint::CheckpointError>,
+    },
+    /// The job stored in a run's checkpoint is not TOML, so a resume cannot be checked against
+    /// it.
+    #[error("{}: the job stored in {} is not TOML, so the resume cannot be checked: {source}; run with --fresh to start over", job.display(), checkpoint.display())]
+    StoredJobNotToml {
+        /// The job being resumed.
+        job: PathBuf,
+        /// The checkpoint.
+        checkpoint: PathBuf,
+        /// The TOML error.
+        source: Box<toml::de::Error>,
+    },
     /// A resume would run other physics than the checkpoint's: only `[time]`, `[checkpoint]`,
     /// `[output]`, `[stability]` and `name` may change.
     #[error("{}: the job's physics changed since {} was written (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name", job.display(), checkpoint.display())]
@@ -121,8 +141,10 @@ impl JobError {
     pub fn keys(&self) -> Vec<&str> {
         match self {
             JobError::Invalid { issues, .. } => issues.iter().map(|i| i.key.as_str()).collect(),
-            JobError::Cycle { .. } => vec!["start.from"],
-            JobError::Io { .. } | JobError::PhysicsChanged { .. } => vec![],
+            JobError::Cycle { .. } | JobError::ParentCheckpoint { .. } => vec!["start.from"],
+            JobError::Io { .. }
+            | JobError::StoredJobNotToml { .. }
+            | JobError::PhysicsChanged { .. } => vec![],
         }
     }
 

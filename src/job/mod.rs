@@ -53,14 +53,12 @@ pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
     let (mut merged, lineage) = resolve::load_merged(path)?;
     // A root forking a run folder or checkpoint: merge the resolved job stored in it in front.
     if let Some(src) = &lineage.root_start {
-        if let Some(parent_text) = parent_job_text(src) {
-            if let Ok(parent) = spec::JobSpec::parse(&parent_text, src.path()) {
-                let mut m = resolve::merge_fork(&parent, &lineage.jobs[0])?;
-                for child in &lineage.jobs[1..] {
-                    m = resolve::merge_fork(&m, child)?;
-                }
-                merged = m;
+        if let Some(parent) = stored_parent_job(&lineage.jobs[0], src)? {
+            let mut m = resolve::merge_fork(&parent, &lineage.jobs[0])?;
+            for child in &lineage.jobs[1..] {
+                m = resolve::merge_fork(&m, child)?;
             }
+            merged = m;
         }
     }
     // Keep the requested job's identity on the merged spec.
@@ -75,18 +73,32 @@ pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
     })
 }
 
-/// The resolved job text inside a run folder's final checkpoint or a checkpoint file.
-fn parent_job_text(src: &StartSource) -> Option<String> {
+/// The resolved job stored in the checkpoint that `root` forks (a run folder's final checkpoint
+/// or a checkpoint file). None when the checkpoint holds no job text: the fork's own tables are
+/// then all there is.
+fn stored_parent_job(
+    root: &spec::JobSpec,
+    src: &StartSource,
+) -> Result<Option<spec::JobSpec>, JobError> {
     let file = match src {
         StartSource::RunFolder(d) => d
             .join("checkpoints")
             .join(crate::checkpoint::FINAL_FILE_NAME),
         StartSource::Checkpoint(f) => f.clone(),
-        StartSource::ParentJob(_) => return None,
+        // The root of a lineage never starts from a parent job: those are followed to theirs.
+        StartSource::ParentJob(_) => return Ok(None),
     };
-    crate::checkpoint::Checkpoint::open(&file)
-        .ok()
-        .map(|c| c.header().job_text.clone())
+    let ck = crate::checkpoint::Checkpoint::open(&file).map_err(|source| {
+        JobError::ParentCheckpoint {
+            job: root.file(),
+            source: Box::new(source),
+        }
+    })?;
+    let text = &ck.header().job_text;
+    if text.trim().is_empty() {
+        return Ok(None);
+    }
+    spec::JobSpec::parse(text, src.path()).map(Some)
 }
 
 /// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;
@@ -96,16 +108,18 @@ pub fn check_resume_compatible(
     job: &LoadedJob,
     ck: &crate::checkpoint::Checkpoint,
 ) -> Result<(), JobError> {
-    fn physics(text: &str) -> Option<toml::Table> {
-        let mut t: toml::Table = toml::from_str(text).ok()?;
+    fn physics(text: &str) -> Result<toml::Table, toml::de::Error> {
+        let mut t: toml::Table = toml::from_str(text)?;
         for k in ["time", "checkpoint", "output", "name", "stability"] {
             t.remove(k);
         }
-        Some(t)
+        Ok(t)
     }
-    let Some(old) = physics(&ck.header().job_text) else {
-        return Ok(());
-    };
+    let old = physics(&ck.header().job_text).map_err(|source| JobError::StoredJobNotToml {
+        job: job.path.clone(),
+        checkpoint: ck.path().to_path_buf(),
+        source: Box::new(source),
+    })?;
     let new = physics(&job.resolved_text()).expect("`JobSpec::to_toml` writes TOML");
     if old != new {
         let mut changed: Vec<String> = old

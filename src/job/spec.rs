@@ -740,8 +740,14 @@ impl JobSpec {
     }
 
     /// The job as TOML (the resolved job written into the run folder and checkpoints).
+    ///
+    /// # Panics
+    ///
+    /// On a spec TOML cannot hold: an integer above `i64::MAX` (`count`, `seed`), which no
+    /// parsed job has. An empty text instead would be written as the job of a run and make
+    /// every resume of it fail the physics check.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_default()
+        toml::to_string(self).expect("a job spec with TOML-sized integers serializes to TOML")
     }
 
     /// Convert to a [`Scene`], deriving dx, dt, tau, grid and DEM timing (docs/design.md,
