@@ -1,10 +1,10 @@
 //! Errors of job files, with the file, line, column, key path and value of every problem.
 //!
-//! DESIGN §3: "bad input gets a clear error naming the file, the key, the line and what is
-//! allowed". Parse, type and unknown-key errors carry the byte span `toml` reports; semantic
-//! errors find the span of their key by walking the document once more as a spanned tree
-//! ([`toml::de::DeTable`]), so both point at a line. Validation collects every problem it finds
-//! into one [`JobError::Invalid`], not just the first.
+//! Bad input gets an error naming the file, the key, the line and what is allowed
+//! (docs/design.md, "Job files"). Parse, type and unknown-key errors carry the byte span `toml`
+//! reports; semantic errors find the span of their key by walking the document once more as a
+//! spanned tree ([`toml::de::DeTable`]), so both point at a line. Validation collects every
+//! problem it finds into one [`JobError::Invalid`], not just the first.
 
 use std::fmt;
 use std::ops::Range;

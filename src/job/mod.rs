@@ -1,8 +1,9 @@
-//! The batch runner: the job file (schema, validation, fork resolution), the run folder, the
-//! lock, signals, schedules, progress, and the run loop that drives a [`crate::state::State`].
+//! Job files: the schema, validation, fork resolution (`[start] from`), the derived parameters
+//! that `lbdem check` prints, and errors that name the file, line and key of every problem.
 //!
-//! `job` is the only layer that reads job files and writes run folders; it turns a job into a
-//! [`crate::scene::Scene`] and hands the physics plain data.
+//! `job` is the only layer that reads job files; it turns a job into a [`crate::scene::Scene`]
+//! and hands the physics plain data. The runner (`crate::run`) loads jobs with [`load_job`] and
+//! checks a resume with [`check_resume_compatible`].
 
 pub mod check;
 pub mod duration;

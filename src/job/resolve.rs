@@ -5,13 +5,13 @@
 //! job (run first when it has no final checkpoint), any other file a checkpoint. The chain of
 //! parent jobs is followed to its root; a job met twice is a cycle, reported with the chain.
 //!
-//! Fork semantics (issue 2 item 7; DESIGN §3 "changes what it names"): a fork inherits its
-//! parent's `[domain]`, `[fluid]` and `[particles]` tables when it omits them, and replaces a
-//! table it gives as a whole; `[[walls]]` merge by name (a wall named like a parent wall
-//! replaces it, others are added); `[time]`, `[checkpoint]`, `[output]`, `[stability]` are the
-//! fork's own. A fork may change materials, walls, add a fluid, outputs and end time; it may not
-//! change `[domain]`, nor the lattice (dx, precision) of a parent that has a fluid, nor the grain
-//! diameters, nor insert or place particles.
+//! Fork semantics (docs/design.md, "Job files"; every rule in docs/job-reference.md, `[start]`):
+//! a fork inherits its parent's `[domain]`, `[fluid]` and `[particles]` tables when it omits
+//! them, and replaces a table it gives as a whole; `[[walls]]` merge by name (a wall named like a
+//! parent wall replaces it, others are added); `[time]`, `[checkpoint]`, `[output]`,
+//! `[stability]` are the fork's own. A fork may change materials, walls, add a fluid, outputs and
+//! end time; it may not change `[domain]`, nor the lattice (dx, precision) of a parent that has a
+//! fluid, nor the grain diameters, nor insert or place particles.
 
 use std::path::{Path, PathBuf};
 
@@ -308,15 +308,4 @@ pub fn merge_fork(parent: &JobSpec, child: &JobSpec) -> Result<JobSpec, JobError
             issues,
         })
     }
-}
-
-/// Load a job, merge it with its parent job files and build its [`Scene`](crate::scene::Scene): what `lbdem check`
-/// and `lbdem run` start from. For a lineage rooted in a run folder or checkpoint, merge the
-/// checkpoint's resolved job in front ([`merge_fork`]) before building the scene instead.
-pub fn load_scene(
-    path: impl AsRef<Path>,
-) -> Result<(JobSpec, crate::scene::description::Scene, Lineage), JobError> {
-    let (merged, lineage) = load_merged(path)?;
-    let scene = merged.to_scene()?;
-    Ok((merged, scene, lineage))
 }

@@ -1,4 +1,5 @@
-//! The job file schema (DESIGN §3) as serde types, and its conversion to a [`Scene`].
+//! The job file schema (docs/design.md, "Job files"; every key in docs/job-reference.md) as
+//! serde types, and its conversion to a [`Scene`].
 //!
 //! Every table denies unknown keys, so a misspelt key is an error with its line rather than a
 //! silently ignored setting. Where the schema allows alternatives the type is a sum type with a
@@ -30,14 +31,16 @@ use crate::scene::description::{
 use crate::units::{rayleigh_time_s, FluidUnits, DEFAULT_LATTICE_SPEED};
 
 /// Fraction of the Rayleigh time used by `time_step = "auto"` and `dem_substeps = "auto"`
-/// (validation.md §4: usual DEM practice is 0.1-0.3 dt_R).
+/// (docs/validation.md, "Rayleigh time": usual DEM practice is 0.1-0.3 dt_R).
 pub const AUTO_RAYLEIGH_FRACTION: f64 = 0.2;
-/// DEM steps above this fraction of the Rayleigh time get a warning (validation.md §4).
+/// DEM steps above this fraction of the Rayleigh time get a warning (docs/validation.md,
+/// "Rayleigh time").
 pub const WARN_RAYLEIGH_FRACTION: f64 = 0.3;
-/// Default Verlet skin as a fraction of the largest diameter (LIGGGHTS reference of issue 3:
-/// 0.2 mm skin for 0.8 mm grains).
+/// Default Verlet skin as a fraction of the largest diameter (the LIGGGHTS comparison of
+/// docs/dem-performance.md runs a 0.2 mm skin with 0.8 mm grains).
 pub const DEFAULT_SKIN_DIAMETERS: f64 = 0.25;
-/// Default TRT magic parameter Lambda = 3/16 (validation.md §1.1).
+/// Default TRT magic parameter Lambda = 3/16: halfway bounce-back walls sit exactly halfway
+/// (docs/validation.md, "Poiseuille flow between halfway bounce-back walls").
 pub const DEFAULT_TRT_MAGIC: f64 = 3.0 / 16.0;
 /// Largest grid accepted (cells): 1e12 cells hold 76 TB of f32 distributions.
 pub const MAX_CELLS: f64 = 1e12;
@@ -55,7 +58,7 @@ pub struct Origin {
     pub text: String,
 }
 
-/// A job file (DESIGN §3).
+/// A job file (docs/job-reference.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JobSpec {
@@ -400,7 +403,7 @@ impl Default for OutputSpec {
     }
 }
 
-/// `[stability]`: runner limits (DESIGN §7), all optional.
+/// `[stability]`: runner limits (docs/design.md, "Guarantees"), all optional.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StabilitySpec {
