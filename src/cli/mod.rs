@@ -176,8 +176,7 @@ fn run_exit_code(e: &RunError) -> i32 {
         RunError::Job(_)
         | RunError::Scene { .. }
         | RunError::ParentCycle(_)
-        | RunError::Memory { .. }
-        | RunError::Incompatible(_) => exit::INVALID,
+        | RunError::Memory { .. } => exit::INVALID,
         RunError::Unstable { .. } | RunError::UnsoundCheckpoint(_) => exit::UNSTABLE,
         _ => exit::FAILURE,
     }

@@ -46,9 +46,6 @@ pub enum RunError {
         /// Available (bytes).
         available_bytes: u64,
     },
-    /// The job's physics changed since its newest checkpoint was written.
-    #[error("{0}")]
-    Incompatible(String),
     /// The guard stopped the run; the last good checkpoint is kept.
     #[error("numerical instability: {job}: {source}; the last good checkpoint in {} is kept", .checkpoints.display())]
     Unstable {
@@ -452,7 +449,7 @@ fn starting_state(
     let newest = checkpoint::newest_valid(&folder.checkpoints())
         .map_err(RunError::checkpoint(&folder.checkpoints()))?;
     if let Some((path, ck)) = newest {
-        crate::job::check_resume_compatible(job, &ck).map_err(RunError::Incompatible)?;
+        crate::job::check_resume_compatible(job, &ck)?;
         let state = State::from_checkpoint(&ck, model).map_err(|source| RunError::Restore {
             path: path.clone(),
             source,
