@@ -312,13 +312,13 @@ fn lattice_warnings(scene: &Scene, expected_mach: Option<f64>, warnings: &mut Ve
     let un = f.units;
     if un.tau < 0.51 {
         warnings.push(format!(
-            "tau = {:.4} is close to 1/2: BGK is marginally stable there (validation.md §1.3)",
+            "tau = {:.4} is close to 1/2: BGK is marginally stable there (docs/stability.md)",
             un.tau
         ));
     }
     if un.tau > 2.0 {
         warnings.push(format!(
-            "tau = {:.3} is large: halfway bounce-back walls slip by O((tau-1/2)^2/H^2) (validation.md §1.1); consider TRT or a smaller dt",
+            "tau = {:.3} is large: halfway bounce-back walls slip by O((tau-1/2)^2/H^2) (docs/validation.md, Poiseuille flow); consider TRT or a smaller dt",
             un.tau
         ));
     }
@@ -355,7 +355,7 @@ fn lattice_warnings(scene: &Scene, expected_mach: Option<f64>, warnings: &mut Ve
         ));
     } else if m > 0.1 / CS2.sqrt() {
         warnings.push(format!(
-            "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, validation.md §1.3)",
+            "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, docs/stability.md)",
             m * CS2.sqrt()
         ));
     }
@@ -377,7 +377,7 @@ fn dem_warnings(scene: &Scene, warnings: &mut Vec<String>) {
         ));
     } else if fr > WARN_RAYLEIGH_FRACTION {
         warnings.push(format!(
-            "DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (validation.md §4)"
+            "DEM step is {fr:.2} of the Rayleigh time, above the usual 0.1-0.3 (docs/validation.md, Rayleigh time)"
         ));
     }
 }

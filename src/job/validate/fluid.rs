@@ -90,7 +90,7 @@ fn options(v: &mut V, f: &FluidSpec) {
             v.err(
                 "fluid.lattice_speed",
                 Some(format!("{ls}")),
-                "allowed 0 < lattice_speed <= 0.4 (D3Q19 BGK is unstable above ~0.42, validation.md §1.3; 0.1 is usual)",
+                "allowed 0 < lattice_speed <= 0.4 (D3Q19 BGK is unstable above ~0.42, docs/stability.md; 0.1 is usual)",
             );
         }
         if f.max_velocity.is_none() {
