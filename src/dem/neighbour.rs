@@ -209,6 +209,72 @@ impl Grid {
     }
 }
 
+/// For each particle i, the j > i within the cutoff r_i + r_j + skin, ascending: a counting
+/// sort into cells of at least the largest cutoff, then a search of the neighbouring cells.
+fn candidate_rows(
+    pos: &[Vector3<f64>],
+    radius: &[f64],
+    size_m: [f64; 3],
+    periodic: [bool; 3],
+    skin_m: f64,
+) -> Vec<Vec<u32>> {
+    let n = pos.len();
+    let r_max = radius.iter().cloned().fold(0.0, f64::max);
+    let grid = Grid::new(pos, size_m, periodic, 2.0 * r_max + skin_m);
+    let n_cells = grid.n[0] * grid.n[1] * grid.n[2];
+    // Counting sort of particles into cells (ascending index within a cell).
+    let cell: Vec<usize> = pos.iter().map(|p| grid.flat(grid.cell_of(p))).collect();
+    let mut cell_start = vec![0u32; n_cells + 1];
+    for &c in &cell {
+        cell_start[c + 1] += 1;
+    }
+    for c in 0..n_cells {
+        cell_start[c + 1] += cell_start[c];
+    }
+    let mut fill = cell_start.clone();
+    let mut cell_particles = vec![0u32; n];
+    for (i, &c) in cell.iter().enumerate() {
+        cell_particles[fill[c] as usize] = i as u32;
+        fill[c] += 1;
+    }
+    // Rows: for each i, the j > i within cutoff, ascending.
+    (0..n)
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|i| {
+            let mut row = Vec::new();
+            let pi = pos[i];
+            let ri = radius[i];
+            let c = grid.cell_of(&pi);
+            let (mut nx, mut ny, mut nz) = ([0; 3], [0; 3], [0; 3]);
+            let kx = grid.neighbours_1d(c[0], 0, &mut nx);
+            let ky = grid.neighbours_1d(c[1], 1, &mut ny);
+            let kz = grid.neighbours_1d(c[2], 2, &mut nz);
+            for &cz in &nz[..kz] {
+                for &cy in &ny[..ky] {
+                    for &cx in &nx[..kx] {
+                        let f = grid.flat([cx, cy, cz]);
+                        for &j in
+                            &cell_particles[cell_start[f] as usize..cell_start[f + 1] as usize]
+                        {
+                            if (j as usize) <= i {
+                                continue;
+                            }
+                            let d = min_image(pos[j as usize] - pi, size_m, periodic);
+                            let cut = ri + radius[j as usize] + skin_m;
+                            if d.norm_squared() < cut * cut {
+                                row.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+            row.sort_unstable();
+            row
+        })
+        .collect()
+}
+
 impl NeighbourList {
     /// Rebuilds the list for `pos`/`radius`, carrying the springs over from `from_contacts`
     /// (pairs sorted by (i, j)) when given, else from this list's previous pairs; old pairs not
@@ -225,61 +291,7 @@ impl NeighbourList {
         skin_m: f64,
         from: SpringSource<'_>,
     ) {
-        let n = pos.len();
-        let r_max = radius.iter().cloned().fold(0.0, f64::max);
-        let grid = Grid::new(pos, size_m, periodic, 2.0 * r_max + skin_m);
-        let n_cells = grid.n[0] * grid.n[1] * grid.n[2];
-        // Counting sort of particles into cells (ascending index within a cell).
-        let cell: Vec<usize> = pos.iter().map(|p| grid.flat(grid.cell_of(p))).collect();
-        let mut cell_start = vec![0u32; n_cells + 1];
-        for &c in &cell {
-            cell_start[c + 1] += 1;
-        }
-        for c in 0..n_cells {
-            cell_start[c + 1] += cell_start[c];
-        }
-        let mut fill = cell_start.clone();
-        let mut cell_particles = vec![0u32; n];
-        for (i, &c) in cell.iter().enumerate() {
-            cell_particles[fill[c] as usize] = i as u32;
-            fill[c] += 1;
-        }
-        // Rows: for each i, the j > i within cutoff, ascending.
-        let rows: Vec<Vec<u32>> = (0..n)
-            .into_par_iter()
-            .with_min_len(256)
-            .map(|i| {
-                let mut row = Vec::new();
-                let pi = pos[i];
-                let ri = radius[i];
-                let c = grid.cell_of(&pi);
-                let (mut nx, mut ny, mut nz) = ([0; 3], [0; 3], [0; 3]);
-                let kx = grid.neighbours_1d(c[0], 0, &mut nx);
-                let ky = grid.neighbours_1d(c[1], 1, &mut ny);
-                let kz = grid.neighbours_1d(c[2], 2, &mut nz);
-                for &cz in &nz[..kz] {
-                    for &cy in &ny[..ky] {
-                        for &cx in &nx[..kx] {
-                            let f = grid.flat([cx, cy, cz]);
-                            for &j in
-                                &cell_particles[cell_start[f] as usize..cell_start[f + 1] as usize]
-                            {
-                                if (j as usize) <= i {
-                                    continue;
-                                }
-                                let d = min_image(pos[j as usize] - pi, size_m, periodic);
-                                let cut = ri + radius[j as usize] + skin_m;
-                                if d.norm_squared() < cut * cut {
-                                    row.push(j);
-                                }
-                            }
-                        }
-                    }
-                }
-                row.sort_unstable();
-                row
-            })
-            .collect();
+        let rows = candidate_rows(pos, radius, size_m, periodic, skin_m);
         let n_pairs: usize = rows.iter().map(|r| r.len()).sum();
         // Old springs, merged by (i, j).
         let old_pairs = std::mem::take(&mut self.pi);
@@ -340,6 +352,16 @@ impl NeighbourList {
                 sum * sum
             }));
         self.build_walls(pos, radius, walls, skin_m, &from);
+        self.index_chunks(&rows);
+        self.pos_at_build.clear();
+        self.pos_at_build.extend_from_slice(pos);
+        self.builds += 1;
+    }
+
+    /// The pair ranges of the particle chunks, their touch counters and the cross CSR (for
+    /// each particle, the pairs with a partner in an earlier chunk), from the sorted rows.
+    fn index_chunks(&mut self, rows: &[Vec<u32>]) {
+        let n = rows.len();
         // Pair ranges of the particle chunks (pairs are sorted by i).
         let n_chunks = n.div_ceil(PARTICLE_CHUNK);
         self.chunk_pair_start.clear();
@@ -377,9 +399,6 @@ impl NeighbourList {
                 *slot += 1;
             }
         }
-        self.pos_at_build.clear();
-        self.pos_at_build.extend_from_slice(pos);
-        self.builds += 1;
     }
 
     /// Lists the (particle, wall) candidates and carries their springs over.
