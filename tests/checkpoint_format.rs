@@ -401,11 +401,11 @@ fn write_into_missing_folder_names_path_and_os_error() {
 
 const CHILD_ENV: &str = "LBDEM_TEST_DISK_FULL_DIR";
 
-/// Helper run in a child process by `failed_write_keeps_previous_checkpoint`: with a 64 KiB
+/// Run in a child process by `failed_write_keeps_previous_checkpoint`: with a 64 KiB
 /// file-size limit (RLIMIT_FSIZE, which makes writes fail like a full disk), overwriting a
 /// checkpoint with a 1.6 MB one must fail. Does nothing in a normal test run.
 #[test]
-fn helper_disk_full_child() {
+fn disk_full_child() {
     let Ok(dir) = std::env::var(CHILD_ENV) else {
         return;
     };
@@ -440,7 +440,7 @@ fn failed_write_keeps_previous_checkpoint() {
     let out = std::process::Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "helper_disk_full_child",
+            "disk_full_child",
             "--nocapture",
             "--test-threads=1",
         ])

@@ -25,10 +25,10 @@ fn field_f64(step: u64) -> Vec<f64> {
         .collect()
 }
 
-/// Helper run in a child process: writes checkpoints 1, 2, 3... forever, pruning to 2.
+/// Run in a child process: writes checkpoints 1, 2, 3... forever, pruning to 2.
 /// Does nothing in a normal test run.
 #[test]
-fn helper_checkpoint_writer_child() {
+fn checkpoint_writer_child() {
     let Ok(dir) = std::env::var(CHILD_ENV) else {
         return;
     };
@@ -63,7 +63,7 @@ fn kill_9_at_random_moments_never_loses_or_corrupts_the_newest() {
         let mut child = Command::new(std::env::current_exe().unwrap())
             .args([
                 "--exact",
-                "helper_checkpoint_writer_child",
+                "checkpoint_writer_child",
                 "--test-threads=1",
             ])
             .env(CHILD_ENV, dir.path())

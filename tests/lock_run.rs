@@ -7,10 +7,10 @@ use std::process::{Command, Stdio};
 
 const CHILD_ENV: &str = "LBDEM_TEST_LOCK_DIR";
 
-/// Helper run in a child process: takes the lock, prints "LOCKED <pid>", and holds it until
+/// Run in a child process: takes the lock, prints "LOCKED <pid>", and holds it until
 /// its stdin closes. Does nothing in a normal test run.
 #[test]
-fn helper_lock_holder_child() {
+fn lock_holder_child() {
     let Ok(dir) = std::env::var(CHILD_ENV) else {
         return;
     };
@@ -41,7 +41,7 @@ fn spawn_holder(dir: &std::path::Path, slurm: Option<&str>) -> (Holder, u32) {
     let mut cmd = Command::new(std::env::current_exe().unwrap());
     cmd.args([
         "--exact",
-        "helper_lock_holder_child",
+        "lock_holder_child",
         "--nocapture",
         "--test-threads=1",
     ])

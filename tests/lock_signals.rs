@@ -10,10 +10,10 @@ use std::time::{Duration, UNIX_EPOCH};
 
 const CHILD_ENV: &str = "LBDEM_TEST_SIGNAL_CHILD";
 
-/// Helper run in a child process: installs the handlers, raises SIGTERM (flag set, no exit),
+/// Run in a child process: installs the handlers, raises SIGTERM (flag set, no exit),
 /// then SIGUSR1 (must exit 75 at once). Does nothing in a normal test run.
 #[test]
-fn helper_second_signal_child() {
+fn second_signal_child() {
     if std::env::var(CHILD_ENV).is_err() {
         return;
     }
@@ -32,7 +32,7 @@ fn second_signal_exits_at_once_with_75() {
     let out = Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "helper_second_signal_child",
+            "second_signal_child",
             "--nocapture",
             "--test-threads=1",
         ])

@@ -1,4 +1,4 @@
-//! Helpers shared by the command-line integration tests: write a job, run the binary, read
+//! Shared by the command-line integration tests: write a job, run the binary, read
 //! state hashes and series.
 #![allow(dead_code)]
 
