@@ -93,7 +93,7 @@ fn holds_grains(v: &mut V, ins: &InsertSpec, d_max: f64) -> bool {
             ok = false;
         }
     }
-    // Waves are poured into layers at least 1.5 diameters tall (`insert_wave` in src/state.rs):
+    // Waves are poured into layers at least 1.5 diameters tall (`insert_wave` in src/sim/protocol.rs):
     // a thinner region would silently receive no grain.
     if ok && hi[1] - lo[1] < 1.5 * d_max {
         v.err(
