@@ -19,5 +19,6 @@ pub mod lbm;
 pub mod observe;
 pub mod output;
 pub mod scene;
+pub mod simd;
 pub mod state;
 pub mod units;

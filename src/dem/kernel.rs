@@ -181,10 +181,6 @@ pub fn contact_lanes_normal(a: &BatchIn, o: &mut BatchOut) {
     }
 }
 
-/// Tests set this to run the baseline (SSE2) code on an AVX2 machine.
-#[cfg(test)]
-static FORCE_BASELINE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
 /// Tests set this to pick the contact sweep's fill: 0 as detected, 1 hardware gathers,
 /// 2 scalar loads.
 #[cfg(test)]
@@ -208,45 +204,12 @@ pub fn hw_gather_for_contacts() -> bool {
             _ => {}
         }
     }
-    static HW: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *HW.get_or_init(|| !cpu_is_amd())
+    !crate::simd::cpu_is_amd()
 }
 
-/// The CPUID vendor string is "AuthenticAMD".
-fn cpu_is_amd() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: CPUID leaf 0 exists on every x86-64 processor.
-        #[allow(unused_unsafe)]
-        let r = unsafe { std::arch::x86_64::__cpuid(0) };
-        let mut v = [0u8; 12];
-        v[..4].copy_from_slice(&r.ebx.to_le_bytes());
-        v[4..8].copy_from_slice(&r.edx.to_le_bytes());
-        v[8..].copy_from_slice(&r.ecx.to_le_bytes());
-        &v == b"AuthenticAMD"
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Whether this processor has AVX2 (the step's loops then run the code compiled for it).
+/// Whether the step's loops run the code compiled for AVX2 ([`crate::simd::level`]).
 pub fn detect_avx2() -> bool {
-    #[cfg(test)]
-    {
-        if FORCE_BASELINE.load(std::sync::atomic::Ordering::Relaxed) {
-            return false;
-        }
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::simd::level().avx2()
 }
 
 /// [`contact_lanes`] compiled for AVX2 (no FMA: bitwise the baseline's results).
@@ -345,7 +308,11 @@ mod tests {
         use crate::dem::{Dem, DemDomain, DemParams, Particles};
         // (baseline, fill): the baseline code, and the AVX2 code with either contact fill.
         let run = |(baseline, fill): (bool, u8)| {
-            FORCE_BASELINE.store(baseline, std::sync::atomic::Ordering::Relaxed);
+            let _forced = crate::simd::testing::force(if baseline {
+                crate::simd::Level::Baseline
+            } else {
+                crate::simd::detected_level()
+            });
             FORCE_FILL.store(fill, std::sync::atomic::Ordering::Relaxed);
             let mut rng = ChaCha8Rng::seed_from_u64(9);
             let mut parts = Particles::default();
@@ -390,7 +357,6 @@ mod tests {
                 max_overlap_fraction: 0.3,
             };
             dem.step(&params, 1500).unwrap();
-            FORCE_BASELINE.store(false, std::sync::atomic::Ordering::Relaxed);
             FORCE_FILL.store(0, std::sync::atomic::Ordering::Relaxed);
             let springs = dem
                 .contacts

@@ -60,34 +60,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::simd::SyncPtr;
 use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
 use kernel::{BatchIn, BatchOut, LANES};
 use neighbour::{NeighbourList, PairOut, PairStatic, SpringSource, WallOut};
-
-/// A raw pointer that rayon tasks may share, for handing disjoint sub-slices of one array to
-/// parallel tasks whose ranges are not of equal length (the pair ranges of particle chunks).
-#[derive(Clone, Copy)]
-struct SharedMut<T>(*mut T);
-// SAFETY: used only to build sub-slices over disjoint ranges, one per task (see `slice`).
-unsafe impl<T: Send> Send for SharedMut<T> {}
-// SAFETY: as above.
-unsafe impl<T: Send> Sync for SharedMut<T> {}
-
-impl<T> SharedMut<T> {
-    fn new(v: &mut [T]) -> Self {
-        Self(v.as_mut_ptr())
-    }
-    /// The sub-slice `a..b`.
-    ///
-    /// # Safety
-    /// `a <= b <=` the length of the slice this was made from, which must outlive the result,
-    /// and no two live results may overlap.
-    #[allow(clippy::mut_from_ref)]
-    unsafe fn slice(&self, a: usize, b: usize) -> &mut [T] {
-        // SAFETY: the caller guarantees the range is in bounds and not aliased.
-        unsafe { std::slice::from_raw_parts_mut(self.0.add(a), b - a) }
-    }
-}
 
 use neighbour::PARTICLE_CHUNK;
 /// (Particle, wall) candidates per rayon task.
@@ -731,10 +707,10 @@ impl Dem {
                     && cps.last().is_some_and(|&e| e as usize == n_pairs)
             );
             let (spring_p, active_p, out_p, touching_p) = (
-                SharedMut::new(&mut l.spring),
-                SharedMut::new(&mut l.active),
-                SharedMut::new(&mut l.out),
-                SharedMut::new(&mut l.touching),
+                SyncPtr::new(&mut l.spring),
+                SyncPtr::new(&mut l.active),
+                SyncPtr::new(&mut l.out),
+                SyncPtr::new(&mut l.touching),
             );
             // One task per particle chunk: the pairs whose i lies in it.
             let worst = l

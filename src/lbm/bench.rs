@@ -65,7 +65,7 @@ pub fn update_bandwidth_gbs(threads: usize, bytes: usize, reps: usize) -> f64 {
 fn scale_in_place(c: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2") {
+        if crate::simd::level().avx2() {
             // SAFETY: AVX2 is present (checked above).
             unsafe { scale_avx2(c) };
             return;

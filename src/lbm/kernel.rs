@@ -21,15 +21,15 @@
 //! table-driven per-cell path [`Geom::link`]). Row-level descriptors take care of y/z walls
 //! and wrap-around.
 //!
-//! The arithmetic is written once over lane groups ([`Arith`]) and compiled as small kernels
-//! for three instruction sets (baseline, AVX2 + FMA, AVX-512F, the last two with explicit
-//! intrinsics), picked once per step. Every lane runs the same sequence of IEEE operations,
-//! with fused multiply-adds exactly where the code calls `mul_add` (a correctly rounded
-//! library call in the baseline), so every level, thread count and chunk path gives bitwise
-//! the same lattice, and a run resumed on another machine goes on with the same bits. (The
-//! collision's operation order changed in sessions 6 and 7, so results differ from the
-//! earlier kernels' in the last bits.) Design, bytes per update and measurements:
-//! docs/lbm-performance.md.
+//! The arithmetic is written once over the lane groups of [`crate::simd`] ([`Arith`]) and
+//! compiled as small kernels for three instruction sets (baseline, AVX2 + FMA, AVX-512F, the
+//! last two with explicit intrinsics), picked once per step from [`crate::simd::level`].
+//! Every lane runs the same sequence of IEEE operations, with fused multiply-adds exactly
+//! where the code calls `mul_add` (a correctly rounded library call in the baseline), so
+//! every level, thread count and chunk path gives bitwise the same lattice, and a run resumed
+//! on another machine goes on with the same bits. (The collision's operation order changed in
+//! sessions 6 and 7, so results differ from the earlier kernels' in the last bits.) Design,
+//! bytes per update and measurements: docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -37,8 +37,8 @@
 use super::lattice::{C, CF, OPP, Q, W};
 use super::psm::PartialSolid;
 use super::FluidParams;
+use crate::simd::{Arith, LaneIo, Level, Real, SyncPtr};
 use rayon::prelude::*;
-use std::ops::{Add, Div, Mul, Sub};
 
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
 pub(crate) const CH: usize = 16;
@@ -50,306 +50,6 @@ pub(crate) const CH: usize = 16;
 /// 128 values ahead gave +15-20 % at 1 thread and +6-17 % at 2 threads (medians) over none;
 /// 256 was between the two.
 const PREFETCH_AHEAD: usize = 128;
-
-/// Lane-wise arithmetic: a scalar (f32, f64) or a [`Lanes`] group of them. The collision is
-/// written once over this trait; every lane of a group runs exactly the scalar sequence of
-/// IEEE operations, so the group width changes no bit of the result.
-pub(crate) trait Arith:
-    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
-{
-    /// The scalar of one lane.
-    type S: Real;
-    /// Every lane set to `v`.
-    fn splat(v: Self::S) -> Self;
-    /// `self * a + b` with one rounding (IEEE fused multiply-add) on every lane: one
-    /// instruction with FMA hardware, a correctly rounded library call (`fmaf`, `fma`)
-    /// without it, so that every level gives the same bits.
-    fn mul_add(self, a: Self, b: Self) -> Self;
-}
-
-/// The storage precisions the kernel runs in (f32, f64).
-pub(crate) trait Real:
-    Arith<S = Self> + Send + Sync + Default + PartialEq + 'static
-{
-    /// One lane group of this precision as a plain array of the width of an SSE2 register
-    /// (4 f32 or 2 f64), for the baseline build.
-    type V: Arith<S = Self> + LaneIo<Self>;
-    /// One AVX register (8 f32 or 4 f64), for the AVX2 build only.
-    #[cfg(target_arch = "x86_64")]
-    type Y: Arith<S = Self> + LaneIo<Self>;
-    /// One AVX-512 register (16 f32 or 8 f64), for the AVX-512 build only.
-    #[cfg(target_arch = "x86_64")]
-    type W: Arith<S = Self> + LaneIo<Self>;
-    fn from_f64(v: f64) -> Self;
-    fn to_f64(self) -> f64;
-}
-
-/// Unaligned loads and stores of a lane group from and to memory.
-pub(crate) trait LaneIo<T> {
-    /// Lanes in the group; divides [`CH`].
-    const LANES: usize;
-    /// # Safety
-    /// `p` valid for `N` reads.
-    unsafe fn load(p: *const T) -> Self;
-    /// # Safety
-    /// `p` valid for `N` writes.
-    unsafe fn store(self, p: *mut T);
-}
-
-impl Arith for f32 {
-    type S = f32;
-    #[inline(always)]
-    fn splat(v: f32) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn mul_add(self, a: Self, b: Self) -> Self {
-        f32::mul_add(self, a, b)
-    }
-}
-
-impl Arith for f64 {
-    type S = f64;
-    #[inline(always)]
-    fn splat(v: f64) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn mul_add(self, a: Self, b: Self) -> Self {
-        f64::mul_add(self, a, b)
-    }
-}
-
-impl Real for f32 {
-    type V = Lanes<f32, 4>;
-    #[cfg(target_arch = "x86_64")]
-    type Y = x86::F32x8;
-    #[cfg(target_arch = "x86_64")]
-    type W = x86::F32x16;
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v as f32
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-}
-
-impl Real for f64 {
-    type V = Lanes<f64, 2>;
-    #[cfg(target_arch = "x86_64")]
-    type Y = x86::F64x4;
-    #[cfg(target_arch = "x86_64")]
-    type W = x86::F64x8;
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self
-    }
-}
-
-/// `N` cells' values of one quantity, operated on lane by lane: the baseline build's lane
-/// group (4 f32 or 2 f64, one SSE2 register). Written as plain array loops that LLVM turns
-/// into one vector instruction per operation; `mul_add` is one `fmaf` / `fma` call per lane
-/// (glibc picks the FMA instruction where the CPU has it).
-#[derive(Clone, Copy)]
-#[repr(transparent)]
-pub(crate) struct Lanes<T, const N: usize>(pub [T; N]);
-
-macro_rules! lane_op {
-    ($tr:ident, $f:ident, $op:tt) => {
-        impl<T: Real, const N: usize> $tr for Lanes<T, N> {
-            type Output = Self;
-            #[inline(always)]
-            fn $f(self, o: Self) -> Self {
-                let mut r = self.0;
-                for l in 0..N {
-                    r[l] = r[l] $op o.0[l];
-                }
-                Lanes(r)
-            }
-        }
-    };
-}
-lane_op!(Add, add, +);
-lane_op!(Sub, sub, -);
-lane_op!(Mul, mul, *);
-lane_op!(Div, div, /);
-
-impl<T: Real, const N: usize> Arith for Lanes<T, N> {
-    type S = T;
-    #[inline(always)]
-    fn splat(v: T) -> Self {
-        Lanes([v; N])
-    }
-    #[inline(always)]
-    fn mul_add(self, a: Self, b: Self) -> Self {
-        let mut r = self.0;
-        for l in 0..N {
-            r[l] = r[l].mul_add(a.0[l], b.0[l]);
-        }
-        Lanes(r)
-    }
-}
-
-impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
-    const LANES: usize = N;
-    #[inline(always)]
-    unsafe fn load(p: *const T) -> Self {
-        Lanes(std::ptr::read_unaligned(p as *const [T; N]))
-    }
-    #[inline(always)]
-    unsafe fn store(self, p: *mut T) {
-        std::ptr::write_unaligned(p as *mut [T; N], self.0)
-    }
-}
-
-/// Lane groups as AVX-512 and AVX registers, one intrinsic per operation (the same IEEE
-/// operations as the scalar code, so bitwise the same results). The array-based [`Lanes`]
-/// relies on LLVM's SLP vectoriser, which gave up on the larger kernels (the partially
-/// saturated one came out as scalar code with thousands of spills); these cannot.
-///
-/// Only for code compiled with `avx512f` (F32x16, F64x8) or `avx2` (F32x8, F64x4) that runs
-/// after `simd_level` found that feature (the `avx512` and `avx2` kernels): the intrinsics
-/// are called without the feature check.
-// The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
-#[cfg(target_arch = "x86_64")]
-mod x86 {
-    use super::{Arith, LaneIo};
-    use std::arch::x86_64::*;
-    use std::ops::{Add, Div, Mul, Sub};
-
-    #[derive(Clone, Copy)]
-    #[repr(transparent)]
-    pub(crate) struct F32x16(__m512);
-    #[derive(Clone, Copy)]
-    #[repr(transparent)]
-    pub(crate) struct F64x8(__m512d);
-    #[derive(Clone, Copy)]
-    #[repr(transparent)]
-    pub(crate) struct F32x8(__m256);
-    #[derive(Clone, Copy)]
-    #[repr(transparent)]
-    pub(crate) struct F64x4(__m256d);
-
-    macro_rules! ops {
-        ($t:ident, $s:ty, $add:ident, $sub:ident, $mul:ident, $div:ident, $fma:ident, $set1:ident, $load:ident, $store:ident, $n:literal) => {
-            impl Add for $t {
-                type Output = Self;
-                #[inline(always)]
-                fn add(self, o: Self) -> Self {
-                    // SAFETY: only used where the type's feature is present (module doc).
-                    unsafe { $t($add(self.0, o.0)) }
-                }
-            }
-            impl Sub for $t {
-                type Output = Self;
-                #[inline(always)]
-                fn sub(self, o: Self) -> Self {
-                    // SAFETY: as above.
-                    unsafe { $t($sub(self.0, o.0)) }
-                }
-            }
-            impl Mul for $t {
-                type Output = Self;
-                #[inline(always)]
-                fn mul(self, o: Self) -> Self {
-                    // SAFETY: as above.
-                    unsafe { $t($mul(self.0, o.0)) }
-                }
-            }
-            impl Div for $t {
-                type Output = Self;
-                #[inline(always)]
-                fn div(self, o: Self) -> Self {
-                    // SAFETY: as above.
-                    unsafe { $t($div(self.0, o.0)) }
-                }
-            }
-            impl Arith for $t {
-                type S = $s;
-                #[inline(always)]
-                fn splat(v: $s) -> Self {
-                    // SAFETY: as above.
-                    unsafe { $t($set1(v)) }
-                }
-                #[inline(always)]
-                fn mul_add(self, a: Self, b: Self) -> Self {
-                    // SAFETY: as above (the AVX2 kernels are compiled with, and run after a
-                    // check for, FMA too).
-                    unsafe { $t($fma(self.0, a.0, b.0)) }
-                }
-            }
-            impl LaneIo<$s> for $t {
-                const LANES: usize = $n;
-                #[inline(always)]
-                unsafe fn load(p: *const $s) -> Self {
-                    unsafe { $t($load(p)) }
-                }
-                #[inline(always)]
-                unsafe fn store(self, p: *mut $s) {
-                    unsafe { $store(p, self.0) }
-                }
-            }
-        };
-    }
-    ops!(
-        F32x16,
-        f32,
-        _mm512_add_ps,
-        _mm512_sub_ps,
-        _mm512_mul_ps,
-        _mm512_div_ps,
-        _mm512_fmadd_ps,
-        _mm512_set1_ps,
-        _mm512_loadu_ps,
-        _mm512_storeu_ps,
-        16
-    );
-    ops!(
-        F64x8,
-        f64,
-        _mm512_add_pd,
-        _mm512_sub_pd,
-        _mm512_mul_pd,
-        _mm512_div_pd,
-        _mm512_fmadd_pd,
-        _mm512_set1_pd,
-        _mm512_loadu_pd,
-        _mm512_storeu_pd,
-        8
-    );
-    ops!(
-        F32x8,
-        f32,
-        _mm256_add_ps,
-        _mm256_sub_ps,
-        _mm256_mul_ps,
-        _mm256_div_ps,
-        _mm256_fmadd_ps,
-        _mm256_set1_ps,
-        _mm256_loadu_ps,
-        _mm256_storeu_ps,
-        8
-    );
-    ops!(
-        F64x4,
-        f64,
-        _mm256_add_pd,
-        _mm256_sub_pd,
-        _mm256_mul_pd,
-        _mm256_div_pd,
-        _mm256_fmadd_pd,
-        _mm256_set1_pd,
-        _mm256_loadu_pd,
-        _mm256_storeu_pd,
-        4
-    );
-}
 
 /// A constant in any lane type.
 #[inline(always)]
@@ -1068,13 +768,13 @@ level_kernels!(avx2, Y, "avx2,fma");
 level_kernels!(avx512, W, "avx512f");
 
 impl<T: Real> Kernels<T> {
-    /// Level 2: AVX-512F, 1: AVX2, 0: baseline (see [`simd_level`]).
-    fn for_level(level: u8) -> Self {
+    /// The kernels compiled for `level` ([`crate::simd::level`]).
+    fn for_level(level: Level) -> Self {
         match level {
             #[cfg(target_arch = "x86_64")]
-            2 => avx512::kernels(),
+            Level::Avx512 => avx512::kernels(),
             #[cfg(target_arch = "x86_64")]
-            1 => avx2::kernels(),
+            Level::Avx2 => avx2::kernels(),
             _ => base::kernels(),
         }
     }
@@ -1095,19 +795,6 @@ unsafe fn copy_run<T: Copy>(src: *const T, dst: *mut T, n: usize) {
         std::ptr::copy_nonoverlapping(src, dst, n);
     }
 }
-
-/// Raw pointer shared across the rayon workers; see the module doc for why the accesses are
-/// disjoint.
-#[derive(Clone, Copy)]
-struct SyncPtr<T>(*mut T);
-impl<T> SyncPtr<T> {
-    #[inline(always)]
-    fn get(&self) -> *mut T {
-        self.0
-    }
-}
-unsafe impl<T> Send for SyncPtr<T> {}
-unsafe impl<T> Sync for SyncPtr<T> {}
 
 /// One fused stream + collide step over the whole lattice.
 pub(crate) fn step<T: Real>(
@@ -1136,8 +823,8 @@ pub(crate) fn step<T: Real>(
         "PartialSolid cells must be strictly increasing"
     );
     let consts = Consts::<T>::new(params);
-    let ptr = SyncPtr(data.as_mut_ptr());
-    let mom_ptr = SyncPtr(psm.entry_momentum.as_mut_ptr());
+    let ptr = SyncPtr::new(data);
+    let mom_ptr = SyncPtr::new(&mut psm.entry_momentum);
     let psm_ref: &PartialSolid = psm;
     let n_blocks = rows.min(8 * rayon::current_num_threads()).max(1);
     let ctx = Ctx {
@@ -1150,7 +837,7 @@ pub(crate) fn step<T: Real>(
         psm: psm_ref,
         rows,
         n_blocks,
-        kern: Kernels::for_level(simd_level()),
+        kern: Kernels::for_level(crate::simd::level()),
     };
     (0..n_blocks)
         .into_par_iter()
@@ -1173,47 +860,6 @@ struct Ctx<'a, T> {
 
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
 unsafe impl<T: Send> Sync for Ctx<'_, T> {}
-
-/// 2 with AVX-512F, 1 with AVX2 and FMA, 0 otherwise. Vector width changes no result (the
-/// same IEEE operations on every lane, fused multiply-adds only where the code asks for
-/// them, IEEE division), so every level gives bitwise the same lattice.
-fn simd_level() -> u8 {
-    #[cfg(test)]
-    {
-        let forced = tests::FORCE_LEVEL.load(std::sync::atomic::Ordering::Relaxed);
-        if forced != u8::MAX {
-            return forced;
-        }
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            2
-        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            1
-        } else {
-            0
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        0
-    }
-}
-
-#[cfg(test)]
-fn simd_level_detected() -> u8 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            return 2;
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return 1;
-        }
-    }
-    0
-}
 
 /// Stream + collide the rows of block `b`.
 ///
@@ -1274,7 +920,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         std::array::from_fn(|i| unsafe { ptr.get().add(run[i] + x0) });
                     let which = consts.force as usize + 2 * row_any_k as usize;
                     // SAFETY: these chunks' own locations (module doc); the kernels need only
-                    // the CPU features checked by `simd_level`.
+                    // the CPU features of the level `crate::simd::level` found.
                     unsafe { (kern.chunk[which])(&loc, &row_kt, consts, &mut pc, end - x0) };
                     x0 = end;
                     continue;
@@ -1367,7 +1013,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
             let which =
                 consts.force as usize + 2 * any_k as usize + 4 * (cursor > psm_first) as usize;
             // SAFETY: the locations are valid and this chunk's own (above); the kernels need
-            // only the CPU features checked by `simd_level`.
+            // only the CPU features of the level `crate::simd::level` found.
             unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, CH) };
             // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
             // (the first moment of the bounce-back solid collision of `psm_pair`).
@@ -1453,16 +1099,13 @@ fn edge_columns(x0: usize, len: usize, nx: usize) -> impl Iterator<Item = (usize
 #[cfg(test)]
 mod tests {
     use super::super::{Fluid, FluidParams, Grid, PartialSolid, Precision, RawDistributions};
-    use std::sync::atomic::{AtomicU8, Ordering};
-
-    /// Test-only override of the SIMD level (u8::MAX: detect).
-    pub(super) static FORCE_LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
+    use crate::simd::{self, Level};
 
     /// A lattice's bits and the entry momenta of every step, after 9 steps at one SIMD level:
     /// moving walls, a body force, obstacles and partially saturated cells (1 or 2 entries)
     /// on a grid whose rows hold end chunks, interior runs and a partial chunk.
-    fn fingerprint(level: u8, precision: Precision, trt: bool) -> (Vec<u64>, Vec<u64>) {
-        FORCE_LEVEL.store(level, Ordering::Relaxed);
+    fn fingerprint(level: Level, precision: Precision, trt: bool) -> (Vec<u64>, Vec<u64>) {
+        let _forced = simd::testing::force(level);
         let grid = Grid {
             n: [70, 9, 6],
             periodic: [false, true, false],
@@ -1501,7 +1144,6 @@ mod tests {
             f.step(&p, &mut psm);
             momenta.extend(psm.entry_momentum.iter().flatten().map(|v| v.to_bits()));
         }
-        FORCE_LEVEL.store(u8::MAX, Ordering::Relaxed);
         let bits = match f.raw() {
             RawDistributions::F32(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
             RawDistributions::F64(d) => d.iter().map(|v| v.to_bits()).collect(),
@@ -1513,13 +1155,16 @@ mod tests {
     fn simd_levels_give_bitwise_identical_lattices() {
         for precision in [Precision::F32, Precision::F64] {
             for trt in [false, true] {
-                let base = fingerprint(0, precision, trt);
+                let base = fingerprint(Level::Baseline, precision, trt);
                 assert!(base.1.len() > 1000);
-                for level in 1..=super::simd_level_detected() {
+                for level in [Level::Avx2, Level::Avx512] {
+                    if level > simd::detected_level() {
+                        continue;
+                    }
                     let other = fingerprint(level, precision, trt);
                     assert!(
                         other == base,
-                        "level {level} differs from the baseline ({precision:?}, TRT {trt})"
+                        "{level:?} differs from the baseline ({precision:?}, TRT {trt})"
                     );
                 }
             }

@@ -1,0 +1,489 @@
+//! What the fluid and particle kernels share to run one source at several instruction-set
+//! levels: the level this processor supports ([`Level`], detected once per process), lane
+//! groups to write the arithmetic over once (the crate-internal traits `Arith`, `Real` and
+//! `LaneIo`), implemented as plain arrays for the baseline build (`Lanes`) and as AVX2 /
+//! AVX-512 registers with one intrinsic per operation, and the raw pointer that rayon tasks
+//! share to write disjoint parts of one array (`SyncPtr`).
+//!
+//! Every implementation of an operation is the same IEEE 754 operation on every lane (add,
+//! subtract, multiply, divide and square root correctly rounded; fused multiply-adds only
+//! where the code calls `mul_add`, a correctly rounded library call in the baseline; selects,
+//! negation and absolute value move bits), and Rust never contracts `a * b + c` into a fused
+//! multiply-add. So a kernel written over these traits gives bitwise the same results at every
+//! level and group width, and a run resumed on another machine goes on with the same bits.
+
+// Lane loops index several arrays at once.
+#![allow(clippy::needless_range_loop)]
+
+use std::ops::{Add, Div, Mul, Sub};
+use std::sync::OnceLock;
+
+/// The instruction sets the kernels are compiled for, in increasing order; each level
+/// includes the ones below it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Level {
+    /// The x86-64 baseline (SSE2), or any other architecture.
+    Baseline,
+    /// AVX2 and FMA.
+    Avx2,
+    /// AVX-512F, besides AVX2 and FMA (every processor with AVX-512F has both).
+    Avx512,
+}
+
+impl Level {
+    /// Whether the AVX2 (and FMA) instructions may run at this level.
+    #[inline]
+    pub fn avx2(self) -> bool {
+        self >= Level::Avx2
+    }
+
+    /// Whether the AVX-512F instructions may run at this level.
+    #[inline]
+    pub fn avx512(self) -> bool {
+        self >= Level::Avx512
+    }
+}
+
+/// The level the kernels run at: the highest this processor supports ([`detected_level`]), or
+/// in unit tests the one forced by `testing::force`.
+#[inline]
+pub fn level() -> Level {
+    #[cfg(test)]
+    {
+        if let Some(l) = testing::forced() {
+            return l;
+        }
+    }
+    detected_level()
+}
+
+/// The highest level this processor supports, detected on the first call.
+pub fn detected_level() -> Level {
+    static DETECTED: OnceLock<Level> = OnceLock::new();
+    *DETECTED.get_or_init(detect)
+}
+
+fn detect() -> Level {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        if avx2 && std::is_x86_feature_detected!("avx512f") {
+            return Level::Avx512;
+        }
+        if avx2 {
+            return Level::Avx2;
+        }
+    }
+    Level::Baseline
+}
+
+/// Whether the processor's CPUID vendor string is "AuthenticAMD" (false on other
+/// architectures), detected on the first call.
+pub fn cpu_is_amd() -> bool {
+    static AMD: OnceLock<bool> = OnceLock::new();
+    *AMD.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: CPUID leaf 0 exists on every x86-64 processor.
+            #[allow(unused_unsafe)]
+            let r = unsafe { std::arch::x86_64::__cpuid(0) };
+            let mut v = [0u8; 12];
+            v[..4].copy_from_slice(&r.ebx.to_le_bytes());
+            v[4..8].copy_from_slice(&r.edx.to_le_bytes());
+            v[8..].copy_from_slice(&r.ecx.to_le_bytes());
+            &v == b"AuthenticAMD"
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    })
+}
+
+/// Unit tests run the kernels at a lower level than the processor's through this.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::Level;
+    use std::sync::atomic::{AtomicU8, Ordering};
+    use std::sync::{Mutex, MutexGuard};
+
+    /// The forced level as `Level as u8`, or `u8::MAX` for none.
+    static FORCED: AtomicU8 = AtomicU8::new(u8::MAX);
+    /// Held while a level is forced, so that two tests forcing levels take turns.
+    static TURN: Mutex<()> = Mutex::new(());
+
+    /// A forced level, in force until dropped.
+    pub(crate) struct Forced(#[allow(dead_code)] MutexGuard<'static, ()>);
+
+    impl Drop for Forced {
+        fn drop(&mut self) {
+            FORCED.store(u8::MAX, Ordering::SeqCst);
+        }
+    }
+
+    /// Runs the kernels at `level` (at most the detected one) until the result is dropped;
+    /// waits while another test forces a level. Tests that do not force a level and run at
+    /// the same time run at `level` too, which changes none of their bits.
+    pub(crate) fn force(level: Level) -> Forced {
+        assert!(
+            level <= super::detected_level(),
+            "{level:?} is not supported here"
+        );
+        let turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+        FORCED.store(level as u8, Ordering::SeqCst);
+        Forced(turn)
+    }
+
+    pub(super) fn forced() -> Option<Level> {
+        match FORCED.load(Ordering::Relaxed) {
+            0 => Some(Level::Baseline),
+            1 => Some(Level::Avx2),
+            2 => Some(Level::Avx512),
+            _ => None,
+        }
+    }
+}
+
+/// A raw pointer that rayon tasks may share, to write disjoint parts of one array from
+/// several tasks (ranges whose lengths differ, or scattered elements that no two tasks touch).
+#[derive(Clone, Copy)]
+pub(crate) struct SyncPtr<T>(*mut T);
+
+// SAFETY: a `SyncPtr` is only dereferenced at elements (or through sub-slices) that no two
+// tasks access at the same time; each user states why its accesses are disjoint.
+unsafe impl<T: Send> Send for SyncPtr<T> {}
+// SAFETY: as above.
+unsafe impl<T: Send> Sync for SyncPtr<T> {}
+
+impl<T> SyncPtr<T> {
+    /// The start of `v`.
+    #[inline(always)]
+    pub(crate) fn new(v: &mut [T]) -> Self {
+        Self(v.as_mut_ptr())
+    }
+
+    /// The pointer.
+    #[inline(always)]
+    pub(crate) fn get(&self) -> *mut T {
+        self.0
+    }
+
+    /// The sub-slice `a..b`.
+    ///
+    /// # Safety
+    /// `a <= b <=` the length of the slice this was made from, which must outlive the result,
+    /// and no two live results (or other accesses through this pointer) may overlap.
+    #[allow(clippy::mut_from_ref)]
+    #[inline(always)]
+    pub(crate) unsafe fn slice(&self, a: usize, b: usize) -> &mut [T] {
+        // SAFETY: the caller guarantees the range is in bounds and not aliased.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(a), b - a) }
+    }
+}
+
+/// Lane-wise arithmetic: a scalar (f32, f64) or a group of them ([`Lanes`], or one SIMD
+/// register). Kernels are written once over this trait; every lane of a group runs exactly
+/// the scalar sequence of IEEE operations, so the group width changes no bit of the result.
+pub(crate) trait Arith:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
+{
+    /// The scalar of one lane.
+    type S: Real;
+    /// Every lane set to `v`.
+    fn splat(v: Self::S) -> Self;
+    /// `self * a + b` with one rounding (IEEE fused multiply-add) on every lane: one
+    /// instruction with FMA hardware, a correctly rounded library call (`fmaf`, `fma`)
+    /// without it, so that every level gives the same bits.
+    fn mul_add(self, a: Self, b: Self) -> Self;
+}
+
+/// The precisions the kernels run in (f32, f64), with their lane group at each level.
+pub(crate) trait Real:
+    Arith<S = Self> + Send + Sync + Default + PartialEq + 'static
+{
+    /// One lane group of this precision as a plain array of the width of an SSE2 register
+    /// (4 f32 or 2 f64), for the baseline build.
+    type V: Arith<S = Self> + LaneIo<Self>;
+    /// One AVX register (8 f32 or 4 f64), for code compiled with AVX2 and FMA only.
+    #[cfg(target_arch = "x86_64")]
+    type Y: Arith<S = Self> + LaneIo<Self>;
+    /// One AVX-512 register (16 f32 or 8 f64), for code compiled with AVX-512F only.
+    #[cfg(target_arch = "x86_64")]
+    type W: Arith<S = Self> + LaneIo<Self>;
+    /// `v` rounded to this precision.
+    fn from_f64(v: f64) -> Self;
+    /// `self` as f64 (exact).
+    fn to_f64(self) -> f64;
+}
+
+/// Unaligned loads and stores of a lane group from and to memory.
+pub(crate) trait LaneIo<T> {
+    /// Lanes in the group.
+    const LANES: usize;
+    /// # Safety
+    /// `p` valid for `LANES` reads.
+    unsafe fn load(p: *const T) -> Self;
+    /// # Safety
+    /// `p` valid for `LANES` writes.
+    unsafe fn store(self, p: *mut T);
+}
+
+impl Arith for f32 {
+    type S = f32;
+    #[inline(always)]
+    fn splat(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
+    }
+}
+
+impl Arith for f64 {
+    type S = f64;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
+    }
+}
+
+impl Real for f32 {
+    type V = Lanes<f32, 4>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F32x8;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F32x16;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Real for f64 {
+    type V = Lanes<f64, 2>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F64x4;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F64x8;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// `N` values of one quantity, operated on lane by lane: the baseline build's lane group.
+/// Written as plain array loops that LLVM turns into one vector instruction per operation
+/// where it can; `mul_add` is one `fmaf` / `fma` call per lane (glibc picks the FMA
+/// instruction where the CPU has it).
+#[derive(Clone, Copy)]
+#[repr(transparent)]
+pub(crate) struct Lanes<T, const N: usize>(pub [T; N]);
+
+macro_rules! lane_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl<T: Real, const N: usize> $tr for Lanes<T, N> {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                let mut r = self.0;
+                for l in 0..N {
+                    r[l] = r[l] $op o.0[l];
+                }
+                Lanes(r)
+            }
+        }
+    };
+}
+lane_op!(Add, add, +);
+lane_op!(Sub, sub, -);
+lane_op!(Mul, mul, *);
+lane_op!(Div, div, /);
+
+impl<T: Real, const N: usize> Arith for Lanes<T, N> {
+    type S = T;
+    #[inline(always)]
+    fn splat(v: T) -> Self {
+        Lanes([v; N])
+    }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        let mut r = self.0;
+        for l in 0..N {
+            r[l] = r[l].mul_add(a.0[l], b.0[l]);
+        }
+        Lanes(r)
+    }
+}
+
+impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
+    const LANES: usize = N;
+    #[inline(always)]
+    unsafe fn load(p: *const T) -> Self {
+        // SAFETY: the caller guarantees N readable values at p.
+        Lanes(unsafe { std::ptr::read_unaligned(p as *const [T; N]) })
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut T) {
+        // SAFETY: the caller guarantees N writable values at p.
+        unsafe { std::ptr::write_unaligned(p as *mut [T; N], self.0) }
+    }
+}
+
+/// Lane groups as AVX-512 and AVX registers, one intrinsic per operation (the same IEEE
+/// operations as the scalar code, so bitwise the same results). The array-based [`Lanes`]
+/// relies on LLVM's SLP vectoriser, which gives up on large kernels (the fluid's partially
+/// saturated collision came out as scalar code with thousands of spills); these cannot.
+///
+/// Only for code compiled with `avx512f` (F32x16, F64x8) or `avx2` and `fma` (F32x8, F64x4)
+/// that runs after [`level`] found that feature: the intrinsics are called without a check.
+// The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod x86 {
+    use super::{Arith, LaneIo};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Div, Mul, Sub};
+
+    /// 16 f32 in an AVX-512 register.
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F32x16(__m512);
+    /// 8 f64 in an AVX-512 register.
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F64x8(__m512d);
+    /// 8 f32 in an AVX register.
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F32x8(__m256);
+    /// 4 f64 in an AVX register.
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct F64x4(__m256d);
+
+    macro_rules! ops {
+        ($t:ident, $s:ty, $add:ident, $sub:ident, $mul:ident, $div:ident, $fma:ident, $set1:ident, $load:ident, $store:ident, $n:literal) => {
+            impl Add for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn add(self, o: Self) -> Self {
+                    // SAFETY: only used where the type's feature is present (module doc).
+                    unsafe { $t($add(self.0, o.0)) }
+                }
+            }
+            impl Sub for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn sub(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($sub(self.0, o.0)) }
+                }
+            }
+            impl Mul for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn mul(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($mul(self.0, o.0)) }
+                }
+            }
+            impl Div for $t {
+                type Output = Self;
+                #[inline(always)]
+                fn div(self, o: Self) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($div(self.0, o.0)) }
+                }
+            }
+            impl Arith for $t {
+                type S = $s;
+                #[inline(always)]
+                fn splat(v: $s) -> Self {
+                    // SAFETY: as above.
+                    unsafe { $t($set1(v)) }
+                }
+                #[inline(always)]
+                fn mul_add(self, a: Self, b: Self) -> Self {
+                    // SAFETY: as above (the AVX2 kernels are compiled with, and run after a
+                    // check for, FMA too).
+                    unsafe { $t($fma(self.0, a.0, b.0)) }
+                }
+            }
+            impl LaneIo<$s> for $t {
+                const LANES: usize = $n;
+                #[inline(always)]
+                unsafe fn load(p: *const $s) -> Self {
+                    unsafe { $t($load(p)) }
+                }
+                #[inline(always)]
+                unsafe fn store(self, p: *mut $s) {
+                    unsafe { $store(p, self.0) }
+                }
+            }
+        };
+    }
+    ops!(
+        F32x16,
+        f32,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps,
+        _mm512_div_ps,
+        _mm512_fmadd_ps,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        16
+    );
+    ops!(
+        F64x8,
+        f64,
+        _mm512_add_pd,
+        _mm512_sub_pd,
+        _mm512_mul_pd,
+        _mm512_div_pd,
+        _mm512_fmadd_pd,
+        _mm512_set1_pd,
+        _mm512_loadu_pd,
+        _mm512_storeu_pd,
+        8
+    );
+    ops!(
+        F32x8,
+        f32,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps,
+        _mm256_div_ps,
+        _mm256_fmadd_ps,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        8
+    );
+    ops!(
+        F64x4,
+        f64,
+        _mm256_add_pd,
+        _mm256_sub_pd,
+        _mm256_mul_pd,
+        _mm256_div_pd,
+        _mm256_fmadd_pd,
+        _mm256_set1_pd,
+        _mm256_loadu_pd,
+        _mm256_storeu_pd,
+        4
+    );
+}
