@@ -1,9 +1,10 @@
 //! What the fluid and particle kernels share to run one source at several instruction-set
 //! levels: the level this processor supports ([`Level`], detected once per process), lane
-//! groups to write the arithmetic over once (the crate-internal traits `Arith`, `Real` and
-//! `LaneIo`), implemented as plain arrays for the baseline build (`Lanes`) and as AVX2 /
-//! AVX-512 registers with one intrinsic per operation, and the raw pointer that rayon tasks
-//! share to write disjoint parts of one array (`SyncPtr`).
+//! groups to write the arithmetic over once (the crate-internal traits `Arith`, `Real`,
+//! `LaneIo`, and `F64Lanes` for the selects and gathers of the contact sweeps), implemented
+//! as plain arrays for the baseline build (`Lanes`) and as AVX2 / AVX-512 registers with one
+//! intrinsic per operation, and the raw pointer that rayon tasks share to write disjoint parts
+//! of one array (`SyncPtr`).
 //!
 //! Every implementation of an operation is the same IEEE 754 operation on every lane (add,
 //! subtract, multiply, divide and square root correctly rounded; fused multiply-adds only
@@ -15,7 +16,7 @@
 // Lane loops index several arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use std::ops::{Add, Div, Mul, Sub};
+use std::ops::{Add, Div, Mul, Neg, Sub};
 use std::sync::OnceLock;
 
 /// The instruction sets the kernels are compiled for, in increasing order; each level
@@ -228,6 +229,60 @@ pub(crate) trait LaneIo<T> {
     unsafe fn store(self, p: *mut T);
 }
 
+/// The f64 operations of the contact sweeps besides [`Arith`]: square root, absolute value,
+/// comparisons and selects, and gathers through element offsets. Every one is exact or
+/// correctly rounded, lane by lane, as the scalar operation it stands for.
+pub(crate) trait F64Lanes: Arith<S = f64> + LaneIo<f64> + Neg<Output = Self> {
+    /// A comparison's result, one flag per lane.
+    type Mask: Copy;
+    /// `LANES` u32 values.
+    type U32: Copy;
+    /// `LANES` element offsets, for [`F64Lanes::gather`].
+    type Idx: Copy;
+    /// IEEE square root on every lane.
+    fn sqrt(self) -> Self;
+    /// `|x|` on every lane (clears the sign bit).
+    fn abs(self) -> Self;
+    /// `self > o` (false where either is NaN).
+    fn gt(self, o: Self) -> Self::Mask;
+    /// `self < o` (false where either is NaN).
+    fn lt(self, o: Self) -> Self::Mask;
+    /// `!(self >= o)` (true where either is NaN).
+    fn not_ge(self, o: Self) -> Self::Mask;
+    /// `a` where `m` is set, else `b`.
+    fn select(m: Self::Mask, a: Self, b: Self) -> Self;
+    /// `a` where `m` is set, else +0 (`select(m, a, +0)`, one bitwise and).
+    fn keep(m: Self::Mask, a: Self) -> Self;
+    /// The mask as bits, lane `l` at bit `l`.
+    fn bits(m: Self::Mask) -> u32;
+    /// # Safety
+    /// `p` valid for `LANES` reads.
+    unsafe fn load_u32(p: *const u32) -> Self::U32;
+    /// # Safety
+    /// `p` valid for `LANES` writes.
+    unsafe fn store_u32(v: Self::U32, p: *mut u32);
+    /// `v + s` on every lane (wrapping).
+    fn add_u32(v: Self::U32, s: u32) -> Self::U32;
+    /// `base[k]` for every lane's `k`.
+    ///
+    /// # Safety
+    /// Every `base + k` valid for a read.
+    unsafe fn gather_u32(base: *const u32, k: Self::U32) -> Self::U32;
+    /// `M v` on every lane, as element offsets (`M` is 1, 2 or 3).
+    fn offsets<const M: u32>(v: Self::U32) -> Self::Idx;
+    /// `base[i]` for every lane's offset `i`.
+    ///
+    /// # Safety
+    /// Every `base + i` valid for a read.
+    unsafe fn gather(base: *const f64, i: Self::Idx) -> Self;
+    /// Writes lane `q` of the eight `rows` to the eight consecutive values at `rec(q)`, for
+    /// `q < count` (a transpose: row `r` goes to `rec(q) + r`).
+    ///
+    /// # Safety
+    /// `count <= LANES`; every `rec(q)` valid for 8 writes and 32-byte aligned.
+    unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize);
+}
+
 impl Arith for f32 {
     type S = f32;
     #[inline(always)]
@@ -287,7 +342,7 @@ impl Real for f64 {
 /// `N` values of one quantity, operated on lane by lane: the baseline build's lane group.
 /// Written as plain array loops that LLVM turns into one vector instruction per operation
 /// where it can; `mul_add` is one `fmaf` / `fma` call per lane (glibc picks the FMA
-/// instruction where the CPU has it).
+/// instruction where the CPU has it). With `N = 1` it is the scalar code.
 #[derive(Clone, Copy)]
 #[repr(transparent)]
 pub(crate) struct Lanes<T, const N: usize>(pub [T; N]);
@@ -311,6 +366,14 @@ lane_op!(Add, add, +);
 lane_op!(Sub, sub, -);
 lane_op!(Mul, mul, *);
 lane_op!(Div, div, /);
+
+impl<const N: usize> Neg for Lanes<f64, N> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Lanes(self.0.map(|x| -x))
+    }
+}
 
 impl<T: Real, const N: usize> Arith for Lanes<T, N> {
     type S = T;
@@ -342,6 +405,105 @@ impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
     }
 }
 
+impl<const N: usize> F64Lanes for Lanes<f64, N> {
+    type Mask = [bool; N];
+    type U32 = [u32; N];
+    type Idx = [usize; N];
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        Lanes(self.0.map(f64::sqrt))
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        Lanes(self.0.map(f64::abs))
+    }
+    #[inline(always)]
+    fn gt(self, o: Self) -> [bool; N] {
+        let mut m = [false; N];
+        for l in 0..N {
+            m[l] = self.0[l] > o.0[l];
+        }
+        m
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> [bool; N] {
+        let mut m = [false; N];
+        for l in 0..N {
+            m[l] = self.0[l] < o.0[l];
+        }
+        m
+    }
+    #[inline(always)]
+    fn not_ge(self, o: Self) -> [bool; N] {
+        let mut m = [false; N];
+        for l in 0..N {
+            let ge = self.0[l] >= o.0[l];
+            m[l] = !ge;
+        }
+        m
+    }
+    #[inline(always)]
+    fn select(m: [bool; N], a: Self, b: Self) -> Self {
+        let mut r = b.0;
+        for l in 0..N {
+            if m[l] {
+                r[l] = a.0[l];
+            }
+        }
+        Lanes(r)
+    }
+    #[inline(always)]
+    fn keep(m: [bool; N], a: Self) -> Self {
+        Self::select(m, a, Lanes([0.0; N]))
+    }
+    #[inline(always)]
+    fn bits(m: [bool; N]) -> u32 {
+        let mut b = 0;
+        for (l, &on) in m.iter().enumerate() {
+            b |= (on as u32) << l;
+        }
+        b
+    }
+    #[inline(always)]
+    unsafe fn load_u32(p: *const u32) -> [u32; N] {
+        // SAFETY: the caller guarantees N readable values at p.
+        unsafe { std::ptr::read_unaligned(p as *const [u32; N]) }
+    }
+    #[inline(always)]
+    unsafe fn store_u32(v: [u32; N], p: *mut u32) {
+        // SAFETY: the caller guarantees N writable values at p.
+        unsafe { std::ptr::write_unaligned(p as *mut [u32; N], v) }
+    }
+    #[inline(always)]
+    fn add_u32(v: [u32; N], s: u32) -> [u32; N] {
+        v.map(|x| x.wrapping_add(s))
+    }
+    #[inline(always)]
+    unsafe fn gather_u32(base: *const u32, k: [u32; N]) -> [u32; N] {
+        // SAFETY: the caller guarantees every base + k readable.
+        k.map(|k| unsafe { *base.add(k as usize) })
+    }
+    #[inline(always)]
+    fn offsets<const M: u32>(v: [u32; N]) -> [usize; N] {
+        v.map(|x| M as usize * x as usize)
+    }
+    #[inline(always)]
+    unsafe fn gather(base: *const f64, i: [usize; N]) -> Self {
+        // SAFETY: the caller guarantees every base + i readable.
+        Lanes(i.map(|i| unsafe { *base.add(i) }))
+    }
+    #[inline(always)]
+    unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {
+        for q in 0..count {
+            let p = rec(q);
+            for (r, row) in rows.iter().enumerate() {
+                // SAFETY: the caller guarantees 8 writable values at p.
+                unsafe { *p.add(r) = row.0[q] };
+            }
+        }
+    }
+}
+
 /// Lane groups as AVX-512 and AVX registers, one intrinsic per operation (the same IEEE
 /// operations as the scalar code, so bitwise the same results). The array-based [`Lanes`]
 /// relies on LLVM's SLP vectoriser, which gives up on large kernels (the fluid's partially
@@ -352,9 +514,9 @@ impl<T: Copy, const N: usize> LaneIo<T> for Lanes<T, N> {
 // The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod x86 {
-    use super::{Arith, LaneIo};
+    use super::{Arith, F64Lanes, LaneIo};
     use std::arch::x86_64::*;
-    use std::ops::{Add, Div, Mul, Sub};
+    use std::ops::{Add, Div, Mul, Neg, Sub};
 
     /// 16 f32 in an AVX-512 register.
     #[derive(Clone, Copy)]
@@ -486,4 +648,130 @@ pub(crate) mod x86 {
         _mm256_storeu_pd,
         4
     );
+
+    impl Neg for F64x4 {
+        type Output = Self;
+        #[inline(always)]
+        fn neg(self) -> Self {
+            // SAFETY: as above. Flips the sign bit, as scalar negation does.
+            unsafe { F64x4(_mm256_xor_pd(self.0, _mm256_set1_pd(-0.0))) }
+        }
+    }
+
+    /// A comparison's result: all-ones lanes where true.
+    #[derive(Clone, Copy)]
+    #[repr(transparent)]
+    pub(crate) struct M64x4(__m256d);
+
+    impl F64Lanes for F64x4 {
+        type Mask = M64x4;
+        type U32 = __m128i;
+        type Idx = __m256i;
+        #[inline(always)]
+        fn sqrt(self) -> Self {
+            // SAFETY: as above.
+            unsafe { F64x4(_mm256_sqrt_pd(self.0)) }
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            // SAFETY: as above.
+            unsafe { F64x4(_mm256_andnot_pd(_mm256_set1_pd(-0.0), self.0)) }
+        }
+        #[inline(always)]
+        fn gt(self, o: Self) -> M64x4 {
+            // SAFETY: as above.
+            unsafe { M64x4(_mm256_cmp_pd::<_CMP_GT_OQ>(self.0, o.0)) }
+        }
+        #[inline(always)]
+        fn lt(self, o: Self) -> M64x4 {
+            // SAFETY: as above.
+            unsafe { M64x4(_mm256_cmp_pd::<_CMP_LT_OQ>(self.0, o.0)) }
+        }
+        #[inline(always)]
+        fn not_ge(self, o: Self) -> M64x4 {
+            // SAFETY: as above.
+            unsafe { M64x4(_mm256_cmp_pd::<_CMP_NGE_UQ>(self.0, o.0)) }
+        }
+        #[inline(always)]
+        fn select(m: M64x4, a: Self, b: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { F64x4(_mm256_blendv_pd(b.0, a.0, m.0)) }
+        }
+        #[inline(always)]
+        fn keep(m: M64x4, a: Self) -> Self {
+            // SAFETY: as above. A comparison's lanes are all ones or all zeros.
+            unsafe { F64x4(_mm256_and_pd(m.0, a.0)) }
+        }
+        #[inline(always)]
+        fn bits(m: M64x4) -> u32 {
+            // SAFETY: as above.
+            unsafe { _mm256_movemask_pd(m.0) as u32 }
+        }
+        #[inline(always)]
+        unsafe fn load_u32(p: *const u32) -> __m128i {
+            unsafe { _mm_loadu_si128(p as *const __m128i) }
+        }
+        #[inline(always)]
+        unsafe fn store_u32(v: __m128i, p: *mut u32) {
+            unsafe { _mm_storeu_si128(p as *mut __m128i, v) }
+        }
+        #[inline(always)]
+        fn add_u32(v: __m128i, s: u32) -> __m128i {
+            // SAFETY: as above.
+            unsafe { _mm_add_epi32(v, _mm_set1_epi32(s as i32)) }
+        }
+        #[inline(always)]
+        unsafe fn gather_u32(base: *const u32, k: __m128i) -> __m128i {
+            // The indices are unsigned; as i32 they stay below 2^31 because they index
+            // arrays of at most 2^31 - 1 u32 values.
+            unsafe { _mm_i32gather_epi32::<4>(base as *const i32, k) }
+        }
+        #[inline(always)]
+        fn offsets<const M: u32>(v: __m128i) -> __m256i {
+            // SAFETY: as above.
+            unsafe {
+                let w = _mm256_cvtepu32_epi64(v);
+                match M {
+                    1 => w,
+                    2 => _mm256_slli_epi64::<1>(w),
+                    3 => _mm256_add_epi64(_mm256_slli_epi64::<1>(w), w),
+                    _ => _mm256_mul_epu32(w, _mm256_set1_epi64x(M as i64)),
+                }
+            }
+        }
+        #[inline(always)]
+        unsafe fn gather(base: *const f64, i: __m256i) -> Self {
+            unsafe { F64x4(_mm256_i64gather_pd::<8>(base, i)) }
+        }
+        #[inline(always)]
+        unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {
+            // Two 4 x 4 transposes: rows 0-3 to the first half of each record, 4-7 to the
+            // second.
+            let t4 = |r: &[F64x4]| {
+                // SAFETY: as above.
+                unsafe {
+                    let a = _mm256_unpacklo_pd(r[0].0, r[1].0);
+                    let b = _mm256_unpackhi_pd(r[0].0, r[1].0);
+                    let c = _mm256_unpacklo_pd(r[2].0, r[3].0);
+                    let d = _mm256_unpackhi_pd(r[2].0, r[3].0);
+                    [
+                        _mm256_permute2f128_pd::<0x20>(a, c),
+                        _mm256_permute2f128_pd::<0x20>(b, d),
+                        _mm256_permute2f128_pd::<0x31>(a, c),
+                        _mm256_permute2f128_pd::<0x31>(b, d),
+                    ]
+                }
+            };
+            let lo = t4(&rows[..4]);
+            let hi = t4(&rows[4..]);
+            for q in 0..count.min(4) {
+                let p = rec(q);
+                // SAFETY: the caller guarantees 8 writable, 32-byte aligned values at p.
+                unsafe {
+                    _mm256_store_pd(p, lo[q]);
+                    _mm256_store_pd(p.add(4), hi[q]);
+                }
+            }
+        }
+    }
 }
