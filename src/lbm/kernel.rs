@@ -27,9 +27,8 @@
 //! Every lane runs the same sequence of IEEE operations, with fused multiply-adds exactly
 //! where the code calls `mul_add` (a correctly rounded library call in the baseline), so
 //! every level, thread count and chunk path gives bitwise the same lattice, and a run resumed
-//! on another machine goes on with the same bits. (The collision's operation order changed in
-//! sessions 6 and 7, so results differ from the earlier kernels' in the last bits.) Design,
-//! bytes per update and measurements: docs/lbm-performance.md.
+//! on another machine goes on with the same bits. Design, bytes per update and measurements:
+//! docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -46,9 +45,8 @@ pub(crate) const CH: usize = 16;
 /// How far ahead (in values) the kernel prefetches each of the 19 runs it streams through.
 ///
 /// Why: 19 read-write streams per thread are more than the hardware prefetchers keep up
-/// with. Measured on the 2-core Zen 3 (`lbdem bench lbm`, four alternated rounds, session 7):
-/// 128 values ahead gave +15-20 % at 1 thread and +6-17 % at 2 threads (medians) over none;
-/// 256 was between the two.
+/// with. Of the distances timed, 128 values ahead was the fastest, clearly faster than no
+/// prefetch (docs/lbm-performance.md, "Software prefetch").
 const PREFETCH_AHEAD: usize = 128;
 
 /// A constant in any lane type.
@@ -65,9 +63,9 @@ fn cst<A: Arith>(v: f64) -> A {
 /// factor (128^3, 256 x 128 x 64) puts the 19 streams of the kernel at addresses equal modulo
 /// 4 KiB, so they fall into the same set of the 8-way L1 and evict each other every chunk. An
 /// odd line count modulo 64 puts direction i at line set 27 i mod 64: 19 different sets at
-/// least 3 lines apart, and different L2 sets too. Measured on a 2-core AMD EPYC (Zen 3),
-/// one thread, packed: 144 x 128 x 128 ran at 45 / 25 MLUPS (f32 / f64), 144 x 127 x 129
-/// (not aliased) at 75 / 42 (docs/lbm-performance.md, "Direction padding"). The padding costs
+/// least 3 lines apart, and different L2 sets too. Packed, an aliased grid ran far slower
+/// than a slightly different unaliased one (docs/lbm-performance.md, "Direction padding").
+/// The padding costs
 /// at most 1024 elements per direction and is never read or written by the kernel;
 /// checkpoints and state hashes see the packed arrays ([`super::Directions`]).
 pub(crate) fn direction_stride(ncell: usize) -> usize {
@@ -428,14 +426,14 @@ fn moments<A: Arith, const FORCE: bool>(load: impl Fn(usize) -> A, k: &Consts<A:
 /// population of the opposite direction, to the location `load(i)` read (AA pattern, module
 /// doc). The populations are read twice, once for the moments and again, pair by pair, for
 /// the update, just before that pair's two stores, so at most a few are live at a time and
-/// the group fits the registers: holding all 19 (and their pair sums) made LLVM spill about
-/// 40 % of the AVX2 kernel's instructions to the stack (objdump, session 7). The second read
-/// hits L1. The arithmetic is the same sequence of IEEE operations on every lane whatever the
+/// the group fits the registers: holding all 19 (and their pair sums) made LLVM spill much
+/// of the AVX2 kernel to the stack (docs/lbm-performance.md, "Design"). The second read hits
+/// L1. The arithmetic is the same sequence of IEEE operations on every lane whatever the
 /// group width.
 ///
 /// The equilibrium is written in the momentum J = rho u instead of the velocity, so that
 /// little waits on the division 1/rho (its latency, with the ~150 operations behind it,
-/// bounded one core's rate, llvm-mca -mcpu=znver3): with c.J = rho c.u,
+/// bounded one core's rate: docs/lbm-performance.md): with c.J = rho c.u,
 /// 2 eq+ = 2 w (drho + (1/rho) (9/2 (c.J)^2 - 3/2 J^2)) and 2 eq- = 6 w c.J, and the
 /// even-part update is (omega+/2) (2 eq+ - s) = [(omega+ w) drho - (omega+/2) s]
 /// + (omega+ w / rho) (9/2 (c.J)^2 - 3/2 J^2), where only the last product waits on 1/rho.
@@ -548,7 +546,7 @@ fn collide_group<A: Arith, const FORCE: bool>(
 /// encloses keeps its mass. (The full bounce-back with the moving-wall term, f_{-i} - f_i +
 /// 6 w_i rho c_i . u_s, also keeps the mass but reflects the momentum instead of relaxing it:
 /// the enclosed fluid of a spinning sphere then oscillates and the torque is wrong.) Drag and
-/// torque are as with eq. 2.11 to within 0.5% (d = 8, chi = 0.5; docs/accuracy.md).
+/// torque stay close to those of eq. 2.11 (compared in docs/accuracy.md).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn psm_pair<A: Arith>(p: usize, w3: A, gi: A, go: A, oi: A, oo: A, b: A, q: &[A; 3]) -> (A, A) {
