@@ -25,5 +25,6 @@ pub mod output;
 pub mod run;
 pub mod scene;
 pub mod sim;
+pub mod simd;
 pub mod testing;
 pub mod units;
