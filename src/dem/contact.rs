@@ -1,5 +1,5 @@
 //! The contact law: simplified Hertz-Mindlin with tangential history, as LIGGGHTS
-//! `model hertz tangential history` (validation.md §4; Di Renzo & Di Maio 2004).
+//! `model hertz tangential history` (docs/validation.md, "Simplified Hertz-Mindlin, tangential spring and Coulomb limit"; Di Renzo & Di Maio 2004).
 //!
 //! For an overlap `delta > 0` between two bodies with effective radius R*, effective mass m*,
 //! effective Young's modulus E* and shear modulus G*:
@@ -11,12 +11,12 @@
 //! - normal force F_n = k_n delta + gamma_n u_n (u_n the approach speed)
 //! - tangential: the spring xi is projected onto the current tangent plane, incremented by
 //!   u_t dt, F_t = -k_t xi - gamma_t u_t; if |F_t| > mu |F_n| it is rescaled to mu |F_n| and xi
-//!   is set so that -k_t xi equals the rescaled force (validation.md §4).
+//!   is set so that -k_t xi equals the rescaled force (docs/validation.md).
 //!
 //! **Clamping choice.** The normal force is *not* clamped at zero (LIGGGHTS' default,
 //! `limitForce off`): near the end of a damped contact the viscous term can make F_n slightly
 //! attractive, and the contact ends when the overlap returns to zero. With this choice the
-//! realised restitution coefficient equals the input `e` (validation.md §3 test 3, checked in
+//! realised restitution coefficient equals the input `e` (docs/validation.md, "Restitution", checked in
 //! tests/dem_contact.rs). The Coulomb limit uses |F_n|.
 
 use nalgebra::Vector3;

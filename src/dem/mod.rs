@@ -1,10 +1,10 @@
-//! The particles: a discrete element model of spheres (DESIGN §2, issue 3).
+//! The particles: a discrete element model of spheres (docs/design.md, "Particles").
 //!
 //! - State as structure-of-arrays ([`Particles`]), contacts with their tangential springs
 //!   ([`Contacts`]), planar walls ([`Wall`]; the domain's non-periodic faces become walls
 //!   automatically), a periodic or walled box ([`DemDomain`]).
 //! - Contact law: simplified Hertz-Mindlin with tangential history, as LIGGGHTS
-//!   `model hertz tangential history` ([`contact`], validation.md §4). The normal force is not
+//!   `model hertz tangential history` ([`contact`], docs/validation.md). The normal force is not
 //!   clamped at zero, which realises the input restitution coefficient (see [`contact`]).
 //! - Neighbours: cell list -> half Verlet list with a skin, rebuilt when the largest displacement
 //!   since the last build exceeds half the skin ([`neighbour`]).
@@ -41,32 +41,23 @@
 //! and picked at run time; neither uses fused multiply-adds, so both give bitwise the same
 //! state (tests in [`kernel`]). Errors of passes A and W are raised before any particle
 //! moves.
-//! Two round-off level changes against the first version (2026-12-13), both deterministic: the
-//! contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n) instead
-//! of its own square root. The second session's restructuring (branch-free sweeps, batches,
-//! AVX2) changed no bit: the benchmark packing's positions, velocities, spins, orientations,
-//! forces and contacts after 300 steps hash the same as before it (`DEM_BENCH_HASH_STEPS`),
-//! and neither did the third's (chunked gather and scatter, vector gathers, frictionless
-//! batches).
+//! The contact normal is d (1/r) rather than d / r, and gamma_t = gamma_n sqrt(S_t / S_n)
+//! rather than its own square root: one division and one square root fewer per pair, at
+//! round-off level. `lbdem bench dem --hash-steps N` fingerprints the state after N steps, so
+//! that two builds can be compared bit for bit.
 
 pub mod append;
 pub mod contact;
 pub mod kernel;
 pub mod layout;
 pub mod neighbour;
+mod step;
 
 use nalgebra::{UnitQuaternion, Vector3};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::simd::SyncPtr;
-use contact::{hertz_energy_j, hertz_mindlin, ContactInput, PairCoeffs};
-use kernel::{contact_pairs, touching_pairs, PairCtx};
-use neighbour::{NeighbourList, PairOut, SpringSource, WallOut};
-
-use neighbour::PARTICLE_CHUNK;
-/// (Particle, wall) candidates per rayon task.
-const WALL_CHUNK: usize = 1024;
+use contact::{hertz_energy_j, PairCoeffs};
+use neighbour::{NeighbourList, SpringSource};
 
 /// A particle material (SI).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -385,7 +376,7 @@ impl Wrap {
 }
 
 /// Rayleigh critical time step of the smallest grain of any material present (s); the usual
-/// DEM practice runs at 0.1-0.3 of it (validation.md §4).
+/// DEM practice runs at 0.1-0.3 of it (docs/validation.md, "Rayleigh time").
 pub fn critical_time_step_s(particles: &Particles, materials: &[Material]) -> f64 {
     let mut t = f64::INFINITY;
     for k in 0..particles.len() {
@@ -671,228 +662,6 @@ impl Dem {
         Ok(())
     }
 
-    fn one_step(&mut self, params: &DemParams) -> Result<(), DemError> {
-        let dt = params.dt_s;
-        let nm = params.materials.len();
-        let size = self.domain.size_m;
-        let periodic = self.domain.periodic;
-        let limit = params.max_overlap_fraction;
-        let step = self.step_count;
-        let stride = self.contacts.wall_stride;
-        let walls = &self.walls[..];
-        let p = &mut self.particles;
-        let l = self.nlist.as_mut().expect("list exists");
-        let coeffs = &self.coeffs[..];
-        let wrap = Wrap::new(size, periodic);
-
-        // Pass A: pair forces, once per pair, in two sweeps per chunk: a branch-free distance
-        // test that compacts the touching pairs' indices (and clears the record of a pair that
-        // stopped touching), then the contact law over the touching pairs only, so that the
-        // unpredictable touching/not branch is not taken per listed pair.
-        {
-            let (pos, vel, omega, radius, material) =
-                (&p.pos, &p.vel, &p.omega, &p.radius, &p.material);
-            let (pi_all, pj_all, stat_all, cut2_all) =
-                (&l.pi[..], &l.pj[..], &l.stat[..], &l.cut2[..]);
-            let cps = &l.chunk_pair_start[..];
-            let n_pairs = pi_all.len();
-            assert!(
-                l.spring.len() == n_pairs
-                    && l.active.len() == n_pairs
-                    && l.out.len() == n_pairs
-                    && l.touching.len() == n_pairs
-                    && cps.len() == l.touch_count.len() + 1
-                    && cps.last().is_some_and(|&e| e as usize == n_pairs)
-            );
-            let (spring_p, active_p, out_p, touching_p) = (
-                SyncPtr::new(&mut l.spring),
-                SyncPtr::new(&mut l.active),
-                SyncPtr::new(&mut l.out),
-                SyncPtr::new(&mut l.touching),
-            );
-            // One task per particle chunk: the pairs whose i lies in it.
-            let worst = l
-                .touch_count
-                .par_iter_mut()
-                .enumerate()
-                .map(|(c, count)| {
-                    let (a, b) = (cps[c] as usize, cps[c + 1] as usize);
-                    // SAFETY: the chunk ranges a..b are ascending, disjoint and within
-                    // n_pairs (asserted above), one per task.
-                    let (spring, active, out, touching) = unsafe {
-                        (
-                            spring_p.slice(a, b),
-                            active_p.slice(a, b),
-                            out_p.slice(a, b),
-                            touching_p.slice(a, b),
-                        )
-                    };
-                    let (pi, pj, stat, cut2) = (
-                        &pi_all[a..b],
-                        &pj_all[a..b],
-                        &stat_all[a..b],
-                        &cut2_all[a..b],
-                    );
-                    let m = touching_pairs(pi, pj, cut2, pos, wrap, active, spring, out, touching);
-                    *count = m as u32;
-                    let ctx = PairCtx {
-                        pi,
-                        pj,
-                        stat,
-                        pos,
-                        vel,
-                        omega,
-                        radius,
-                        material,
-                        coeffs,
-                        nm,
-                        wrap,
-                        dt,
-                        limit,
-                    };
-                    let worst = contact_pairs(&ctx, &touching[..m], spring, out);
-                    worst.map(|(frac, k, delta)| (frac, a + k, delta))
-                })
-                .reduce(|| None, pick_worst);
-            if let Some((frac, k, delta)) = worst {
-                return Err(DemError::Overlap {
-                    step,
-                    id_a: p.id[l.pi[k] as usize],
-                    id_b: p.id[l.pj[k] as usize],
-                    overlap_m: delta,
-                    fraction: frac,
-                    limit,
-                });
-            }
-        }
-
-        // Pass W: the (particle, wall) candidates of the list, each once.
-        {
-            let (pos, vel, omega, radius, mass, material) =
-                (&p.pos, &p.vel, &p.omega, &p.radius, &p.mass, &p.material);
-            let worst = (
-                l.wall_particle.par_chunks(WALL_CHUNK),
-                l.wall_index.par_chunks(WALL_CHUNK),
-                l.wall_spring.par_chunks_mut(WALL_CHUNK),
-                l.wall_out.par_chunks_mut(WALL_CHUNK),
-            )
-                .into_par_iter()
-                .map(|(wp, wi, ws, wo)| {
-                    let mut worst: Option<(f64, usize, f64)> = None;
-                    for k in 0..wp.len() {
-                        let (i, w) = (wp[k] as usize, wi[k] as usize);
-                        let wall = &walls[w];
-                        let ri = radius[i];
-                        let dist = (pos[i] - wall.point).dot(&wall.normal);
-                        let delta = ri - dist;
-                        if !wall.active || delta <= 0.0 {
-                            ws[k] = Vector3::zeros();
-                            wo[k].touching = false;
-                            continue;
-                        }
-                        let frac = delta / ri;
-                        if frac > limit && worst.is_none_or(|x| frac > x.0) {
-                            worst = Some((frac, i * stride + w, delta));
-                        }
-                        let n = -wall.normal;
-                        let u = vel[i] - wall.velocity + (omega[i] * dist).cross(&n);
-                        let input = ContactInput {
-                            normal: n,
-                            delta_m: delta,
-                            r_eff_m: ri,
-                            m_eff_kg: mass[i],
-                            arm_i_m: dist,
-                            arm_j_m: 0.0,
-                            rel_vel_m_s: u,
-                        };
-                        let kc = &coeffs[material[i] as usize * nm + wall.material as usize];
-                        let o = hertz_mindlin(&input, kc, dt, &mut ws[k]);
-                        wo[k] = WallOut {
-                            force: o.force,
-                            torque: o.torque_i,
-                            touching: true,
-                        };
-                    }
-                    worst
-                })
-                .reduce(|| None, pick_worst);
-            if let Some((frac, k, delta)) = worst {
-                return Err(DemError::WallOverlap {
-                    step,
-                    id: p.id[k / stride],
-                    wall: walls[k % stride].name.clone(),
-                    overlap_m: delta,
-                    fraction: frac,
-                    limit,
-                });
-            }
-        }
-
-        // Pass B: per particle, gather pairs (ascending partner) then walls (in order), and
-        // integrate at once (symplectic Euler, wrap, displacement since the last build). Each
-        // particle reads only its own state and the pass-A/W outputs, so fusing is exact.
-        let g = params.gravity_m_s2;
-        let buoyancy = &self.buoyancy[..];
-        let (mass, inertia, material, fixed) = (&p.mass, &p.inertia, &p.material, &p.fixed);
-        let (fe, te) = (&p.force_ext, &p.torque_ext);
-        let (cross_start, cross_pair, pout, wrow, wout, pos_at_build) = (
-            &l.cross_start,
-            &l.cross_pair,
-            &l.out,
-            &l.wall_row,
-            &l.wall_out,
-            &l.pos_at_build,
-        );
-        let ctx = IntegrateCtx {
-            cross_start,
-            cross_pair,
-            chunk_pair_start: &l.chunk_pair_start,
-            touch_count: &l.touch_count,
-            touching: &l.touching,
-            pi: &l.pi,
-            pj: &l.pj,
-            pout,
-            wrow,
-            wout,
-            pos_at_build,
-            mass,
-            inertia,
-            material,
-            fixed,
-            fe,
-            te,
-            buoyancy,
-            g,
-            dt,
-            wrap,
-            size,
-            periodic,
-        };
-        let (max_disp2, bad) = (
-            p.pos.par_chunks_mut(PARTICLE_CHUNK),
-            p.vel.par_chunks_mut(PARTICLE_CHUNK),
-            p.omega.par_chunks_mut(PARTICLE_CHUNK),
-            p.orient.par_chunks_mut(PARTICLE_CHUNK),
-            p.force_contact.par_chunks_mut(PARTICLE_CHUNK),
-            p.torque_contact.par_chunks_mut(PARTICLE_CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (x, v, w, q, fc, tc))| {
-                integrate_chunk(&ctx, c * PARTICLE_CHUNK, x, v, w, q, fc, tc)
-            })
-            .reduce(|| (0.0, usize::MAX), |a, b| (a.0.max(b.0), a.1.min(b.1)));
-        self.step_count += 1;
-        if bad != usize::MAX {
-            return Err(DemError::NonFinite {
-                step,
-                id: p.id[bad],
-            });
-        }
-        self.max_disp2 = max_disp2;
-        Ok(())
-    }
-
     /// Kinetic energy, translational plus rotational, of all particles (J).
     pub fn kinetic_energy_j(&self) -> f64 {
         let p = &self.particles;
@@ -1078,232 +847,9 @@ pub fn solid_fraction_in_box(
     solid / (d.x * d.y * d.z)
 }
 
-/// What pass B reads besides the chunk it integrates.
-struct IntegrateCtx<'a> {
-    cross_start: &'a [u32],
-    cross_pair: &'a [u32],
-    chunk_pair_start: &'a [u32],
-    touch_count: &'a [u32],
-    touching: &'a [u32],
-    pi: &'a [u32],
-    pj: &'a [u32],
-    pout: &'a [PairOut],
-    wrow: &'a [u32],
-    wout: &'a [WallOut],
-    pos_at_build: &'a [Vector3<f64>],
-    mass: &'a [f64],
-    inertia: &'a [f64],
-    material: &'a [u16],
-    fixed: &'a [bool],
-    fe: &'a [Vector3<f64>],
-    te: &'a [Vector3<f64>],
-    buoyancy: &'a [f64],
-    g: Vector3<f64>,
-    dt: f64,
-    wrap: Wrap,
-    size: [f64; 3],
-    periodic: [bool; 3],
-}
-
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
-fn integrate_chunk(
-    ctx: &IntegrateCtx<'_>,
-    first: usize,
-    x: &mut [Vector3<f64>],
-    v: &mut [Vector3<f64>],
-    w: &mut [Vector3<f64>],
-    q: &mut [UnitQuaternion<f64>],
-    fc: &mut [Vector3<f64>],
-    tc: &mut [Vector3<f64>],
-) -> (f64, usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if crate::simd::level().avx2() {
-            // SAFETY: AVX2 is present (detected).
-            return unsafe { integrate_chunk_avx2(ctx, first, x, v, w, q, fc, tc) };
-        }
-    }
-    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
-}
-
-/// [`integrate_chunk`] compiled for AVX2 (no FMA: bitwise the baseline's results).
-#[allow(clippy::too_many_arguments)]
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn integrate_chunk_avx2(
-    ctx: &IntegrateCtx<'_>,
-    first: usize,
-    x: &mut [Vector3<f64>],
-    v: &mut [Vector3<f64>],
-    w: &mut [Vector3<f64>],
-    q: &mut [UnitQuaternion<f64>],
-    fc: &mut [Vector3<f64>],
-    tc: &mut [Vector3<f64>],
-) -> (f64, usize) {
-    integrate_chunk_body(ctx, first, x, v, w, q, fc, tc)
-}
-
-/// Pass B over the particles `first..first + x.len()`: gathers each one's pair and wall
-/// forces and integrates it. Returns the largest squared displacement since the list build and
-/// the first particle with a non-finite state (`usize::MAX` if none). A function of its own so
-/// that its loop keeps its pointers in registers.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn integrate_chunk_body(
-    ctx: &IntegrateCtx<'_>,
-    first: usize,
-    x: &mut [Vector3<f64>],
-    v: &mut [Vector3<f64>],
-    w: &mut [Vector3<f64>],
-    q: &mut [UnitQuaternion<f64>],
-    fc: &mut [Vector3<f64>],
-    tc: &mut [Vector3<f64>],
-) -> (f64, usize) {
-    let IntegrateCtx {
-        cross_start,
-        cross_pair,
-        chunk_pair_start,
-        touch_count,
-        touching,
-        pi,
-        pj,
-        pout,
-        wrow,
-        wout,
-        pos_at_build,
-        mass,
-        inertia,
-        material,
-        fixed,
-        fe,
-        te,
-        buoyancy,
-        g,
-        dt,
-        wrap,
-        size,
-        periodic,
-    } = *ctx;
-    let len = x.len();
-    assert!(
-        v.len() == len && w.len() == len && q.len() == len && fc.len() == len && tc.len() == len
-    );
-    // The gather, in ascending partner order for every particle p of the chunk (so bitwise
-    // the order of a gather over p's pairs sorted by partner): first the cross pairs (i, p)
-    // with i in an earlier chunk, ascending i, then the touching pairs of this chunk in pair
-    // order (sorted by (i, j)): for p, the (i, p) with i < p come before the (p, j). Pairs not
-    // touching have zero records (see `PairOut`) or are not in the touching list; adding a
-    // zero to a sum that starts at +0 changes no bit. A j side in a later chunk is one of that
-    // chunk's cross pairs, so it is skipped here.
-    // f + x (-1) is f - x bitwise, so the sign of the j side is a multiplication.
-    for k in 0..len {
-        let i = first + k;
-        let mut f = Vector3::zeros();
-        let mut t = Vector3::zeros();
-        // SAFETY: the cross CSR was built for these n particles; its entries name pairs of
-        // the list (< n_pairs = pout.len()).
-        let (c0, c1) = unsafe { (at(cross_start, i) as usize, at(cross_start, i + 1) as usize) };
-        for &pq in &cross_pair[c0..c1] {
-            // SAFETY: as above.
-            let o = unsafe { &*pout.as_ptr().add(pq as usize) };
-            f += o.force * -1.0;
-            t += o.n_cross_ft * o.arm_m[1];
-        }
-        fc[k] = f;
-        tc[k] = t;
-    }
-    {
-        let c = first / PARTICLE_CHUNK;
-        let base = chunk_pair_start[c] as usize;
-        let own = &touching[base..base + touch_count[c] as usize];
-        let fcs = &mut fc[..];
-        let tcs = &mut tc[..];
-        for &kl in own {
-            let kp = base + kl as usize;
-            // SAFETY: kp < n_pairs (a touching pair of this chunk); i lies in this chunk,
-            // so i - first < len; j > i.
-            unsafe {
-                let o = &*pout.as_ptr().add(kp);
-                let li = at(pi, kp) as usize - first;
-                let lj = at(pj, kp) as usize - first;
-                debug_assert!(li < len);
-                let fi = fcs.get_unchecked_mut(li);
-                *fi += o.force * 1.0;
-                let ti = tcs.get_unchecked_mut(li);
-                *ti += o.n_cross_ft * o.arm_m[0];
-                if lj < len {
-                    let fj = fcs.get_unchecked_mut(lj);
-                    *fj += o.force * -1.0;
-                    let tj = tcs.get_unchecked_mut(lj);
-                    *tj += o.n_cross_ft * o.arm_m[1];
-                }
-            }
-        }
-    }
-    let mut md2 = 0.0f64;
-    let mut bad = usize::MAX;
-    for k in 0..x.len() {
-        let i = first + k;
-        // SAFETY: the wall CSR was built for these n particles.
-        let (w0, w1) = unsafe { (at(wrow, i) as usize, at(wrow, i + 1) as usize) };
-        let mut f = fc[k];
-        let mut t = tc[k];
-        for o in &wout[w0..w1] {
-            if o.touching {
-                f += o.force;
-                t += o.torque;
-            }
-        }
-        fc[k] = f;
-        tc[k] = t;
-        // SAFETY: i < n and all per-particle arrays have length n; materials were
-        // checked against the buoyancy table's length in `validate`.
-        let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {
-            (
-                at(fixed, i),
-                at(mass, i),
-                at(material, i) as usize,
-                at(fe, i),
-                at(te, i),
-                at(inertia, i),
-                at(pos_at_build, i),
-            )
-        };
-        if !fixed_i {
-            // SAFETY: as above.
-            let weight = g * (m_i * unsafe { at(buoyancy, mat_i) });
-            v[k] += (f + fe_i + weight) * (dt / m_i);
-            w[k] += (t + te_i) * (dt / inertia_i);
-        }
-        let mut xn = x[k] + v[k] * dt;
-        for a in 0..3 {
-            if periodic[a] {
-                let len = size[a];
-                if xn[a] >= len {
-                    xn[a] -= len;
-                }
-                if xn[a] < 0.0 {
-                    xn[a] += len;
-                    if xn[a] >= len {
-                        xn[a] = 0.0;
-                    }
-                }
-            }
-        }
-        x[k] = xn;
-        // q <- normalise(q + dt/2 (0, omega) q): first-order exponential map, no
-        // trigonometry; orientation does not feed back into sphere dynamics.
-        let wq = nalgebra::Quaternion::from_parts(0.0, w[k] * (0.5 * dt));
-        let qq = q[k].into_inner();
-        q[k] = UnitQuaternion::new_normalize(qq + wq * qq);
-        let d2 = wrap.apply(xn - x0).norm_squared();
-        if !(d2.is_finite() && v[k].iter().all(|c| c.is_finite())) && bad == usize::MAX {
-            bad = i;
-        }
-        md2 = md2.max(d2);
-    }
-    (md2, bad)
+/// `x > 0` (false for NaN).
+pub(crate) fn positive(x: f64) -> bool {
+    x > 0.0
 }
 
 /// `s[i]` without the bounds check, for the hot loops.
@@ -1311,30 +857,8 @@ fn integrate_chunk_body(
 /// # Safety
 /// `i < s.len()`.
 #[inline(always)]
-unsafe fn at<T: Copy>(s: &[T], i: usize) -> T {
+pub(crate) unsafe fn at<T: Copy>(s: &[T], i: usize) -> T {
     debug_assert!(i < s.len());
     // SAFETY: the caller guarantees i < s.len().
     unsafe { *s.get_unchecked(i) }
-}
-
-/// `x > 0` (false for NaN).
-pub(crate) fn positive(x: f64) -> bool {
-    x > 0.0
-}
-
-/// Deterministic reduction of overlap-guard violations: largest fraction, then lowest index.
-fn pick_worst(
-    a: Option<(f64, usize, f64)>,
-    b: Option<(f64, usize, f64)>,
-) -> Option<(f64, usize, f64)> {
-    match (a, b) {
-        (None, x) | (x, None) => x,
-        (Some(x), Some(y)) => {
-            if y.0 > x.0 || (y.0 == x.0 && y.1 < x.1) {
-                Some(y)
-            } else {
-                Some(x)
-            }
-        }
-    }
 }

@@ -7,7 +7,7 @@
 //! contiguous, and a CSR index gives each particle p its "cross" pairs (i, p) with i in an
 //! earlier chunk; with these, pass B sums each particle's pair forces in ascending partner
 //! index, an order that depends neither on the thread count nor on when the list was built
-//! (DESIGN §7).
+//! (docs/design.md, "Guarantees").
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
