@@ -10,7 +10,7 @@
 //! [`dem`] import neither each other nor anything above them; [`coupling`] imports both;
 //! [`scene`] builds on [`dem`]; [`sim`] aggregates the physics; [`observe`] and [`output`] read
 //! plain data; [`checkpoint`] encodes a [`sim::State`]; [`job`] reads job files into scenes;
-//! [`run`] drives a job; [`testing`] holds fixtures; [`bench`] measures; [`cli`] is on top and
+//! [`run`] drives a job; [`testing`] holds fixtures; [`mod@bench`] measures; [`cli`] is on top and
 //! alone decides exit codes.
 
 pub mod bench;

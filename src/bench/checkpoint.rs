@@ -3,8 +3,8 @@
 //! [`run`] writes a set of float arrays as a checkpoint with and without the byte shuffle and
 //! reports write and read throughput (MB/s of raw data, 1 MB = 10^6 bytes; write includes the
 //! fsyncs, read includes open, verify and decode) and the compression ratio. Reads are checked
-//! bitwise against the input. The runner feeds it a realistic state; [`fluid_at_rest`] and
-//! [`fluid_in_motion`] make synthetic D3Q19 distributions for a quick measurement.
+//! bitwise against the input. The runner feeds it a realistic state; [`crate::testing::fluid::fluid_at_rest`] and
+//! [`crate::testing::fluid::fluid_in_motion`] make synthetic D3Q19 distributions for a quick measurement.
 
 use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Header, WriteOptions};
 use std::path::Path;

@@ -20,7 +20,7 @@
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
 //! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and
-//! (R_i + R_j)^2 are fixed at the list build), one task per chunk of [`PARTICLE_CHUNK`]
+//! (R_i + R_j)^2 are fixed at the list build), one task per chunk of [`neighbour::PARTICLE_CHUNK`]
 //! particles over the pairs whose i lies in it, in two sweeps: `touching_pairs` tests the
 //! distances without a data-dependent branch and compacts the touching pairs' indices
 //! (clearing the spring and output record of a pair that stopped touching), then
