@@ -1,4 +1,4 @@
-//! Throughput of the fluid kernel, for `lbdem bench lbm` and `benches/lbm.rs`.
+//! Throughput of the fluid kernel, for `lbdem bench lbm`.
 //!
 //! MLUPS (million lattice-cell updates per second) of [`Fluid::step`] on the issue-4 cases
 //! (a periodic 128^3 box, a 256 x 128 x 64 box with walls on every face), in f32 and f64, on a
