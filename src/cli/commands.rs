@@ -228,11 +228,7 @@ pub fn plot(run_dirs: &[PathBuf]) -> Result<(), CommandError> {
     let mut first_error = None;
     for d in run_dirs {
         let folder = RunFolder::at(d);
-        let name = d
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        match crate::run::outputs::plots_for_run(&folder, &name) {
+        match crate::run::outputs::plots_for_run(&folder, &folder.name()) {
             Ok(()) => println!("plots written to {}", folder.plots().display()),
             Err(source) => {
                 let e = CommandError::Plot {

@@ -195,6 +195,37 @@ fn geometry<V: F64Lanes>(a: &BatchIn, g: usize) -> Geometry<V> {
     }
 }
 
+/// The normal part of the contact law for one lane group, shared by [`contact_lanes`] and
+/// [`contact_lanes_normal`] so that both compute it with the same operations.
+struct Normal<V> {
+    /// sqrt(R_eff delta).
+    sq: V,
+    /// Normal damping coefficient.
+    gamma_n: V,
+    /// Normal relative speed u . n.
+    un: V,
+    /// Signed magnitude of the normal force, k_n delta + gamma_n u_n.
+    fn_mag: V,
+}
+
+#[inline(always)]
+fn normal<V: F64Lanes>(a: &BatchIn, g: usize, n: [V; 3], delta: V, u: [V; 3]) -> Normal<V> {
+    let [nx, ny, nz] = n;
+    let [ux, uy, uz] = u;
+    let sq = (ld::<V>(&a.r_eff, g) * delta).sqrt();
+    let kn = ld::<V>(&a.kn_per_sq, g) * sq;
+    let sn = ld::<V>(&a.sn_per_sq, g) * sq;
+    let gamma_n = ld::<V>(&a.damping, g) * (sn * ld::<V>(&a.m_eff, g)).sqrt();
+    let un = ux * nx + uy * ny + uz * nz;
+    let fn_mag = kn * delta + gamma_n * un;
+    Normal {
+        sq,
+        gamma_n,
+        un,
+        fn_mag,
+    }
+}
+
 /// [`contact_lanes`] for lanes without friction (mu = 0 in every lane): the normal force
 /// only, operation for operation as there; n x F_t and the spring are zero.
 #[inline(always)]
@@ -207,12 +238,7 @@ pub(crate) fn contact_lanes_normal<V: F64Lanes>(a: &BatchIn, o: &mut BatchOut) {
             arm_j,
             u: [ux, uy, uz],
         } = geometry::<V>(a, g);
-        let sq = (ld::<V>(&a.r_eff, g) * delta).sqrt();
-        let kn = ld::<V>(&a.kn_per_sq, g) * sq;
-        let sn = ld::<V>(&a.sn_per_sq, g) * sq;
-        let gamma_n = ld::<V>(&a.damping, g) * (sn * ld::<V>(&a.m_eff, g)).sqrt();
-        let un = ux * nx + uy * ny + uz * nz;
-        let fn_mag = kn * delta + gamma_n * un;
+        let Normal { fn_mag, .. } = normal::<V>(a, g, [nx, ny, nz], delta, [ux, uy, uz]);
         st(&mut o.force[0], g, nx * -fn_mag);
         st(&mut o.force[1], g, ny * -fn_mag);
         st(&mut o.force[2], g, nz * -fn_mag);
@@ -241,13 +267,12 @@ pub(crate) fn contact_lanes<V: F64Lanes>(a: &BatchIn, dt_s: f64, o: &mut BatchOu
             arm_j,
             u: [ux, uy, uz],
         } = geometry::<V>(a, g);
-        // Normal force.
-        let sq = (ld::<V>(&a.r_eff, g) * delta).sqrt();
-        let kn = ld::<V>(&a.kn_per_sq, g) * sq;
-        let sn = ld::<V>(&a.sn_per_sq, g) * sq;
-        let gamma_n = ld::<V>(&a.damping, g) * (sn * ld::<V>(&a.m_eff, g)).sqrt();
-        let un = ux * nx + uy * ny + uz * nz;
-        let fn_mag = kn * delta + gamma_n * un;
+        let Normal {
+            sq,
+            gamma_n,
+            un,
+            fn_mag,
+        } = normal::<V>(a, g, [nx, ny, nz], delta, [ux, uy, uz]);
         let (fnx, fny, fnz) = (nx * -fn_mag, ny * -fn_mag, nz * -fn_mag);
         // Tangential spring and force.
         let (utx, uty, utz) = (ux - nx * un, uy - ny * un, uz - nz * un);

@@ -27,6 +27,13 @@ impl RunFolder {
     pub fn dir(&self) -> &Path {
         &self.dir
     }
+    /// The run's name: the folder's last component (empty for a path that has none).
+    pub fn name(&self) -> String {
+        self.dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    }
     /// checkpoints/
     pub fn checkpoints(&self) -> PathBuf {
         self.dir.join("checkpoints")

@@ -572,12 +572,8 @@ pub fn comparison_plots(
     let runs: Vec<(String, RunFolder)> = run_dirs
         .iter()
         .map(|d| {
-            (
-                d.file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                RunFolder::at(d),
-            )
+            let folder = RunFolder::at(d);
+            (folder.name(), folder)
         })
         .collect();
     let out = runs_dir.join("compare");
