@@ -33,7 +33,7 @@ fn wrap(d: f64, n: usize, periodic: bool) -> f64 {
 type Entry = (usize, usize, f64, [f64; 3]);
 
 /// Every (cell, particle) with eps > 0 by brute force over each particle's bounding box, eps
-/// from the per-cell function, B capped per cell in particle order, u_s = v + omega x r;
+/// from the per-cell function, B of each cell's total eps shared in proportion, u_s = v + omega x r;
 /// sorted by cell, then particle.
 #[allow(clippy::too_many_arguments)]
 fn reference(
@@ -78,7 +78,8 @@ fn reference(
                         v[k][1] + w[k][2] * d[0] - w[k][0] * d[2],
                         v[k][2] + w[k][0] * d[1] - w[k][1] * d[0],
                     ];
-                    out.push((idx, k, b_weight(eps, p.tau, p.b_weight), us));
+                    // eps for now; the cell's weight follows once all its entries are known.
+                    out.push((idx, k, eps, us));
                 }
             }
         }
@@ -92,10 +93,10 @@ fn reference(
             sum += out[j].2;
             j += 1;
         }
-        if sum > 1.0 {
-            for e in &mut out[i..j] {
-                e.2 /= sum;
-            }
+        // eq. 2.10 of the cell's total solid fraction, shared in proportion to the fractions.
+        let b = b_weight(sum, p.tau, p.b_weight);
+        for e in &mut out[i..j] {
+            e.2 = if j - i == 1 { b } else { b * e.2 / sum };
         }
         i = j;
     }

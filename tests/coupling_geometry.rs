@@ -210,14 +210,14 @@ fn solid_velocity_of_a_rotating_translating_sphere() {
 }
 
 #[test]
-fn shared_cells_are_capped_proportionally() {
-    // Two overlapping spheres: cells covered by both get two entries whose B sum to at most 1;
-    // where the raw sum exceeded 1 it is exactly 1 and the ratio follows the single-sphere B.
+fn shared_cells_take_the_weight_of_their_total_solid_fraction() {
+    // Two overlapping spheres: a cell covered by both gets two entries whose B sum to eq. 2.10
+    // of the cell's total solid fraction min(eps_a + eps_b, 1), split in the ratio eps_a : eps_b
+    // (the eps of each sphere alone, from the same build with B = eps); a cell covered by one
+    // sphere keeps B(eps) of that sphere.
     let n = [24, 16, 16];
-    let p = params(
-        SolidFractionMethod::CellDecomposition { subsamples: 6 },
-        BWeight::NobleTorczynski,
-    );
+    let method = SolidFractionMethod::CellDecomposition { subsamples: 6 };
+    let p = params(method, BWeight::NobleTorczynski);
     let a = Vector3::new(9.2, 8.1, 7.9);
     let b = Vector3::new(14.7, 8.3, 8.05);
     let r = 3.6;
@@ -235,43 +235,42 @@ fn shared_cells_are_capped_proportionally() {
         &mut psm,
     );
     check_csr(&psm, n.iter().product());
-    let single_a = build_one(n, [false; 3], p, a, r);
-    let single_b = build_one(n, [false; 3], p, b, r);
+    let eps_a = build_one(n, [false; 3], params(method, BWeight::Epsilon), a, r);
+    let eps_b = build_one(n, [false; 3], params(method, BWeight::Epsilon), b, r);
     let lookup = |s: &PartialSolid, cell: u32| -> f64 {
         match s.cells.binary_search(&cell) {
             Ok(k) => s.entry_b[s.entries(k).start],
             Err(_) => 0.0,
         }
     };
+    let weight = |eps: f64| b_weight(eps, p.tau, BWeight::NobleTorczynski);
     let mut shared = 0;
-    let mut capped = 0;
+    let mut full = 0;
     for k in 0..psm.len() {
         let cell = psm.cells[k];
-        let (ba, bb) = (lookup(&single_a, cell), lookup(&single_b, cell));
+        let (ea, eb) = (lookup(&eps_a, cell), lookup(&eps_b, cell));
         let e = psm.entries(k);
         if e.len() == 2 {
             shared += 1;
             let (ga, gb) = (psm.entry_b[e.start], psm.entry_b[e.start + 1]);
             assert_eq!(psm.entry_particle[e.start], 0);
-            if ba + bb > 1.0 {
-                capped += 1;
-                assert!((ga + gb - 1.0).abs() < 1e-14);
-                assert!((ga / gb - ba / bb).abs() < 1e-12 * (ba / bb));
-            } else {
-                assert_eq!((ga, gb), (ba, bb));
+            let total = weight((ea + eb).min(1.0));
+            if ea + eb >= 1.0 {
+                full += 1;
             }
+            assert!((ga + gb - total).abs() < 1e-14, "{ga} + {gb} vs {total}");
+            assert!((ga * eb - gb * ea).abs() < 1e-14, "{ga}:{gb} vs {ea}:{eb}");
         } else {
-            let got = psm.entry_b[e.start];
             let want = if psm.entry_particle[e.start] == 0 {
-                ba
+                weight(ea)
             } else {
-                bb
+                weight(eb)
             };
-            assert_eq!(got, want);
+            assert_eq!(psm.entry_b[e.start], want);
         }
     }
-    println!("shared cells {shared}, capped {capped}");
-    assert!(shared > 20 && capped > 5, "{shared} {capped}");
+    println!("shared cells {shared}, of them full {full}");
+    assert!(shared > 20 && full > 5, "{shared} {full}");
 }
 
 #[test]

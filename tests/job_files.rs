@@ -50,7 +50,13 @@ fn every_job_file_parses_validates_and_converts() {
             .unwrap_or_else(|e| panic!("{}:\n{e}", f.display()));
         assert_eq!(again.to_scene().unwrap(), scene, "{}", f.display());
         if merged.is_fork() {
-            assert_eq!(lineage.jobs.len(), 2, "{}", f.display());
+            // A collapse forks from its immersion, which forks from the deposition.
+            let chain = if f.to_string_lossy().contains("collapse-") {
+                3
+            } else {
+                2
+            };
+            assert_eq!(lineage.jobs.len(), chain, "{}", f.display());
             assert!(matches!(
                 resolve_start(lineage.jobs.last().unwrap()).unwrap(),
                 Some(StartSource::ParentJob(_))

@@ -131,11 +131,9 @@ fn quick_collapse_auto_substeps() {
     assert_eq!(f.grid, [300, 99, 15]);
 
     let dir = tempfile::tempdir().unwrap();
-    std::fs::copy(
-        jobs("quick/deposition-dense.toml"),
-        dir.path().join("deposition-dense.toml"),
-    )
-    .unwrap();
+    for parent in ["deposition-dense.toml", "immersion-dense.toml"] {
+        std::fs::copy(jobs(&format!("quick/{parent}")), dir.path().join(parent)).unwrap();
+    }
     let text = std::fs::read_to_string(jobs("quick/collapse-dense.toml")).unwrap();
     let auto: String = text
         .lines()

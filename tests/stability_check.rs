@@ -109,7 +109,7 @@ fn dem_warnings_follow_the_measured_fraction() {
 
 /// A grain column in a fluid-filled tank (30 mm tall) at 4 cells per 0.8 mm grain and a time step
 /// set by `max_velocity` (dt = 0.1 dx / max_velocity).
-fn column(max_velocity: f64) -> String {
+fn column(max_velocity: f64, count: usize) -> String {
     format!(
         r#"name = "col"
 [domain]
@@ -134,7 +134,7 @@ dem_substeps = "auto"
 
 [particles.insert]
 region = {{ min = [0.0, 0.0, 0.0], max = [0.025, 0.030, 0.004] }}
-count = 100
+count = {count}
 seed = 1
 
 [time]
@@ -150,9 +150,13 @@ end = 0.01
 /// (ratio 5.0: warned); 0.8 m/s gives 21.3 kPa (80: not warned).
 #[test]
 fn compressibility_warning_follows_the_bulk_modulus() {
-    let soft = check(&column(0.2));
+    let soft = check(&column(0.2, 1000));
     assert!(soft.contains("bulk modulus"), "{soft}");
     assert!(soft.contains("1333 Pa"), "{soft}");
-    let stiff = check(&column(0.8));
+    let stiff = check(&column(0.8, 1000));
     assert!(!stiff.contains("bulk modulus"), "{stiff}");
+    // 100 grains fill under a third of one grain layer over the 48 x 4 mm floor: no bed, no
+    // warning.
+    let sparse = check(&column(0.2, 100));
+    assert!(!sparse.contains("bulk modulus"), "{sparse}");
 }

@@ -73,17 +73,23 @@ keep = 3
 series_every = 3.3e-7
 "#;
 
-/// Every field of every data row of series.csv parses as a finite number; returns the rows.
+/// Every field of every data row of series.csv parses as a finite number, except where the
+/// quantity is undefined by definition (`face_angle` of a deposit without a sloping face,
+/// docs/observables.md); returns the rows.
 fn assert_series_finite(run: &Path) -> usize {
     let text = std::fs::read_to_string(run.join("series.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     let mut rows = 0;
     for line in text.lines().skip(1) {
-        for field in line.split(',') {
+        for (field, name) in line.split(',').zip(&header) {
             let v: f64 = field
                 .trim()
                 .parse()
                 .unwrap_or_else(|_| panic!("unparsable {field:?} in {line}"));
-            assert!(v.is_finite(), "non-finite series value in {line}");
+            assert!(
+                v.is_finite() || *name == "face_angle",
+                "non-finite series value {name} in {line}"
+            );
         }
         rows += 1;
     }

@@ -62,8 +62,8 @@ pub(super) struct Geometry {
 
 impl Coupling {
     /// Fill `psm` with every cell any particle touches (eps > 0): eps by `params.method`,
-    /// B by `params.b_weight` (a cell's B summed over its entries capped at 1, scaled down
-    /// proportionally), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
+    /// B by `params.b_weight` (eq. 2.10 of a cell's total solid fraction, shared among its
+    /// entries in proportion to their fractions), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
     /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
     /// `entry_momentum` is sized to the new entry count; its values are those of the fluid step
     /// that follows (until then, stale).

@@ -19,7 +19,7 @@
 //!
 //! The parts, one file each:
 //! * `solid_fraction`: eps of a cell, by cell decomposition or the linear estimate;
-//! * `weight`: B of eq. 2.10 (or B = eps) and the cap of a shared cell's B sum at 1;
+//! * `weight`: B of eq. 2.10 (or B = eps) of a cell's total solid fraction, and its shares;
 //! * `bins`: the particles binned by the lattice rows they reach, reused while they move little;
 //! * `build` and `rows`: the covered-cell CSR (cells, entries, B, u_s), built row by row in
 //!   parallel chunks, in an order that does not depend on the thread count;

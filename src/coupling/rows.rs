@@ -13,7 +13,7 @@
 use super::build::{CsrOut, Geometry, LatticeParticle};
 use super::grid::{ceil_i64, floor_i64, interval_distance, min_image};
 use super::solid_fraction::piece_fractions;
-use super::weight::{b_weight, cap_b_sum};
+use super::weight::{b_weight, share_cell_weight};
 use super::SolidFractionMethod;
 
 /// One particle's chord in one row: cells `x0..x0+len` (already wrapped into the box), and the
@@ -58,8 +58,6 @@ pub(super) struct RowChunk {
     /// Per cell of a row (length nx): entries counted, then the next entry slot; all zero
     /// between rows.
     slot: Vec<u32>,
-    /// The cells of the row being written that hold several entries: (first entry, count).
-    multi: Vec<(u32, u32)>,
     /// Piece scratch: the cut cells of one piece (indices into `eps`).
     cut: Vec<u32>,
     /// Piece scratch: sub-sample counts per cell of a piece, and their difference array.
@@ -138,8 +136,9 @@ impl RowChunk {
 
     /// Second pass: write the chunk's cells (increasing) and entries (by particle index within
     /// a cell) into `out` at `cell_base` and `entry_base`, rows from `r0` on as measured. Every
-    /// value is a function of one cell and one particle only; a cell whose B sum exceeds 1 is
-    /// scaled down proportionally (`weight::cap_b_sum`).
+    /// value is a function of one cell and one particle only, except the weight of a cell that
+    /// several particles cover: B of the cell's total solid fraction, shared in proportion to
+    /// the particles' fractions (`weight::share_cell_weight`).
     ///
     /// # Safety
     /// `out` must be valid for the chunk's ranges, which no other writer touches.
@@ -180,13 +179,10 @@ impl RowChunk {
             // The row's covered cells (increasing, counted by the first pass); each cell's
             // counter becomes its next entry slot.
             let base = ((r0 + ri) * nx) as u32;
-            self.multi.clear();
+            let row_first = e as usize;
             for &[x, n] in cover {
                 cells[c] = base + x;
                 start[c] = entry_base + e;
-                if n > 1 {
-                    self.multi.push((e, n));
-                }
                 slot[x as usize] = e;
                 e += n;
                 c += 1;
@@ -206,7 +202,8 @@ impl RowChunk {
                     *s += 1;
                     let d = [(q.x0 + i as u32) as f64 + 0.5 - xc, dy, dz];
                     particle[k] = q.particle;
-                    bw[k] = b_weight(v, tau, weight);
+                    // The solid fraction for now; the cell's weight follows below.
+                    bw[k] = v;
                     us[k] = [
                         v0[0] + w[1] * d[2] - w[2] * d[1],
                         v0[1] + w[2] * d[0] - w[0] * d[2],
@@ -214,9 +211,17 @@ impl RowChunk {
                     ];
                 }
             }
-            // Cells shared by several particles: cap the B sum at 1.
-            for &(first, n) in &self.multi {
-                cap_b_sum(&mut bw[first as usize..(first + n) as usize]);
+            // Each cell's weight: eq. 2.10 on one particle's fraction, or on a shared cell's
+            // total, shared in proportion (`weight`).
+            let mut k = row_first;
+            for &[_, n] in cover {
+                let cell = &mut bw[k..k + n as usize];
+                if let [one] = cell {
+                    *one = b_weight(*one, tau, weight);
+                } else {
+                    share_cell_weight(cell, tau, weight);
+                }
+                k += n as usize;
             }
             for &[x, _] in cover {
                 slot[x as usize] = 0;

@@ -1,11 +1,14 @@
-//! The weight B of a covered cell (Noble & Torczynski 1998, eq. 2.10, or B = eps) and the rule
-//! for a cell that several particles cover.
+//! The weight B of a covered cell (Noble & Torczynski 1998, eq. 2.10, or B = eps) and how a
+//! cell that several particles cover shares it.
 //!
-//! Each particle covering a cell gets its own entry with its own B and u_s (docs/design.md,
-//! "Coupling"). When the B of a cell's entries sum to more than 1 (overlapping particles, or
-//! the cell decomposition of two touching spheres both reaching a cell), they are scaled down
-//! proportionally so that the sum is exactly 1; the split between the particles then follows
-//! their own solid fractions.
+//! Each particle covering a cell gets its own entry with its own u_s (docs/design.md,
+//! "Coupling"). The weight is a property of the cell: eq. 2.10 takes the cell's total solid
+//! fraction, eps_c = min(sum_p eps_p, 1), and the cell's B(eps_c) is shared among its entries
+//! in proportion to their solid fractions, B_p = B(eps_c) eps_p / sum_p eps_p (the paper's
+//! eqs. 2.9 and 2.12-2.13 with B_n = sum_p B_p). A cell covered by one particle keeps
+//! B_p = B(eps_p). Applying eq. 2.10 to each share and summing instead would make a shared
+//! throat cell far too permeable, because B(eps) is convex at small tau: two shares of 0.45
+//! at tau = 0.51875 sum to B = 0.030 against B(0.9) = 0.142.
 
 use super::BWeight;
 
@@ -24,18 +27,56 @@ pub fn b_weight(eps: f64, tau: f64, weight: BWeight) -> f64 {
     }
 }
 
-/// Scale the B of one cell's entries (`b`, in entry order) down proportionally when their sum
-/// exceeds 1. The sum runs in entry order, so the result depends on nothing but the entries.
+/// Turn the solid fractions of one shared cell's entries (`b`, in entry order, holding eps_p on
+/// entry) into their weights B_p = B(min(sum eps, 1)) eps_p / sum eps. The sum runs in entry
+/// order, so the result depends on nothing but the entries.
 #[inline]
-pub(super) fn cap_b_sum(b: &mut [f64]) {
-    let mut bsum = 0.0;
+pub(super) fn share_cell_weight(b: &mut [f64], tau: f64, weight: BWeight) {
+    let mut eps_sum = 0.0;
     for &v in b.iter() {
-        bsum += v;
+        eps_sum += v;
     }
-    if bsum > 1.0 {
-        let s = 1.0 / bsum;
-        for v in b.iter_mut() {
-            *v *= s;
-        }
+    if eps_sum <= 0.0 {
+        return;
+    }
+    let s = b_weight(eps_sum, tau, weight) / eps_sum;
+    for v in b.iter_mut() {
+        *v *= s;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TAU: f64 = 0.51875;
+
+    #[test]
+    fn a_shared_cell_takes_the_weight_of_its_total_solid_fraction() {
+        // Two grains covering a throat cell 0.45 each: B(0.9) = 0.9 t / (0.1 + t), t = 0.01875.
+        let mut b = [0.45, 0.45];
+        share_cell_weight(&mut b, TAU, BWeight::NobleTorczynski);
+        let t = TAU - 0.5;
+        let expect = 0.9 * t / (0.1 + t);
+        assert!((b[0] + b[1] - expect).abs() < 1e-15, "{b:?}");
+        assert!((expect - 0.142).abs() < 5e-4, "B(0.9) = {expect}");
+        assert_eq!(b[0], b[1]);
+        // The per-share sum it replaces: 2 B(0.45) = 0.030.
+        let old = 2.0 * b_weight(0.45, TAU, BWeight::NobleTorczynski);
+        assert!((old - 0.030).abs() < 5e-4, "{old}");
+    }
+
+    #[test]
+    fn the_shares_follow_the_solid_fractions_and_the_total_caps_at_one() {
+        let mut b = [0.2, 0.6];
+        share_cell_weight(&mut b, TAU, BWeight::NobleTorczynski);
+        assert!((b[1] / b[0] - 3.0).abs() < 1e-12);
+        let mut full = [0.7, 0.5];
+        share_cell_weight(&mut full, TAU, BWeight::NobleTorczynski);
+        assert!((full[0] + full[1] - 1.0).abs() < 1e-15, "{full:?}");
+        assert!((full[0] / full[1] - 1.4).abs() < 1e-12);
+        let mut eps = [0.3, 0.4];
+        share_cell_weight(&mut eps, TAU, BWeight::Epsilon);
+        assert!((eps[0] - 0.3).abs() < 1e-15 && (eps[1] - 0.4).abs() < 1e-15);
     }
 }

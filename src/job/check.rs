@@ -118,6 +118,15 @@ impl MemoryEstimate {
 pub struct CheckReport {
     /// Job name.
     pub name: String,
+    /// Pore-pressure probes and the reference probe (m).
+    pub probes_m: Vec<[f64; 3]>,
+    /// The clear-fluid reference of the excess pore pressure (m).
+    pub reference_probe_m: Option<[f64; 3]>,
+    /// Pore pressure (Pa) below which an immersed packing counts as settled.
+    pub settle_pore_pressure_pa: Option<f64>,
+    /// Estimated lattice density deviation of the squeeze film under a grain one cell from a
+    /// wall or another grain at the expected speed ([`squeeze_density_deviation`]).
+    pub squeeze_density: Option<f64>,
     /// True for a fork.
     pub forked: bool,
     /// Lattice spacing (m).
@@ -205,10 +214,28 @@ pub fn report_with(
     }
     dem_warnings(scene, &mut warnings);
     grain_warnings(scene, &mut warnings);
-    compressibility_warning(scene, &mut warnings);
-    deposition_warnings(scene, &mut warnings);
-
     let (particles, after_trim) = particle_counts(scene, particle_hint);
+    let known =
+        (!scene.forked || particle_hint.is_some()).then_some(after_trim.unwrap_or(particles));
+    compressibility_warning(scene, known, &mut warnings);
+    deposition_warnings(scene, &mut warnings);
+    let squeeze = match (expected, units, scene.particles.as_ref()) {
+        (Some((u, _)), Some(un), Some(p)) => Some(squeeze_density_deviation(
+            un.velocity_to_lattice(u),
+            un.nu_lattice(),
+            0.5 * p.diameter.max_m() / un.dx_m,
+        )),
+        _ => None,
+    };
+    if let Some(sq) = squeeze {
+        let limit = scene.stability.max_density_deviation;
+        if sq > limit {
+            warnings.push(format!(
+                "a grain meeting a wall or another grain at the expected speed squeezes the fluid in the last cell of the gap to a density deviation of about {sq:.2} (9 nu u R / h^2 in lattice units, h = 1 cell), above the guard's max_density_deviation {limit}: the guard tells such a bounded squeeze from a blow-up only within its hard band [0.5, 2]; it scales as nu U R dt^2 / dx^4: a shorter dt (a lower tau, or a higher max_velocity) lowers it quadratically"
+            ));
+        }
+    }
+
     let end = scene.end_time_s;
     let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
     let dem_steps = match (&scene.dem, units) {
@@ -226,6 +253,15 @@ pub fn report_with(
 
     CheckReport {
         name: scene.name.clone(),
+        probes_m: fluid.map_or(Vec::new(), |f| f.probes_m.clone()),
+        reference_probe_m: fluid
+            .filter(|f| !f.probes_m.is_empty())
+            .map(|f| f.reference_probe_m),
+        settle_pore_pressure_pa: scene
+            .deposition
+            .as_ref()
+            .and_then(|d| d.settle_pore_pressure_pa),
+        squeeze_density: squeeze,
         forked: scene.forked,
         dx_m: units.map(|u| u.dx_m),
         cells_per_diameter: cpd,
@@ -418,7 +454,17 @@ fn grain_warnings(scene: &Scene, warnings: &mut Vec<String>) {
 /// instead and the excess pore pressure that controls the collapse (the paper's dense/loose
 /// contrast) is damped. The measured threshold is [`COMPRESSIBILITY_RATIO_MIN`]; the paper's own
 /// parameters (dt = 2e-5 s at dx = 40 um) give a ratio of 5.0 over its 30 mm tank.
-fn compressibility_warning(scene: &Scene, warnings: &mut Vec<String>) {
+/// The viscous squeeze film under a sphere of radius R approaching a plane at speed U through a
+/// gap h carries a pressure of order 3 mu U R / h^2 (Reynolds lubrication); in lattice units,
+/// with p = c_s^2 delta rho and mu = nu rho, that is a density deviation 9 nu u R / h^2. At h = 1
+/// cell it is what the lattice must carry as a grain lands.
+pub fn squeeze_density_deviation(u_lattice: f64, nu_lattice: f64, radius_cells: f64) -> f64 {
+    9.0 * nu_lattice * u_lattice * radius_cells
+}
+
+/// The bed-compressibility warning: only for a job whose grains make a bed, at least one grain
+/// layer over the floor at a packing fraction of 0.6 (`particles`: the count, when known).
+fn compressibility_warning(scene: &Scene, particles: Option<usize>, warnings: &mut Vec<String>) {
     let (Some(f), Some(p)) = (scene.fluid.as_ref(), scene.particles.as_ref()) else {
         return;
     };
@@ -431,7 +477,14 @@ fn compressibility_warning(scene: &Scene, warnings: &mut Vec<String>) {
         })
         .unwrap_or(1);
     let drho = p.materials[0].density_kg_m3 - f.units.rho_kg_m3;
-    if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] {
+    let d = p.diameter.max_m();
+    let floor: f64 = (0..3)
+        .filter(|&a| a != axis)
+        .map(|a| scene.domain.size_m[a])
+        .product();
+    let grain = std::f64::consts::PI / 6.0 * d * d * d;
+    let bed = particles.is_none_or(|n| n as f64 * grain >= 0.6 * floor * d);
+    if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] && bed {
         // A settled bed, phi = 0.6.
         let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
         let c = f.units.dx_m / f.units.dt_s;
@@ -596,6 +649,40 @@ impl fmt::Display for CheckReport {
                 }
             }
             _ => row("particles", "none (fluid-only job: no DEM)".to_string()),
+        }
+        for (i, p) in self.probes_m.iter().enumerate() {
+            row(
+                &format!("probe {i}"),
+                format!(
+                    "({:.2}, {:.2}, {:.2}) mm, fluid nodes only",
+                    p[0] * 1e3,
+                    p[1] * 1e3,
+                    p[2] * 1e3
+                ),
+            );
+        }
+        if let Some(p) = self.reference_probe_m {
+            row(
+                "reference probe",
+                format!(
+                    "({:.2}, {:.2}, {:.2}) mm (excess pore pressure is against it)",
+                    p[0] * 1e3,
+                    p[1] * 1e3,
+                    p[2] * 1e3
+                ),
+            );
+        }
+        if let Some(pa) = self.settle_pore_pressure_pa {
+            row(
+                "settled when",
+                format!("|excess pore pressure| < {pa} Pa at every probe, and the kinetic energy"),
+            );
+        }
+        if let Some(sq) = self.squeeze_density {
+            row(
+                "squeeze-film density (estimate)",
+                format!("{sq:.3} (lattice density deviation, grain one cell from a wall at the expected speed)"),
+            );
         }
         row("memory: distributions", bytes(self.memory.distributions));
         row("memory: fluid fields", bytes(self.memory.fluid_fields));

@@ -156,6 +156,10 @@ pub struct FluidSpec {
     /// Pressure probes (m).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub probes: Vec<[f64; 3]>,
+    /// Where the clear-fluid reference pressure is read (m); default
+    /// [`default_reference_probe_m`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_probe: Option<[f64; 3]>,
     /// Body force density (N/m^3).
     #[serde(default)]
     pub body_force: [f64; 3],
@@ -333,6 +337,10 @@ pub struct TimeSpec {
     /// Kinetic energy (J) below which a deposition counts as settled.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settle_kinetic_energy: Option<f64>,
+    /// Excess pore pressure (Pa) that every probe must stay below, in magnitude, for an
+    /// immersed packing to count as settled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settle_pore_pressure: Option<f64>,
 }
 
 /// `[checkpoint]`.
@@ -806,9 +814,13 @@ impl JobSpec {
             .as_ref()
             .and_then(|p| p.insert.as_ref())
             .and_then(|i| i.trim_above);
-        if self.time.settle_kinetic_energy.is_some() || trim.is_some() {
+        if self.time.settle_kinetic_energy.is_some()
+            || self.time.settle_pore_pressure.is_some()
+            || trim.is_some()
+        {
             Some(Deposition {
                 settle_kinetic_energy_j: self.time.settle_kinetic_energy,
+                settle_pore_pressure_pa: self.time.settle_pore_pressure,
                 trim_above_m: trim,
             })
         } else {
@@ -901,6 +913,22 @@ pub(crate) fn smallest_diameter_m(p: &ParticleScene) -> f64 {
     }
 }
 
+/// The default reference probe: in clear fluid above a bed or a column, away from the walls:
+/// the domain's centre moved 0.4 of the domain's extent against gravity along gravity's main
+/// axis (10 % of the height below the top of a tank with gravity along -y); the centre without
+/// gravity.
+pub fn default_reference_probe_m(size_m: [f64; 3], gravity_m_s2: [f64; 3]) -> [f64; 3] {
+    let mut p = size_m.map(|l| 0.5 * l);
+    let axis = (0..3)
+        .max_by(|&a, &b| gravity_m_s2[a].abs().total_cmp(&gravity_m_s2[b].abs()))
+        .unwrap_or(1);
+    let g = gravity_m_s2[axis];
+    if g != 0.0 {
+        p[axis] -= 0.4 * size_m[axis] * g.signum();
+    }
+    p
+}
+
 /// `[fluid]` with its units and grid; None when the resolution or the time scale is missing
 /// (reported by validation) or `cells_per_diameter` has no grain to refer to.
 fn fluid_scene(
@@ -940,6 +968,9 @@ fn fluid_scene(
         },
         precision: f.precision,
         probes_m: f.probes.clone(),
+        reference_probe_m: f
+            .reference_probe
+            .unwrap_or_else(|| default_reference_probe_m(dom.size, dom.gravity)),
         body_force_n_m3: f.body_force,
         solid_fraction: match f.solid_fraction {
             SolidFractionKind::Cells => SolidFraction::Cells {

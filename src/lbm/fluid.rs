@@ -298,6 +298,18 @@ impl Fluid {
     /// Periodic axes wrap; on wall axes the position is clamped to the outermost centres.
     /// Solid cells are left out and the remaining weights renormalised.
     pub fn density_trilinear(&self, pos_lattice: [f64; 3]) -> f64 {
+        self.density_trilinear_where(pos_lattice, |_| true)
+            .map_or(1.0, |(rho, _)| rho)
+    }
+
+    /// [`Fluid::density_trilinear`] over the corner cells that are fluid and that `include`
+    /// accepts, the weights renormalised: `(rho, share)`, `share` the part of the trilinear
+    /// weight those corners carry. `None` when no corner with a positive weight qualifies.
+    pub fn density_trilinear_where(
+        &self,
+        pos_lattice: [f64; 3],
+        include: impl Fn(usize) -> bool,
+    ) -> Option<(f64, f64)> {
         let geom = self.geom(None);
         let mut idx = [[0usize; 2]; 3];
         let mut frac = [0.0; 3];
@@ -324,18 +336,25 @@ impl Fluid {
                 w *= if b[a] == 1 { frac[a] } else { 1.0 - frac[a] };
             }
             let cell = self.grid.index(idx[0][b[0]], idx[1][b[1]], idx[2][b[2]]);
-            if w == 0.0 || self.is_solid(cell) {
+            if w == 0.0 || self.is_solid(cell) || !include(cell) {
                 continue;
             }
             let g = self.shifted_with(&geom, cell);
             sum += w * (1.0 + g.iter().sum::<f64>());
             wsum += w;
         }
-        if wsum > 0.0 {
-            sum / wsum
-        } else {
-            1.0
+        (wsum > 0.0).then(|| (sum / wsum, wsum))
+    }
+
+    /// Density of one cell (lattice; 1 for a solid cell).
+    pub fn density(&self, cell: usize) -> f64 {
+        if self.is_solid(cell) {
+            return 1.0;
         }
+        1.0 + self
+            .shifted_with(&self.geom(None), cell)
+            .iter()
+            .sum::<f64>()
     }
 
     /// The stability guard: every population finite, density within the limits, speed below

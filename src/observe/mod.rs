@@ -1,54 +1,15 @@
-//! Observables of a run: runout front, packing fraction, displacement, probes' bookkeeping.
+//! Observables of a run: runout fronts, packing fraction, displacement, the paper's Fig. 2
+//! classes.
 //!
 //! Functions here read particle and fluid data (plain slices) and return numbers; they never
 //! change the state and never do I/O. The runner writes them to series.csv.
 
+mod front;
+
+pub use front::{front_gap, front_percentile, front_thickness, Fronts, ThicknessFront};
+
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-
-/// Where the granular front is, and how it was found.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Front {
-    /// x of the front of the connected deposit (m): the leading edge (centre + radius) of the
-    /// foremost grain reached from the rear without an x-gap wider than the gap tolerance.
-    pub front_x_m: f64,
-    /// x of the leading edge of the foremost grain of all (m), including grains that left the deposit.
-    pub max_x_m: f64,
-}
-
-/// Front of the deposit along +x.
-///
-/// Definition (documented in docs/observables.md): sort the grains' leading edges x + r; walk
-/// from the rear (smallest x) forward; the front is the last leading edge before the first gap
-/// wider than `gap_m` between consecutive sorted values. A grain (or a small cloud) that flew
-/// ahead of the deposit by more than `gap_m` is therefore not counted, while the continuous
-/// body is — a projected-gap version of "the foremost grain still in contact with the deposit"
-/// that needs no contact graph and is insensitive to a single outlier. The runner uses
-/// `gap_m = 2 d` (two mean diameters). `scratch` is reused to avoid allocation.
-pub fn front(
-    pos_m: &[Vector3<f64>],
-    radius_m: &[f64],
-    gap_m: f64,
-    scratch: &mut Vec<f64>,
-) -> Option<Front> {
-    if pos_m.is_empty() {
-        return None;
-    }
-    scratch.clear();
-    scratch.extend(pos_m.iter().zip(radius_m).map(|(p, r)| p.x + r));
-    scratch.sort_by(|a, b| a.total_cmp(b));
-    let mut front_x = scratch[0];
-    for w in scratch.windows(2) {
-        if w[1] - w[0] > gap_m {
-            break;
-        }
-        front_x = w[1];
-    }
-    Some(Front {
-        front_x_m: front_x,
-        max_x_m: *scratch.last().unwrap(),
-    })
-}
 
 /// An axis-aligned box (m).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -126,6 +87,16 @@ pub fn max_speed(vel_m_s: &[Vector3<f64>]) -> f64 {
     vel_m_s.iter().map(|v| v.norm()).fold(0.0, f64::max)
 }
 
+/// Share of the grains whose xy-displacement is at most `d_m` (the paper's Fig. 2 black
+/// class: grains that moved less than one diameter); NaN without grains.
+pub fn immobile_share(displacement_xy_m: &[f64], d_m: f64) -> f64 {
+    if displacement_xy_m.is_empty() {
+        return f64::NAN;
+    }
+    let n = displacement_xy_m.iter().filter(|&&s| s <= d_m).count();
+    n as f64 / displacement_xy_m.len() as f64
+}
+
 /// Displacement in the xy-plane of each grain from its reference position (m), for the paper's
 /// Fig. 2 colouring. Periodic z is irrelevant; x and y are walled in the paper's tank.
 pub fn displacement_xy(pos_m: &[Vector3<f64>], reference_m: &[Vector3<f64>], out: &mut Vec<f64>) {
@@ -141,19 +112,6 @@ pub fn displacement_xy(pos_m: &[Vector3<f64>], reference_m: &[Vector3<f64>], out
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn front_ignores_a_flying_grain() {
-        let r = 0.5e-3;
-        let mut pos: Vec<Vector3<f64>> = (0..20)
-            .map(|i| Vector3::new(i as f64 * 1e-3, 0.0, 0.0))
-            .collect();
-        pos.push(Vector3::new(0.05, 0.0, 0.0));
-        let rad = vec![r; pos.len()];
-        let f = front(&pos, &rad, 2e-3, &mut Vec::new()).unwrap();
-        assert!((f.front_x_m - (19e-3 + r)).abs() < 1e-15);
-        assert!((f.max_x_m - (0.05 + r)).abs() < 1e-15);
-    }
 
     #[test]
     fn simple_cubic_packing_fraction() {

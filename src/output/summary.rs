@@ -261,6 +261,17 @@ pub struct CollapseSummary {
     pub split_time_s: f64,
     /// End time of the series (s).
     pub end_time_s: f64,
+    /// Runout L/L_i at 0.08 s and 0.2 s (the paper's first snapshot, and the early flow).
+    pub runout_at_s: Vec<(f64, f64)>,
+    /// Final runout distance by each other front definition: (column name, value).
+    pub runout_distance_by_front: Vec<(String, f64)>,
+    /// Smallest and largest excess pore pressure (Pa).
+    pub pressure_range_pa: Option<(f64, f64)>,
+    /// Share of grains with xy-displacement <= d (the paper's Fig. 2 black class) at each of
+    /// the snapshot times: (time, share).
+    pub immobile_share_at_s: Vec<(f64, f64)>,
+    /// Angle of the sloping face (deg) at 0.08 s.
+    pub face_angle_early_deg: Option<f64>,
     /// Deposit shape, when grain positions were given.
     pub deposit: Option<DepositShape>,
     /// Its classification ([`DepositShape::classify`]).
@@ -278,6 +289,32 @@ pub struct CollapseSeries<'a> {
     pub front_x_m: Option<&'a [f64]>,
     /// Excess pore pressure at the paper's probe (Pa), optional.
     pub pore_pressure_pa: Option<&'a [f64]>,
+    /// L_i (m), for the other front definitions.
+    pub runout_length_m: f64,
+    /// The other front definitions (column name, x in m).
+    pub other_fronts_m: &'a [(String, Vec<f64>)],
+    /// The share of grains that moved at most one diameter (Fig. 2 black class), optional.
+    pub immobile_share: Option<&'a [f64]>,
+    /// Angle of the deposit face (deg), optional.
+    pub face_angle_deg: Option<&'a [f64]>,
+}
+
+/// The paper's Fig. 2 snapshot times (s).
+pub const SNAPSHOT_TIMES_S: [f64; 5] = [0.08, 0.224, 0.384, 0.624, 1.904];
+
+/// `values` at `t` when the series reaches that time (NaN samples skipped).
+fn at_time(time_s: &[f64], values: &[f64], t: f64) -> Option<f64> {
+    let end = *time_s.last()?;
+    if t > end + 1e-9 || time_s.len() != values.len() {
+        return None;
+    }
+    let (ts, vs): (Vec<f64>, Vec<f64>) = time_s
+        .iter()
+        .zip(values)
+        .filter(|(_, v)| v.is_finite())
+        .map(|(t, v)| (*t, *v))
+        .unzip();
+    (!ts.is_empty()).then(|| interp(&ts, &vs, t))
 }
 
 /// Compute the summary numbers. The runout distance baseline is the first runout value (1 for
@@ -289,14 +326,56 @@ pub fn summarize(
 ) -> CollapseSummary {
     let end = final_value(s.time_s);
     let baseline = s.runout.first().copied().unwrap_or(f64::NAN);
+    let finite = |v: &[f64]| -> (Vec<f64>, Vec<f64>) {
+        s.time_s
+            .iter()
+            .zip(v)
+            .filter(|(_, x)| x.is_finite())
+            .map(|(t, x)| (*t, *x))
+            .unzip()
+    };
     let (early, late) = match s.pore_pressure_pa {
-        Some(p) => (
-            window_mean(s.time_s, p, 0.0, split_time_s),
-            window_mean(s.time_s, p, split_time_s, end),
-        ),
+        Some(p) => {
+            let (t, v) = finite(p);
+            (
+                window_mean(&t, &v, 0.0, split_time_s),
+                window_mean(&t, &v, split_time_s, end),
+            )
+        }
         None => (None, None),
     };
+    let pressure_range_pa = s.pore_pressure_pa.and_then(|p| {
+        let (_, v) = finite(p);
+        (!v.is_empty()).then(|| {
+            (
+                v.iter().copied().fold(f64::INFINITY, f64::min),
+                v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            )
+        })
+    });
+    let runout_distance_by_front = s
+        .other_fronts_m
+        .iter()
+        .filter(|(_, x)| !x.is_empty())
+        .map(|(name, x)| (name.clone(), (final_value(x) - x[0]) / s.runout_length_m))
+        .collect();
+    let runout_at_s = [0.08, 0.2]
+        .iter()
+        .filter_map(|&t| at_time(s.time_s, s.runout, t).map(|v| (t, v)))
+        .collect();
+    let immobile_share_at_s = s.immobile_share.map_or(Vec::new(), |v| {
+        SNAPSHOT_TIMES_S
+            .iter()
+            .filter_map(|&t| at_time(s.time_s, v, t).map(|x| (t, x)))
+            .collect()
+    });
+    let face_angle_early_deg = s.face_angle_deg.and_then(|v| at_time(s.time_s, v, 0.08));
     CollapseSummary {
+        runout_at_s,
+        runout_distance_by_front,
+        pressure_range_pa,
+        immobile_share_at_s,
+        face_angle_early_deg,
         final_runout: final_value(s.runout),
         final_runout_distance: final_value(s.runout) - baseline,
         final_front_x_m: s.front_x_m.map(final_value),
@@ -359,8 +438,52 @@ pub fn summary_markdown(
         s.final_runout,
         pv(&|p| format!("{:.2}", 1.0 + p.final_runout_distance))
     );
+    if !s.runout_distance_by_front.is_empty() {
+        let band: Vec<String> = s
+            .runout_distance_by_front
+            .iter()
+            .map(|(n, v)| format!("{n} {v:.3}"))
+            .collect();
+        let _ = writeln!(
+            m,
+            "| final runout distance by the other front definitions | {} | not stated |",
+            band.join(", ")
+        );
+    }
     if let Some(fx) = s.final_front_x_m {
         let _ = writeln!(m, "| final front x (mm) | {:.2} | - |", fx * 1e3);
+    }
+    for (t, v) in &s.runout_at_s {
+        let _ = writeln!(m, "| runout L/L_i at {t} s | {v:.3} | - |");
+    }
+    if let Some(a) = s.face_angle_early_deg {
+        let _ = writeln!(
+            m,
+            "| face angle at 0.08 s (deg) | {a:.1} | {} |",
+            pv(&|p| if p.late_pressure_sign < 0.0 {
+                "rectangular (90)".into()
+            } else {
+                "-".into()
+            })
+        );
+    }
+    if !s.immobile_share_at_s.is_empty() {
+        let times: Vec<String> = s
+            .immobile_share_at_s
+            .iter()
+            .map(|(t, _)| format!("{t}"))
+            .collect();
+        let vals: Vec<String> = s
+            .immobile_share_at_s
+            .iter()
+            .map(|(_, v)| format!("{v:.2}"))
+            .collect();
+        let _ = writeln!(
+            m,
+            "| share of grains moved <= d (Fig. 2 black) at {} s | {} | Fig. 2 |",
+            times.join(" / "),
+            vals.join(" / ")
+        );
     }
     let _ = writeln!(
         m,
@@ -388,6 +511,12 @@ pub fn summary_markdown(
         opt(s.mean_pressure_late_pa, 3),
         pv(&|p| sign_word(p.late_pressure_sign).into())
     );
+    if let Some((lo, hi)) = s.pressure_range_pa {
+        let _ = writeln!(
+            m,
+            "| excess pore pressure, smallest / largest (Pa) | {lo:.2} / {hi:.2} | - |"
+        );
+    }
     if let Some(d) = &s.deposit {
         let _ = writeln!(
             m,
@@ -435,7 +564,10 @@ pub fn summary_markdown(
     m.push_str(
         "Definitions: runout = x_front / L_i, runout distance = (x_front - L_i) / L_i (the paper's \
          Fig. 3a quantity); t95 = first time after which L - L_i stays above 95 % of \
-         its final value; pressures are time averages at probe 0; deposit height = highest grain top \
+         its final value; the front is where the deposit's thickness falls below one diameter, the \
+         other definitions (99th percentile of the leading edges, gap rule, foremost grain) give the \
+         band (docs/observables.md); pressures are time averages at probe 0 against the reference \
+         probe, over the rows where it read fluid nodes; deposit height = highest grain top \
          in the bin at the wall; slope = least-squares fit of the surface between 10 % and 90 % of the \
          wall height; flat top = distance over which the surface stays above 95 % of the wall height.\n",
     );

@@ -10,8 +10,7 @@ use crate::scene::Scene;
 use crate::sim::{Model, State};
 use std::path::Path;
 
-/// Times (s) of the paper's Fig. 2 snapshots.
-pub const SNAPSHOT_TIMES_S: [f64; 5] = [0.08, 0.224, 0.384, 0.624, 1.904];
+pub use crate::output::summary::SNAPSHOT_TIMES_S;
 
 /// Output writers of one run.
 pub struct Outputs {
@@ -26,7 +25,12 @@ pub struct Outputs {
     /// Steps at which a Fig. 2 snapshot is drawn (collapse runs).
     pub snapshot_steps: Vec<u64>,
     plots: bool,
+    /// Packing fraction of the grains at the start of the job in the column's measuring box:
+    /// the thickness front spreads a bin's solid volume at it.
+    phi0: f64,
     scratch: Vec<f64>,
+    disp: Vec<f64>,
+    probe: Vec<(f64, f64)>,
     row: Vec<f64>,
 }
 
@@ -54,11 +58,7 @@ impl Outputs {
             packing_fraction: has_particles,
             probes,
             fluid: has_fluid,
-            extra: if has_particles {
-                vec!["max_x".into(), "coordination_number".into()]
-            } else {
-                vec![]
-            },
+            extra: extra_columns(has_particles, probes, has_fluid),
         };
         let cols = layout.columns();
         let series = if resumed {
@@ -99,6 +99,7 @@ impl Outputs {
         } else {
             Vec::new()
         };
+        let phi0 = start_packing_fraction(state, model, column_x_range_m);
         Ok(Self {
             folder: folder.clone(),
             series,
@@ -110,7 +111,10 @@ impl Outputs {
             has_particles,
             snapshot_steps,
             plots: spec.output.plots,
+            phi0,
             scratch: Vec::new(),
+            disp: Vec::new(),
+            probe: Vec::new(),
             row: Vec::new(),
         })
     }
@@ -120,27 +124,24 @@ impl Outputs {
         self.row.clear();
         self.row.push(state.clock.time_s());
         self.row.push(state.clock.step as f64);
-        let mut max_x = f64::NAN;
-        let mut coord = f64::NAN;
+        let mut grains = [f64::NAN; 6];
         if let (Some(d), Some(dm)) = (&state.dem, &model.dem) {
             let p = &d.particles;
             let diam = dm.mean_diameter_m;
+            let depth = model.domain.size_m[2];
+            let f =
+                observe::Fronts::of(&p.pos, &p.radius, diam, depth, self.phi0, &mut self.scratch);
             if let Some(l) = self.runout_length_m {
-                let f = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch);
-                let fx = f.map_or(f64::NAN, |f| f.front_x_m);
-                max_x = f.map_or(f64::NAN, |f| f.max_x_m);
+                let fx = f.map_or(f64::NAN, |f| f.thickness_x_m);
                 self.row.push(fx / l);
                 self.row.push(fx);
-            } else if let Some(f) = observe::front(&p.pos, &p.radius, 2.0 * diam, &mut self.scratch)
-            {
-                max_x = f.max_x_m;
             }
             self.row.push(d.kinetic_energy_j());
             self.row.push(observe::max_speed(&p.vel));
             let phi = observe::column_measuring_box(
                 &p.pos,
                 self.column_x_range_m,
-                model.domain.size_m[2],
+                depth,
                 2.0 * diam,
                 &mut self.scratch,
             )
@@ -148,20 +149,34 @@ impl Outputs {
                 observe::packing_fraction_in_box(&p.pos, &p.radius, &bx)
             });
             self.row.push(phi);
-            coord = d.coordination_number();
+            self.disp = xy_displacement(state, f64::NAN);
+            grains = [
+                f.map_or(f64::NAN, |f| f.max_x_m),
+                d.coordination_number(),
+                f.map_or(f64::NAN, |f| f.gap_x_m),
+                f.map_or(f64::NAN, |f| f.p99_x_m),
+                observe::immobile_share(&self.disp, diam),
+                face_angle_deg(p, diam),
+            ];
         }
-        if let (Some(f), Some(fm)) = (&state.fluid, &model.fluid) {
-            for pr in &fm.probes_lattice {
-                let rho = f.density_trilinear(*pr);
-                self.row
-                    .push(crate::lbm::excess_pressure_pa(rho, &fm.units));
+        let mut reference = f64::NAN;
+        if let Some(f) = &state.fluid {
+            state.probe_pressures(model, &mut self.probe);
+            for &(p, _) in &self.probe {
+                self.row.push(p);
             }
             let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
             self.row.push((f.total_mass() - m0) / m0);
+            reference = state.reference_pressure_pa(model);
         }
         if self.has_particles {
-            self.row.push(max_x);
-            self.row.push(coord);
+            self.row.extend_from_slice(&grains);
+        }
+        if state.fluid.is_some() {
+            for &(_, covered) in &self.probe {
+                self.row.push(covered);
+            }
+            self.row.push(reference);
         }
         debug_assert!(self.probes == model.fluid.as_ref().map_or(0, |f| f.probes_m.len()));
         self.series.write_row(&self.row)?;
@@ -391,8 +406,8 @@ impl Outputs {
                 self.snapshot(state, model, "final.png")?;
             }
         }
-        if self.runout_length_m.is_some() && self.has_particles {
-            write_summary(&self.folder, &self.name, state, model)?;
+        if let (Some(l), true) = (self.runout_length_m, self.has_particles) {
+            write_summary(&self.folder, &self.name, state, model, l)?;
         }
         if model.deposition.is_some() {
             self.write_deposition_summary(state, model)?;
@@ -417,6 +432,72 @@ fn xy_displacement(state: &State, missing: f64) -> Vec<f64> {
     observe::displacement_xy(&d.particles.pos, &reference, &mut disp);
     disp.resize(d.particles.len(), missing);
     disp
+}
+
+/// The series columns after `mass_drift`: the grains' (foremost leading edge, coordination
+/// number, the other front definitions, the Fig. 2 black class, the face angle), then each
+/// probe's covered share and the reference probe's pressure.
+fn extra_columns(has_particles: bool, probes: usize, has_fluid: bool) -> Vec<String> {
+    let mut c: Vec<String> = Vec::new();
+    if has_particles {
+        for name in [
+            "max_x",
+            "coordination_number",
+            "front_gap_x",
+            "front_p99_x",
+            "immobile_share",
+            "face_angle",
+        ] {
+            c.push(name.into());
+        }
+    }
+    if has_fluid {
+        c.extend((0..probes).map(|i| format!("probe_{i}_covered")));
+        c.push("reference_pressure".into());
+    }
+    c
+}
+
+/// Packing fraction of the grains at the start of the job (their reference positions) in the
+/// column's measuring box; 0.6, a random packing's, when there is no such box.
+fn start_packing_fraction(state: &State, model: &Model, x_range_m: [f64; 2]) -> f64 {
+    let (Some(d), Some(dm)) = (&state.dem, &model.dem) else {
+        return 0.6;
+    };
+    let pos: Vec<nalgebra::Vector3<f64>> = state
+        .observers
+        .reference_pos_m
+        .iter()
+        .map(|r| nalgebra::Vector3::from(*r))
+        .collect();
+    let radius = &d.particles.radius[..pos.len().min(d.particles.len())];
+    let pos = &pos[..radius.len()];
+    observe::column_measuring_box(
+        pos,
+        x_range_m,
+        model.domain.size_m[2],
+        2.0 * dm.mean_diameter_m,
+        &mut Vec::new(),
+    )
+    .map(|bx| observe::packing_fraction_in_box(pos, radius, &bx))
+    .filter(|phi| phi.is_finite() && *phi > 0.0)
+    .unwrap_or(0.6)
+}
+
+/// Angle (deg) of the deposit's sloping face from the horizontal, by the summary's definition
+/// (bins of two diameters; docs/observables.md); NaN without a face.
+fn face_angle_deg(p: &crate::dem::Particles, d_m: f64) -> f64 {
+    let x: Vec<f64> = p.pos.iter().map(|v| v.x).collect();
+    let y: Vec<f64> = p.pos.iter().map(|v| v.y).collect();
+    let dm: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
+    crate::output::summary::deposit_shape(&crate::output::summary::Deposit {
+        x_m: &x,
+        y_m: &y,
+        diameter_m: &dm,
+        wall_x_m: 0.0,
+        bin_width_m: 2.0 * d_m,
+    })
+    .map_or(f64::NAN, |s| (-s.slope).atan().to_degrees())
 }
 
 /// Solid fraction from the summed weight B of a cell (inverse of eq. 2.10, or B = eps).
@@ -464,7 +545,13 @@ pub fn plots_for_run(folder: &RunFolder, name: &str) -> Result<()> {
 }
 
 /// The one-page collapse summary (summary.md).
-pub fn write_summary(folder: &RunFolder, name: &str, state: &State, model: &Model) -> Result<()> {
+pub fn write_summary(
+    folder: &RunFolder,
+    name: &str,
+    state: &State,
+    model: &Model,
+    runout_length_m: f64,
+) -> Result<()> {
     use crate::output::summary as sm;
     let s = crate::output::series::read_series(&folder.series())?;
     let (Some(t), Some(r)) = (s.column("time"), s.column("runout")) else {
@@ -488,12 +575,22 @@ pub fn write_summary(folder: &RunFolder, name: &str, state: &State, model: &Mode
         wall_x_m: 0.0,
         bin_width_m: bin,
     };
+    let other_fronts: Vec<(String, Vec<f64>)> = ["front_p99_x", "front_gap_x", "max_x"]
+        .iter()
+        .filter_map(|c| s.column(c).map(|v| (c.to_string(), v)))
+        .collect();
+    let immobile = s.column("immobile_share");
+    let face = s.column("face_angle");
     let summary = sm::summarize(
         &sm::CollapseSeries {
             time_s: &t,
             runout: &r,
             front_x_m: fx.as_deref(),
             pore_pressure_pa: pp.as_deref(),
+            runout_length_m,
+            other_fronts_m: &other_fronts,
+            immobile_share: immobile.as_deref(),
+            face_angle_deg: face.as_deref(),
         },
         Some(&deposit),
         0.4,

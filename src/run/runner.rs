@@ -586,6 +586,7 @@ fn run_locked(
 
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
+        state.refresh_covered_cells(model);
         writer.observe(&state, model)?;
         if sched.vtk_every.is_some() {
             writer.vtk(&state, model)?;

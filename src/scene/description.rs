@@ -156,6 +156,8 @@ pub struct FluidScene {
     pub precision: Precision,
     /// Pore-pressure probe positions (m).
     pub probes_m: Vec<[f64; 3]>,
+    /// Where the clear-fluid reference of the excess pore pressure is read (m).
+    pub reference_probe_m: [f64; 3],
     /// Body force density on the fluid (N/m^3).
     pub body_force_n_m3: [f64; 3],
     /// Solid-fraction method.
@@ -320,6 +322,10 @@ impl DemTiming {
 pub struct Deposition {
     /// Total kinetic energy (J) below which the packing counts as settled.
     pub settle_kinetic_energy_j: Option<f64>,
+    /// Largest excess pore pressure (Pa, in magnitude, at every probe) of a settled immersed
+    /// packing.
+    #[serde(default)]
+    pub settle_pore_pressure_pa: Option<f64>,
     /// Grains whose centre lies above this height (m, the y coordinate: the tank's vertical) are
     /// removed once settled.
     pub trim_above_m: Option<f64>,

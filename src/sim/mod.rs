@@ -12,10 +12,12 @@
 
 mod fork;
 mod model;
+mod probe;
 mod protocol;
 mod state;
 mod step;
 
 pub use model::{DemModel, DepositionModel, FluidModel, InsertionModel, Model};
+pub use probe::{read_probe, ProbeReading};
 pub use protocol::{PendingInsert, WAVE_SOLID_FRACTION};
 pub use state::{Clock, Lineage, ObserverState, Stage, State, StateError, Unstable};

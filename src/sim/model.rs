@@ -26,6 +26,11 @@ pub struct FluidModel {
     pub probes_lattice: Vec<[f64; 3]>,
     /// Probe positions (m), for labels.
     pub probes_m: Vec<[f64; 3]>,
+    /// The clear-fluid reference probe, lattice cell units.
+    pub reference_probe_lattice: [f64; 3],
+    /// How far (cells, along each axis) a probe that grains cover looks for its nearest fluid
+    /// node: one grain diameter.
+    pub probe_search_cells: usize,
     /// IMB parameters (when particles are present).
     pub coupling: CouplingParams,
 }
@@ -48,6 +53,8 @@ pub struct DemModel {
 pub struct DepositionModel {
     /// Kinetic energy (J) below which the packing counts as settled.
     pub settle_kinetic_energy_j: f64,
+    /// Excess pore pressure (Pa) every probe must stay below in magnitude, when given.
+    pub settle_pore_pressure_pa: Option<f64>,
     /// Grains above this height (m) are removed after the first settling.
     pub trim_above_m: Option<f64>,
     /// Settling is not declared before this step (grains start at rest: KE = 0 at step 0).
@@ -273,6 +280,10 @@ fn fluid_model(scene: &Scene) -> Option<FluidModel> {
             limits,
             probes_lattice: f.probes_m.iter().map(|p| p.map(|x| x / u.dx_m)).collect(),
             probes_m: f.probes_m.clone(),
+            reference_probe_lattice: f.reference_probe_m.map(|x| x / u.dx_m),
+            probe_search_cells: scene.particles.as_ref().map_or(1, |p| {
+                (p.diameter.max_m() / u.dx_m).ceil().max(1.0) as usize
+            }),
             coupling: CouplingParams {
                 method,
                 b_weight,
@@ -335,7 +346,16 @@ fn deposition_model(scene: &Scene, dt_s: f64, end_step: u64) -> Option<Depositio
             .map_or(dom.size_m[1], |i| i.max_m[1] - i.min_m[1] + i.min_m[1]);
         let fall_s = (2.0 * h / g).sqrt();
         DepositionModel {
-            settle_kinetic_energy_j: dep.settle_kinetic_energy_j.unwrap_or(0.0),
+            // Without a kinetic-energy threshold a trim waits for the end time, unless the
+            // pore pressure is the criterion.
+            settle_kinetic_energy_j: dep.settle_kinetic_energy_j.unwrap_or(
+                if dep.settle_pore_pressure_pa.is_some() {
+                    f64::INFINITY
+                } else {
+                    0.0
+                },
+            ),
+            settle_pore_pressure_pa: dep.settle_pore_pressure_pa,
             trim_above_m: dep.trim_above_m,
             min_settle_steps: ceil_steps(fall_s, dt_s).min(end_step),
             final_settle_steps: (end_step / 4).max(1),

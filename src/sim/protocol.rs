@@ -166,7 +166,8 @@ impl State {
                         .min_settle_steps
                         .max(self.settle_from_step + dep.min_settle_steps)
                     && step.is_multiple_of(check_every)
-                    && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
+                    && self.kinetic_energy_j() < dep.settle_kinetic_energy_j
+                    && self.pressure_settled(model, dep);
                 if settled || step >= model.end_step {
                     let mut removed = 0;
                     if let (Some(h), Some(d)) = (dep.trim_above_m, self.dem.as_mut()) {
@@ -176,9 +177,18 @@ impl State {
                         removed = before - d.particles.len();
                         self.reset_observers();
                     }
+                    let trimmed = if dep.trim_above_m.is_some() {
+                        format!("; trimmed {removed} grains above the trim height")
+                    } else {
+                        String::new()
+                    };
                     tracing::info!(
-                        "deposition: {} at t = {:.4} s (KE = {:.3e} J); trimmed {removed} grains above the trim height",
-                        if settled { "settled" } else { "end time reached" },
+                        "settling: {} at t = {:.4} s (KE = {:.3e} J){trimmed}",
+                        if settled {
+                            "settled"
+                        } else {
+                            "end time reached"
+                        },
                         self.clock.time_s(),
                         self.kinetic_energy_j()
                     );
@@ -193,10 +203,11 @@ impl State {
                 let min = (dep.min_settle_steps / 4).max(1);
                 let settled = since >= min
                     && step.is_multiple_of(check_every)
-                    && self.kinetic_energy_j() < dep.settle_kinetic_energy_j;
+                    && self.kinetic_energy_j() < dep.settle_kinetic_energy_j
+                    && self.pressure_settled(model, dep);
                 if settled || since >= dep.final_settle_steps {
                     tracing::info!(
-                        "deposition: final settling done at t = {:.4} s (KE = {:.3e} J)",
+                        "settling: final settling done at t = {:.4} s (KE = {:.3e} J)",
                         self.clock.time_s(),
                         self.kinetic_energy_j()
                     );
@@ -207,6 +218,17 @@ impl State {
             (Stage::Settle | Stage::FinalSettle { .. }, None) => self.stage = Stage::Run,
             (Stage::Done, _) => {}
         }
+    }
+
+    /// Whether every probe that reads fluid nodes shows an excess pore pressure below the
+    /// settle threshold in magnitude (true without a threshold).
+    fn pressure_settled(&self, model: &Model, dep: &super::model::DepositionModel) -> bool {
+        let Some(limit) = dep.settle_pore_pressure_pa else {
+            return true;
+        };
+        let mut p = Vec::new();
+        self.probe_pressures(model, &mut p);
+        p.iter().all(|&(pa, _)| pa.is_nan() || pa.abs() < limit)
     }
 
     /// The step at which the current stage must be looked at at the latest.

@@ -73,4 +73,26 @@ impl State {
         }
         Ok(())
     }
+
+    /// Build the covered-cell set from the particles as they are now, as the next coupled step
+    /// would. The set is derived, not state: a step rebuilds it first thing, so this changes no
+    /// result; it lets the probes of a run's first row (before any step) tell fluid nodes from
+    /// covered ones.
+    pub fn refresh_covered_cells(&mut self, model: &Model) {
+        let (Some(fm), Some(dem)) = (&model.fluid, self.dem.as_ref()) else {
+            return;
+        };
+        let p = &dem.particles;
+        self.coupling.build(
+            fm.grid.n,
+            fm.grid.periodic,
+            &fm.units,
+            &fm.coupling,
+            &p.pos,
+            &p.vel,
+            &p.omega,
+            &p.radius,
+            &mut self.psm,
+        );
+    }
 }

@@ -20,6 +20,22 @@ pub(super) fn time(v: &mut V, cx: &Ctx) {
     }
 }
 
+/// `settle_pore_pressure`: positive, and read at the job's probes.
+pub(super) fn settle_pressure(v: &mut V, spec: &JobSpec) {
+    let Some(pa) = spec.time.settle_pore_pressure else {
+        return;
+    };
+    v.positive("time.settle_pore_pressure", pa, " Pa");
+    let probes = spec.fluid.as_ref().map_or(0, |f| f.probes.len());
+    if probes == 0 || spec.particles.is_none() {
+        v.err(
+            "time.settle_pore_pressure",
+            Some(format!("{pa}")),
+            "needs [fluid] with `probes` and [particles]: it is the excess pore pressure at the probes of an immersed packing",
+        );
+    }
+}
+
 /// `[checkpoint]`: positive intervals, at least one periodic checkpoint kept.
 pub(super) fn checkpoint(v: &mut V, spec: &JobSpec) {
     if let Some(e) = spec.checkpoint.every {

@@ -20,6 +20,12 @@ pub(super) fn check(v: &mut V, cx: &Ctx, f: &FluidSpec) {
             v.inside(&key, p, size, "the probe");
         }
     }
+    if let Some(p) = &f.reference_probe {
+        v.vec_finite("fluid.reference_probe", p);
+        if let Some(size) = &cx.size {
+            v.inside("fluid.reference_probe", p, size, "the reference probe");
+        }
+    }
 }
 
 /// Exactly one of `cells_per_diameter` and `cell_size`.

@@ -121,6 +121,7 @@ pub fn validate(spec: &JobSpec, map: &SourceMap<'_>) -> Vec<Issue> {
     }
     walls::check(&mut v, &cx);
     control::time(&mut v, &cx);
+    control::settle_pressure(&mut v, spec);
     control::checkpoint(&mut v, spec);
     control::output(&mut v, spec);
     control::stability(&mut v, spec);
