@@ -75,7 +75,7 @@ series_every = 3.3e-7
 
 /// Every field of every data row of series.csv parses as a finite number, except where the
 /// quantity is undefined by definition (`face_angle` of a deposit without a sloping face,
-/// docs/observables.md); returns the rows.
+/// `packing_fraction` without a measuring box; docs/observables.md); returns the rows.
 fn assert_series_finite(run: &Path) -> usize {
     let text = std::fs::read_to_string(run.join("series.csv")).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
@@ -87,7 +87,7 @@ fn assert_series_finite(run: &Path) -> usize {
                 .parse()
                 .unwrap_or_else(|_| panic!("unparsable {field:?} in {line}"));
             assert!(
-                v.is_finite() || *name == "face_angle",
+                v.is_finite() || *name == "face_angle" || *name == "packing_fraction",
                 "non-finite series value {name} in {line}"
             );
         }
@@ -202,4 +202,63 @@ fn dem_guard_exits_3_with_the_overlap_message() {
     let steps = assert_checkpoints_finite(&runs.join("dry"));
     assert!(steps.iter().all(|&s| s < failed), "{steps:?} vs {failed}");
     assert_series_finite(&runs.join("dry"));
+}
+
+/// A 10 mm sphere (density 1500) released at 70 mm in a closed 60 x 100 x 60 mm box of fluid
+/// (1000 kg/m^3, 0.1 Pa s), 10 cells per diameter, max_velocity 0.1 m/s: it lands at about
+/// 0.13 m/s near t = 0.6 s. The squeeze film under it, 9 nu u R / h^2 = 0.58 in lattice density
+/// at one cell of gap (nu = 0.1, u = 0.13, R = 5 cells), passes the default
+/// max_density_deviation 0.1 (the single limit of before stopped it at step 580 with 1.106 under
+/// the grain): a bounded excursion inside the hard band, logged, not a stop. The run finishes.
+const LANDING: &str = r#"name = "landing"
+[domain]
+size = [0.06, 0.1, 0.06]
+periodic = [false, false, false]
+gravity = [0.0, -9.81, 0.0]
+
+[fluid]
+density = 1000.0
+viscosity = 0.1
+cells_per_diameter = 10
+max_velocity = 0.1
+
+[particles]
+diameter = 0.01
+density = 1500.0
+youngs_modulus = 1.0e7
+poisson_ratio = 0.3
+restitution = 0.5
+friction = 0.3
+
+[[particles.place]]
+position = [0.03, 0.07, 0.03]
+
+[time]
+end = 0.8
+
+[checkpoint]
+every = 0.4
+
+[output]
+series_every = 0.01
+"#;
+
+#[test]
+fn a_landing_grain_is_a_bounded_excursion_not_a_stop() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = common::write(dir.path(), "landing.toml", LANDING);
+    let runs = dir.path().join("runs");
+    let o = common::run(&job, &runs, &["--threads", "2"]);
+    let log = common::text(&o);
+    assert_eq!(common::code(&o), 0, "{log}");
+    assert!(
+        log.contains("inside the hard band") && log.contains("density excursions"),
+        "{log}"
+    );
+    // It landed: at rest on the floor at the end.
+    let series = lbdem::output::series::read_series(&runs.join("landing/series.csv")).unwrap();
+    let speed = series.column("max_speed").unwrap();
+    assert!(*speed.last().unwrap() < 1e-3, "{speed:?}");
+    assert!(speed.iter().any(|&v| v > 0.1), "never fell fast: {speed:?}");
+    assert_series_finite(&runs.join("landing"));
 }

@@ -660,6 +660,13 @@ fn run_locked(
         wall,
         model.speed_summary(steps, wall, &state)
     );
+    let g = state.guard_log();
+    if g.count > 0 {
+        info!(
+            "{name}: {} density excursions beyond max_density_deviation inside the hard band in this process, largest |rho - 1| {:.3}",
+            g.count, g.peak
+        );
+    }
     Ok(Outcome::Finished)
 }
 

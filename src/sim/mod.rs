@@ -11,12 +11,14 @@
 //! [`crate::checkpoint::state`].
 
 mod fork;
+mod guard;
 mod model;
 mod probe;
 mod protocol;
 mod state;
 mod step;
 
+pub use guard::{hard_limits, Excursion, GuardLog, EXCURSION_GUARD_EVERY};
 pub use model::{DemModel, DepositionModel, FluidModel, InsertionModel, Model};
 pub use probe::{read_probe, ProbeReading};
 pub use protocol::{PendingInsert, WAVE_SOLID_FRACTION};

@@ -94,6 +94,7 @@ pub struct State {
     pub(super) coupling: Coupling,
     pub(super) psm: PartialSolid,
     pub(super) stage_changed: bool,
+    pub(super) guard: super::guard::GuardLog,
 }
 
 /// Errors while building or restoring a state.
@@ -159,6 +160,7 @@ impl State {
             coupling: Coupling::new(),
             psm: PartialSolid::new(),
             stage_changed: false,
+            guard: Default::default(),
         }
     }
 
@@ -304,7 +306,9 @@ impl State {
     /// Full soundness check before anything is written: fluid guard and finite particles.
     pub fn check_sound(&self, model: &Model) -> Result<(), Unstable> {
         if let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) {
-            f.check_stability(&fm.params, &fm.limits)?;
+            // Before an output the hard band decides (a bounded squeeze is no reason to stop;
+            // `guard`).
+            f.check_stability(&fm.params, &super::guard::hard_limits(&fm.limits))?;
         }
         if let Some(d) = &self.dem {
             let p = &d.particles;

@@ -38,21 +38,21 @@ impl State {
                     );
                     dem.step(&dm.params, dm.substeps)?;
                     self.clock.step += 1;
-                    if self.clock.step.is_multiple_of(model.guard_every) {
-                        fluid.check_stability(&fm.params, &fm.limits)?;
+                    if self.guard_due(model) {
+                        self.guard_fluid(model)?;
                     }
                 }
             }
             (Some(fm), None) => {
-                let fluid = self
-                    .fluid
-                    .as_mut()
-                    .expect("fluid model without fluid state");
                 for _ in 0..n {
+                    let fluid = self
+                        .fluid
+                        .as_mut()
+                        .expect("fluid model without fluid state");
                     fluid.step(&fm.params, &mut self.psm);
                     self.clock.step += 1;
-                    if self.clock.step.is_multiple_of(model.guard_every) {
-                        fluid.check_stability(&fm.params, &fm.limits)?;
+                    if self.guard_due(model) {
+                        self.guard_fluid(model)?;
                     }
                 }
             }

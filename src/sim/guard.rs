@@ -1,0 +1,133 @@
+//! The fluid guard of a run: a hard band that stops the run, and a softer limit whose
+//! excursions are reported, so that a grain landing on a wall does not stop a sound run.
+//!
+//! A grain approaching a wall or another grain squeezes the fluid in the gap: the lubrication
+//! pressure 3 mu U R / h^2 is, in lattice units, a density deviation of about 9 nu u R / h^2,
+//! large when the gap h is one cell (`lbdem check` prints the estimate). Such a squeeze is
+//! bounded: it rises while the gap closes and decays once the grains meet. A numerical blow-up
+//! grows step after step without bound. The run therefore stops only when a density leaves the
+//! hard band [0.5, 2] (or the job's `max_density_deviation` band, if wider), a speed exceeds the
+//! Mach limit, or a value is not finite; the stability bench's guard uses that band and catches
+//! every blow-up of its maps before a non-finite value (docs/stability.md). A density beyond
+//! the job's `max_density_deviation` but inside the band is an excursion: logged (where, how
+//! large, how long), and while it lasts the guard looks every [`EXCURSION_GUARD_EVERY`] steps
+//! instead of every `guard_every`, as the stability bench does, so that a blow-up that starts
+//! as an excursion is caught within the band.
+//!
+//! The excursion bookkeeping is derived (not checkpointed): it changes what is logged and how
+//! often the guard looks, never a result.
+
+use super::model::Model;
+use super::state::{State, Unstable};
+use crate::lbm::StabilityLimits;
+
+/// Guard interval (steps) while an excursion lasts: the stability bench's.
+pub const EXCURSION_GUARD_EVERY: u64 = 10;
+
+/// Excursions logged one by one; later ones are counted.
+const EXCURSIONS_LOGGED: u64 = 5;
+
+/// An excursion of the density beyond the soft limit.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Excursion {
+    /// Step of the first check that saw it.
+    pub since_step: u64,
+    /// Largest |rho - 1| the checks saw.
+    pub peak: f64,
+}
+
+/// The guard's bookkeeping (derived scratch of a [`State`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GuardLog {
+    /// The excursion under way, if any.
+    pub current: Option<Excursion>,
+    /// Excursions seen in this process.
+    pub count: u64,
+    /// Largest |rho - 1| of any excursion.
+    pub peak: f64,
+}
+
+/// The hard band of a job: density in [0.5, 2] or the job's own band if wider, the job's speed.
+pub fn hard_limits(soft: &StabilityLimits) -> StabilityLimits {
+    let band = StabilityLimits::default();
+    StabilityLimits {
+        min_density: soft.min_density.min(band.min_density),
+        max_density: soft.max_density.max(band.max_density),
+        max_speed: soft.max_speed,
+    }
+}
+
+impl State {
+    /// The guard interval now: every `guard_every` steps, every [`EXCURSION_GUARD_EVERY`]
+    /// during an excursion.
+    pub(super) fn guard_due(&self, model: &Model) -> bool {
+        let every = if self.guard.current.is_some() {
+            EXCURSION_GUARD_EVERY
+        } else {
+            model.guard_every
+        };
+        self.clock.step.is_multiple_of(every)
+    }
+
+    /// Run the fluid guard: stop outside the hard band, log an excursion beyond the soft limit.
+    pub(super) fn guard_fluid(&mut self, model: &Model) -> Result<(), Unstable> {
+        let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) else {
+            return Ok(());
+        };
+        let step = self.clock.step;
+        match f.check_stability(&fm.params, &fm.limits) {
+            Ok(()) => {
+                if let Some(e) = self.guard.current.take() {
+                    if self.guard.count <= EXCURSIONS_LOGGED {
+                        tracing::info!(
+                            "fluid: the density excursion of steps {}-{step} is over (largest |rho - 1| {:.3})",
+                            e.since_step,
+                            e.peak
+                        );
+                    }
+                }
+                Ok(())
+            }
+            Err(soft) if soft.what == "density" => {
+                // Anything outside the hard band anywhere stops the run.
+                f.check_stability(&fm.params, &hard_limits(&fm.limits))?;
+                let dev = (soft.value - 1.0).abs();
+                self.guard.peak = self.guard.peak.max(dev);
+                match self.guard.current.as_mut() {
+                    Some(e) => e.peak = e.peak.max(dev),
+                    None => {
+                        self.guard.count += 1;
+                        self.guard.current = Some(Excursion {
+                            since_step: step,
+                            peak: dev,
+                        });
+                        if self.guard.count <= EXCURSIONS_LOGGED {
+                            tracing::warn!(
+                                "fluid: density {} in cell ({}, {}, {}) at step {step} is beyond max_density_deviation {:.3} but inside the hard band [{}, {}]: a bounded squeeze (a grain meeting a wall or a grain) continues, a blow-up is stopped at the band{}",
+                                soft.value,
+                                soft.cell[0],
+                                soft.cell[1],
+                                soft.cell[2],
+                                fm.limits.max_density - 1.0,
+                                hard_limits(&fm.limits).min_density,
+                                hard_limits(&fm.limits).max_density,
+                                if self.guard.count == EXCURSIONS_LOGGED {
+                                    "; further excursions are counted, not logged"
+                                } else {
+                                    ""
+                                }
+                            );
+                        }
+                    }
+                }
+                Ok(())
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// Excursions of the density beyond the soft limit in this process.
+    pub fn guard_log(&self) -> GuardLog {
+        self.guard
+    }
+}
