@@ -7,11 +7,10 @@
 use super::kernel::{self, Desc, Geom};
 use super::lattice::{CF, Q, W};
 use super::psm::PartialSolid;
-use super::{
-    Directions, FluidParams, Grid, Instability, LbmError, Precision, RawDistributions, RawOwned,
-    StabilityLimits,
-};
+use super::{Directions, FluidParams, Grid, LbmError, Precision, RawDistributions, RawOwned};
 use rayon::prelude::*;
+
+mod survey;
 
 #[derive(Clone)]
 enum Store {
@@ -181,9 +180,9 @@ impl Fluid {
     }
 
     /// [`Fluid::shifted_with`] for cell x of the row `desc` was made for: one add per
-    /// population in the row's bulk instead of `loc`'s division and per-axis tests. The guard
-    /// and the mass sum read the whole lattice every ~100 steps; through `loc` alone they
-    /// were 2.5 % of a quick collapse step.
+    /// population in the row's bulk instead of `loc`'s division and per-axis tests (the
+    /// field passes, and the guard's cell-by-cell test; the guard and mass pass itself reads
+    /// lane groups, `survey`).
     #[inline]
     fn shifted_in_row(
         &self,
@@ -254,13 +253,6 @@ impl Fluid {
                     }
                 }
             });
-    }
-
-    /// Sum of rho over the fluid cells, accumulated in f64 in a fixed order.
-    pub fn total_mass(&self) -> f64 {
-        self.reduce_rows(|g| g.iter().sum::<f64>() + 1.0)
-            .iter()
-            .sum()
     }
 
     /// Total momentum sum_i f_i c_i over the fluid cells (without the F/2 correction).
@@ -335,50 +327,6 @@ impl Fluid {
             sum / wsum
         } else {
             1.0
-        }
-    }
-
-    /// The stability guard: every population finite, density within the limits, speed below
-    /// the limit, in every fluid cell. Reports the first failing cell in index order, so the
-    /// answer does not depend on the thread count. Cost: one read pass over the lattice.
-    pub fn check_stability(
-        &self,
-        params: &FluidParams,
-        limits: &StabilityLimits,
-    ) -> Result<(), Instability> {
-        let geom = self.geom(Some(params));
-        let nx = self.grid.n[0];
-        let rows = self.grid.n[1] * self.grid.n[2];
-        let bad = (0..rows).into_par_iter().find_map_first(|row| {
-            let desc = self.row_reader(&geom, row);
-            for x in 0..nx {
-                let cell = row * nx + x;
-                if self.is_solid(cell) {
-                    continue;
-                }
-                let g = self.shifted_in_row(&geom, desc.as_ref(), cell, x);
-                if let Some(v) = g.iter().find(|v| !v.is_finite()) {
-                    return Some((cell, "non-finite distribution", *v));
-                }
-                let (rho, u) = moments(&g, params.body_force);
-                if !(limits.min_density..=limits.max_density).contains(&rho) {
-                    return Some((cell, "density", rho));
-                }
-                let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-                if speed > limits.max_speed {
-                    return Some((cell, "speed", speed));
-                }
-            }
-            None
-        });
-        match bad {
-            None => Ok(()),
-            Some((cell, what, value)) => Err(Instability {
-                step: self.steps,
-                cell: self.grid.coords(cell),
-                what: what.to_string(),
-                value,
-            }),
         }
     }
 

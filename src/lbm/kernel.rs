@@ -243,7 +243,7 @@ impl Geom<'_> {
     /// Odd-step locations of the x-end links of a bulk row: `[side][m]` for direction
     /// `X_DIRS[side][m]` of cell x = 0 (side 0) or x = nx - 1 (side 1). Same result as
     /// [`Geom::link`] for rows without obstacles, from the row descriptors.
-    fn edge_locs(&self, desc: &[Desc; Q], row: usize) -> [[(usize, f64); 5]; 2] {
+    pub(crate) fn edge_locs(&self, desc: &[Desc; Q], row: usize) -> [[(usize, f64); 5]; 2] {
         let nx = self.n[0];
         std::array::from_fn(|side| {
             let x = if side == 0 { 0 } else { nx - 1 };
@@ -287,6 +287,19 @@ impl Desc {
         (self.lo..self.hi)
             .contains(&x)
             .then(|| ((self.base as isize + self.shift) as usize + x, self.k))
+    }
+
+    /// Where element x = 0 of the row's run would be: element x of the bulk range is at
+    /// `start() + x`.
+    #[inline]
+    pub(crate) fn start(&self) -> usize {
+        (self.base as isize + self.shift) as usize
+    }
+
+    /// The moving-wall constant added to every element of the bulk range.
+    #[inline]
+    pub(crate) fn k(&self) -> f64 {
+        self.k
     }
 }
 
@@ -1084,7 +1097,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
 
 /// The directions that leave the row at x = 0 (c_x = +1, their source is at x = -1) and at
 /// x = nx - 1 (c_x = -1).
-const X_DIRS: [[usize; 5]; 2] = [[1, 7, 9, 11, 13], [2, 8, 10, 12, 14]];
+pub(crate) const X_DIRS: [[usize; 5]; 2] = [[1, 7, 9, 11, 13], [2, 8, 10, 12, 14]];
 
 /// The x-end cells (x = 0 with side 0, x = nx - 1 with side 1) in the chunk starting at x0.
 #[inline]
