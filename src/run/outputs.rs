@@ -115,8 +115,10 @@ impl Outputs {
         })
     }
 
-    /// Append one series row for the current state.
-    pub fn observe(&mut self, state: &State, model: &Model) -> Result<()> {
+    /// Append one series row for the current state. `fluid_mass` is the fluid's total mass of
+    /// this state when the caller has it from the guard's pass
+    /// ([`State::check_sound_and_mass`]); without it the mass is summed here.
+    pub fn observe(&mut self, state: &State, model: &Model, fluid_mass: Option<f64>) -> Result<()> {
         self.row.clear();
         self.row.push(state.clock.time_s());
         self.row.push(state.clock.step as f64);
@@ -157,7 +159,8 @@ impl Outputs {
                     .push(crate::lbm::excess_pressure_pa(rho, &fm.units));
             }
             let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
-            self.row.push((f.total_mass() - m0) / m0);
+            let m = fluid_mass.unwrap_or_else(|| f.total_mass());
+            self.row.push((m - m0) / m0);
         }
         if self.has_particles {
             self.row.push(max_x);

@@ -573,6 +573,19 @@ fn run_locked(
     let mut writer =
         crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)?;
     let sched = crate::run::schedule::Schedule::from_job(&job.spec, model);
+    // The guard runs before every series row (below); with rows at least as often as the
+    // periodic guard of `State::advance`, that guard would only read the lattice a second
+    // time at the steps both fall on.
+    let rows_guard;
+    let model = if sched.series_every <= model.guard_every {
+        rows_guard = Model {
+            guard_every: u64::MAX,
+            ..model.clone()
+        };
+        &rows_guard
+    } else {
+        model
+    };
     let until_step = until_s.map(|t| model.steps_for(t));
     let wall_start = Instant::now();
     let mut last_ckpt_wall = Instant::now();
@@ -584,9 +597,14 @@ fn run_locked(
         checkpoints: folder.checkpoints(),
     };
 
+    let mut times = LoopTimes::default();
+
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
-        writer.observe(&state, model)?;
+        let t = Instant::now();
+        writer.observe(&state, model, None)?;
+        times.rows += t.elapsed();
+        times.row_count += 1;
         if sched.vtk_every.is_some() {
             writer.vtk(&state, model)?;
         }
@@ -605,37 +623,50 @@ fn run_locked(
         // Advance in chunks so signals and the wall clock are checked often.
         let next = next_event_step(&state, model, &sched, &writer, until_step);
         let target = next.min(now + model.chunk_steps().max(1));
+        let t = Instant::now();
         state.advance(model, target - now).map_err(|e| {
             let e = unstable(e);
             error!("{e}");
             e
         })?;
+        times.stepping += t.elapsed();
         state.apply_stage_transitions(model, sched.settle_check_every);
         progress.update(&state, model);
 
         let step = state.clock.step;
         let series_due = sched.is_series_step(step) || state.stage_just_changed();
-        if series_due || sched.is_vtk_step(step) {
+        let vtk_due = sched.is_vtk_step(step);
+        let t = Instant::now();
+        let mut fluid_mass = None;
+        if series_due || vtk_due {
             // The guard runs before every output, not only every `guard_every` steps, so no
-            // non-finite or out-of-limit value reaches series.csv or a VTK file.
-            state.check_sound(model).map_err(|e| {
+            // non-finite or out-of-limit value reaches series.csv or a VTK file. Its pass
+            // over the lattice also gives the series row's fluid mass.
+            fluid_mass = state.check_sound_and_mass(model).map_err(|e| {
                 let e = unstable(e);
                 error!("{e}");
                 e
             })?;
         }
         if series_due {
-            writer.observe(&state, model)?;
+            writer.observe(&state, model, fluid_mass)?;
+            times.rows += t.elapsed();
+            times.row_count += 1;
         }
-        if sched.is_vtk_step(step) {
+        if vtk_due {
+            // The guard's time goes with the VTK frame when no row shares it.
+            let t = if series_due { Instant::now() } else { t };
             writer.vtk(&state, model)?;
+            times.vtk += t.elapsed();
         }
         writer.snapshot_if_due(&state, model)?;
         let wall_due = sched
             .every_wall
             .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
         if sched.is_checkpoint_step(step) || wall_due {
+            let t = Instant::now();
             write_checkpoint(&state, model, folder, job, &sched, false)?;
+            times.checkpoints += t.elapsed();
             last_ckpt_wall = Instant::now();
         }
         if let Some(reason) = stop_reason(ctx) {
@@ -648,8 +679,11 @@ fn run_locked(
         }
     }
     progress.finish();
+    let loop_wall = wall_start.elapsed();
+    let t = Instant::now();
     write_checkpoint(&state, model, folder, job, &sched, true)?;
     writer.finish(&state, model)?;
+    times.end = t.elapsed();
     let wall = wall_start.elapsed().as_secs_f64();
     let steps = state.clock.step - first_step;
     info!(
@@ -659,7 +693,41 @@ fn run_locked(
         wall,
         model.speed_summary(steps, wall, &state)
     );
+    info!("{name}: {}", times.summary(loop_wall, steps));
     Ok(Outcome::Finished)
+}
+
+/// Where the run loop's wall time went, for the summary at the end of a run: the time steps,
+/// the guard and series rows, VTK frames, checkpoints, the final checkpoint and plots, and the
+/// rest, the runner's own work between steps (schedule, progress, signals, clock).
+#[derive(Default)]
+struct LoopTimes {
+    stepping: Duration,
+    rows: Duration,
+    row_count: u64,
+    vtk: Duration,
+    checkpoints: Duration,
+    end: Duration,
+}
+
+impl LoopTimes {
+    fn summary(&self, loop_wall: Duration, steps: u64) -> String {
+        let s = |d: Duration| d.as_secs_f64();
+        let rest = loop_wall
+            .saturating_sub(self.stepping + self.rows + self.vtk + self.checkpoints)
+            .as_secs_f64();
+        format!(
+            "wall time: steps {:.2} s, guard and series rows {:.3} s ({} rows, {:.2} ms each), VTK {:.2} s, checkpoints {:.2} s, final checkpoint and plots {:.2} s, runner {:.2} us per step",
+            s(self.stepping),
+            s(self.rows),
+            self.row_count,
+            1e3 * s(self.rows) / self.row_count.max(1) as f64,
+            s(self.vtk),
+            s(self.checkpoints),
+            s(self.end),
+            1e6 * rest / steps.max(1) as f64,
+        )
+    }
 }
 
 /// Write a checkpoint (periodic or final) after checking the state is sound.

@@ -108,7 +108,8 @@ pub struct Model {
     pub end_step: u64,
     /// Deposition stages, if this is a deposition.
     pub deposition: Option<DepositionModel>,
-    /// Steps between stability checks of the fluid.
+    /// Steps between stability checks of the fluid inside [`State::advance`] (`u64::MAX`:
+    /// none; the runner sets that when its guard before every series row comes as often).
     pub guard_every: u64,
     /// Insertion of a fresh scene (None for forks and scenes without insertion).
     pub insertion: Option<InsertionModel>,

@@ -303,8 +303,16 @@ impl State {
 
     /// Full soundness check before anything is written: fluid guard and finite particles.
     pub fn check_sound(&self, model: &Model) -> Result<(), Unstable> {
+        self.check_sound_and_mass(model).map(|_| ())
+    }
+
+    /// [`State::check_sound`], and the fluid's total mass ([`crate::lbm::Fluid::total_mass`],
+    /// bitwise) from the guard's own pass over the lattice: a series row then reads the
+    /// lattice once, not twice. None without a fluid.
+    pub fn check_sound_and_mass(&self, model: &Model) -> Result<Option<f64>, Unstable> {
+        let mut mass = None;
         if let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) {
-            f.check_stability(&fm.params, &fm.limits)?;
+            mass = Some(f.check_stability_and_mass(&fm.params, &fm.limits)?);
         }
         if let Some(d) = &self.dem {
             let p = &d.particles;
@@ -314,6 +322,6 @@ impl State {
                 return Err(Unstable::NonFiniteParticle { id: p.id[k] });
             }
         }
-        Ok(())
+        Ok(mass)
     }
 }
