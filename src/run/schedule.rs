@@ -26,6 +26,14 @@ pub struct Schedule {
     pub settle_check_every: u64,
 }
 
+/// The fewest steps between series rows when the job does not set `series_every`.
+///
+/// Why: with a fluid a row costs about one step (the guard and mass pass reads the whole
+/// lattice; docs/lbm-performance.md, "Observers"), so the default of end / 500 would put a
+/// row at every step or two of a job shorter than a few thousand steps and make the rows
+/// most of its run time. Ten steps keep them near a tenth at most.
+pub const DEFAULT_MIN_SERIES_STEPS: u64 = 10;
+
 /// Interval in seconds -> steps (at least 1).
 pub fn steps_of(every_s: f64, dt_s: f64) -> u64 {
     ((every_s / dt_s).round() as u64).max(1)
@@ -68,8 +76,14 @@ impl Schedule {
     pub fn from_job(spec: &crate::job::spec::JobSpec, model: &crate::sim::Model) -> Self {
         let dt = model.dt_s;
         let end_s = model.end_step as f64 * dt;
-        // Without `series_every`, about 500 rows over the run.
-        let series_every = steps_of(spec.output.series_every.unwrap_or(end_s / 500.0), dt);
+        // Without `series_every`, at most about 500 rows over the run, and no closer than
+        // DEFAULT_MIN_SERIES_STEPS (or the whole run, if shorter).
+        let series_every = match spec.output.series_every {
+            Some(every) => steps_of(every, dt),
+            None => {
+                steps_of(end_s / 500.0, dt).max(DEFAULT_MIN_SERIES_STEPS.min(model.end_step.max(1)))
+            }
+        };
         Schedule {
             series_every,
             vtk_every: spec.output.vtk_every.map(|v| steps_of(v, dt)),
