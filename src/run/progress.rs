@@ -25,7 +25,13 @@ pub struct Progress {
     start_step: u64,
     last_line: Instant,
     every: Duration,
+    last_bar: Instant,
 }
+
+/// How often the terminal bar's message is formatted anew. Why: the runner reports after
+/// every fluid step; formatting the speeds each time cost more than the rest of its work
+/// between steps, and a terminal does not show more than a few updates a second anyway.
+const BAR_EVERY: Duration = Duration::from_millis(200);
 
 impl Progress {
     /// Start reporting; `end_step` is the job's last step (an estimate for depositions).
@@ -52,20 +58,34 @@ impl Progress {
             start_step: step,
             last_line: Instant::now(),
             every: Duration::from_secs(30),
+            last_bar: Instant::now()
+                .checked_sub(BAR_EVERY)
+                .unwrap_or_else(Instant::now),
         }
     }
 
     /// Report the state after a chunk of steps.
     pub fn update(&mut self, state: &State, model: &Model) {
         let step = state.clock.step;
+        let due = if self.bar.is_some() {
+            self.last_bar.elapsed() >= BAR_EVERY
+        } else {
+            self.last_line.elapsed() >= self.every
+        };
+        if let Some(b) = &self.bar {
+            b.set_position(step.min(self.end_step));
+        }
+        if !due {
+            return;
+        }
         let wall = self.start.elapsed().as_secs_f64().max(1e-9);
         let done = step.saturating_sub(self.start_step);
         let speeds = model.speed_summary(done, wall, state);
         let msg = format!("t = {:.4} s, {speeds}", state.clock.time_s());
         if let Some(b) = &self.bar {
-            b.set_position(step.min(self.end_step));
+            self.last_bar = Instant::now();
             b.set_message(msg);
-        } else if self.last_line.elapsed() >= self.every {
+        } else {
             self.last_line = Instant::now();
             let frac = step as f64 / self.end_step.max(1) as f64;
             let eta = if done > 0 {
