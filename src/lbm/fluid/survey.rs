@@ -132,8 +132,12 @@ fn moments_of<const N: usize, const SCREEN: bool>(
 
 /// drho of the L cells from x0 of a row whose direction-i run starts at `run[i]`, and (with
 /// `SCREEN`) whether any of them fails the screen.
+///
+/// # Safety
+/// `run[i] + x0 + L <= data.len()` for every i (checked once per row by the caller: with 19
+/// bounds checks per group LLVM staged all 19 lane groups on the stack before using them).
 #[inline(always)]
-fn group<T: Real, const SCREEN: bool>(
+unsafe fn group<T: Real, const SCREEN: bool>(
     data: &[T],
     run: &[usize; Q],
     x0: usize,
@@ -149,9 +153,9 @@ fn group<T: Real, const SCREEN: bool>(
                 data.as_ptr().wrapping_add(at + PREFETCH_AHEAD) as *const i8,
             )
         };
-        let s: &[T; L] = data[at..at + L]
-            .try_into()
-            .expect("a lane group of the run");
+        debug_assert!(at + L <= data.len());
+        // SAFETY: within `data` (the caller's guarantee).
+        let s = unsafe { &*(data.as_ptr().add(at) as *const [T; L]) };
         std::array::from_fn(|l| s[l].to_f64())
     });
     let mut bad = false;
@@ -323,12 +327,16 @@ impl Fluid {
         let mut suspect = end(0, 0, &mut acc);
         // Cells 1..nx - 1: every direction's run is contiguous there.
         let bulk_end = nx - 1;
+        assert!(run.iter().all(|&r| r + bulk_end <= data.len()));
         let mut x0 = 1;
         while x0 + L <= bulk_end {
-            let (d, bad) = if plain {
-                group::<T, true>(data, &run, x0, &screen)
-            } else {
-                group::<T, false>(data, &run, x0, &screen)
+            // SAFETY: run[i] + x0 + L <= run[i] + nx - 1 <= data.len() (the assert above).
+            let (d, bad) = unsafe {
+                if plain {
+                    group::<T, true>(data, &run, x0, &screen)
+                } else {
+                    group::<T, false>(data, &run, x0, &screen)
+                }
             };
             for l in 0..L {
                 acc[l] += d[l];
@@ -339,10 +347,13 @@ impl Fluid {
         if x0 < bulk_end {
             // One more group, ending at x = nx - 2; its lanes before x0 are summed already.
             let s = bulk_end - L;
-            let (d, bad) = if plain {
-                group::<T, true>(data, &run, s, &screen)
-            } else {
-                group::<T, false>(data, &run, s, &screen)
+            // SAFETY: as above (s + L = nx - 1).
+            let (d, bad) = unsafe {
+                if plain {
+                    group::<T, true>(data, &run, s, &screen)
+                } else {
+                    group::<T, false>(data, &run, s, &screen)
+                }
             };
             for l in x0 - s..L {
                 acc[(s + l + L - 1) % L] += d[l];
