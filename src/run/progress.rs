@@ -29,8 +29,9 @@ pub struct Progress {
 }
 
 /// How often the terminal bar's message is formatted anew. Why: the runner reports after
-/// every fluid step; formatting the speeds each time cost more than the rest of its work
-/// between steps, and a terminal does not show more than a few updates a second anyway.
+/// every fluid step, and formatting the speeds each time was most of its own time between
+/// steps (1.0-1.45 us per step against 0.21 us without, a 16^3 fluid job on the 2-core Zen 3;
+/// docs/lbm-performance.md, "Observers"); a terminal shows a few updates a second at most.
 const BAR_EVERY: Duration = Duration::from_millis(200);
 
 impl Progress {
