@@ -83,6 +83,34 @@ fn thread_count_does_not_change_the_state() {
     assert_eq!(f1, f2);
 }
 
+/// series.csv of a fluid job, mass drift included, is byte for byte the same at 1 and 2 threads.
+#[test]
+fn thread_count_does_not_change_the_series() {
+    let series = |threads: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let job = write(
+            dir.path(),
+            "job.toml",
+            &fluid_job("fluid-series", 0.02, 0.001),
+        );
+        let runs = dir.path().join("runs");
+        let o = run(&job, &runs, &["--threads", threads]);
+        assert_eq!(code(&o), 0, "{}", text(&o));
+        std::fs::read_to_string(runs.join("fluid-series").join("series.csv")).unwrap()
+    };
+    let one = series("1");
+    assert_eq!(one, series("2"));
+    let mut lines = one.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|&c| c == "mass_drift").unwrap();
+    let drift: Vec<f64> = lines
+        .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+        .collect();
+    assert!(drift.len() > 10, "{drift:?}");
+    // The f32 channel's drift is round-off, but not zero: the column is a real sum.
+    assert!(drift.iter().any(|&d| d != 0.0), "{drift:?}");
+}
+
 #[test]
 fn fluid_until_and_resume_is_bitwise() {
     let job_text = fluid_job("fluid-until", 0.03, 0.005);
