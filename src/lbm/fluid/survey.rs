@@ -691,4 +691,87 @@ mod tests {
             }
         }
     }
+
+    /// The pass against a step and against a plain sum of the lattice (the read floor), on
+    /// the periodic 128^3 f32 lattice of `lbdem bench lbm` with 2 threads: medians of 9, each
+    /// round a step, the mass, the guard with the mass, and the plain sum in turn
+    /// (docs/lbm-performance.md, "Observers"). `N=64` for another cube.
+    #[test]
+    #[ignore]
+    fn pass_timing() {
+        let n = std::env::var("N")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(128);
+        let grid = Grid {
+            n: [n, n, n],
+            periodic: [true; 3],
+        };
+        let mut f = Fluid::new(grid, Precision::F32).unwrap();
+        let k = 2.0 * std::f64::consts::PI / n as f64;
+        f.set_equilibrium(|[x, y, _]| {
+            (
+                1.0,
+                [
+                    0.02 * (k * (y as f64 + 0.5)).sin(),
+                    0.02 * (k * (x as f64 + 0.5)).cos(),
+                    0.0,
+                ],
+            )
+        });
+        let p = FluidParams::bgk(0.6);
+        let mut psm = PartialSolid::new();
+        let limits = StabilityLimits::default();
+        // Every stored value in f64, 16 lanes, one contiguous block per task.
+        let plain = |f: &Fluid| -> f64 {
+            let Store::F32(d) = &f.store else {
+                unreachable!()
+            };
+            let parts: Vec<f64> = d
+                .par_chunks(1 << 14)
+                .map(|c| {
+                    let mut a = [0.0f64; 16];
+                    for g in c.chunks_exact(16) {
+                        for l in 0..16 {
+                            a[l] += g[l] as f64;
+                        }
+                    }
+                    a.iter().sum()
+                })
+                .collect();
+            parts.iter().sum()
+        };
+        let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            for _ in 0..3 {
+                f.step(&p, &mut psm);
+            }
+            let mut t: [Vec<f64>; 4] = Default::default();
+            for _ in 0..9 {
+                let a = std::time::Instant::now();
+                f.step(&p, &mut psm);
+                t[0].push(ms(a));
+                let a = std::time::Instant::now();
+                std::hint::black_box(f.total_mass());
+                t[1].push(ms(a));
+                let a = std::time::Instant::now();
+                std::hint::black_box(f.check_stability_and_mass(&p, &limits).unwrap());
+                t[2].push(ms(a));
+                let a = std::time::Instant::now();
+                std::hint::black_box(plain(&f));
+                t[3].push(ms(a));
+            }
+            for v in &mut t {
+                v.sort_by(f64::total_cmp);
+            }
+            println!(
+                "{n}^3 f32, 2 threads, median ms: step {:.2}, mass {:.2}, guard and mass {:.2}, plain sum {:.2}",
+                t[0][4], t[1][4], t[2][4], t[3][4]
+            );
+        });
+    }
 }
