@@ -643,7 +643,7 @@ fn run_locked(
             // The guard runs before every output, not only every `guard_every` steps, so no
             // non-finite or out-of-limit value reaches series.csv or a VTK file. Its pass
             // over the lattice also gives the series row's fluid mass.
-            fluid_mass = state.check_sound_and_mass(model).map_err(|e| {
+            fluid_mass = state.guard_before_output(model).map_err(|e| {
                 let e = unstable(e);
                 error!("{e}");
                 e

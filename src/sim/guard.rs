@@ -74,55 +74,88 @@ impl State {
         let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) else {
             return Ok(());
         };
-        let step = self.clock.step;
         match f.check_stability(&fm.params, &fm.limits) {
             Ok(()) => {
-                if let Some(e) = self.guard.current.take() {
-                    if self.guard.count <= EXCURSIONS_LOGGED {
-                        tracing::info!(
-                            "fluid: the density excursion of steps {}-{step} is over (largest |rho - 1| {:.3})",
-                            e.since_step,
-                            e.peak
-                        );
-                    }
-                }
+                self.end_excursion();
                 Ok(())
             }
             Err(soft) if soft.what == "density" => {
                 // Anything outside the hard band anywhere stops the run.
                 f.check_stability(&fm.params, &hard_limits(&fm.limits))?;
-                let dev = (soft.value - 1.0).abs();
-                self.guard.peak = self.guard.peak.max(dev);
-                match self.guard.current.as_mut() {
-                    Some(e) => e.peak = e.peak.max(dev),
-                    None => {
-                        self.guard.count += 1;
-                        self.guard.current = Some(Excursion {
-                            since_step: step,
-                            peak: dev,
-                        });
-                        if self.guard.count <= EXCURSIONS_LOGGED {
-                            tracing::warn!(
-                                "fluid: density {} in cell ({}, {}, {}) at step {step} is beyond max_density_deviation {:.3} but inside the hard band [{}, {}]: a bounded squeeze (a grain meeting a wall or a grain) continues, a blow-up is stopped at the band{}",
-                                soft.value,
-                                soft.cell[0],
-                                soft.cell[1],
-                                soft.cell[2],
-                                fm.limits.max_density - 1.0,
-                                hard_limits(&fm.limits).min_density,
-                                hard_limits(&fm.limits).max_density,
-                                if self.guard.count == EXCURSIONS_LOGGED {
-                                    "; further excursions are counted, not logged"
-                                } else {
-                                    ""
-                                }
-                            );
-                        }
-                    }
-                }
+                self.note_excursion(model, &soft);
                 Ok(())
             }
             Err(e) => Err(e.into()),
+        }
+    }
+
+    /// The guard before an output (every population finite, the hard band, the speed limit,
+    /// finite particles), with the excursion bookkeeping of [`State::guard_fluid`], and the
+    /// fluid's total mass from the same pass (None without a fluid).
+    pub fn guard_before_output(&mut self, model: &Model) -> Result<Option<f64>, Unstable> {
+        let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) else {
+            self.check_particles()?;
+            return Ok(None);
+        };
+        match f.check_stability_and_mass(&fm.params, &fm.limits) {
+            Ok(mass) => {
+                self.check_particles()?;
+                self.end_excursion();
+                Ok(Some(mass))
+            }
+            Err(soft) if soft.what == "density" => {
+                let mass = self.check_sound_and_mass(model)?;
+                self.note_excursion(model, &soft);
+                Ok(mass)
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    fn end_excursion(&mut self) {
+        if let Some(e) = self.guard.current.take() {
+            if self.guard.count <= EXCURSIONS_LOGGED {
+                tracing::info!(
+                    "fluid: the density excursion of steps {}-{} is over (largest |rho - 1| {:.3})",
+                    e.since_step,
+                    self.clock.step,
+                    e.peak
+                );
+            }
+        }
+    }
+
+    fn note_excursion(&mut self, model: &Model, soft: &crate::lbm::Instability) {
+        let Some(fm) = &model.fluid else { return };
+        let step = self.clock.step;
+        let dev = (soft.value - 1.0).abs();
+        self.guard.peak = self.guard.peak.max(dev);
+        if let Some(e) = self.guard.current.as_mut() {
+            e.peak = e.peak.max(dev);
+            return;
+        }
+        self.guard.count += 1;
+        self.guard.current = Some(Excursion {
+            since_step: step,
+            peak: dev,
+        });
+        if self.guard.count <= EXCURSIONS_LOGGED {
+            let hard = hard_limits(&fm.limits);
+            tracing::warn!(
+                "fluid: density {} in cell ({}, {}, {}) at step {step} is beyond max_density_deviation {:.3} but inside the hard band [{}, {}]: a bounded squeeze (a grain meeting a wall or a grain) continues, a blow-up is stopped at the band{}",
+                soft.value,
+                soft.cell[0],
+                soft.cell[1],
+                soft.cell[2],
+                fm.limits.max_density - 1.0,
+                hard.min_density,
+                hard.max_density,
+                if self.guard.count == EXCURSIONS_LOGGED {
+                    "; further excursions are counted, not logged"
+                } else {
+                    ""
+                }
+            );
         }
     }
 

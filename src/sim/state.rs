@@ -320,6 +320,12 @@ impl State {
                 f.check_stability_and_mass(&fm.params, &super::guard::hard_limits(&fm.limits))?,
             );
         }
+        self.check_particles()?;
+        Ok(mass)
+    }
+
+    /// Every particle's position and velocity finite.
+    pub(super) fn check_particles(&self) -> Result<(), Unstable> {
         if let Some(d) = &self.dem {
             let p = &d.particles;
             if let Some(k) = (0..p.len()).find(|&k| {
@@ -328,6 +334,6 @@ impl State {
                 return Err(Unstable::NonFiniteParticle { id: p.id[k] });
             }
         }
-        Ok(mass)
+        Ok(())
     }
 }
