@@ -11,21 +11,11 @@ impl State {
             (Some(fm), Some(dm)) => {
                 for _ in 0..n {
                     self.apply_wall_removals(model);
+                    self.refresh_covered_cells(model);
                     let (Some(fluid), Some(dem)) = (self.fluid.as_mut(), self.dem.as_mut()) else {
                         break;
                     };
                     let p = &mut dem.particles;
-                    self.coupling.build(
-                        fm.grid.n,
-                        fm.grid.periodic,
-                        &fm.units,
-                        &fm.coupling,
-                        &p.pos,
-                        &p.vel,
-                        &p.omega,
-                        &p.radius,
-                        &mut self.psm,
-                    );
                     fluid.step(&fm.params, &mut self.psm);
                     self.coupling.forces(
                         &self.psm,
@@ -74,10 +64,9 @@ impl State {
         Ok(())
     }
 
-    /// Build the covered-cell set from the particles as they are now, as the next coupled step
-    /// would. The set is derived, not state: a step rebuilds it first thing, so this changes no
-    /// result; it lets the probes of a run's first row (before any step) tell fluid nodes from
-    /// covered ones.
+    /// Build the covered-cell set from the particles as they are now: the first part of a
+    /// coupled step. The set is derived, not state; a run also builds it before its first row,
+    /// so that the probes of a row before any step tell fluid nodes from covered ones.
     pub fn refresh_covered_cells(&mut self, model: &Model) {
         let (Some(fm), Some(dem)) = (&model.fluid, self.dem.as_ref()) else {
             return;
