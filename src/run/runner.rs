@@ -606,7 +606,9 @@ fn run_locked(
         times.rows += t.elapsed();
         times.row_count += 1;
         if sched.vtk_every.is_some() {
+            let t = Instant::now();
             writer.vtk(&state, model)?;
+            times.vtk += t.elapsed();
         }
     }
 
@@ -659,7 +661,9 @@ fn run_locked(
             writer.vtk(&state, model)?;
             times.vtk += t.elapsed();
         }
+        let t = Instant::now();
         writer.snapshot_if_due(&state, model)?;
+        times.snapshots += t.elapsed();
         let wall_due = sched
             .every_wall
             .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
@@ -698,14 +702,16 @@ fn run_locked(
 }
 
 /// Where the run loop's wall time went, for the summary at the end of a run: the time steps,
-/// the guard and series rows, VTK frames, checkpoints, the final checkpoint and plots, and the
-/// rest, the runner's own work between steps (schedule, progress, signals, clock).
+/// the guard and series rows, VTK frames, Fig. 2 snapshots, checkpoints, the final checkpoint
+/// and plots, and the rest, the runner's own work between steps (schedule, progress, signals,
+/// clock).
 #[derive(Default)]
 struct LoopTimes {
     stepping: Duration,
     rows: Duration,
     row_count: u64,
     vtk: Duration,
+    snapshots: Duration,
     checkpoints: Duration,
     end: Duration,
 }
@@ -714,15 +720,18 @@ impl LoopTimes {
     fn summary(&self, loop_wall: Duration, steps: u64) -> String {
         let s = |d: Duration| d.as_secs_f64();
         let rest = loop_wall
-            .saturating_sub(self.stepping + self.rows + self.vtk + self.checkpoints)
+            .saturating_sub(
+                self.stepping + self.rows + self.vtk + self.snapshots + self.checkpoints,
+            )
             .as_secs_f64();
         format!(
-            "wall time: steps {:.2} s, guard and series rows {:.3} s ({} rows, {:.2} ms each), VTK {:.2} s, checkpoints {:.2} s, final checkpoint and plots {:.2} s, runner {:.2} us per step",
+            "wall time: steps {:.2} s, guard and series rows {:.3} s ({} rows, {:.2} ms each), VTK {:.2} s, snapshots {:.2} s, checkpoints {:.2} s, final checkpoint and plots {:.2} s, runner {:.2} us per step",
             s(self.stepping),
             s(self.rows),
             self.row_count,
             1e3 * s(self.rows) / self.row_count.max(1) as f64,
             s(self.vtk),
+            s(self.snapshots),
             s(self.checkpoints),
             s(self.end),
             1e6 * rest / steps.max(1) as f64,

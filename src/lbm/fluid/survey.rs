@@ -3,9 +3,10 @@
 //!
 //! Why one pass for both: a series row needs the guard (no non-finite or out-of-limit state
 //! reaches series.csv; docs/stability.md, "The guards in a run") and the mass drift, and each
-//! reads every stored population, 76 bytes per f32 cell, half of what a step moves. Through
-//! [`Geom::loc`] and the per-cell row reader the two took about 17 steps' time per series row
-//! of a 128^3 lattice; here each row's 19 runs are read as lane groups of [`L`] cells.
+//! reads every stored population, 76 bytes per f32 cell, half of what a step moves. Cell by
+//! cell through the row reader the two took 11-26 steps' time per series row of a 128^3
+//! lattice; here each row's 19 runs are read as lane groups of [`L`] cells, and the pass takes
+//! about three quarters of a step.
 //!
 //! Nothing depends on the thread count or the SIMD level. A cell's density deviation is
 //! drho = sum_i g_i in direction order (g_i the stored, shifted population), as `moments`
