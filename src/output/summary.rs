@@ -303,17 +303,23 @@ pub struct CollapseSeries<'a> {
 pub const SNAPSHOT_TIMES_S: [f64; 5] = [0.08, 0.224, 0.384, 0.624, 1.904];
 
 /// `values` at `t` when the series reaches that time (NaN samples skipped).
+/// The samples whose value is finite (a probe with no fluid node writes NaN), as (times,
+/// values).
+fn finite_samples(time_s: &[f64], values: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    time_s
+        .iter()
+        .zip(values)
+        .filter(|(_, v)| v.is_finite())
+        .map(|(t, v)| (*t, *v))
+        .unzip()
+}
+
 fn at_time(time_s: &[f64], values: &[f64], t: f64) -> Option<f64> {
     let end = *time_s.last()?;
     if t > end + 1e-9 || time_s.len() != values.len() {
         return None;
     }
-    let (ts, vs): (Vec<f64>, Vec<f64>) = time_s
-        .iter()
-        .zip(values)
-        .filter(|(_, v)| v.is_finite())
-        .map(|(t, v)| (*t, *v))
-        .unzip();
+    let (ts, vs) = finite_samples(time_s, values);
     (!ts.is_empty()).then(|| interp(&ts, &vs, t))
 }
 
@@ -326,14 +332,7 @@ pub fn summarize(
 ) -> CollapseSummary {
     let end = final_value(s.time_s);
     let baseline = s.runout.first().copied().unwrap_or(f64::NAN);
-    let finite = |v: &[f64]| -> (Vec<f64>, Vec<f64>) {
-        s.time_s
-            .iter()
-            .zip(v)
-            .filter(|(_, x)| x.is_finite())
-            .map(|(t, x)| (*t, *x))
-            .unzip()
-    };
+    let finite = |v: &[f64]| finite_samples(s.time_s, v);
     let (early, late) = match s.pore_pressure_pa {
         Some(p) => {
             let (t, v) = finite(p);

@@ -163,14 +163,13 @@ impl Outputs {
         }
         let mut reference = f64::NAN;
         if let Some(f) = &state.fluid {
-            state.probe_pressures(model, &mut self.probe);
+            reference = state.probe_pressures(model, &mut self.probe);
             for &(p, _) in &self.probe {
                 self.row.push(p);
             }
             let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
             let m = fluid_mass.unwrap_or_else(|| f.total_mass());
             self.row.push((m - m0) / m0);
-            reference = state.reference_pressure_pa(model);
         }
         if self.has_particles {
             self.row.extend_from_slice(&grains);

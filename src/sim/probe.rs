@@ -92,11 +92,12 @@ pub fn read_probe(
 
 impl State {
     /// Excess pore pressure (Pa) at every probe of the job, each against the reference probe,
-    /// and each probe's covered share; empty without a fluid.
-    pub fn probe_pressures(&self, model: &Model, out: &mut Vec<(f64, f64)>) {
+    /// and each probe's covered share, into `out` (empty without a fluid). Returns the reference
+    /// probe's own pressure (Pa) against the lattice's rest density 1 (NaN without a fluid).
+    pub fn probe_pressures(&self, model: &Model, out: &mut Vec<(f64, f64)>) -> f64 {
         out.clear();
         let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) else {
-            return;
+            return f64::NAN;
         };
         let psm = &self.psm;
         let reference = read_probe(f, psm, fm.reference_probe_lattice, fm.probe_search_cells);
@@ -106,19 +107,6 @@ impl State {
             let p = crate::lbm::excess_pressure_pa(r.density, &fm.units);
             out.push((p - p_ref, r.covered_share));
         }
-    }
-
-    /// Pressure (Pa) at the reference probe against the lattice's rest density 1.
-    pub fn reference_pressure_pa(&self, model: &Model) -> f64 {
-        let (Some(f), Some(fm)) = (&self.fluid, &model.fluid) else {
-            return f64::NAN;
-        };
-        let r = read_probe(
-            f,
-            &self.psm,
-            fm.reference_probe_lattice,
-            fm.probe_search_cells,
-        );
-        crate::lbm::excess_pressure_pa(r.density, &fm.units)
+        p_ref
     }
 }
