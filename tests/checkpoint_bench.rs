@@ -1,56 +1,55 @@
-//! Checkpoint benchmark: the byte shuffle must pay on lattice-like data, and the bench's
-//! read-back check must hold. `cargo test --release --test checkpoint_bench -- --ignored
-//! --nocapture` runs the full-size measurement and prints the numbers.
+//! Checkpoint benchmark: its read-back check holds for every setting, and on lattice-like
+//! data the filters pay in the order the settings promise (plain > byte shuffle > lattice
+//! prediction in size for smooth fields; the "small" setting no larger than the "fast" one).
+//! `lbdem bench checkpoint` runs the full-size measurement.
 
-use lbdem::bench::checkpoint::{self as bench, BenchArray};
+use lbdem::bench::checkpoint::{self as bench, BenchArray, BenchSetting, SETTINGS};
 use lbdem::testing::fluid;
 
-fn measure(n: [usize; 3], repeats: usize, threads: u32, level: i32) {
+#[test]
+fn filters_pay_in_order_on_a_small_lattice() {
     let dir = tempfile::tempdir().unwrap();
+    let n = [24, 16, 12];
+    let plain = BenchSetting {
+        name: "plain",
+        zstd_level: 1,
+        filters: false,
+        lattice: false,
+    };
     for (label, f64s) in [
         ("at rest", fluid::fluid_at_rest(n, 1)),
         ("in motion", fluid::fluid_in_motion(n, 2)),
     ] {
         let f32s = fluid::to_f32(&f64s);
-        for (precision, arrays) in [
-            ("f32", vec![("f", BenchArray::F32(&f32s))]),
-            ("f64", vec![("f", BenchArray::F64(&f64s))]),
-        ] {
-            let r = bench::run(dir.path(), &arrays, level, threads, repeats).unwrap();
-            println!(
-                "fluid {label}, {precision}, grid {n:?}, zstd {level}, {threads} threads:\n{}",
-                bench::format_results(&r)
-            );
-            let (plain, shuffled) = (r[0], r[1]);
-            assert!(!plain.shuffle && shuffled.shuffle);
-            assert_eq!(plain.raw_bytes, shuffled.raw_bytes);
-            // The shuffle groups the slowly varying exponent bytes; it must compress better.
-            assert!(
-                shuffled.ratio > plain.ratio,
-                "{label} {precision}: shuffled {:.3} vs plain {:.3}",
-                shuffled.ratio,
-                plain.ratio
-            );
-            assert!(
-                shuffled.ratio > 1.05,
-                "{label} {precision}: {:.3}",
-                shuffled.ratio
-            );
+        let arrays = [("f", BenchArray::F32Lattice(&f32s, n))];
+        let mut settings = vec![plain];
+        settings.extend_from_slice(&SETTINGS);
+        let r = bench::run(dir.path(), &arrays, &settings, &[1, 2], 1).unwrap();
+        println!("fluid {label}:\n{}", bench::format_results(&r));
+        let size = |name: &str| {
+            r.iter()
+                .filter(|x| x.setting.name == name)
+                .map(|x| x.stored_bytes)
+                .collect::<Vec<_>>()
+        };
+        for name in settings.iter().map(|s| s.name) {
+            let s = size(name);
+            // The same bytes at 1 and 2 threads.
+            assert_eq!(s[0], s[1], "{label}, {name}");
         }
-    }
-}
-
-#[test]
-fn shuffle_pays_on_small_lattice() {
-    measure([24, 16, 12], 1, 1, 3);
-}
-
-#[test]
-#[ignore = "full-size measurement; run with --ignored --nocapture"]
-fn full_size_measurement() {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get() as u32);
-    // 128 x 64 x 32 cells x 19 directions: 19.9 MB in f32, 39.8 MB in f64.
-    for (t, level) in [(1, 3), (threads, 3), (threads, 1), (threads, -3)] {
-        measure([128, 64, 32], 3, t, level);
+        let (p, sh, small, fast) = (
+            size("plain")[0],
+            size(SETTINGS[0].name)[0],
+            size(SETTINGS[2].name)[0],
+            size(SETTINGS[3].name)[0],
+        );
+        assert!(sh < p, "{label}: shuffle {sh} vs plain {p}");
+        // The predictor needs fields that vary smoothly from cell to cell: on the synthetic
+        // fluid at rest (a density perturbation drawn independently per cell) it amplifies
+        // the noise and the byte shuffle alone is smaller.
+        if label == "in motion" {
+            assert!(small < sh, "{label}: lattice {small} vs shuffle {sh}");
+        }
+        assert!(small <= fast, "{label}: small {small} vs fast {fast}");
     }
 }

@@ -2,8 +2,8 @@
 //! atomic writes and failed writes.
 
 use lbdem::checkpoint::{
-    Checkpoint, CheckpointError, CheckpointWriter, Header, Lineage, SectionKind, WriteOptions,
-    FORMAT_VERSION,
+    Checkpoint, CheckpointError, CheckpointWriter, Filter, Header, Lineage, SectionKind, Setting,
+    WriteOptions, FORMAT_VERSION,
 };
 use lbdem::testing::fluid as bench;
 use rand::{Rng, SeedableRng};
@@ -136,7 +136,7 @@ fn round_trip_bitwise_with_and_without_shuffle() {
             let opts = WriteOptions {
                 zstd_level: 3,
                 threads,
-                shuffle,
+                filters: shuffle,
             };
             let stats = write_sample(&path, 5000, &opts);
             let c = Checkpoint::open(&path).unwrap();
@@ -149,7 +149,12 @@ fn round_trip_bitwise_with_and_without_shuffle() {
             );
             let f = c.sections().iter().find(|s| s.name == "lbm.f").unwrap();
             assert_eq!(f.kind, SectionKind::F32);
-            assert_eq!(f.shuffled, shuffle);
+            let expect = if shuffle {
+                Filter::Shuffle
+            } else {
+                Filter::None
+            };
+            assert_eq!(f.filter, expect);
             assert_eq!(f.raw_bytes, 4 * 5005);
             assert_eq!(c.header().extra("grid"), Some("40x30x8"));
         }
@@ -184,7 +189,7 @@ fn multi_frame_sections_round_trip_and_bytes_do_not_depend_on_threads() {
         let opts = WriteOptions {
             zstd_level: 3,
             threads,
-            shuffle: true,
+            filters: true,
         };
         pool.install(|| w.write_atomic(&path, &opts)).unwrap();
         let c = Checkpoint::open(&path).unwrap();
@@ -276,7 +281,11 @@ fn wrong_magic_and_newer_version_are_clear_errors() {
         }
         other => panic!("expected UnsupportedVersion, got {other}"),
     }
-    assert!(e.to_string().contains("format version 2"), "{e}");
+    assert!(
+        e.to_string()
+            .contains(&format!("format version {}", FORMAT_VERSION + 1)),
+        "{e}"
+    );
 }
 
 /// Opens and reads everything; `Ok` only if every check passed and every value is bitwise right.
@@ -470,4 +479,150 @@ fn failed_write_keeps_previous_checkpoint() {
         "{:?}",
         temp_files(dir.path())
     );
+}
+
+/// The distributions of a lattice (19 fields) round-trip bitwise through the lattice filter
+/// with each named setting, at 1 and 2 threads and with frames of several planes, and the
+/// file's bytes do not depend on the thread count; the filter stores a fluid in motion in
+/// fewer bytes than the byte shuffle alone.
+#[test]
+fn lattice_sections_round_trip_bitwise_with_every_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    // 96 x 80 x 70 cells: one frame per field; and one f64 field of 256 x 256 x 40 cells
+    // (21 MB), cut into two frames of whole planes.
+    let n = [96, 80, 70];
+    let cells = n[0] * n[1] * n[2];
+    let f64s = bench::fluid_in_motion(n, 4);
+    let f32s = bench::to_f32(&f64s);
+    let nb = [256, 256, 40];
+    let big: Vec<f64> = (0..nb[0] * nb[1] * nb[2])
+        .map(|i| {
+            let (x, y, z) = (i % 256, i / 256 % 256, i / 65536);
+            1e-3 * ((x as f64 * 0.05).sin() + (y as f64 * 0.03).cos() * (z as f64 * 0.1).sin())
+                + 1e-9 * ((i * 7919) % 1000) as f64
+        })
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut sizes = Vec::new();
+    for setting in [Setting::Small, Setting::Fast] {
+        let mut files = Vec::new();
+        for threads in [1, 2] {
+            let path = dir.path().join(format!("{setting:?}-{threads}.lbdem"));
+            let mut h = Header::new("lattice", 1, 0.0);
+            h.created_unix_s = 0;
+            let mut w = CheckpointWriter::new(h);
+            w.add_f32_lattice("f32", n, f32s.chunks(cells).collect());
+            w.add_f64_lattice("f64", n, f64s.chunks(cells).collect());
+            w.add_f64_lattice("big", nb, vec![&big]);
+            let opts = WriteOptions {
+                threads,
+                ..WriteOptions::of(setting)
+            };
+            let stats = pool.install(|| w.write_atomic(&path, &opts)).unwrap();
+            let c = Checkpoint::open(&path).unwrap();
+            c.verify().unwrap();
+            let s = c.section("f32").unwrap();
+            assert_eq!(s.filter, Filter::Lattice { n: [96, 80, 70] });
+            assert_eq!(s.frame_bytes.len(), 19);
+            assert_eq!(c.section("big").unwrap().frame_raw, vec![16 << 20, 4 << 20]);
+            let (a, b, g) = pool.install(|| {
+                (
+                    c.read_f32("f32").unwrap(),
+                    c.read_f64("f64").unwrap(),
+                    c.read_f64("big").unwrap(),
+                )
+            });
+            assert_eq!(bits32(&a), bits32(&f32s));
+            assert_eq!(bits64(&b), bits64(&f64s));
+            assert_eq!(bits64(&g), bits64(&big));
+            sizes.push((setting, s.stored_bytes, stats.raw_bytes));
+            files.push(std::fs::read(&path).unwrap());
+        }
+        assert!(
+            files[0] == files[1],
+            "{setting:?}: bytes depend on the thread count"
+        );
+    }
+    // The same field with the byte shuffle only (format version 1's way).
+    let path = dir.path().join("shuffle.lbdem");
+    let mut w = CheckpointWriter::new(Header::new("shuffle", 1, 0.0));
+    w.add_f32("f32", &f32s);
+    w.write_atomic(&path, &WriteOptions::of(Setting::Small))
+        .unwrap();
+    let shuffled = Checkpoint::open(&path)
+        .unwrap()
+        .section("f32")
+        .unwrap()
+        .stored_bytes;
+    let small = sizes[0].1;
+    let fast = sizes[2].1;
+    assert!(small < fast, "small {small} >= fast {fast}");
+    assert!(
+        (small as f64) < 0.9 * shuffled as f64,
+        "lattice {small} vs shuffle {shuffled}"
+    );
+}
+
+/// A lattice section whose table names dimensions that contradict its frames is corrupt, even
+/// with a valid table checksum (the checksums cannot catch a writer's own mistake).
+#[test]
+fn a_lattice_frame_list_that_does_not_fit_the_dimensions_is_corrupt() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = [8, 6, 5];
+    let f: Vec<f32> = (0..19 * 240).map(|i| (i as f32).sin()).collect();
+    let path = dir.path().join("a.lbdem");
+    let mut w = CheckpointWriter::new(Header::new("a", 1, 0.0));
+    w.add_f32_lattice("f", n, f.chunks(240).collect());
+    w.write_atomic(&path, &WriteOptions::default()).unwrap();
+    let c = Checkpoint::open(&path).unwrap();
+    assert_eq!(bits32(&c.read_f32("f").unwrap()), bits32(&f));
+    // Rewrite the table with 8 x 6 x 10 cells per field and a valid checksum.
+    let bytes = std::fs::read(&path).unwrap();
+    let len = bytes.len();
+    let word = |i: usize| {
+        u64::from_le_bytes(
+            bytes[len - 32 + 8 * i..len - 24 + 8 * i]
+                .try_into()
+                .unwrap(),
+        )
+    };
+    let (off, tlen) = (word(0), word(1) as usize);
+    let cfg = bincode::config::standard();
+    let (mut table, _): (Vec<lbdem::checkpoint::SectionInfo>, _) =
+        bincode::serde::decode_from_slice(&bytes[off as usize..off as usize + tlen], cfg).unwrap();
+    table[0].filter = Filter::Lattice { n: [8, 6, 10] };
+    let t = bincode::serde::encode_to_vec(&table, cfg).unwrap();
+    let mut h = xxhash_rust::xxh3::Xxh3::new();
+    h.update(&t);
+    h.update(&off.to_le_bytes());
+    h.update(&(t.len() as u64).to_le_bytes());
+    let sum = h.digest();
+    let mut bad = bytes[..off as usize].to_vec();
+    bad.extend_from_slice(&t);
+    bad.extend_from_slice(&off.to_le_bytes());
+    bad.extend_from_slice(&(t.len() as u64).to_le_bytes());
+    bad.extend_from_slice(&sum.to_le_bytes());
+    bad.extend_from_slice(b"LBDEMEND");
+    let bad_path = dir.path().join("bad.lbdem");
+    std::fs::write(&bad_path, bad).unwrap();
+    let e = Checkpoint::open(&bad_path).unwrap_err();
+    assert!(e.to_string().contains("inconsistent frame list"), "{e}");
+}
+
+/// A checkpoint of format version 1 (written by lbdem before the lattice filter:
+/// tests/fixtures/format-v1-step10.lbdem, step 10 of tests/fixtures/format-v1.toml) still
+/// opens, verifies and restores to the state its header's hash names.
+#[test]
+fn a_version_1_checkpoint_still_opens_and_restores() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/format-v1-step10.lbdem");
+    let c = Checkpoint::open(&path).unwrap();
+    assert_eq!(c.header().format_version, 1);
+    c.verify().unwrap();
+    assert_eq!(c.section("fluid_f32").unwrap().filter, Filter::Shuffle);
+    let s = lbdem::sim::State::from_checkpoint_any(&c).unwrap();
+    assert_eq!(s.state_hash(), c.header().state_hash);
+    assert_eq!(c.header().state_hash, 0xa5d13a42c1bb47f8);
 }

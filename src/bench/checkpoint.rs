@@ -1,12 +1,16 @@
 //! Checkpoint throughput and compression benchmark.
 //!
-//! [`run`] writes a set of float arrays as a checkpoint with and without the byte shuffle and
-//! reports write and read throughput (MB/s of raw data, 1 MB = 10^6 bytes; write includes the
-//! fsyncs, read includes open, verify and decode) and the compression ratio. Reads are checked
-//! bitwise against the input. The runner feeds it a realistic state; [`crate::testing::fluid::fluid_at_rest`] and
-//! [`crate::testing::fluid::fluid_in_motion`] make synthetic D3Q19 distributions for a quick measurement.
+//! [`run`] writes a set of arrays as a checkpoint with each of a list of settings and thread
+//! counts, and reports write and read throughput (MB/s of raw data, 1 MB = 10^6 bytes; the
+//! write includes the fsyncs and the rename, the read includes open, verify and decode), the
+//! compression ratio, and where the write's time went ([`crate::checkpoint::StageTimes`]).
+//! Reads are checked bitwise against the input. `lbdem bench checkpoint` feeds it a real
+//! checkpoint's sections and a synthetic lattice in motion
+//! ([`crate::testing::fluid::fluid_in_motion_f32`]).
 
-use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Header, WriteOptions};
+use crate::checkpoint::{
+    Checkpoint, CheckpointError, CheckpointWriter, Header, StageTimes, WriteOptions,
+};
 use std::path::Path;
 use std::time::Instant;
 
@@ -17,91 +21,185 @@ pub enum BenchArray<'a> {
     F32(&'a [f32]),
     /// f64 data.
     F64(&'a [f64]),
+    /// f32 lattice fields of `n` cells each, back to back (written with the lattice filter).
+    F32Lattice(&'a [f32], [usize; 3]),
+    /// Opaque bytes (e.g. a serde section of a real checkpoint).
+    Bytes(&'a [u8]),
 }
 
-/// Measured numbers for one setting.
+/// A setting to measure: a name, zstd level and whether the filters are on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BenchSetting {
+    /// Row label.
+    pub name: &'static str,
+    /// zstd level.
+    pub zstd_level: i32,
+    /// Filters on (shuffle, lattice prediction) or off.
+    pub filters: bool,
+    /// Lattice arrays written with the lattice filter (`false`: byte shuffle only, as format
+    /// version 1 stored them).
+    pub lattice: bool,
+}
+
+/// The settings `lbdem bench checkpoint` compares: format version 1's (byte shuffle, zstd 3),
+/// then the lattice filter with the run's two settings.
+pub const SETTINGS: [BenchSetting; 4] = [
+    BenchSetting {
+        name: "shuffle, zstd 3 (v1)",
+        zstd_level: 3,
+        filters: true,
+        lattice: false,
+    },
+    BenchSetting {
+        name: "shuffle, zstd -3",
+        zstd_level: -3,
+        filters: true,
+        lattice: false,
+    },
+    BenchSetting {
+        name: "small (lattice, zstd 1)",
+        zstd_level: 1,
+        filters: true,
+        lattice: true,
+    },
+    BenchSetting {
+        name: "fast (lattice, zstd -3)",
+        zstd_level: -3,
+        filters: true,
+        lattice: true,
+    },
+];
+
+/// Measured numbers for one setting and thread count.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BenchResult {
-    /// Whether float arrays were byte-shuffled.
-    pub shuffle: bool,
+    /// The setting.
+    pub setting: BenchSetting,
+    /// Threads of the pool it ran on.
+    pub threads: usize,
     /// Raw bytes of all arrays.
     pub raw_bytes: u64,
     /// File size.
     pub stored_bytes: u64,
     /// raw / stored.
     pub ratio: f64,
-    /// Best write time over the repeats (s).
+    /// Median write time over the repeats (s).
     pub write_s: f64,
-    /// Best read time over the repeats (s).
+    /// Median read time over the repeats (s).
     pub read_s: f64,
     /// raw MB / write_s.
     pub write_mb_s: f64,
     /// raw MB / read_s.
     pub read_mb_s: f64,
+    /// Stage times of the median write.
+    pub stages: StageTimes,
 }
 
-/// Writes and reads `arrays` in `dir` (best of `repeats`, at least 1), shuffle off and on, with
-/// the given zstd level and thread count. Removes its file afterwards.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// Writes and reads `arrays` in `dir` (median of `repeats`, at least 1) for every setting and
+/// thread count. Removes its file afterwards.
 pub fn run(
     dir: &Path,
     arrays: &[(&str, BenchArray<'_>)],
-    zstd_level: i32,
-    threads: u32,
+    settings: &[BenchSetting],
+    threads: &[usize],
     repeats: usize,
 ) -> Result<Vec<BenchResult>, CheckpointError> {
     let path = dir.join("bench.lbdem");
     let mut results = Vec::new();
-    for shuffle in [false, true] {
-        let mut w = CheckpointWriter::new(Header::new("bench", 0, 0.0));
-        for (name, a) in arrays {
-            match a {
-                BenchArray::F32(v) => w.add_f32(name, v),
-                BenchArray::F64(v) => w.add_f64(name, v),
-            }
+    for &t in threads {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build()
+            .map_err(|e| CheckpointError::Encode {
+                section: "thread pool".into(),
+                reason: e.to_string(),
+            })?;
+        for &setting in settings {
+            let r = pool.install(|| measure(&path, arrays, setting, t, repeats))?;
+            results.push(r);
         }
-        let opts = WriteOptions {
-            zstd_level,
-            threads,
-            shuffle,
-        };
-        let (mut write_s, mut read_s) = (f64::INFINITY, f64::INFINITY);
-        let mut stored_bytes = 0;
-        for _ in 0..repeats.max(1) {
-            let stats = w.write_atomic(&path, &opts)?;
-            write_s = write_s.min(stats.seconds);
-            stored_bytes = stats.stored_bytes;
-            let t = Instant::now();
-            let c = Checkpoint::open(&path)?;
-            c.verify()?;
-            for (name, a) in arrays {
-                let same = match a {
-                    BenchArray::F32(v) => bits_eq32(&c.read_f32(name)?, v),
-                    BenchArray::F64(v) => bits_eq64(&c.read_f64(name)?, v),
-                };
-                if !same {
-                    return Err(CheckpointError::Corrupt {
-                        path: path.clone(),
-                        reason: format!("bench: section '{name}' read back differently"),
-                    });
-                }
-            }
-            read_s = read_s.min(t.elapsed().as_secs_f64());
-        }
-        let _ = std::fs::remove_file(&path);
-        let raw_bytes = w.raw_bytes();
-        let mb = raw_bytes as f64 / 1e6;
-        results.push(BenchResult {
-            shuffle,
-            raw_bytes,
-            stored_bytes,
-            ratio: raw_bytes as f64 / stored_bytes.max(1) as f64,
-            write_s,
-            read_s,
-            write_mb_s: mb / write_s,
-            read_mb_s: mb / read_s,
-        });
     }
+    let _ = std::fs::remove_file(&path);
     Ok(results)
+}
+
+fn measure(
+    path: &Path,
+    arrays: &[(&str, BenchArray<'_>)],
+    setting: BenchSetting,
+    threads: usize,
+    repeats: usize,
+) -> Result<BenchResult, CheckpointError> {
+    let mut w = CheckpointWriter::new(Header::new("bench", 0, 0.0));
+    for (name, a) in arrays {
+        match *a {
+            BenchArray::F32(v) => w.add_f32(name, v),
+            BenchArray::F64(v) => w.add_f64(name, v),
+            BenchArray::F32Lattice(v, n) if setting.lattice => {
+                w.add_f32_lattice(name, n, v.chunks(n[0] * n[1] * n[2]).collect())
+            }
+            BenchArray::F32Lattice(v, _) => w.add_f32(name, v),
+            BenchArray::Bytes(b) => w.add_bytes(name, b),
+        }
+    }
+    let opts = WriteOptions {
+        zstd_level: setting.zstd_level,
+        threads: threads as u32,
+        filters: setting.filters,
+    };
+    let mut writes = Vec::new();
+    let (mut wt, mut rt) = (Vec::new(), Vec::new());
+    let mut stored_bytes = 0;
+    for _ in 0..repeats.max(1) {
+        let stats = w.write_atomic(path, &opts)?;
+        wt.push(stats.seconds);
+        writes.push(stats);
+        stored_bytes = stats.stored_bytes;
+        let t = Instant::now();
+        let c = Checkpoint::open(path)?;
+        c.verify()?;
+        for (name, a) in arrays {
+            let same = match a {
+                BenchArray::F32(v) | BenchArray::F32Lattice(v, _) => {
+                    bits_eq32(&c.read_f32(name)?, v)
+                }
+                BenchArray::F64(v) => bits_eq64(&c.read_f64(name)?, v),
+                BenchArray::Bytes(b) => c.read_bytes(name)? == *b,
+            };
+            if !same {
+                return Err(CheckpointError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason: format!("bench: section '{name}' read back differently"),
+                });
+            }
+        }
+        rt.push(t.elapsed().as_secs_f64());
+    }
+    let write_s = median(&mut wt.clone());
+    let stages = writes
+        .iter()
+        .find(|s| s.seconds == write_s)
+        .map_or_else(StageTimes::default, |s| s.stages);
+    let read_s = median(&mut rt);
+    let raw_bytes = w.raw_bytes();
+    let mb = raw_bytes as f64 / 1e6;
+    Ok(BenchResult {
+        setting,
+        threads,
+        raw_bytes,
+        stored_bytes,
+        ratio: raw_bytes as f64 / stored_bytes.max(1) as f64,
+        write_s,
+        read_s,
+        write_mb_s: mb / write_s,
+        read_mb_s: mb / read_s,
+        stages,
+    })
 }
 
 fn bits_eq32(a: &[f32], b: &[f32]) -> bool {
@@ -112,18 +210,55 @@ fn bits_eq64(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
-/// A plain-text table of results.
+/// The CSV header of [`csv_row`].
+pub const CSV_HEADER: &str = "state,setting,threads,raw_bytes,stored_bytes,ratio,write_s,write_mb_s,read_mb_s,filter_s,compress_s,checksum_s,write_calls_s,sync_s,writer_idle_s";
+
+/// One CSV row of a result.
+pub fn csv_row(state: &str, r: &BenchResult) -> String {
+    let s = r.stages;
+    format!(
+        "{state},{},{},{},{},{:.4},{:.5},{:.1},{:.1},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+        r.setting.name,
+        r.threads,
+        r.raw_bytes,
+        r.stored_bytes,
+        r.ratio,
+        r.write_s,
+        r.write_mb_s,
+        r.read_mb_s,
+        s.filter_s,
+        s.compress_s,
+        s.checksum_s,
+        s.write_s,
+        s.sync_s,
+        s.writer_idle_s
+    )
+}
+
+/// A plain-text table of results. The stage columns are seconds: filter and compression summed
+/// over the workers, the writer thread's checksum, write calls and waits, and the final syncs.
 pub fn format_results(results: &[BenchResult]) -> String {
-    let mut s = String::from("shuffle  raw_MB  stored_MB  ratio  write_MB/s  read_MB/s\n");
+    let mut s = String::from(
+        "setting                   thr  raw_MB  stored_MB  ratio  write_s  write_MB/s  read_MB/s | filter  compress  checksum  write  sync   idle\n",
+    );
     for r in results {
+        let t = r.stages;
         s += &format!(
-            "{:<7}  {:>6.1}  {:>9.2}  {:>5.2}  {:>10.0}  {:>9.0}\n",
-            r.shuffle,
+            "{:<24}  {:>3}  {:>6.1}  {:>9.2}  {:>5.2}  {:>7.3}  {:>10.0}  {:>9.0} | {:>6.3}  {:>8.3}  {:>8.4}  {:>5.3}  {:>5.3}  {:>5.3}\n",
+            r.setting.name,
+            r.threads,
             r.raw_bytes as f64 / 1e6,
             r.stored_bytes as f64 / 1e6,
             r.ratio,
+            r.write_s,
             r.write_mb_s,
-            r.read_mb_s
+            r.read_mb_s,
+            t.filter_s,
+            t.compress_s,
+            t.checksum_s,
+            t.write_s,
+            t.sync_s,
+            t.writer_idle_s
         );
     }
     s

@@ -48,15 +48,26 @@ pub enum BenchWhich {
         #[arg(long)]
         covered: bool,
     },
-    /// Checkpoint write/read MB/s and compression ratio, with and without byte shuffle, on a
-    /// fluid at rest and in motion.
+    /// Checkpoint write and read MB/s, compression ratio and where the write's time goes
+    /// (filter, compression, checksum, write calls, syncs), for each compression setting, on a
+    /// real checkpoint's sections and on a synthetic lattice in motion.
     Checkpoint {
-        /// Lattice size per axis of the synthetic state.
-        #[arg(long, default_value_t = 96)]
-        n: usize,
-        /// Also measure the fluid section of a real checkpoint (e.g. a collapse run's).
+        /// Synthetic lattice in motion (NXxNYxNZ, f32, 19 directions); 1000x375x100 is 1/8 of
+        /// the paper's cells.
+        #[arg(long, value_parser = parse_grid, default_value = "96x96x96")]
+        grid: [usize; 3],
+        /// Also measure every section of a real checkpoint (e.g. a collapse run's).
         #[arg(long)]
         from: Option<PathBuf>,
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Skip the synthetic lattice.
+        #[arg(long)]
+        no_synthetic: bool,
     },
     /// Accuracy against cost: drag on a simple-cubic array against Sangani & Acrivos
     /// for several resolutions, collision operators, precisions and solid-fraction methods; f32
@@ -218,7 +229,13 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             }
             lbm_table(threads, steps, reps, grid, out)
         }
-        BenchWhich::Checkpoint { n, from } => checkpoint_table(n, from, out),
+        BenchWhich::Checkpoint {
+            grid,
+            from,
+            threads,
+            reps,
+            no_synthetic,
+        } => checkpoint_table(*grid, from.as_deref(), threads, *reps, *no_synthetic, out),
         BenchWhich::Accuracy(a) => Ok(crate::bench::accuracy::run(a, out)?),
         BenchWhich::Stability(a) => crate::bench::stability::run(a, out),
         BenchWhich::Collapse(a) => crate::bench::collapse::run(a, out),
@@ -328,104 +345,88 @@ fn covered_cells_table(threads: &[usize], reps: usize) {
     }
 }
 
-/// `lbdem bench checkpoint`: write and read throughput and ratio, synthetic and real states.
+/// `lbdem bench checkpoint`: write and read throughput, ratio and stage times per setting,
+/// for a real checkpoint's sections and a synthetic lattice. The files are written in a scratch
+/// folder under `out` (the disk the results go to, as a run folder would be).
 fn checkpoint_table(
-    n: &usize,
-    from: &Option<PathBuf>,
+    grid: [usize; 3],
+    from: Option<&std::path::Path>,
+    threads: &[usize],
+    reps: usize,
+    no_synthetic: bool,
     out: &std::path::Path,
 ) -> Result<(), BenchError> {
-    let dims = [*n, *n, *n];
-    let dir = tempfile_dir().map_err(BenchError::io("scratch folder"))?;
+    use crate::bench::checkpoint::{self as ck, BenchArray};
+    let dir = out.join(format!("checkpoint-scratch-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(BenchError::io("scratch folder"))?;
+    let ck_err = |path: &std::path::Path| {
+        let path = path.to_path_buf();
+        move |source| BenchError::Checkpoint { path, source }
+    };
     let mut rows = Vec::new();
-    for (label, data) in [
-        (
-            "fluid at rest",
-            crate::testing::fluid::fluid_at_rest(dims, 1),
-        ),
-        (
-            "fluid in motion",
-            crate::testing::fluid::fluid_in_motion(dims, 1),
-        ),
-    ] {
-        let f32s = crate::testing::fluid::to_f32(&data);
-        let arrays = [(
-            "fluid_f32",
-            crate::bench::checkpoint::BenchArray::F32(&f32s),
-        )];
-        let res = crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3).map_err(|source| {
-            BenchError::Checkpoint {
-                path: dir.clone(),
-                source,
-            }
-        })?;
-        {
-            {
-                println!("{label} ({} cells, f32):", n * n * n);
-                println!("{}", crate::bench::checkpoint::format_results(&res));
-                for r in res {
-                    rows.push(format!(
-                        "{label},{},{},{},{},{},{}",
-                        r.shuffle, r.raw_bytes, r.stored_bytes, r.ratio, r.write_mb_s, r.read_mb_s
-                    ));
-                }
-            }
-        }
-    }
     if let Some(path) = from {
-        let f32s = crate::checkpoint::Checkpoint::open(path)
-            .and_then(|c| c.read_f32("fluid_f32"))
-            .map_err(|source| BenchError::Checkpoint {
-                path: path.clone(),
-                source,
-            })?;
-        {
-            {
-                let arrays = [(
-                    "fluid_f32",
-                    crate::bench::checkpoint::BenchArray::F32(&f32s),
-                )];
-                let res =
-                    crate::bench::checkpoint::run(&dir, &arrays, 3, 2, 3).map_err(|source| {
-                        BenchError::Checkpoint {
-                            path: dir.clone(),
-                            source,
-                        }
-                    })?;
-                {
-                    {
-                        println!(
-                            "{} (real state, {} values, f32):",
-                            path.display(),
-                            f32s.len()
-                        );
-                        println!("{}", crate::bench::checkpoint::format_results(&res));
-                        for r in res {
-                            rows.push(format!(
-                                "{},{},{},{},{},{},{}",
-                                path.display(),
-                                r.shuffle,
-                                r.raw_bytes,
-                                r.stored_bytes,
-                                r.ratio,
-                                r.write_mb_s,
-                                r.read_mb_s
-                            ));
-                        }
-                    }
+        let c = crate::checkpoint::Checkpoint::open(path).map_err(ck_err(path))?;
+        let n = crate::sim::State::from_checkpoint_any(&c)
+            .ok()
+            .and_then(|s| s.fluid.as_ref().map(|f| f.grid().n));
+        let mut floats = Vec::new();
+        let mut bytes = Vec::new();
+        for s in c.sections() {
+            match s.kind {
+                crate::checkpoint::SectionKind::F32 => {
+                    floats.push((s.name.clone(), c.read_f32(&s.name).map_err(ck_err(path))?))
                 }
+                crate::checkpoint::SectionKind::F64 => {
+                    return Err(BenchError::Invalid(vec![format!(
+                        "{}: section '{}' is f64; the bench measures f32 states",
+                        path.display(),
+                        s.name
+                    )]))
+                }
+                _ => bytes.push((
+                    s.name.clone(),
+                    c.read_section_bytes(&s.name).map_err(ck_err(path))?,
+                )),
             }
         }
+        let mut arrays: Vec<(&str, BenchArray<'_>)> = Vec::new();
+        for (name, b) in &bytes {
+            arrays.push((name, BenchArray::Bytes(b)));
+        }
+        for (name, v) in &floats {
+            arrays.push((
+                name,
+                match n {
+                    Some(n) => BenchArray::F32Lattice(v, n),
+                    None => BenchArray::F32(v),
+                },
+            ));
+        }
+        let res = ck::run(&dir, &arrays, &ck::SETTINGS, threads, reps).map_err(ck_err(&dir))?;
+        println!("{} (every section):", path.display());
+        println!("{}", ck::format_results(&res));
+        rows.extend(
+            res.iter()
+                .map(|r| ck::csv_row(&path.display().to_string(), r)),
+        );
+    }
+    if !no_synthetic {
+        let f = crate::testing::fluid::fluid_in_motion_f32(grid, 1);
+        let arrays = [("fluid_f32", BenchArray::F32Lattice(&f, grid))];
+        let res = ck::run(&dir, &arrays, &ck::SETTINGS, threads, reps).map_err(ck_err(&dir))?;
+        let label = format!(
+            "synthetic fluid in motion {}x{}x{}",
+            grid[0], grid[1], grid[2]
+        );
+        println!("{label} (f32):");
+        println!("{}", ck::format_results(&res));
+        rows.extend(res.iter().map(|r| ck::csv_row(&label, r)));
     }
     // The scratch folder only held the benchmark's own files.
     if let Err(e) = std::fs::remove_dir_all(&dir) {
         tracing::warn!("{}: {e}", dir.display());
     }
-    write_csv(
-        out,
-        "checkpoint.csv",
-        "state,shuffle,raw_bytes,stored_bytes,ratio,write_mb_s,read_mb_s",
-        &rows,
-    )
+    write_csv(out, "checkpoint.csv", ck::CSV_HEADER, &rows)
 }
 
 /// What `lbdem bench dem` measures.
@@ -569,12 +570,6 @@ fn coupling_table(
         "cells_per_diameter,grains,cells,covered_cells,build_s,forces_s,fluid_step_s,ratio",
         &rows,
     )
-}
-
-fn tempfile_dir() -> std::io::Result<PathBuf> {
-    let d = std::env::temp_dir().join(format!("lbdem-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&d)?;
-    Ok(d)
 }
 
 /// The packing of `dem` as a LIGGGHTS (LAMMPS) data file for `atom_style granular`: the box is

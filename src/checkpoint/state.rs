@@ -1,7 +1,7 @@
 //! The checkpoint encoding of a [`State`]: one section per state component, the fluid's
 //! distributions as raw arrays, and the state hash over the same data in the same order.
 
-use crate::checkpoint::{Checkpoint, CheckpointError, StateHasher, WriteStats};
+use crate::checkpoint::{Checkpoint, CheckpointError, Setting, StateHasher, WriteStats};
 use crate::dem::Dem;
 use crate::lbm::{Fluid, Grid};
 use crate::sim::{Clock, Lineage, Model, ObserverState, PendingInsert, Stage, State, StateError};
@@ -56,12 +56,13 @@ impl State {
         h.finish()
     }
 
-    /// Write the whole state as a checkpoint (atomically).
+    /// Write the whole state as a checkpoint (atomically), compressed with `setting`.
     pub fn write_checkpoint(
         &self,
         path: &std::path::Path,
         job_name: &str,
         job_text: &str,
+        setting: Setting,
     ) -> Result<WriteStats, CheckpointError> {
         use crate::checkpoint::{CheckpointWriter, Header, WriteOptions};
         let mut header = Header::new(job_name, self.clock.step, self.clock.time_s());
@@ -90,6 +91,11 @@ impl State {
         header
             .extra
             .push(("stage".into(), format!("{:?}", self.stage)));
+        let opts = WriteOptions::of(setting);
+        header.extra.push((
+            "compression".into(),
+            format!("{} (zstd level {})", setting.name(), opts.zstd_level),
+        ));
         let mut w = CheckpointWriter::new(header);
         w.add_serde(section::CLOCK, &self.clock)?;
         w.add_serde(section::STAGE, &self.stage)?;
@@ -101,16 +107,19 @@ impl State {
         }
         if let Some(f) = &self.fluid {
             w.add_serde(section::FLUID_META, &fluid_meta(f))?;
+            // The 19 direction arrays are fields on the lattice: the lattice filter predicts
+            // each value from its neighbours in the same direction.
+            let n = f.grid().n;
             match f.raw() {
                 crate::lbm::RawDistributions::F32(d) => {
-                    w.add_f32_parts(section::FLUID_F32, d.parts().to_vec())
+                    w.add_f32_lattice(section::FLUID_F32, n, d.parts().to_vec())
                 }
                 crate::lbm::RawDistributions::F64(d) => {
-                    w.add_f64_parts(section::FLUID_F64, d.parts().to_vec())
+                    w.add_f64_lattice(section::FLUID_F64, n, d.parts().to_vec())
                 }
             }
         }
-        w.write_atomic(path, &WriteOptions::default())
+        w.write_atomic(path, &opts)
     }
 
     /// Restore a state from a verified checkpoint, for any job (used for fork parents and
@@ -183,6 +192,105 @@ impl State {
             ));
         }
         Ok(s)
+    }
+}
+
+/// How long this state's checkpoint takes to write here, measured on a sample of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WriteEstimate {
+    /// Raw bytes of the sample written.
+    pub sample_bytes: u64,
+    /// Its wall time, fsyncs included (s).
+    pub sample_s: f64,
+    /// Raw bytes of the whole checkpoint.
+    pub state_bytes: u64,
+}
+
+impl WriteEstimate {
+    /// Raw bytes per second of the sample.
+    pub fn bytes_per_s(&self) -> f64 {
+        self.sample_bytes as f64 / self.sample_s.max(1e-9)
+    }
+
+    /// The whole checkpoint's estimated write time (s).
+    pub fn seconds(&self) -> f64 {
+        self.state_bytes as f64 / self.bytes_per_s()
+    }
+}
+
+/// Raw bytes of the sample [`State::estimate_checkpoint_write`] writes (at most, about).
+pub const ESTIMATE_SAMPLE_BYTES: u64 = 64 << 20;
+
+impl State {
+    /// Writes a sample of this state's checkpoint (up to [`ESTIMATE_SAMPLE_BYTES`] of its
+    /// distributions, whole xy planes, or its particles in a dry job) into `dir` with `setting`,
+    /// times it, removes it, and scales to the whole checkpoint. The sample goes through the
+    /// same filters, compression, fsyncs and rename as a checkpoint, on the same file system.
+    pub fn estimate_checkpoint_write(
+        &self,
+        dir: &std::path::Path,
+        setting: Setting,
+    ) -> Result<WriteEstimate, CheckpointError> {
+        use crate::checkpoint::{CheckpointWriter, Header, WriteOptions};
+        let dem_bytes = match &self.dem {
+            Some(d) => bincode::serde::encode_to_vec(d, bincode::config::standard())
+                .map(|v| v.len() as u64)
+                .unwrap_or(0),
+            None => 0,
+        };
+        let mut w = CheckpointWriter::new(Header::new("write-estimate", 0, 0.0));
+        let mut state_bytes = dem_bytes;
+        match &self.fluid {
+            Some(f) => {
+                let n = f.grid().n;
+                let plane = n[0] * n[1];
+                match f.raw() {
+                    crate::lbm::RawDistributions::F32(d) => {
+                        state_bytes += 4 * d.len() as u64;
+                        let (n, fields) = sample_fields(n, plane, 4, &d.parts());
+                        w.add_f32_lattice("sample", n, fields);
+                    }
+                    crate::lbm::RawDistributions::F64(d) => {
+                        state_bytes += 8 * d.len() as u64;
+                        let (n, fields) = sample_fields(n, plane, 8, &d.parts());
+                        w.add_f64_lattice("sample", n, fields);
+                    }
+                }
+            }
+            None => {
+                if let Some(d) = &self.dem {
+                    w.add_serde("sample", d)?;
+                }
+            }
+        }
+        let path = dir.join(".write-estimate.lbdem");
+        let stats = w.write_atomic(&path, &WriteOptions::of(setting));
+        let _ = std::fs::remove_file(&path);
+        let stats = stats?;
+        Ok(WriteEstimate {
+            sample_bytes: stats.raw_bytes.max(1),
+            sample_s: stats.seconds,
+            state_bytes,
+        })
+    }
+}
+
+/// The leading fields (and, when one field is larger than the sample, its leading xy planes)
+/// that make up about [`ESTIMATE_SAMPLE_BYTES`].
+fn sample_fields<'a, T>(
+    n: [usize; 3],
+    plane: usize,
+    width: usize,
+    parts: &[&'a [T]],
+) -> ([usize; 3], Vec<&'a [T]>) {
+    let field = (n[0] * n[1] * n[2] * width) as u64;
+    let budget = ESTIMATE_SAMPLE_BYTES;
+    if field <= budget {
+        let k = ((budget / field.max(1)) as usize).clamp(1, parts.len());
+        (n, parts[..k].to_vec())
+    } else {
+        let planes = ((budget / (plane * width).max(1) as u64) as usize).clamp(1, n[2]);
+        ([n[0], n[1], planes], vec![&parts[0][..planes * plane]])
     }
 }
 

@@ -130,7 +130,7 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> Result<(), CommandEr
             .iter()
             .map(|s| {
                 serde_json::json!({
-                    "name": s.name, "kind": format!("{:?}", s.kind), "shuffled": s.shuffled,
+                    "name": s.name, "kind": format!("{:?}", s.kind), "filter": s.filter.label(),
                     "raw_bytes": s.raw_bytes, "stored_bytes": s.stored_bytes,
                     "compression_ratio": s.compression_ratio(), "checksum": format!("{:016x}", s.checksum),
                 })
@@ -192,7 +192,11 @@ pub fn inspect(path: &Path, json: bool, particles: bool) -> Result<(), CommandEr
                 s.raw_bytes,
                 s.stored_bytes,
                 s.compression_ratio(),
-                if s.shuffled { "  (byte-shuffled)" } else { "" }
+                if s.filter == crate::checkpoint::Filter::None {
+                    String::new()
+                } else {
+                    format!("  ({})", s.filter.label())
+                }
             );
         }
         println!(

@@ -359,6 +359,27 @@ pub struct CheckpointSpec {
     /// Newest checkpoints kept besides the final one (default 3).
     #[serde(default = "default_keep")]
     pub keep: u32,
+    /// Compression of the periodic and final checkpoints: "small" (default) or "fast".
+    #[serde(default)]
+    pub level: crate::checkpoint::Setting,
+    /// Compression of the checkpoint written on a stop signal: "fast" (default) or "small".
+    #[serde(default = "default_on_stop_level")]
+    pub on_stop_level: crate::checkpoint::Setting,
+    /// Time the scheduler leaves between its stop signal and SIGKILL (default 30s, Slurm's
+    /// KillWait). When the stop checkpoint cannot be written in it, the runner says so at the
+    /// start and, on the signal, keeps the newest periodic checkpoint instead.
+    #[serde(
+        default = "default_grace_period",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub grace_period: Option<WallDuration>,
+}
+
+fn default_on_stop_level() -> crate::checkpoint::Setting {
+    crate::checkpoint::Setting::Fast
+}
+fn default_grace_period() -> Option<WallDuration> {
+    Some(WallDuration { seconds: 30.0 })
 }
 
 fn default_every_wall() -> Option<WallDuration> {
@@ -374,6 +395,9 @@ impl Default for CheckpointSpec {
             every: None,
             every_wall: default_every_wall(),
             keep: default_keep(),
+            level: Default::default(),
+            on_stop_level: default_on_stop_level(),
+            grace_period: default_grace_period(),
         }
     }
 }

@@ -514,16 +514,105 @@ fn starting_state(
     Ok((state, false))
 }
 
-/// Why the runner must stop now, if it must: a signal or the wall-clock deadline.
-fn stop_reason(ctx: &RunContext) -> Option<String> {
+/// Why the runner must stop now, if it must: a signal (`true`: the scheduler's grace period
+/// applies) or the wall-clock deadline (`false`: the runner stops itself, in its own time).
+fn stop_reason(ctx: &RunContext) -> Option<(String, bool)> {
     ctx.signals
         .stop_requested()
-        .map(|r| r.to_string())
+        .map(|r| {
+            (
+                r.to_string(),
+                r != crate::run::signals::StopReason::Deadline,
+            )
+        })
         .or_else(|| {
             ctx.deadline
                 .filter(|d| Instant::now() >= *d)
-                .map(|_| "the wall-clock limit".to_string())
+                .map(|_| ("the wall-clock limit".to_string(), false))
         })
+}
+
+/// What the runner knows of its stop checkpoint: the estimated write time, the grace period,
+/// and the newest checkpoint written so far (the resume point if the stop checkpoint is not
+/// written).
+struct StopPlan {
+    estimate_s: f64,
+    grace: Option<Duration>,
+    newest: Option<(u64, PathBuf)>,
+}
+
+impl StopPlan {
+    /// Measures the stop checkpoint's write time on a sample written into the checkpoint
+    /// folder, and says at the start whether it fits the grace period.
+    fn new(
+        name: &str,
+        state: &State,
+        folder: &RunFolder,
+        sched: &crate::run::schedule::Schedule,
+    ) -> Self {
+        let newest = checkpoint::list_checkpoints(&folder.checkpoints())
+            .into_iter()
+            .find_map(|p| {
+                match p
+                    .file_name()
+                    .and_then(|f| checkpoint::parse_checkpoint_file_name(&f.to_string_lossy()))
+                {
+                    Some(checkpoint::CheckpointSlot::Periodic(step)) => Some((step, p)),
+                    _ => None,
+                }
+            });
+        let setting = sched.on_stop_level;
+        let estimate_s = match state.estimate_checkpoint_write(&folder.checkpoints(), setting) {
+            Ok(e) => {
+                let fits = sched.grace_period.map(|g| e.seconds() <= g.as_secs_f64());
+                let msg = format!(
+                    "{name}: a stop checkpoint ({}) of {:.1} MB takes about {:.2} s here ({:.0} MB/s on a {:.1} MB sample written now)",
+                    setting.name(),
+                    e.state_bytes as f64 / 1e6,
+                    e.seconds(),
+                    e.bytes_per_s() / 1e6,
+                    e.sample_bytes as f64 / 1e6
+                );
+                match (fits, sched.grace_period) {
+                    (Some(false), Some(g)) => warn!(
+                        "{msg}: more than the grace period of {:.0} s, so on a stop signal the runner writes nothing and the newest periodic checkpoint is the resume point; checkpoint more often, or raise [checkpoint] grace_period (or {}) to the scheduler's",
+                        g.as_secs_f64(),
+                        crate::run::schedule::GRACE_PERIOD_ENV
+                    ),
+                    (_, Some(g)) => info!("{msg}, within the grace period of {:.0} s", g.as_secs_f64()),
+                    _ => info!("{msg}"),
+                }
+                e.seconds()
+            }
+            Err(e) => {
+                warn!("{name}: the stop checkpoint's write time could not be measured ({e}); a stop signal will write one regardless");
+                0.0
+            }
+        };
+        StopPlan {
+            estimate_s,
+            grace: sched.grace_period,
+            newest,
+        }
+    }
+
+    /// After a checkpoint: it is the newest, and its write time bounds the stop checkpoint's
+    /// (which uses the faster setting or the same).
+    fn wrote(&mut self, step: u64, path: PathBuf, seconds: f64, same_or_slower: bool) {
+        if same_or_slower {
+            self.estimate_s = self.estimate_s.min(seconds);
+        }
+        self.newest = Some((step, path));
+    }
+
+    /// Whether a stop checkpoint would finish within the grace period (always, without one
+    /// or when there is no checkpoint to fall back on).
+    fn fits(&self) -> bool {
+        self.newest.is_none()
+            || self
+                .grace
+                .is_none_or(|g| self.estimate_s <= g.as_secs_f64())
+    }
 }
 
 /// The next step at which the runner must look at the state: an output, a checkpoint, a
@@ -598,6 +687,9 @@ fn run_locked(
     };
 
     let mut times = LoopTimes::default();
+    let mut stop_plan = StopPlan::new(name, &state, folder, &sched);
+    let level = sched.level;
+    let slower_or_same = level == sched.on_stop_level || level == checkpoint::Setting::Small;
 
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
@@ -616,7 +708,9 @@ fn run_locked(
     while !state.is_done() {
         let now = state.clock.step;
         if until_step.is_some_and(|u| now >= u) {
-            write_checkpoint(&state, model, folder, job, &sched, false)?;
+            if stop_plan.newest.as_ref().is_none_or(|(s, _)| *s != now) {
+                write_checkpoint(&state, model, folder, job, &sched, false, level)?;
+            }
             info!(
                 "{name}: reached --until at t = {:.6} s",
                 state.clock.time_s()
@@ -670,14 +764,31 @@ fn run_locked(
             .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
         if sched.is_checkpoint_step(step) || wall_due {
             let t = Instant::now();
-            write_checkpoint(&state, model, folder, job, &sched, false)?;
+            let (path, stats) = write_checkpoint(&state, model, folder, job, &sched, false, level)?;
+            stop_plan.wrote(step, path, stats.seconds, slower_or_same);
             times.checkpoints += t.elapsed();
             last_ckpt_wall = Instant::now();
         }
-        if let Some(reason) = stop_reason(ctx) {
+        if let Some((reason, graced)) = stop_reason(ctx) {
             if !state.is_done() {
-                write_checkpoint(&state, model, folder, job, &sched, false)?;
-                info!("{name}: stopped by {reason} at step {step} (t = {:.6} s) after writing a checkpoint; run again to resume", state.clock.time_s());
+                let t = state.clock.time_s();
+                match &stop_plan.newest {
+                    // A stop that arrives during (or right after) a checkpoint of this very
+                    // step: that checkpoint is the resume point.
+                    Some((s, p)) if *s == step => info!(
+                        "{name}: stopped by {reason} at step {step} (t = {t:.6} s); the checkpoint of this step, {}, is the resume point; run again to resume",
+                        p.display()
+                    ),
+                    Some((s, p)) if graced && !stop_plan.fits() => warn!(
+                        "{name}: stopped by {reason} at step {step} (t = {t:.6} s) without writing a checkpoint: it would take about {:.1} s, more than the grace period; the resume point is {} (step {s}); run again to resume",
+                        stop_plan.estimate_s,
+                        p.display()
+                    ),
+                    _ => {
+                        write_checkpoint(&state, model, folder, job, &sched, false, sched.on_stop_level)?;
+                        info!("{name}: stopped by {reason} at step {step} (t = {t:.6} s) after writing a checkpoint; run again to resume");
+                    }
+                }
                 progress.finish();
                 return Ok(Outcome::Stopped);
             }
@@ -686,7 +797,7 @@ fn run_locked(
     progress.finish();
     let loop_wall = wall_start.elapsed();
     let t = Instant::now();
-    write_checkpoint(&state, model, folder, job, &sched, true)?;
+    write_checkpoint(&state, model, folder, job, &sched, true, level)?;
     writer.finish(&state, model)?;
     times.end = t.elapsed();
     let wall = wall_start.elapsed().as_secs_f64();
@@ -747,7 +858,8 @@ impl LoopTimes {
     }
 }
 
-/// Write a checkpoint (periodic or final) after checking the state is sound.
+/// Write a checkpoint (periodic or final) after checking the state is sound; returns its path
+/// and what the write did.
 fn write_checkpoint(
     state: &State,
     model: &Model,
@@ -755,7 +867,8 @@ fn write_checkpoint(
     job: &crate::job::LoadedJob,
     sched: &crate::run::schedule::Schedule,
     final_: bool,
-) -> Result<(), RunError> {
+    setting: checkpoint::Setting,
+) -> Result<(PathBuf, checkpoint::WriteStats), RunError> {
     state
         .check_sound(model)
         .map_err(RunError::UnsoundCheckpoint)?;
@@ -768,16 +881,19 @@ fn write_checkpoint(
     };
     let t0 = Instant::now();
     let stats = state
-        .write_checkpoint(&path, job.name(), &job.resolved_text())
+        .write_checkpoint(&path, job.name(), &job.resolved_text(), setting)
         .map_err(RunError::checkpoint(&path))?;
     info!(
-        "checkpoint {} ({:.1} MB raw -> {:.1} MB, {:.2} s)",
+        "checkpoint {} ({:.1} MB raw -> {:.1} MB, ratio {:.2}, {}, {:.2} s, {:.0} MB/s)",
         path.display(),
         stats.raw_bytes as f64 / 1e6,
         stats.stored_bytes as f64 / 1e6,
-        t0.elapsed().as_secs_f64()
+        stats.raw_bytes as f64 / stats.stored_bytes.max(1) as f64,
+        setting.name(),
+        t0.elapsed().as_secs_f64(),
+        stats.raw_bytes as f64 / 1e6 / stats.seconds.max(1e-9)
     );
     checkpoint::prune(&folder.checkpoints(), sched.keep)
         .map_err(RunError::checkpoint(&folder.checkpoints()))?;
-    Ok(())
+    Ok((path, stats))
 }

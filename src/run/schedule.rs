@@ -18,6 +18,12 @@ pub struct Schedule {
     pub every_wall: Option<Duration>,
     /// Periodic checkpoints kept.
     pub keep: usize,
+    /// Compression of periodic and final checkpoints.
+    pub level: crate::checkpoint::Setting,
+    /// Compression of the checkpoint written on a stop signal.
+    pub on_stop_level: crate::checkpoint::Setting,
+    /// Time between the scheduler's stop signal and its SIGKILL, if known.
+    pub grace_period: Option<Duration>,
     /// Last step of the job (for a deposition: of its first settling stage).
     pub end_step: u64,
     /// For depositions: the longest final settling after the trim, in steps.
@@ -33,6 +39,27 @@ pub struct Schedule {
 /// row at every step or two of a job shorter than a few thousand steps and make the rows
 /// most of its run time. Ten steps keep them near a tenth at most.
 pub const DEFAULT_MIN_SERIES_STEPS: u64 = 10;
+
+/// The environment variable that overrides `[checkpoint] grace_period`, in seconds. Slurm
+/// does not put its KillWait into a job's environment; a batch script (or a site's prolog)
+/// may export it from `scontrol show config`.
+pub const GRACE_PERIOD_ENV: &str = "SLURM_KILL_WAIT";
+
+/// The grace period: [`GRACE_PERIOD_ENV`] when it holds a positive number of seconds, else the
+/// job's `[checkpoint] grace_period`.
+fn grace_period(spec: &crate::job::spec::JobSpec) -> Option<Duration> {
+    grace_from(
+        std::env::var(GRACE_PERIOD_ENV).ok().as_deref(),
+        spec.checkpoint.grace_period.map(|w| w.seconds),
+    )
+}
+
+fn grace_from(env: Option<&str>, job_s: Option<f64>) -> Option<Duration> {
+    env.and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .or(job_s)
+        .map(Duration::from_secs_f64)
+}
 
 /// Interval in seconds -> steps (at least 1).
 pub fn steps_of(every_s: f64, dt_s: f64) -> u64 {
@@ -94,6 +121,9 @@ impl Schedule {
                 .as_ref()
                 .map(|w| Duration::from_secs_f64(w.seconds)),
             keep: spec.checkpoint.keep.max(1) as usize,
+            level: spec.checkpoint.level,
+            on_stop_level: spec.checkpoint.on_stop_level,
+            grace_period: grace_period(spec),
             end_step: model.end_step,
             final_settle_steps: model
                 .deposition
@@ -107,6 +137,16 @@ impl Schedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_environment_overrides_the_grace_period_when_it_is_a_number() {
+        let d = Duration::from_secs_f64;
+        assert_eq!(grace_from(Some("12"), Some(30.0)), Some(d(12.0)));
+        assert_eq!(grace_from(Some(" 7.5 "), None), Some(d(7.5)));
+        assert_eq!(grace_from(Some("soon"), Some(30.0)), Some(d(30.0)));
+        assert_eq!(grace_from(Some("0"), Some(30.0)), Some(d(30.0)));
+        assert_eq!(grace_from(None, None), None);
+    }
     #[test]
     fn events_in_steps() {
         let s = Schedule {
@@ -115,6 +155,9 @@ mod tests {
             checkpoint_every: Some(40),
             every_wall: None,
             keep: 3,
+            level: Default::default(),
+            on_stop_level: crate::checkpoint::Setting::Fast,
+            grace_period: None,
             end_step: 100,
             final_settle_steps: 0,
             settle_check_every: 10,

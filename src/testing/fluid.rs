@@ -35,9 +35,19 @@ pub fn fluid_at_rest(n: [usize; 3], seed: u64) -> Vec<f64> {
 /// amplitude 0.05 (lattice units, Mach ~0.09), a density wave of 1e-3, and non-equilibrium
 /// noise of relative size 1e-5.
 pub fn fluid_in_motion(n: [usize; 3], seed: u64) -> Vec<f64> {
+    in_motion(n, seed, |v| v)
+}
+
+/// [`fluid_in_motion`] stored as f32 straight away (the same values rounded once), without the
+/// f64 copy: for lattices of tens of millions of cells.
+pub fn fluid_in_motion_f32(n: [usize; 3], seed: u64) -> Vec<f32> {
+    in_motion(n, seed, |v| v as f32)
+}
+
+fn in_motion<T: Copy + Default>(n: [usize; 3], seed: u64, conv: impl Fn(f64) -> T) -> Vec<T> {
     let cells = n[0] * n[1] * n[2];
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut f = vec![0.0; 19 * cells];
+    let mut f = vec![T::default(); 19 * cells];
     let tau = std::f64::consts::TAU;
     for z in 0..n[2] {
         for y in 0..n[1] {
@@ -56,7 +66,7 @@ pub fn fluid_in_motion(n: [usize; 3], seed: u64) -> Vec<f64> {
                 let rho = 1.0 + 1e-3 * sx.cos() * sy.sin();
                 for i in 0..19 {
                     f[i * cells + c] =
-                        feq_shifted(i, rho, u) + 1e-5 * W[i] * rng.random_range(-1.0..1.0);
+                        conv(feq_shifted(i, rho, u) + 1e-5 * W[i] * rng.random_range(-1.0..1.0));
                 }
             }
         }

@@ -50,6 +50,15 @@ pub(super) fn checkpoint(v: &mut V, spec: &JobSpec) {
             );
         }
     }
+    if let Some(w) = spec.checkpoint.grace_period {
+        if !(w.seconds.is_finite() && w.seconds > 0.0) {
+            v.err(
+                "checkpoint.grace_period",
+                Some(format!("{}", w.seconds)),
+                "must be a positive duration such as \"30s\" (the scheduler's time between its stop signal and SIGKILL)",
+            );
+        }
+    }
     if spec.checkpoint.keep == 0 {
         v.err(
             "checkpoint.keep",
