@@ -66,6 +66,10 @@ impl FluidUnits {
         }
     }
 
+    /// Dynamic viscosity mu = rho nu (Pa s).
+    pub fn dynamic_viscosity_pa_s(&self) -> f64 {
+        self.rho_kg_m3 * self.nu_m2_s
+    }
     /// Lattice kinematic viscosity, (tau - 1/2)/3.
     pub fn nu_lattice(&self) -> f64 {
         CS2 * (self.tau - 0.5)

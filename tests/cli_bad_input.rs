@@ -44,6 +44,11 @@ fn malformed_jobs_exit_2_naming_the_key() {
     );
     check_bad(&good.replace("count = 50", "count = \"many\""), "count");
     check_bad(&good.replace("[time]", "[time]\nbogus = 1"), "bogus");
+    // Lubrication needs the fluid's viscosity and spacing: refused in a dry job.
+    check_bad(
+        &good.replace("[particles]", "[particles]\nlubrication = \"normal\""),
+        "lubrication",
+    );
     check_bad(&good.replace("end = 0.01", "end = 0.0"), "end");
     let fluid = fluid_job("f", 0.01, 0.005);
     check_bad(&fluid.replace("tau = 0.8", "tau = 0.5"), "tau");

@@ -23,6 +23,7 @@ fn params(dt_s: f64, materials: Vec<Material>) -> DemParams {
         materials,
         skin_m: 1e-3,
         max_overlap_fraction: 0.5,
+        lubrication: None,
     }
 }
 

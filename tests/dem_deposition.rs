@@ -53,6 +53,7 @@ fn deposit(friction: f64) -> (f64, f64, f64, f64) {
         materials: vec![mat],
         skin_m: 0.1 * d,
         max_overlap_fraction: 0.2,
+        lubrication: None,
     };
     let steps = (0.3 / dt) as usize;
     dem.step(&p, steps).unwrap();

@@ -23,6 +23,7 @@ fn params() -> DemParams {
         materials: vec![grain],
         skin_m: 0.1e-3,
         max_overlap_fraction: 0.3,
+        lubrication: None,
     }
 }
 

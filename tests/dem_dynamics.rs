@@ -54,6 +54,7 @@ fn elastic_frictionless_gas_conserves_energy() {
         materials: vec![mat],
         skin_m: 0.2e-3,
         max_overlap_fraction: 0.2,
+        lubrication: None,
     };
     let e0 = dem.kinetic_energy_j() + dem.normal_elastic_energy_j(&p);
     let mut chunks_in_contact = 0;
@@ -125,6 +126,7 @@ fn incline(theta: f64, mu: f64) -> Incline {
         materials: vec![grain, plane],
         skin_m: 0.1e-3,
         max_overlap_fraction: 0.1,
+        lubrication: None,
     };
     let downhill = -Vector3::new(theta.cos(), theta.sin(), 0.0);
     let spin_axis = Vector3::new(0.0, 0.0, 1.0); // rolling downhill (-x) spins about +z

@@ -254,6 +254,76 @@ fn unknown_collision() {
 }
 
 #[test]
+fn unknown_lubrication_model() {
+    let e = expect_at(
+        &mutate(
+            "friction = 0.4",
+            "friction = 0.4\nlubrication = \"tangential\"",
+        ),
+        "particles.lubrication",
+        "lubrication",
+    );
+    assert!(
+        e.to_string().contains("normal"),
+        "says what is allowed: {e}"
+    );
+}
+
+#[test]
+fn lubrication_lengths_need_the_model_and_a_positive_value() {
+    // Without `lubrication = "normal"` the lengths are unused: an error, not silently ignored.
+    expect_at(
+        &mutate(
+            "friction = 0.4",
+            "friction = 0.4\nlubrication_cutoff_cells = 1.0",
+        ),
+        "particles.lubrication_cutoff_cells",
+        "lubrication_cutoff_cells",
+    );
+    expect_at(
+        &mutate(
+            "friction = 0.4",
+            "friction = 0.4\nlubrication = \"normal\"\nlubrication_roughness = -1e-6",
+        ),
+        "particles.lubrication_roughness",
+        "lubrication_roughness",
+    );
+    // The roughness must lie below the cutoff (here 0.5 of a 0.16 mm spacing).
+    let e = expect_at(
+        &mutate(
+            "friction = 0.4",
+            "friction = 0.4\nlubrication = \"normal\"\nlubrication_cutoff_cells = 0.5\nlubrication_roughness = 1e-4",
+        ),
+        "particles.lubrication_roughness",
+        "lubrication_roughness",
+    );
+    assert!(e.to_string().contains("cutoff"), "{e}");
+}
+
+#[test]
+fn lubrication_in_a_wet_job_reaches_the_dem_in_si() {
+    let text = mutate("friction = 0.4", "friction = 0.4\nlubrication = \"normal\"");
+    let scene = JobSpec::parse(&text, "wet.toml")
+        .unwrap()
+        .to_scene()
+        .unwrap();
+    let l = lbdem::sim::lubrication(&scene).expect("lubrication on");
+    let dx = scene.fluid.as_ref().unwrap().units.dx_m;
+    assert!((l.viscosity_pa_s / 0.01 - 1.0).abs() < 1e-12);
+    assert!(
+        (l.cutoff_m / (lbdem::job::spec::DEFAULT_LUBRICATION_CUTOFF_CELLS * dx) - 1.0).abs()
+            < 1e-12
+    );
+    assert!((l.min_gap_m / (1e-3 * 0.8e-3) - 1.0).abs() < 1e-12);
+    // The default is off.
+    let scene = JobSpec::parse(GOOD, "good.toml")
+        .unwrap()
+        .to_scene()
+        .unwrap();
+    assert!(lbdem::sim::lubrication(&scene).is_none());
+}
+
+#[test]
 fn restitution_zero() {
     expect_at(
         &mutate("restitution = 0.65", "restitution = 0.0"),

@@ -550,6 +550,7 @@ pub fn settled_frictionless_packing(n: usize, youngs_modulus_pa: f64) -> Result<
         materials: vec![grain(youngs_modulus_pa, 0.65, 0.0)],
         skin_m: 0.1 * d,
         max_overlap_fraction: 0.2,
+        lubrication: None,
     };
     p.dt_s = 0.2 * critical_time_step_s(&dem.particles, &p.materials);
     dem.step(&p, (0.2 / p.dt_s).ceil() as usize)?;
@@ -580,6 +581,7 @@ pub fn dem_case(packing: &Dem, args: &DemArgs, fraction: f64) -> DemCase {
         materials: vec![mat.clone()],
         skin_m: 0.08e-3,
         max_overlap_fraction: limit,
+        lubrication: None,
     };
     // Guarded pass: where does the job's guard stop it?
     let guarded = params(args.max_overlap_fraction);

@@ -941,6 +941,7 @@ mod tests {
                 }],
                 skin_m: 0.1e-3,
                 max_overlap_fraction: 0.3,
+                lubrication: None,
             };
             dem.step(&params, 1500).unwrap();
             FORCE_FILL.store(0, std::sync::atomic::Ordering::Relaxed);

@@ -50,6 +50,7 @@ pub mod append;
 pub mod contact;
 pub mod kernel;
 pub mod layout;
+pub mod lubrication;
 pub mod neighbour;
 mod step;
 
@@ -262,6 +263,11 @@ pub struct DemParams {
     pub skin_m: f64,
     /// Largest overlap allowed, as a fraction of the smaller radius, before [`DemError::Overlap`].
     pub max_overlap_fraction: f64,
+    /// Sub-grid normal lubrication ([`lubrication`]); `None` leaves it out (dry runs, and the
+    /// default of wet ones). With it the Verlet list also holds the pairs and walls within
+    /// `skin_m + cutoff_m`, so that no gap below the cutoff goes unlisted between builds.
+    #[serde(default)]
+    pub lubrication: Option<lubrication::Lubrication>,
 }
 
 /// Errors of the DEM.
@@ -417,6 +423,12 @@ pub struct Dem {
     /// Largest squared displacement since the last build (m^2).
     #[serde(skip)]
     max_disp2: f64,
+    /// Reach of the current list beyond contact (m): the skin, plus the lubrication cutoff.
+    #[serde(skip)]
+    list_reach_m: f64,
+    /// Lubrication force on each particle in the last step (N); empty without lubrication.
+    #[serde(skip)]
+    lub_force: Vec<Vector3<f64>>,
 }
 
 impl Dem {
@@ -465,6 +477,8 @@ impl Dem {
             coeffs: Vec::new(),
             buoyancy: Vec::new(),
             max_disp2: 0.0,
+            list_reach_m: 0.0,
+            lub_force: Vec::new(),
         }
     }
 
@@ -501,6 +515,12 @@ impl Dem {
         self.nlist.as_ref().map_or(0, |l| l.builds)
     }
 
+    /// The lubrication force on each particle in the last DEM step (N), empty when the step had
+    /// no lubrication. Not part of [`Particles::force_contact`]; held for output and tests.
+    pub fn lubrication_force(&self) -> &[Vector3<f64>] {
+        &self.lub_force
+    }
+
     /// Number of listed pairs (diagnostic).
     pub fn neighbour_pairs(&self) -> usize {
         self.nlist.as_ref().map_or(0, |l| l.pi.len())
@@ -529,6 +549,13 @@ impl Dem {
                 "fluid density must be >= 0, got {}",
                 params.fluid_density_kg_m3
             ));
+        }
+        if let Some(l) = &params.lubrication {
+            if !l.is_valid() {
+                return bad(format!(
+                    "lubrication needs viscosity > 0 and 0 < min gap < cutoff, got {l:?}"
+                ));
+            }
         }
         if params.materials.is_empty() || params.materials.len() > u16::MAX as usize {
             return bad("need at least one material".into());
@@ -604,6 +631,12 @@ impl Dem {
             });
         }
         debug_assert_eq!(self.coeffs.len(), nm * nm);
+        if params.lubrication.is_some() {
+            self.lub_force
+                .resize(self.particles.len(), Vector3::zeros());
+        } else {
+            self.lub_force.clear();
+        }
     }
 
     /// Advances `n_steps` DEM steps of `params.dt_s`, with [`Particles::force_ext`] and
@@ -616,8 +649,15 @@ impl Dem {
             return Ok(());
         }
         self.prepare(params);
+        // Pairs within the lubrication cutoff must be listed as well as those that may touch:
+        // the list reaches skin + h_c beyond contact, and is still rebuilt after skin / 2 of
+        // motion, so that an unlisted pair keeps a gap above h_c. Without lubrication the reach
+        // is the skin itself.
+        let reach = params.skin_m + params.lubrication.map_or(0.0, |l| l.cutoff_m);
         let stale = self.nlist.as_ref().is_some_and(|l| {
-            l.pos_at_build.len() != self.particles.len() || l.walls_changed(&self.walls)
+            l.pos_at_build.len() != self.particles.len()
+                || l.walls_changed(&self.walls)
+                || self.list_reach_m != reach
         });
         if self.nlist.is_none() || stale {
             let mut l = NeighbourList::default();
@@ -628,7 +668,7 @@ impl Dem {
                 &self.walls,
                 self.domain.size_m,
                 self.domain.periodic,
-                params.skin_m,
+                reach,
                 SpringSource::Contacts(
                     &self.contacts.pairs,
                     &self.contacts.wall_spring,
@@ -637,6 +677,7 @@ impl Dem {
             );
             self.nlist = Some(l);
             self.max_disp2 = 0.0;
+            self.list_reach_m = reach;
         }
         for _ in 0..n_steps {
             let half_skin = 0.5 * params.skin_m;
@@ -649,7 +690,7 @@ impl Dem {
                     &self.walls,
                     self.domain.size_m,
                     self.domain.periodic,
-                    params.skin_m,
+                    reach,
                     SpringSource::Previous,
                 );
                 self.max_disp2 = 0.0;

@@ -1,6 +1,7 @@
 //! One DEM step in three passes: pair forces once per listed pair (A), wall forces once per
 //! (particle, wall) candidate (W), then per particle the gather of its forces and the
-//! symplectic Euler update (B). Every pass writes only its own outputs, and every reduction is
+//! symplectic Euler update (B); with lubrication, pass L between W and B sums each particle's
+//! lubrication force (module [`super::lubrication`]). Every pass writes only its own outputs, and every reduction is
 //! in a fixed order, so any thread count gives the same bits.
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -9,6 +10,7 @@ use rayon::prelude::*;
 use super::at;
 use super::contact::{hertz_mindlin, ContactInput, PairCoeffs};
 use super::kernel::{contact_pairs, touching_pairs, PairCtx};
+use super::lubrication::Lubrication;
 use super::neighbour::{NeighbourList, PairOut, WallOut, PARTICLE_CHUNK};
 use super::{Dem, DemError, DemParams, Particles, Wall, Wrap};
 use crate::simd::SyncPtr;
@@ -34,8 +36,28 @@ impl Dem {
             params,
             step,
         )?;
+        if let Some(lub) = &params.lubrication {
+            lubrication_pass(
+                &self.particles,
+                l,
+                &self.walls,
+                lub,
+                params.dt_s,
+                wrap,
+                &mut self.lub_force,
+            );
+        }
         let p = &mut self.particles;
-        let (max_disp2, bad) = integrate_pass(p, l, &self.buoyancy, params, wrap, size, periodic);
+        let (max_disp2, bad) = integrate_pass(
+            p,
+            l,
+            &self.buoyancy,
+            &self.lub_force,
+            params,
+            wrap,
+            size,
+            periodic,
+        );
         self.step_count += 1;
         if bad != usize::MAX {
             return Err(DemError::NonFinite {
@@ -214,12 +236,85 @@ fn wall_pass(
     Ok(())
 }
 
+/// Pass L: the lubrication force on every particle, from the velocities at the start of the
+/// step, into `out` (len n). One sweep over the listed pairs in pair order (sorted by (i, j))
+/// and then over the wall candidates (sorted by (particle, wall)), so that each particle sums
+/// its pairs in ascending partner order and then its walls in wall order: the same bits for
+/// any thread count and any list build. Pairs and walls beyond the cutoff add nothing.
+fn lubrication_pass(
+    p: &Particles,
+    l: &NeighbourList,
+    walls: &[Wall],
+    lub: &Lubrication,
+    dt: f64,
+    wrap: Wrap,
+    out: &mut [Vector3<f64>],
+) {
+    let (pos, vel, radius, mass, fixed) = (
+        &p.pos[..],
+        &p.vel[..],
+        &p.radius[..],
+        &p.mass[..],
+        &p.fixed[..],
+    );
+    let n = pos.len();
+    assert!(
+        out.len() == n
+            && vel.len() == n
+            && radius.len() == n
+            && mass.len() == n
+            && fixed.len() == n
+            && l.pj.len() == l.pi.len()
+            && l.stat.len() == l.pi.len()
+            && l.wall_index.len() == l.wall_particle.len()
+    );
+    out.fill(Vector3::zeros());
+    // A fixed particle keeps its prescribed velocity: it has no inverse mass in the implicit
+    // update (module docs of `lubrication`).
+    let inv_mass = |k: usize| if fixed[k] { 0.0 } else { 1.0 / mass[k] };
+    let hc = lub.cutoff_m;
+    for ((&i, &j), st) in l.pi.iter().zip(&l.pj).zip(&l.stat) {
+        let (i, j) = (i as usize, j as usize);
+        let d = wrap.apply(pos[j] - pos[i]);
+        let (ri, rj) = (radius[i], radius[j]);
+        let reach = ri + rj + hc;
+        let r2 = d.norm_squared();
+        if r2 >= reach * reach {
+            continue;
+        }
+        let dist = r2.sqrt();
+        let nrm = d * (1.0 / dist);
+        let gap = dist - ri - rj;
+        let un = (vel[i] - vel[j]).dot(&nrm);
+        let f = lub.force(st.r_eff_m, gap, nrm, un, inv_mass(i) + inv_mass(j), dt);
+        out[i] += f;
+        out[j] -= f;
+    }
+    for (&i, &w) in l.wall_particle.iter().zip(&l.wall_index) {
+        let (i, wall) = (i as usize, &walls[w as usize]);
+        if !wall.active {
+            continue;
+        }
+        let gap = (pos[i] - wall.point).dot(&wall.normal) - radius[i];
+        if gap >= hc {
+            continue;
+        }
+        // The wall is a sphere of infinite radius and mass on the far side of its plane.
+        let nrm = -wall.normal;
+        let un = (vel[i] - wall.velocity).dot(&nrm);
+        out[i] += lub.force(radius[i], gap, nrm, un, inv_mass(i), dt);
+    }
+}
+
 /// Pass B: returns the largest squared displacement since the last list build and the index
-/// of the first particle whose state is not finite (`usize::MAX`: none).
+/// of the first particle whose state is not finite (`usize::MAX`: none). `lub` holds the
+/// lubrication force of each particle (empty without lubrication).
+#[allow(clippy::too_many_arguments)]
 fn integrate_pass(
     p: &mut Particles,
     l: &NeighbourList,
     buoyancy: &[f64],
+    lub: &[Vector3<f64>],
     params: &DemParams,
     wrap: Wrap,
     size: [f64; 3],
@@ -259,6 +354,7 @@ fn integrate_pass(
         fe,
         te,
         buoyancy,
+        lub,
         g,
         dt,
         wrap,
@@ -301,6 +397,8 @@ struct IntegrateCtx<'a> {
     fe: &'a [Vector3<f64>],
     te: &'a [Vector3<f64>],
     buoyancy: &'a [f64],
+    /// Lubrication force per particle, or empty.
+    lub: &'a [Vector3<f64>],
     g: Vector3<f64>,
     dt: f64,
     wrap: Wrap,
@@ -374,6 +472,7 @@ fn integrate_chunk_body(
         fe,
         te,
         buoyancy,
+        lub,
         g,
         dt,
         wrap,
@@ -402,6 +501,10 @@ fn integrate_chunk_body(
         }
         fc[k] = f;
         tc[k] = t;
+        // Lubrication acts on the motion but is not a contact force (not in `force_contact`).
+        if !lub.is_empty() {
+            f += lub[i];
+        }
         // SAFETY: i < n and all per-particle arrays have length n; materials were
         // checked against the buoyancy table's length in `validate`.
         let (fixed_i, m_i, mat_i, fe_i, te_i, inertia_i, x0) = unsafe {

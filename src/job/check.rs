@@ -155,6 +155,9 @@ pub struct CheckReport {
     pub dem_rayleigh_fraction: Option<f64>,
     /// DEM steps per fluid step.
     pub substeps: Option<u32>,
+    /// Sub-grid lubrication lengths, when `lubrication = "normal"` with a fluid: the cutoff
+    /// and the roughness, each in metres and in lattice spacings.
+    pub lubrication: Option<LubricationLengths>,
     /// Particle count (inserted + placed, or the hint for a fork).
     pub particles: usize,
     /// Particles left after trimming, estimated at a packing fraction of 0.6.
@@ -175,6 +178,19 @@ pub struct CheckReport {
     pub end_s: f64,
     /// Warnings: values allowed but likely wrong or inaccurate.
     pub warnings: Vec<String>,
+}
+
+/// The two lengths of the lubrication model, in SI and in lattice units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LubricationLengths {
+    /// Cutoff gap h_c (m).
+    pub cutoff_m: f64,
+    /// Cutoff gap in lattice spacings.
+    pub cutoff_cells: f64,
+    /// Roughness, the smallest gap h_min (m).
+    pub roughness_m: f64,
+    /// Roughness in lattice spacings.
+    pub roughness_cells: f64,
 }
 
 /// The report at the default [`Speeds`], with the particle count taken from the job.
@@ -276,6 +292,15 @@ pub fn report_with(
         rayleigh_time_s: scene.dem.map(|d| d.rayleigh_time_s),
         dem_rayleigh_fraction: scene.dem.map(|d| d.fraction_of_rayleigh()),
         substeps: scene.dem.filter(|_| fluid.is_some()).map(|d| d.substeps),
+        lubrication: match (scene.particles.as_ref().and_then(|p| p.lubrication), units) {
+            (Some(l), Some(u)) => Some(LubricationLengths {
+                cutoff_m: l.cutoff_cells * u.dx_m,
+                cutoff_cells: l.cutoff_cells,
+                roughness_m: l.roughness_m,
+                roughness_cells: l.roughness_m / u.dx_m,
+            }),
+            _ => None,
+        },
         particles,
         particles_after_trim: after_trim,
         particles_unknown: scene.forked && particle_hint.is_none(),
@@ -635,6 +660,22 @@ impl fmt::Display for CheckReport {
                     row("DEM sub-steps per fluid step", format!("{n}"));
                 }
                 row("DEM steps", format!("{}", self.dem_steps));
+                if let Some(l) = self.lubrication {
+                    row(
+                        "lubrication cutoff",
+                        format!(
+                            "{:.4e} m ({:.3} lattice spacings)",
+                            l.cutoff_m, l.cutoff_cells
+                        ),
+                    );
+                    row(
+                        "lubrication roughness",
+                        format!(
+                            "{:.4e} m ({:.4} lattice spacings)",
+                            l.roughness_m, l.roughness_cells
+                        ),
+                    );
+                }
                 let p = if self.particles_unknown {
                     "from the parent run (count unknown here)".to_string()
                 } else {

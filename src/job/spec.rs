@@ -25,8 +25,8 @@ use crate::job::error::{issue_from_toml, Issue, JobError, SourceMap};
 use crate::job::validate;
 use crate::scene::description::{
     BWeight, Collision, CollisionKind, DemTiming, Deposition, DiameterDistribution, Domain, Face,
-    FluidScene, Insertion, Material, ParticleScene, PlacedParticle, Precision, Scene,
-    SolidFraction, StabilityLimits, Wall,
+    FluidScene, Insertion, LubricationKind, LubricationScene, Material, ParticleScene,
+    PlacedParticle, Precision, Scene, SolidFraction, StabilityLimits, Wall,
 };
 use crate::units::{rayleigh_time_s, FluidUnits, DEFAULT_LATTICE_SPEED};
 
@@ -36,6 +36,14 @@ pub const AUTO_RAYLEIGH_FRACTION: f64 = 0.2;
 /// DEM steps above this fraction of the Rayleigh time get a warning (docs/validation.md,
 /// "Rayleigh time").
 pub const WARN_RAYLEIGH_FRACTION: f64 = 0.3;
+/// Default lubrication cutoff h_c in lattice spacings (docs/job-reference.md,
+/// "Lubrication": the gap below which tests/lubrication.rs finds the resolved squeeze force
+/// falling short of Brenner's).
+pub const DEFAULT_LUBRICATION_CUTOFF_CELLS: f64 = 2.0 / 3.0;
+/// Default lubrication roughness h_min as a fraction of the smallest diameter (docs/job-reference.md,
+/// "Lubrication": the roughness of the spheres of Joseph et al. 2001 and Gondret et al. 2002
+/// is 1e-4 to 1e-3 of their diameter).
+pub const DEFAULT_LUBRICATION_ROUGHNESS_DIAMETERS: f64 = 1e-3;
 /// Default Verlet skin as a fraction of the largest diameter (the LIGGGHTS comparison of
 /// docs/dem-performance.md runs a 0.2 mm skin with 0.8 mm grains).
 pub const DEFAULT_SKIN_DIAMETERS: f64 = 0.25;
@@ -247,6 +255,17 @@ pub struct ParticlesSpec {
     /// Verlet skin (m), default 0.25 of the largest diameter.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skin: Option<f64>,
+    /// Sub-grid lubrication model, `"none"` (default) or `"normal"`; wet jobs only.
+    #[serde(default, skip_serializing_if = "LubricationKind::is_none")]
+    pub lubrication: LubricationKind,
+    /// Lubrication cutoff gap in lattice spacings, default
+    /// [`DEFAULT_LUBRICATION_CUTOFF_CELLS`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lubrication_cutoff_cells: Option<f64>,
+    /// Lubrication roughness, the smallest gap (m), default
+    /// [`DEFAULT_LUBRICATION_ROUGHNESS_DIAMETERS`] of the smallest diameter.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lubrication_roughness: Option<f64>,
     /// Random insertion (fresh scenes only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub insert: Option<InsertSpec>,
@@ -781,6 +800,7 @@ impl JobSpec {
             .fluid
             .as_ref()
             .and_then(|f| fluid_scene(f, dom, d_min, &map, &mut issues));
+        lubrication_lengths(particles.as_ref(), fluid.as_ref(), &map, &mut issues);
         let dem = match (&self.particles, d_min) {
             (Some(p), Some(d)) if d.is_finite() => {
                 Some(dem_timing(p, d, fluid.as_ref(), &map, &mut issues))
@@ -888,12 +908,48 @@ fn particle_scene(p: &ParticlesSpec) -> ParticleScene {
             fixed: pl.fixed,
         })
         .collect();
-    ParticleScene {
+    let mut scene = ParticleScene {
         materials: vec![material],
         diameter,
         insertion,
         placed,
         skin_m: p.skin.unwrap_or(DEFAULT_SKIN_DIAMETERS * diameter.max_m()),
+        lubrication: None,
+    };
+    if p.lubrication == LubricationKind::Normal {
+        let d_min = smallest_diameter_m(&scene);
+        scene.lubrication = Some(LubricationScene {
+            cutoff_cells: p
+                .lubrication_cutoff_cells
+                .unwrap_or(DEFAULT_LUBRICATION_CUTOFF_CELLS),
+            roughness_m: p
+                .lubrication_roughness
+                .unwrap_or(DEFAULT_LUBRICATION_ROUGHNESS_DIAMETERS * d_min),
+        });
+    }
+    scene
+}
+
+/// The lubrication roughness must lie below the cutoff, which needs the lattice spacing.
+fn lubrication_lengths(
+    p: Option<&ParticleScene>,
+    fluid: Option<&FluidScene>,
+    map: &SourceMap<'_>,
+    issues: &mut Vec<Issue>,
+) {
+    let (Some(l), Some(f)) = (p.and_then(|p| p.lubrication), fluid) else {
+        return;
+    };
+    let cutoff_m = l.cutoff_cells * f.units.dx_m;
+    if l.roughness_m >= cutoff_m {
+        issues.push(map.issue(
+            "particles.lubrication_roughness",
+            Some(format!("{}", l.roughness_m)),
+            format!(
+                "must be below the cutoff, {} cells = {cutoff_m:.3e} m (allowed 0 < roughness < cutoff)",
+                l.cutoff_cells
+            ),
+        ));
     }
 }
 

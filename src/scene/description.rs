@@ -85,6 +85,34 @@ pub enum CollisionKind {
     Trt,
 }
 
+/// `[particles] lubrication`: the sub-grid lubrication model (docs/job-reference.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LubricationKind {
+    /// No sub-grid lubrication: the fluid's resolved force only (as the paper).
+    #[default]
+    None,
+    /// The normal squeeze force below a cutoff gap (`crate::dem::lubrication`).
+    Normal,
+}
+
+impl LubricationKind {
+    /// Whether this is the default, `"none"` (left out when a job is written back).
+    pub fn is_none(&self) -> bool {
+        *self == Self::None
+    }
+}
+
+/// Normal lubrication with its lengths resolved (the cutoff stays in lattice cells until the
+/// model converts it with the fluid's spacing).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LubricationScene {
+    /// Cutoff gap h_c in lattice spacings.
+    pub cutoff_cells: f64,
+    /// Smallest gap h_min, the surface roughness (m).
+    pub roughness_m: f64,
+}
+
 /// Collision operator with its parameters resolved.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Collision {
@@ -281,6 +309,9 @@ pub struct ParticleScene {
     pub placed: Vec<PlacedParticle>,
     /// Verlet-list skin (m).
     pub skin_m: f64,
+    /// Sub-grid normal lubrication (wet jobs only); `None`: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lubrication: Option<LubricationScene>,
 }
 
 /// A plane acting on particles only (the gate; `[[walls]]` in docs/job-reference.md).

@@ -319,6 +319,7 @@ fn dem_model(scene: &Scene) -> Option<DemModel> {
                     materials,
                     skin_m: p.skin_m,
                     max_overlap_fraction: scene.stability.max_overlap_fraction,
+                    lubrication: lubrication(scene),
                 },
                 substeps: if scene.fluid.is_some() {
                     t.substeps.max(1) as usize
@@ -331,6 +332,18 @@ fn dem_model(scene: &Scene) -> Option<DemModel> {
         }
         _ => None,
     }
+}
+
+/// The lubrication model in SI: the fluid's dynamic viscosity, the cutoff converted from
+/// lattice spacings with the fluid's dx; `None` when off or dry (validation refuses it dry).
+pub fn lubrication(scene: &Scene) -> Option<crate::dem::lubrication::Lubrication> {
+    let l = scene.particles.as_ref()?.lubrication?;
+    let u = scene.fluid.as_ref()?.units;
+    Some(crate::dem::lubrication::Lubrication {
+        viscosity_pa_s: u.dynamic_viscosity_pa_s(),
+        cutoff_m: l.cutoff_cells * u.dx_m,
+        min_gap_m: l.roughness_m,
+    })
 }
 
 /// The deposition's settle criterion and stage lengths, in steps.

@@ -30,6 +30,7 @@ pub fn paper_params() -> DemParams {
         materials: vec![paper_material(1e9, 0.4)],
         skin_m: 0.2e-3,
         max_overlap_fraction: 0.1,
+        lubrication: None,
     }
 }
 

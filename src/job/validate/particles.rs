@@ -3,6 +3,7 @@
 
 use super::{insert, place, Ctx, V};
 use crate::job::spec::{Diameter, ParticlesSpec, Substeps, TimeStep};
+use crate::scene::description::LubricationKind;
 
 /// Check `[particles]` and its sub-tables.
 pub(super) fn check(v: &mut V, cx: &Ctx, p: &ParticlesSpec) {
@@ -12,6 +13,7 @@ pub(super) fn check(v: &mut V, cx: &Ctx, p: &ParticlesSpec) {
     if let Some(s) = p.skin {
         v.non_negative("particles.skin", s, " m");
     }
+    lubrication(v, cx, p);
     let sizes = p.diameter.distribution();
     let (d_min, d_max) = (sizes.min_m(), sizes.max_m());
     if !cx.fork && p.insert.is_none() && p.place.is_empty() {
@@ -82,6 +84,42 @@ fn timing(v: &mut V, cx: &Ctx, p: &ParticlesSpec) {
                 "particles.dem_substeps",
                 None,
                 "only used with a [fluid]; a dry job sets `time_step`",
+            );
+        }
+    }
+}
+
+/// `lubrication` and its two lengths: the model needs a fluid (its viscosity and spacing), and
+/// the lengths are used only by `lubrication = "normal"`.
+fn lubrication(v: &mut V, cx: &Ctx, p: &ParticlesSpec) {
+    let normal = p.lubrication == LubricationKind::Normal;
+    if normal && cx.spec.fluid.is_none() && !cx.fork {
+        v.err(
+            "particles.lubrication",
+            Some("\"normal\"".into()),
+            "lubrication needs a [fluid] (its viscosity and lattice spacing); a dry job allows only \"none\"",
+        );
+    }
+    for (key, value, unit) in [
+        (
+            "particles.lubrication_cutoff_cells",
+            p.lubrication_cutoff_cells,
+            " lattice spacings",
+        ),
+        (
+            "particles.lubrication_roughness",
+            p.lubrication_roughness,
+            " m",
+        ),
+    ] {
+        let Some(x) = value else { continue };
+        if normal {
+            v.positive(key, x, unit);
+        } else {
+            v.err(
+                key,
+                Some(format!("{x}")),
+                "only used with `lubrication = \"normal\"`",
             );
         }
     }
