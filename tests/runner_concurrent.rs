@@ -50,8 +50,9 @@ fn concurrent_jobs_match_runs_alone() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     let t = text(&o);
+    // Three jobs share two threads: one each, the fewest a job runs on.
     assert!(
-        t.contains("running 3 jobs side by side, each with a pool of 2 threads"),
+        t.contains("running 3 jobs side by side on 2 threads: pools of 1, 1, 1 threads"),
         "{t}"
     );
     for name in ["parent", "child-a", "child-b", "channel"] {
@@ -68,10 +69,20 @@ fn concurrent_jobs_match_runs_alone() {
         1,
         "{parent_log}"
     );
+    // Each job's log states its own pool: the parent ran alone with both threads, the
+    // children side by side with one each.
+    assert!(
+        parent_log.contains("parent: pool of 2 worker threads"),
+        "{parent_log}"
+    );
     // Each child's log holds its own progress and not the other's.
     for (own, other) in [("child-a", "child-b"), ("child-b", "child-a")] {
         let log = std::fs::read_to_string(runs.join(own).join("run.log")).unwrap();
         assert!(log.contains(own), "{own}: {log}");
+        assert!(
+            log.contains(&format!("{own}: pool of 1 worker thread\"")),
+            "{own}: {log}"
+        );
         assert!(
             !log.contains(other),
             "{own}'s run.log holds lines of {other}: {log}"
@@ -116,7 +127,7 @@ fn independent_chains_run_side_by_side_with_their_parents() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     assert!(
-        text(&o).contains("running 2 jobs side by side, each with a pool of 2 threads"),
+        text(&o).contains("running 2 jobs side by side on 2 threads: pools of 1, 1 threads"),
         "{}",
         text(&o)
     );

@@ -77,7 +77,8 @@ pub struct RunArgs {
     /// Folder holding the run folders.
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
-    /// Worker threads (default: all cores).
+    /// Most worker threads (default and upper limit: the cores this process may use, from its
+    /// CPU affinity, cgroup quota and SLURM_CPUS_PER_TASK).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Start over: delete the named jobs' checkpoints and outputs first.
@@ -92,10 +93,10 @@ pub struct RunArgs {
     /// Run even if the memory estimate exceeds the available memory.
     #[arg(long)]
     pub force: bool,
-    /// Run the named jobs side by side, each with a pool of all the threads (the cores are
-    /// shared by the operating system; a job that ends leaves its cores to the others), instead
-    /// of one after the other. Their parents that still need running run first, one at a time with
-    /// all threads. Each job's result is bitwise the same as when run alone.
+    /// Run the named jobs side by side instead of one after the other, each with a share of the
+    /// threads: max(1, threads / jobs), the remainder one more each for the first jobs. Their
+    /// parents that still need running run first, one at a time with all threads. Each job's
+    /// result is bitwise the same as when run alone.
     #[arg(long)]
     pub concurrent: bool,
 }

@@ -13,3 +13,4 @@ pub mod progress;
 pub mod runner;
 pub mod schedule;
 pub mod signals;
+pub mod threads;

@@ -11,6 +11,7 @@ use crate::job::JobError;
 use crate::run::folder::RunFolder;
 use crate::run::progress::Progress;
 use crate::run::signals::StopSignals;
+use crate::run::threads::{pool_sizes, CoreLimits};
 use crate::sim::{Model, State, StateError, Unstable};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -134,7 +135,7 @@ pub struct RunOptions {
     pub jobs: Vec<PathBuf>,
     /// Folder holding the run folders.
     pub runs_dir: PathBuf,
-    /// Worker threads (None: all cores).
+    /// Most worker threads (None: the cores this process may use, [`CoreLimits::cores`]).
     pub threads: Option<usize>,
     /// Delete the named jobs' checkpoints and outputs first.
     pub fresh: bool,
@@ -190,11 +191,19 @@ pub fn run_jobs(opts: &RunOptions) -> Result<Outcome, RunError> {
     // The jobs run inside the pool (`install`), not beside it: the calling thread is then one
     // of the pool's workers, so a fork-join of the time step wakes no other thread when the
     // pool has one, and with more there is no idle main thread waiting on the workers.
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = opts.threads {
-        builder = builder.num_threads(n.max(1));
-    }
-    let pool = builder.build()?;
+    let limits = CoreLimits::of_this_process();
+    let budget = limits.budget(opts.threads);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(budget)
+        .build()?;
+    let cap = opts
+        .threads
+        .map_or(String::new(), |t| format!(", --threads {t}"));
+    let plural = if budget == 1 { "" } else { "s" };
+    info!(
+        "{budget} worker thread{plural} ({} cores usable{cap})",
+        limits.cores()
+    );
     if opts.concurrent && opts.jobs.len() > 1 {
         return run_concurrent(opts, &ctx, &pool);
     }
@@ -225,16 +234,16 @@ fn comparison_plots(runs_dir: &Path, finished_runs: &[PathBuf]) {
 }
 
 /// `lbdem run --concurrent JOB...`: the named jobs side by side, each on its own thread with
-/// its own rayon pool of all the threads (`--threads`, or one per core); the operating system
-/// shares the cores between the pools, and when one job ends the others get its cores. Each
-/// job runs its own parents first in its pool. Where two jobs' chains of parents meet (a
-/// shared parent, or one named job the parent of another), the parents that still need running
-/// run first instead, one at a time, since a run folder admits one process.
+/// its own rayon pool of a share of `pool`'s threads ([`pool_sizes`]), so that the jobs
+/// together use the thread budget and do not oversubscribe the cores. Each job runs its own
+/// parents first in its pool. Where two jobs' chains of parents meet (a shared parent, or one
+/// named job the parent of another), the parents that still need running run first instead,
+/// one at a time with all of `pool`'s threads, since a run folder admits one process.
 ///
-/// Full pools rather than a share of the threads each: the measurements behind the choice are
-/// in docs/architecture.md ("Concurrent jobs"). Each job is deterministic for any thread
-/// count, so its result is bitwise that of a run alone. The error is that of the first job,
-/// in command-line order, that failed, else `Stopped` if any stopped.
+/// A pool's size is fixed when its job starts: a job that ends early leaves its cores idle
+/// (docs/architecture.md, "Concurrent jobs"). Each job is deterministic for any thread count,
+/// so its result is bitwise that of a run alone. The error is that of the first job, in
+/// command-line order, that failed, else `Stopped` if any stopped.
 fn run_concurrent(
     opts: &RunOptions,
     ctx: &RunContext,
@@ -265,16 +274,25 @@ fn run_concurrent(
     }
     let total = pool.current_num_threads();
     let n_jobs = opts.jobs.len();
-    info!("running {n_jobs} jobs side by side, each with a pool of {total} threads");
+    let sizes = pool_sizes(total, n_jobs);
+    info!(
+        "running {n_jobs} jobs side by side on {total} threads: pools of {} threads",
+        sizes
+            .iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     crate::run::progress::set_plain_lines(true);
     crate::run::logging::set_single_run(false);
     let results: Vec<Result<(Outcome, PathBuf), RunError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = opts
             .jobs
             .iter()
-            .map(|job| {
+            .zip(sizes)
+            .map(|(job, size)| {
                 scope.spawn(move || {
-                    let pool = rayon::ThreadPoolBuilder::new().num_threads(total).build()?;
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(size).build()?;
                     pool.install(|| run_job(job, ctx, opts.fresh, opts.until_s, &mut Vec::new()))
                 })
             })
@@ -570,6 +588,12 @@ fn run_locked(
         info!("{name}: --fresh: previous checkpoints and outputs removed");
     }
     let (mut state, resumed) = starting_state(job, scene, model, folder, parent_ckpt)?;
+    // In the job's own log, since side by side each job has its own share of the threads.
+    let threads = rayon::current_num_threads();
+    info!(
+        "{name}: pool of {threads} worker thread{}",
+        if threads == 1 { "" } else { "s" }
+    );
     let mut writer =
         crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)?;
     let sched = crate::run::schedule::Schedule::from_job(&job.spec, model);
