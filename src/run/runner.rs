@@ -167,11 +167,12 @@ pub fn run_jobs(opts: &RunOptions) -> Result<Outcome, RunError> {
     let signals = StopSignals::install().map_err(RunError::io("cannot install signal handlers"))?;
     let start = Instant::now();
     let mut deadline = opts.max_wall.map(|d| start + d);
-    match crate::run::signals::slurm_deadline(Duration::from_secs(120)) {
+    match crate::run::signals::slurm_deadline(Duration::ZERO) {
         Ok(Some(end)) => {
-            let left = end
+            let to_end = end
                 .duration_since(std::time::SystemTime::now())
                 .unwrap_or(Duration::ZERO);
+            let left = to_end - crate::run::signals::end_time_margin(to_end);
             let slurm = start + left;
             info!(
                 "SLURM_JOB_END_TIME: stopping with a checkpoint {:.0} s from now",

@@ -168,6 +168,14 @@ pub fn slurm_deadline(margin: Duration) -> Result<Option<SystemTime>, DeadlineEr
     }
 }
 
+/// How long before SLURM_JOB_END_TIME to stop, given the time `left` until it when lbdem
+/// starts: two minutes (to finish a step and write a checkpoint), or a quarter of `left` when
+/// that is shorter, so that a short job (a test's one-minute limit, a run requeued close to
+/// its end) still does some work before it stops instead of stopping at once.
+pub fn end_time_margin(left: Duration) -> Duration {
+    Duration::from_secs(120).min(left / 4)
+}
+
 /// The earlier of two optional deadlines (`--max-wall` from the start, and Slurm's).
 pub fn earliest(a: Option<SystemTime>, b: Option<SystemTime>) -> Option<SystemTime> {
     match (a, b) {
@@ -180,4 +188,26 @@ pub fn earliest(a: Option<SystemTime>, b: Option<SystemTime>) -> Option<SystemTi
 /// Whether `deadline` has passed at `now`.
 pub fn deadline_passed(deadline: Option<SystemTime>, now: SystemTime) -> bool {
     deadline.is_some_and(|d| now >= d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn end_time_margin_is_two_minutes_or_a_quarter_of_a_short_job() {
+        assert_eq!(
+            end_time_margin(Duration::from_secs(86_400)),
+            Duration::from_secs(120)
+        );
+        assert_eq!(
+            end_time_margin(Duration::from_secs(480)),
+            Duration::from_secs(120)
+        );
+        assert_eq!(
+            end_time_margin(Duration::from_secs(60)),
+            Duration::from_secs(15)
+        );
+        assert_eq!(end_time_margin(Duration::ZERO), Duration::ZERO);
+    }
 }
