@@ -225,8 +225,9 @@ impl Log {
 
     fn line(&self, text: &str) {
         let l = format!("[{:6.1} s] {text}", self.start.elapsed().as_secs_f64());
-        println!("{l}");
-        let _ = std::io::stdout().flush();
+        // A closed stdout must not fail the test (nor skip the cluster's shutdown).
+        let mut out = std::io::stdout();
+        let _ = writeln!(out, "{l}").and_then(|_| out.flush());
         self.lines.lock().unwrap().push(l);
     }
 
@@ -473,6 +474,28 @@ impl Drop for Cluster {
     }
 }
 
+/// A child process that is killed if still running when dropped, so that a failed assertion
+/// leaves no reference run behind.
+struct Guarded(Option<Child>);
+
+impl Guarded {
+    /// The child's output once it has exited (then it is no longer held).
+    fn finished(&mut self) -> Option<Output> {
+        let c = self.0.as_mut()?;
+        c.try_wait().unwrap()?;
+        Some(self.0.take().unwrap().wait_with_output().unwrap())
+    }
+}
+
+impl Drop for Guarded {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// SIGTERM, then SIGKILL after 10 s, and reap.
 fn stop(child: &mut Child) {
     // SAFETY: kill has no memory effects.
@@ -666,8 +689,8 @@ fn scenario(cluster: &Cluster, log: &Log) {
         &TEMPLATE.replace("@VALUE@", FRICTIONS[PREEMPTED_TASK]),
     );
     let ref_runs = reference.join("runs");
-    let mut ref_child = Some(spawn(&ref_dep, &ref_runs, &["--threads", "1"]));
-    let mut ref_fork_child: Option<Child> = None;
+    let mut ref_child = Guarded(Some(spawn(&ref_dep, &ref_runs, &["--threads", "1"])));
+    let mut ref_fork_child = Guarded(None);
 
     let dep = cluster.sbatch(&[
         &chdir,
@@ -728,25 +751,22 @@ fn scenario(cluster: &Cluster, log: &Log) {
         deposition.preempt_run(cluster, log, 1, Duration::from_secs(2));
         tasks[PREEMPTED_TASK].preempt_run(cluster, log, 0, Duration::from_secs(1));
         // The references: the fork's once the deposition's is done.
-        if let Some(c) = ref_child.as_mut() {
-            if c.try_wait().unwrap().is_some() {
-                let o = ref_child.take().unwrap().wait_with_output().unwrap();
-                assert_eq!(code(&o), 0, "reference deposition: {}", text(&o));
-                log.line("reference: uninterrupted deposition finished (lbdem run, 1 thread)");
-                ref_fork_child = Some(spawn(&ref_fork, &ref_runs, &["--threads", "1"]));
-            }
+        if let Some(o) = ref_child.finished() {
+            assert_eq!(code(&o), 0, "reference deposition: {}", text(&o));
+            log.line("reference: uninterrupted deposition finished (lbdem run, 1 thread)");
+            ref_fork_child = Guarded(Some(spawn(&ref_fork, &ref_runs, &["--threads", "1"])));
         }
         let failed = |o: &JobOut| o.exits.iter().any(|&c| c != 0 && c != 75);
         if failed(&d) || outs.iter().any(failed) {
             panic!("a job failed\n{}", cluster.daemon_logs());
         }
         let done = |o: &JobOut| o.exits.last() == Some(&0);
-        if done(&d) && outs.iter().all(done) && ref_child.is_none() {
+        if done(&d) && outs.iter().all(done) && ref_child.0.is_none() {
             break;
         }
         std::thread::sleep(Duration::from_millis(250));
     }
-    let o = ref_fork_child.take().unwrap().wait_with_output().unwrap();
+    let o = ref_fork_child.0.take().unwrap().wait_with_output().unwrap();
     assert_eq!(code(&o), 0, "reference fork: {}", text(&o));
     log.line(&format!(
         "all jobs done {:.0} s after submission",
