@@ -39,10 +39,8 @@ const PROGRAMS: [&str; 8] = [
 /// The node's name in the test's slurm.conf.
 const NODE: &str = "lbdemnode";
 
-/// The coupled deposition: 20 grains settling through a fluid behind a gate, 30 s of
-/// simulated time, about
-/// 40 s on one core of the 2-core CI machine, so that Slurm's warning (between 5 and 35 s
-/// into each run of a 1-minute job under `--signal=B:USR1@55`) comes before its end.
+/// The coupled deposition: 20 grains settling through a fluid behind a gate, `@END@` s of
+/// simulated time, chosen by [`deposition_end`] to last about [`DEPOSITION_WALL`] on one core.
 const DEPOSITION: &str = r#"name = "deposition"
 [domain]
 size = [0.004, 0.006, 0.004]
@@ -76,7 +74,7 @@ point = [0.002, 0.0, 0.0]
 normal = [-1.0, 0.0, 0.0]
 
 [time]
-end = 30.0
+end = @END@
 
 [checkpoint]
 every = 5.0
@@ -125,6 +123,32 @@ keep = 2
 series_every = 0.5
 "#;
 
+/// The deposition's wall time on one core: longer than the 27 s after which Slurm's first
+/// warning comes (slurmctld looks at time limits every 30 s from its start, and the job starts
+/// about 3 s after it), so that the warning stops its first run.
+const DEPOSITION_WALL: f64 = 40.0;
+
+/// The deposition's simulated end (s), scaled so that it takes [`DEPOSITION_WALL`] on one
+/// core at the speed of a short run of it here and now, within 20 to 80 s: a faster machine
+/// must not finish the first run before Slurm's warning.
+fn deposition_end() -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let job = write(
+        dir.path(),
+        "calibrate.toml",
+        &DEPOSITION.replace("@END@", "100.0"),
+    );
+    let t = Instant::now();
+    let o = run(
+        &job,
+        &dir.path().join("runs"),
+        &["--threads", "1", "--until", "2.0"],
+    );
+    assert_eq!(code(&o), 75, "calibration: {}", text(&o));
+    let speed = 2.0 / t.elapsed().as_secs_f64();
+    (DEPOSITION_WALL * speed).clamp(20.0, 80.0).round()
+}
+
 /// The ensemble's friction values, one per array task.
 const FRICTIONS: [&str; 3] = ["0.2", "0.4", "0.6"];
 
@@ -150,8 +174,13 @@ fn main() {
     }
     readme_shows_the_scripts();
     log.line("README.md shows scripts/slurm/lbdem.sbatch and ensemble.sbatch verbatim");
+    // Before the cluster starts: its first time-limit check comes 30 s after slurmctld's start.
+    let end = deposition_end();
+    log.line(&format!(
+        "deposition: {end} s of simulated time, about {DEPOSITION_WALL} s on one core at the speed of its first 2 s here"
+    ));
     let cluster = Cluster::start(&log);
-    scenario(&cluster, &log);
+    scenario(&cluster, &log, end);
     drop(cluster);
     log.line(&format!(
         "slurm test: passed in {:.0} s",
@@ -669,12 +698,13 @@ impl Tracked {
     }
 }
 
-fn scenario(cluster: &Cluster, log: &Log) {
+fn scenario(cluster: &Cluster, log: &Log, end: f64) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scripts = root.join("scripts/slurm");
     let work = cluster.dir.path().join("work");
     std::fs::create_dir_all(work.join("jobs")).unwrap();
-    write(&work.join("jobs"), "deposition.toml", DEPOSITION);
+    let deposition_job = DEPOSITION.replace("@END@", &format!("{end:.1}"));
+    write(&work.join("jobs"), "deposition.toml", &deposition_job);
     write(&work.join("jobs"), "collapse.toml", TEMPLATE);
     let w = |f: &str| format!("{}", work.join(f).display());
     let chdir = format!("--chdir={}", work.display());
@@ -682,7 +712,7 @@ fn scenario(cluster: &Cluster, log: &Log) {
     // The uninterrupted references, outside Slurm, one thread, side by side with the cluster.
     let reference = cluster.dir.path().join("reference");
     std::fs::create_dir_all(&reference).unwrap();
-    let ref_dep = write(&reference, "deposition.toml", DEPOSITION);
+    let ref_dep = write(&reference, "deposition.toml", &deposition_job);
     let ref_fork = write(
         &reference,
         "collapse.toml",
