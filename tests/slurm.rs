@@ -85,7 +85,7 @@ series_every = 0.5
 "#;
 
 /// The ensemble's template: the collapse of the deposited column, forked from the deposition,
-/// gate removed at once, friction @VALUE@, 2 s.
+/// gate removed at once, friction @VALUE@, 3 s.
 const TEMPLATE: &str = r#"name = "collapse-mu-@VALUE@"
 [start]
 from = "deposition.toml"
@@ -113,7 +113,7 @@ normal = [-1.0, 0.0, 0.0]
 remove_at = 0.0
 
 [time]
-end = 2.0
+end = 3.0
 
 [checkpoint]
 every = 0.5
@@ -679,13 +679,18 @@ impl Tracked {
         o
     }
 
-    /// Preempts the current run once it has run `after`, if it is run `run`.
-    fn preempt_run(&mut self, cluster: &Cluster, log: &Log, run: usize, after: Duration) {
-        let current = self.exits_seen;
-        if current != run || self.preempted_run.is_some() {
+    /// Preempts the current run once it has run for `after`, unless the test preempted an
+    /// earlier one; with `after_slurm`, only after Slurm's warning has stopped a run.
+    ///
+    /// Slurm's warning is not to the second (slurmctld looks at time limits every 30 s, and
+    /// may signal up to a minute early), so it may stop any run, even one the test meant to
+    /// preempt: the test then preempts the next run.
+    fn preempt_once(&mut self, cluster: &Cluster, log: &Log, after: Duration, after_slurm: bool) {
+        if self.preempted_run.is_some() || (after_slurm && !self.stops.iter().any(|s| !s.1)) {
             return;
         }
         if self.running_since.is_some_and(|t| t.elapsed() >= after) {
+            let run = self.exits_seen;
             // To the batch shell only, as Slurm's `--signal=B:USR1` warning is sent.
             let o = cluster.slurm("scancel", &["--batch", "--signal=USR1", &self.id]);
             assert!(o.status.success(), "scancel: {}", text(&o));
@@ -776,10 +781,10 @@ fn scenario(cluster: &Cluster, log: &Log, end: f64) {
         );
         let d = deposition.poll(log);
         let outs: Vec<JobOut> = tasks.iter_mut().map(|t| t.poll(log)).collect();
-        // The deposition's first stop is Slurm's warning; the test preempts its second run
-        // 2 s in, and one array task 1 s in.
-        deposition.preempt_run(cluster, log, 1, Duration::from_secs(2));
-        tasks[PREEMPTED_TASK].preempt_run(cluster, log, 0, Duration::from_secs(1));
+        // The test preempts the deposition 2 s into a run after Slurm's warning has stopped
+        // one, and one array task 1 s into a run.
+        deposition.preempt_once(cluster, log, Duration::from_secs(2), true);
+        tasks[PREEMPTED_TASK].preempt_once(cluster, log, Duration::from_secs(1), false);
         // The references: the fork's once the deposition's is done.
         if let Some(o) = ref_child.finished() {
             assert_eq!(code(&o), 0, "reference deposition: {}", text(&o));
@@ -808,12 +813,12 @@ fn scenario(cluster: &Cluster, log: &Log, end: f64) {
     let d = read_job_out(&deposition.out);
     let stops = deposition.stops.len();
     assert!(stops >= 2, "the deposition stopped {stops} times: {d:?}");
-    assert_eq!(
-        deposition.stops[0],
-        (0, false),
-        "the first stop must be Slurm's --signal=B:USR1@55 warning"
+    assert!(
+        deposition.stops.iter().any(|s| !s.1),
+        "Slurm's --signal=B:USR1@55 warning must stop a run: {d:?}"
     );
-    assert!(deposition.stops.contains(&(1, true)), "{d:?}");
+    let by_test = deposition.stops.iter().filter(|s| s.1).count();
+    assert_eq!(by_test, 1, "the test's preemption must stop a run: {d:?}");
     assert_eq!(d.exits.len(), stops + 1, "{d:?}");
     let resumes = d
         .lines
@@ -834,10 +839,10 @@ fn scenario(cluster: &Cluster, log: &Log, end: f64) {
     let runs = work.join("runs");
     let h_slurm = state_hash(&runs.join("deposition"));
     let h_ref = state_hash(&ref_runs.join("deposition"));
-    let by_slurm = deposition.stops.iter().filter(|s| !s.1).count();
+    let by_slurm = stops - by_test;
     log.line(&format!(
         "deposition {dep}: {stops} stops with exit 75 ({by_slurm} by Slurm's warning, {} by scancel), {stops} requeues (Restarts={stops}), {resumes} resumes, JobState=COMPLETED; state_hash {h_slurm}, uninterrupted run {h_ref}",
-        stops - by_slurm
+        by_test
     ));
     assert_eq!(
         h_slurm, h_ref,
@@ -882,7 +887,12 @@ fn scenario(cluster: &Cluster, log: &Log, end: f64) {
         "different friction, different state: {hashes:?}"
     );
     let p = &tasks[PREEMPTED_TASK];
-    assert_eq!(p.stops.first(), Some(&(0, true)), "the preempted task");
+    assert!(
+        p.stops.iter().any(|s| s.1),
+        "the test's preemption must stop a run of task {}: {:?}",
+        p.id,
+        p.stops
+    );
     let h_ref = state_hash(&ref_runs.join(format!("collapse-mu-{}", FRICTIONS[PREEMPTED_TASK])));
     log.line(&format!(
         "task {}: {} stop(s), requeued and resumed each time; state_hash {}, uninterrupted run {h_ref}",
