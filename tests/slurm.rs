@@ -4,9 +4,9 @@
 //! `scripts/slurm/lbdem.sbatch` and `scripts/slurm/ensemble.sbatch`, submitted as they are:
 //!
 //! - a small coupled deposition under `--time=1 --signal=B:USR1@55`: Slurm's own warning stops
-//!   its first run, the test preempts its second with `scancel --batch --signal=USR1`; each
-//!   time lbdem checkpoints and exits 75 and the script requeues the job, which resumes, until
-//!   it finishes with the state hash of an uninterrupted run;
+//!   its runs, and after the first the test preempts one with `scancel --batch --signal=USR1`;
+//!   each time lbdem checkpoints and exits 75 and the script requeues the job, which resumes,
+//!   until it finishes with the state hash of an uninterrupted run;
 //! - a fork ensemble as a job array waiting on the deposition (`--dependency=afterok`): three
 //!   collapses of one template with different friction, each in its own run folder, forking
 //!   the one deposition; one task preempted while it runs, resumed bitwise.
