@@ -4,6 +4,11 @@
 mod common;
 use common::*;
 
+/// The thread budget of `--threads 2`: 2, or the machine's cores if fewer.
+fn two_or_fewer() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+}
+
 fn child(name: &str, mu: f64) -> String {
     fork_job(name, "parent.toml", mu)
 }
@@ -50,9 +55,13 @@ fn concurrent_jobs_match_runs_alone() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     let t = text(&o);
-    // Three jobs share two threads: one each, the fewest a job runs on.
+    // Three jobs share two threads (fewer where the machine has fewer cores: `--threads`
+    // caps, it does not add): one each, the fewest a job runs on.
+    let budget = two_or_fewer();
     assert!(
-        t.contains("running 3 jobs side by side on 2 threads: pools of 1, 1, 1 threads"),
+        t.contains(&format!(
+            "running 3 jobs side by side on {budget} threads: pools of 1, 1, 1 threads"
+        )),
         "{t}"
     );
     for name in ["parent", "child-a", "child-b", "channel"] {
@@ -72,7 +81,10 @@ fn concurrent_jobs_match_runs_alone() {
     // Each job's log states its own pool: the parent ran alone with both threads, the
     // children side by side with one each.
     assert!(
-        parent_log.contains("parent: pool of 2 worker threads"),
+        parent_log.contains(&format!(
+            "parent: pool of {budget} worker thread{}",
+            if budget == 1 { "\"" } else { "s" }
+        )),
         "{parent_log}"
     );
     // Each child's log holds its own progress and not the other's.
@@ -127,7 +139,10 @@ fn independent_chains_run_side_by_side_with_their_parents() {
     );
     assert_eq!(code(&o), 0, "{}", text(&o));
     assert!(
-        text(&o).contains("running 2 jobs side by side on 2 threads: pools of 1, 1 threads"),
+        text(&o).contains(&format!(
+            "running 2 jobs side by side on {} threads: pools of 1, 1 threads",
+            two_or_fewer()
+        )),
         "{}",
         text(&o)
     );
