@@ -16,6 +16,8 @@ values=("${@:2}")
 job="${1%.toml}-$k.toml"
 sed -e "s/@VALUE@/${values[$k]}/g" -e "s/@TASK@/$k/g" "$1" > "$job"
 echo "job $SLURM_JOB_ID (task $task), restart ${SLURM_RESTART_COUNT:-0}: lbdem run $job"
+# Slurm's KillWait (the seconds between its SIGTERM and SIGKILL), for lbdem's stop checkpoint.
+export SLURM_KILL_WAIT="${SLURM_KILL_WAIT:-$(scontrol show config 2>/dev/null | awk '/^KillWait/ {print $3}')}"
 # In the background: --signal=B: signals only this shell, which runs a trap only between
 # commands; the trap passes the warning on to lbdem.
 lbdem run "$job" &

@@ -9,6 +9,8 @@
 # Usage: sbatch lbdem.sbatch JOB.toml [more `lbdem run` arguments]
 
 echo "job $SLURM_JOB_ID, restart ${SLURM_RESTART_COUNT:-0}: lbdem run $*"
+# Slurm's KillWait (the seconds between its SIGTERM and SIGKILL), for lbdem's stop checkpoint.
+export SLURM_KILL_WAIT="${SLURM_KILL_WAIT:-$(scontrol show config 2>/dev/null | awk '/^KillWait/ {print $3}')}"
 # In the background: --signal=B: signals only this shell, which runs a trap only between
 # commands; the trap passes the warning on to lbdem.
 lbdem run "$@" &

@@ -71,7 +71,7 @@ pub const SETTINGS: [BenchSetting; 4] = [
 ];
 
 /// Measured numbers for one setting and thread count.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct BenchResult {
     /// The setting.
     pub setting: BenchSetting,
@@ -93,6 +93,8 @@ pub struct BenchResult {
     pub read_mb_s: f64,
     /// Stage times of the median write.
     pub stages: StageTimes,
+    /// Per section: name, raw bytes, stored bytes.
+    pub sections: Vec<(String, u64, u64)>,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -155,6 +157,7 @@ fn measure(
     let mut writes = Vec::new();
     let (mut wt, mut rt) = (Vec::new(), Vec::new());
     let mut stored_bytes = 0;
+    let mut sections = Vec::new();
     for _ in 0..repeats.max(1) {
         let stats = w.write_atomic(path, &opts)?;
         wt.push(stats.seconds);
@@ -163,6 +166,11 @@ fn measure(
         let t = Instant::now();
         let c = Checkpoint::open(path)?;
         c.verify()?;
+        sections = c
+            .sections()
+            .iter()
+            .map(|s| (s.name.clone(), s.raw_bytes, s.stored_bytes))
+            .collect();
         for (name, a) in arrays {
             let same = match a {
                 BenchArray::F32(v) | BenchArray::F32Lattice(v, _) => {
@@ -199,6 +207,7 @@ fn measure(
         write_mb_s: mb / write_s,
         read_mb_s: mb / read_s,
         stages,
+        sections,
     })
 }
 
@@ -233,6 +242,35 @@ pub fn csv_row(state: &str, r: &BenchResult) -> String {
         s.sync_s,
         s.writer_idle_s
     )
+}
+
+/// The compression ratio of each section with each setting (from the first thread count's
+/// rows), for the sections of at least `min_bytes` raw bytes.
+pub fn format_sections(results: &[BenchResult], min_bytes: u64) -> String {
+    let Some(first) = results.first() else {
+        return String::new();
+    };
+    let rows: Vec<&BenchResult> = results
+        .iter()
+        .filter(|r| r.threads == first.threads)
+        .collect();
+    let mut s = format!("{:<14} {:>12}", "section", "raw_B");
+    for r in &rows {
+        s += &format!("  {:>24}", r.setting.name);
+    }
+    s.push('\n');
+    for (k, (name, raw, _)) in first.sections.iter().enumerate() {
+        if *raw < min_bytes {
+            continue;
+        }
+        s += &format!("{name:<14} {raw:>12}");
+        for r in &rows {
+            let stored = r.sections.get(k).map_or(0, |x| x.2);
+            s += &format!("  {:>24.3}", *raw as f64 / stored.max(1) as f64);
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// A plain-text table of results. The stage columns are seconds: filter and compression summed

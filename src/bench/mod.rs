@@ -405,6 +405,8 @@ fn checkpoint_table(
         let res = ck::run(&dir, &arrays, &ck::SETTINGS, threads, reps).map_err(ck_err(&dir))?;
         println!("{} (every section):", path.display());
         println!("{}", ck::format_results(&res));
+        println!("compression ratio per section (sections of 1 kB or more):");
+        println!("{}", ck::format_sections(&res, 1000));
         rows.extend(
             res.iter()
                 .map(|r| ck::csv_row(&path.display().to_string(), r)),

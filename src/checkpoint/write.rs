@@ -421,7 +421,21 @@ impl<'a> CheckpointWriter<'a> {
         } else {
             1
         };
-        let batch = (2 * workers).max(2);
+        // Batches of about two frames of FRAME_RAW_BYTES per worker: by bytes, not by count,
+        // so that small sections ride along with a large frame instead of holding a worker.
+        let batch_bytes = 2 * workers.max(1) as u64 * FRAME_RAW_BYTES;
+        let mut batches = Vec::new();
+        let (mut start, mut acc) = (0, 0u64);
+        for (k, f) in frames.iter().enumerate() {
+            acc += f.raw_len();
+            if acc >= batch_bytes {
+                batches.push(start..k + 1);
+                (start, acc) = (k + 1, 0);
+            }
+        }
+        if start < frames.len() {
+            batches.push(start..frames.len());
+        }
         let filter_ns = AtomicU64::new(0);
         let compress_ns = AtomicU64::new(0);
         let level = opts.zstd_level;
@@ -470,7 +484,8 @@ impl<'a> CheckpointWriter<'a> {
                 Ok((file, w))
             });
             let mut result = Ok(());
-            for chunk in frames.chunks(batch) {
+            for range in batches {
+                let chunk = &frames[range];
                 use rayon::prelude::*;
                 let out: io::Result<Batch> = if parallel {
                     chunk
@@ -631,6 +646,21 @@ struct Scratch {
 }
 
 impl Frame<'_, '_> {
+    /// Raw bytes of the frame.
+    fn raw_len(&self) -> u64 {
+        let width = self.pending.kind.width() as u64;
+        match self.what {
+            FrameOf::Range { lo, hi } => (hi - lo) as u64 * width,
+            FrameOf::Lattice { planes, .. } => {
+                let n = self
+                    .pending
+                    .lattice
+                    .expect("a lattice frame has dimensions");
+                (planes * n[0] * n[1]) as u64 * width
+            }
+        }
+    }
+
     /// The frame's bytes after its filter (borrowed from the section where no filter applies).
     fn filtered<'s>(&'s self, filters: bool, sc: &'s mut Scratch) -> &'s [u8] {
         let p = self.pending;
