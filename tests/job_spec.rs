@@ -78,7 +78,12 @@ fn paper_collapse_derived_parameters() {
         },
     )
     .unwrap();
-    assert_eq!(r.memory.distributions, 19 * 300_000_000 * 4);
+    // The kernel pads each direction array by at most a few cache lines.
+    let d = r.memory.parts.distributions;
+    assert!(
+        (19 * 300_000_000 * 4..19 * 300_001_000 * 4).contains(&d),
+        "{d}"
+    );
     assert_eq!(r.fluid_steps, 357_000);
     assert_eq!(r.dem_steps, 35_700_000);
     // With tau given, the expected speed is the settling estimate sqrt(g d (rho_p/rho_f - 1)).
@@ -112,7 +117,8 @@ fn paper_deposition_dry_auto_step() {
         10_000
     );
     let r = report(&spec, &scene);
-    assert_eq!(r.memory.distributions, 0);
+    assert_eq!(r.memory.parts.distributions, 0);
+    assert_eq!(r.memory.parts.covered_cells, 0);
     assert_eq!(r.cells, 0);
 }
 

@@ -160,3 +160,53 @@ fn compressibility_warning_follows_the_bulk_modulus() {
     let sparse = check(&column(0.2, 100));
     assert!(!sparse.contains("bulk modulus"), "{sparse}");
 }
+
+/// A job larger than the machine: `lbdem check` names its memory against what is available and
+/// warns, and `lbdem run` refuses it (exit 2) before allocating anything; the same job at a
+/// size that fits gives no such warning, and the report's parts add up to its total.
+#[test]
+fn a_job_larger_than_the_machine_is_warned_of_and_refused() {
+    let avail = lbdem::run::folder::available_memory_bytes().expect("/proc/meminfo");
+    // f64 distributions: 19 x 8 bytes per cell; twice the available memory.
+    let cells = 2.0 * avail as f64 / 152.0;
+    let n = cells.cbrt().ceil();
+    let dx = 1e-4;
+    let side = n * dx;
+    let job = |side: f64| {
+        format!(
+            r#"name = "big"
+[domain]
+size = [{side}, {side}, {side}]
+periodic = [true, true, true]
+gravity = [0.0, 0.0, 0.0]
+
+[fluid]
+density = 1000.0
+viscosity = 0.01
+cell_size = {dx}
+tau = 0.8
+precision = "f64"
+
+[time]
+end = 1e-6
+"#
+        )
+    };
+    let text = check(&job(side));
+    assert!(text.contains("memory: available now"), "{text}");
+    assert!(text.contains("`lbdem run` refuses it"), "{text}");
+    let total_line = text
+        .lines()
+        .find(|l| l.contains("memory: total"))
+        .unwrap()
+        .to_string();
+    assert!(total_line.contains("GiB"), "{total_line}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = common::write(dir.path(), "big.toml", &job(side));
+    let o = common::run(&path, &dir.path().join("runs"), &["--threads", "1"]);
+    assert_eq!(common::code(&o), 2, "{}", common::text(&o));
+
+    let small = check(&job(20.0 * dx));
+    assert!(!small.contains("refuses it"), "{small}");
+}

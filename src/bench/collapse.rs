@@ -1,9 +1,9 @@
 //! `lbdem bench collapse`: the column collapse against resolution and DEM sub-steps.
 //!
 //! For each collapse job given (typically jobs/quick/collapse-dense.toml and -loose.toml) and
-//! each combination of `--cells-per-diameter` and `--dem-substeps`, the study writes a variant
-//! job (the original text with `name`, `[fluid] cells_per_diameter`, `[particles]
-//! dem_substeps` and, with `--end`, `[time] end` replaced; `[start] from` made absolute; no VTK)
+//! each combination of `--cells-per-diameter`, `--dem-substeps` and `--lubrication`, the study
+//! writes a variant job (the original text with `name`, `[fluid] cells_per_diameter`,
+//! `[particles] dem_substeps` and `lubrication` and, with `--end`, `[time] end` replaced; `[start] from` made absolute; no VTK)
 //! to `OUT/jobs/`, runs it with the ordinary runner into `OUT/runs/` (or `--runs`) and reads its series back:
 //! final runout, runout at 0.2 s, time to 95 % of the runout, mean excess pore pressure before
 //! and after 0.4 s (the summary's definitions, output/summary.rs), and the wall time per
@@ -37,6 +37,9 @@ pub struct CollapseArgs {
     /// DEM sub-steps per fluid step: whole numbers or `auto` (default: each job's own).
     #[arg(long, value_delimiter = ',')]
     pub dem_substeps: Vec<String>,
+    /// Sub-grid lubrication of each variant: `none`, `normal` (default: each job's own).
+    #[arg(long, value_delimiter = ',')]
+    pub lubrication: Vec<String>,
     /// Simulated time of each variant in seconds (default: each job's `[time] end`).
     #[arg(long)]
     pub end: Option<f64>,
@@ -80,6 +83,31 @@ impl SubstepsChoice {
     }
 }
 
+/// A variant's lubrication setting as written into its job file.
+#[derive(Clone, Debug, PartialEq)]
+enum LubricationChoice {
+    /// The job's own value.
+    Job,
+    /// `"none"` or `"normal"`.
+    Set(String),
+}
+
+impl LubricationChoice {
+    fn parse(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            t @ ("none" | "normal") => Ok(Self::Set(t.to_string())),
+            _ => Err(format!("--lubrication `{s}`: `none` or `normal`")),
+        }
+    }
+
+    fn tag(&self) -> String {
+        match self {
+            Self::Job => "job".into(),
+            Self::Set(t) => t.clone(),
+        }
+    }
+}
+
 /// One measured variant.
 #[derive(Clone, Debug)]
 pub struct CollapseResult {
@@ -91,6 +119,8 @@ pub struct CollapseResult {
     pub cells_per_diameter: f64,
     /// Sub-steps as written (`auto`, a number, or the job's own).
     pub substeps: String,
+    /// Lubrication as written (`none`, `normal`, or the job's own).
+    pub lubrication: String,
     /// Final runout L/L_i.
     pub final_runout: f64,
     /// Runout at t = 0.2 s (interpolated), the acceptance's comparison time.
@@ -130,6 +160,7 @@ fn write_variant(
     jobs_dir: &Path,
     cpd: Option<f64>,
     sub: &SubstepsChoice,
+    lub: &LubricationChoice,
     end: Option<f64>,
 ) -> Result<(PathBuf, String, String, f64), String> {
     let text =
@@ -188,6 +219,9 @@ fn write_variant(
             particles.insert("dem_substeps".into(), toml::Value::Integer(*n));
         }
     }
+    if let LubricationChoice::Set(l) = lub {
+        particles.insert("lubrication".into(), toml::Value::String(l.clone()));
+    }
     if let Some(out) = table.get_mut("output").and_then(|v| v.as_table_mut()) {
         out.remove("vtk_every");
     }
@@ -201,7 +235,12 @@ fn write_variant(
     } else {
         "job".into()
     };
-    let name = format!("{base}-c{cpd_tag}-s{}", sub.tag());
+    // The lubrication tag only where the study sets it, so earlier studies' names still hold.
+    let lub_tag = match lub {
+        LubricationChoice::Job => String::new(),
+        LubricationChoice::Set(l) => format!("-l{l}"),
+    };
+    let name = format!("{base}-c{cpd_tag}-s{}{lub_tag}", sub.tag());
     table.insert("name".into(), toml::Value::String(name.clone()));
     std::fs::create_dir_all(jobs_dir).map_err(|e| format!("{}: {e}", jobs_dir.display()))?;
     let path = jobs_dir.join(format!("{name}.toml"));
@@ -214,12 +253,14 @@ fn write_variant(
     Ok((path, name, base, cpd_used))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn read_result(
     runs_dir: &Path,
     name: &str,
     job: &str,
     cpd: f64,
     sub: &SubstepsChoice,
+    lub: &LubricationChoice,
     wall_s: f64,
     status: String,
 ) -> CollapseResult {
@@ -228,6 +269,7 @@ fn read_result(
         job: job.into(),
         cells_per_diameter: cpd,
         substeps: sub.tag(),
+        lubrication: lub.tag(),
         final_runout: f64::NAN,
         runout_0p2: f64::NAN,
         t95_s: None,
@@ -300,11 +342,11 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 }
 
 /// CSV header of collapse.csv.
-pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s";
+pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication";
 
 fn csv_row(r: &CollapseResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.name,
         r.job,
         r.cells_per_diameter,
@@ -318,7 +360,8 @@ fn csv_row(r: &CollapseResult) -> String {
         opt(r.pressure_early_pa, 6),
         opt(r.pressure_late_pa, 6),
         r.wall_s,
-        r.wall_s / r.end_s
+        r.wall_s / r.end_s,
+        r.lubrication
     )
 }
 
@@ -327,16 +370,17 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     let mut m = String::new();
     let _ = writeln!(
         m,
-        "| job | cells/d | DEM sub-steps | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
+        "| job | cells/d | DEM sub-steps | lubrication | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
     );
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in results {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
             r.job,
             r.cells_per_diameter,
             r.substeps,
+            r.lubrication,
             r.status,
             r.end_s,
             r.final_runout,
@@ -386,6 +430,15 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             "--end {e}: a positive time in seconds"
         )]));
     }
+    let lubs: Vec<LubricationChoice> = if args.lubrication.is_empty() {
+        vec![LubricationChoice::Job]
+    } else {
+        args.lubrication
+            .iter()
+            .map(|s| LubricationChoice::parse(s))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| BenchError::Invalid(vec![e]))?
+    };
     let cpds: Vec<Option<f64>> = if args.cells_per_diameter.is_empty() {
         vec![None]
     } else {
@@ -408,18 +461,27 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     for job in &args.jobs {
         for cpd in &cpds {
             for sub in &subs {
-                match write_variant(job, &jobs_dir, *cpd, sub, args.end) {
-                    Ok((path, name, base, cpd_used)) => {
-                        // to_scene resolves the parent's domain: a resolution that does not
-                        // divide the tank is caught here.
-                        match crate::job::load_job(&path).and_then(|l| l.to_scene().map(|_| l)) {
-                            Ok(loaded) => {
-                                variants.push((path, name, base, cpd_used, sub.clone(), loaded))
+                for lub in &lubs {
+                    match write_variant(job, &jobs_dir, *cpd, sub, lub, args.end) {
+                        Ok((path, name, base, cpd_used)) => {
+                            // to_scene resolves the parent's domain: a resolution that does not
+                            // divide the tank is caught here.
+                            match crate::job::load_job(&path).and_then(|l| l.to_scene().map(|_| l))
+                            {
+                                Ok(loaded) => variants.push((
+                                    path,
+                                    name,
+                                    base,
+                                    cpd_used,
+                                    sub.clone(),
+                                    lub.clone(),
+                                    loaded,
+                                )),
+                                Err(e) => problems.push(e.to_string()),
                             }
-                            Err(e) => problems.push(e.to_string()),
                         }
+                        Err(e) => problems.push(e),
                     }
-                    Err(e) => problems.push(e),
                 }
             }
         }
@@ -428,7 +490,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
         return Err(BenchError::Invalid(problems));
     }
     let mut results = Vec::new();
-    for (path, name, base, cpd_used, sub, loaded) in &variants {
+    for (path, name, base, cpd_used, sub, lub, loaded) in &variants {
         // The parent first, outside the timing (it runs once for all variants).
         if let Ok(Some(crate::job::StartSource::ParentJob(parent))) = loaded.start_source() {
             let done = crate::job::load_job(&parent).is_ok_and(|p| {
@@ -470,6 +532,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             base,
             *cpd_used,
             sub,
+            lub,
             wall,
             one_line(&status),
         );
@@ -507,7 +570,16 @@ fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), BenchErro
     w("collapse.md", &markdown(results))?;
     let labels: Vec<String> = results
         .iter()
-        .map(|r| format!("{} {} c/d, {} sub", r.job, r.cells_per_diameter, r.substeps))
+        .map(|r| {
+            let lub = match r.lubrication.as_str() {
+                "job" => String::new(),
+                l => format!(", lub. {l}"),
+            };
+            format!(
+                "{} {} c/d, {} sub{lub}",
+                r.job, r.cells_per_diameter, r.substeps
+            )
+        })
         .collect();
     let runout: Vec<Curve<'_>> = results
         .iter()
@@ -550,6 +622,16 @@ mod tests {
         assert_eq!(SubstepsChoice::parse(" 20 "), Ok(SubstepsChoice::Fixed(20)));
         assert!(SubstepsChoice::parse("0").is_err());
         assert!(SubstepsChoice::parse("x").is_err());
+    }
+
+    #[test]
+    fn lubrication_parse() {
+        assert_eq!(
+            LubricationChoice::parse(" normal"),
+            Ok(LubricationChoice::Set("normal".into()))
+        );
+        assert_eq!(LubricationChoice::parse("none").unwrap().tag(), "none");
+        assert!(LubricationChoice::parse("tangential").is_err());
     }
 
     #[test]

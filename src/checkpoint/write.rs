@@ -30,7 +30,8 @@ use xxhash_rust::xxh3::{xxh3_64, Xxh3};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Setting {
-    /// The smaller file: zstd level 1 (levels above it cost 2-3 times the time for under 1 %).
+    /// The smaller file: zstd level 1 after the filters (higher levels cost several times the
+    /// time for little: docs/checkpoints.md).
     #[default]
     Small,
     /// The fastest write: zstd's fast mode, level -3 (a few per cent larger).

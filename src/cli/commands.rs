@@ -46,9 +46,10 @@ pub enum CommandError {
 
 /// `lbdem check JOB`: validate and print every derived parameter and estimate.
 pub fn check(path: &Path) -> Result<(), CommandError> {
-    let job = crate::job::load_job(path)?;
-    let scene = job.to_scene()?;
-    let report = crate::job::check::report(&job.spec, &scene);
+    // Loading the job alone first gives its own errors with its own file and keys.
+    crate::job::load_job(path)?.to_scene()?;
+    // The report of the job merged with its parents: a fork's grains are its root's.
+    let report = crate::job::check::report_job(path, crate::job::check::Speeds::default())?;
     println!("{report}");
     Ok(())
 }

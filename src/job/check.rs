@@ -41,16 +41,6 @@ impl Default for Speeds {
 /// and -30 Pa at 74, and only the stiffest fluid kept the column standing as in the paper.
 pub const COMPRESSIBILITY_RATIO_MIN: f64 = 50.0;
 
-/// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
-/// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
-/// displacement since the fork) plus id and material.
-pub const BYTES_PER_PARTICLE: usize = 40 * 8 + 16;
-/// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
-pub const BYTES_PER_CONTACT: usize = 48;
-/// Contacts per particle held in the list, coordination ~6 doubled for the Verlet skin.
-pub const CONTACTS_PER_PARTICLE: usize = 12;
-/// Verlet neighbour list entries per particle (u32 each).
-pub const NEIGHBOURS_PER_PARTICLE: usize = 24;
 /// Packing fraction assumed when estimating how many grains survive `trim_above`.
 pub const ASSUMED_SETTLED_PACKING: f64 = 0.6;
 
@@ -90,29 +80,22 @@ pub fn measured_class(trt: bool, tau: f64, speed: f64) -> Option<char> {
     map[row].as_bytes().get(col).map(|&b| b as char)
 }
 
-/// Memory estimate in bytes.
+/// Memory estimate in bytes ([`crate::sim::memory_parts`], the estimate `lbdem run`
+/// refuses a job by), and the memory the machine has available.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct MemoryEstimate {
-    /// Distributions: 19 x cells x float size (one array, in-place streaming).
-    pub distributions: usize,
-    /// Density and velocity (4 floats per cell), solid fraction (f32) and owner id (u32) per cell.
-    pub fluid_fields: usize,
-    /// Particle state and neighbour list.
-    pub particles: usize,
-    /// Contact list with spring history.
-    pub contacts: usize,
+    /// The parts.
+    pub parts: crate::sim::MemoryParts,
+    /// MemAvailable of /proc/meminfo when `lbdem check` ran.
+    pub available: Option<u64>,
 }
 
 impl MemoryEstimate {
     /// Sum of all parts.
-    pub fn total(&self) -> usize {
-        self.distributions
-            .saturating_add(self.fluid_fields)
-            .saturating_add(self.particles)
-            .saturating_add(self.contacts)
+    pub fn total(&self) -> u64 {
+        self.parts.total()
     }
 }
-
 /// The derived parameters of a job (`lbdem check`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CheckReport {
@@ -252,6 +235,15 @@ pub fn report_with(
         }
     }
 
+    let memory = memory_estimate(scene, particles);
+    if let Some(avail) = memory.available.filter(|&a| memory.total() > a) {
+        warnings.push(format!(
+            "the job needs about {} and this machine has {} available: `lbdem run` refuses it (--force runs it anyway); coarsen the lattice or run where the memory is",
+            bytes(memory.total()),
+            bytes(avail)
+        ));
+    }
+
     let end = scene.end_time_s;
     let fluid_steps = units.map(|u| (end / u.dt_s).ceil() as u64).unwrap_or(0);
     let dem_steps = match (&scene.dem, units) {
@@ -306,7 +298,7 @@ pub fn report_with(
         particles_unknown: scene.forked && particle_hint.is_none(),
         fluid_steps,
         dem_steps,
-        memory: memory_estimate(scene, cells, particles),
+        memory,
         runtime_s: fluid_time + dem_time,
         speeds,
         end_s: end,
@@ -565,22 +557,27 @@ fn particle_counts(scene: &Scene, hint: Option<usize>) -> (usize, Option<usize>)
     (hint.unwrap_or(particles), after_trim)
 }
 
-/// Memory of the fluid's `cells` (distributions and fields) and of `particles` grains.
-fn memory_estimate(scene: &Scene, cells: usize, particles: usize) -> MemoryEstimate {
-    let fsize = scene
+/// Memory of the lattice and of `particles` grains.
+fn memory_estimate(scene: &Scene, particles: usize) -> MemoryEstimate {
+    let cpd = scene
         .fluid
         .as_ref()
-        .map(|f| f.precision.bytes())
-        .unwrap_or(0);
+        .zip(scene.particles.as_ref())
+        .map(|(f, p)| p.diameter.max_m() / f.units.dx_m);
     MemoryEstimate {
-        distributions: cells.saturating_mul(19 * fsize),
-        fluid_fields: cells.saturating_mul(4 * fsize + 4 + 4),
-        particles: particles.saturating_mul(BYTES_PER_PARTICLE + 4 * NEIGHBOURS_PER_PARTICLE),
-        contacts: particles.saturating_mul(CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT),
+        parts: crate::sim::memory_parts(
+            scene
+                .fluid
+                .as_ref()
+                .map(|f| (f.cell_count(), f.precision.bytes())),
+            cpd,
+            particles as u64,
+        ),
+        available: crate::run::folder::available_memory_bytes(),
     }
 }
 
-fn bytes(b: usize) -> String {
+fn bytes(b: u64) -> String {
     let b = b as f64;
     if b >= 1024.0 * 1024.0 * 1024.0 {
         format!("{:.2} GiB", b / (1024.0 * 1024.0 * 1024.0))
@@ -725,11 +722,21 @@ impl fmt::Display for CheckReport {
                 format!("{sq:.3} (lattice density deviation, grain one cell from a wall at the expected speed)"),
             );
         }
-        row("memory: distributions", bytes(self.memory.distributions));
-        row("memory: fluid fields", bytes(self.memory.fluid_fields));
-        row("memory: particles", bytes(self.memory.particles));
-        row("memory: contacts", bytes(self.memory.contacts));
-        row("memory: total", bytes(self.memory.total()));
+        let m = &self.memory.parts;
+        row("memory: distributions", bytes(m.distributions));
+        row(
+            "memory: covered cells",
+            format!(
+                "{} (estimate: a sphere of d + 2 cells per grain)",
+                bytes(m.covered_cells)
+            ),
+        );
+        row("memory: particles, contacts", bytes(m.particles));
+        row("memory: buffers", bytes(m.buffers));
+        row("memory: total", bytes(m.total()));
+        if let Some(a) = self.memory.available {
+            row("memory: available now", bytes(a));
+        }
         row(
             "run time estimate",
             format!(

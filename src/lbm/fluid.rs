@@ -86,8 +86,14 @@ impl Fluid {
     /// for `lbdem check`; nothing is allocated.
     pub fn memory_bytes(grid: &Grid, precision: Precision) -> u64 {
         let cells = grid.n.iter().map(|&n| n as u64).product::<u64>();
-        let stride = kernel::direction_stride(cells as usize) as u64;
-        stride * (Q as u64) * precision.bytes() as u64
+        Self::memory_bytes_for(cells as usize, precision.bytes())
+    }
+
+    /// The distributions' memory for `cells` cells of `value_bytes` bytes per value, with the
+    /// kernel's padding between directions.
+    pub fn memory_bytes_for(cells: usize, value_bytes: usize) -> u64 {
+        let stride = kernel::direction_stride(cells) as u64;
+        stride * (Q as u64) * value_bytes as u64
     }
 
     /// The grid.

@@ -19,7 +19,10 @@ mod state;
 mod step;
 
 pub use guard::{hard_limits, Excursion, GuardLog, EXCURSION_GUARD_EVERY};
-pub use model::{lubrication, DemModel, DepositionModel, FluidModel, InsertionModel, Model};
+pub use model::{
+    lubrication, memory_parts, DemModel, DepositionModel, FluidModel, InsertionModel, MemoryParts,
+    Model,
+};
 pub use probe::{read_probe, ProbeReading};
 pub use protocol::{PendingInsert, WAVE_SOLID_FRACTION};
 pub use state::{Clock, Lineage, ObserverState, Stage, State, StateError, Unstable};

@@ -183,27 +183,24 @@ impl Model {
         }
     }
 
-    /// Memory the run will need (bytes): lattice, particles, contacts and buffers.
+    /// Memory the run will need (bytes): [`memory_parts`] of its lattice and grains.
     pub fn memory_estimate_bytes(&self, scene: &Scene) -> u64 {
-        let fluid = self
-            .fluid
-            .as_ref()
-            .map_or(0, |f| Fluid::memory_bytes(&f.grid, f.precision));
         let n_particles = scene.particles.as_ref().map_or(0, |p| {
             p.insertion.as_ref().map_or(0, |i| i.count) + p.placed.len()
         }) as u64;
-        // ~30 f64 per particle in the SoA, ~8 neighbour pairs of ~40 bytes, wall springs.
-        let dem = n_particles * (30 * 8 + 8 * 40 + 6 * 24);
-        // Partially saturated cells: about (d + 2)^3 cells per particle, ~64 bytes per entry.
-        let psm = self
+        let cpd = self
             .fluid
             .as_ref()
             .zip(self.dem.as_ref())
-            .map_or(0, |(f, d)| {
-                let c = d.mean_diameter_m / f.units.dx_m + 2.0;
-                (n_particles as f64 * c * c * c * 64.0) as u64
-            });
-        fluid + dem + psm + (64 << 20)
+            .map(|(f, d)| d.mean_diameter_m / f.units.dx_m);
+        memory_parts(
+            self.fluid
+                .as_ref()
+                .map(|f| (f.grid.cells(), f.precision.bytes())),
+            cpd,
+            n_particles,
+        )
+        .total()
     }
 
     /// Speeds over `steps` runner steps in `wall_s` seconds, for progress and the summary.
@@ -405,4 +402,71 @@ fn insertion_model(scene: &Scene) -> Option<InsertionModel> {
             })
         })
         .flatten()
+}
+
+/// Bytes per particle: ~40 f64 of state (position, velocity, angular velocity, orientation,
+/// force, torque, hydrodynamic force and torque held over sub-steps, radius, mass, inertia,
+/// displacement since the fork) plus id and material.
+pub const BYTES_PER_PARTICLE: u64 = 40 * 8 + 16;
+/// Bytes per contact: two ids, a tangential spring (3 f64), a flag, padding.
+pub const BYTES_PER_CONTACT: u64 = 48;
+/// Contacts per particle held in the list, coordination ~6 doubled for the Verlet skin.
+pub const CONTACTS_PER_PARTICLE: u64 = 12;
+/// Verlet neighbour list entries per particle (u32 each).
+pub const NEIGHBOURS_PER_PARTICLE: u64 = 24;
+/// Bytes per covered-cell entry of the coupling (`lbm::PartialSolid`): cell, entry start and
+/// particle (u32 each), B (f64), u_s and the momentum exchange (3 f64 each), and the build's
+/// solid fraction.
+pub const BYTES_PER_COVERED_ENTRY: u64 = 3 * 4 + 8 + 2 * 24 + 4;
+/// Working buffers of the runner, the outputs and the thread pools, beyond the state.
+pub const BUFFER_BYTES: u64 = 64 << 20;
+
+/// What a run holds in memory, by part (bytes). The lattice holds only its distributions
+/// (density and velocity are computed where they are needed, never stored per cell); the
+/// fields that only covered cells need (B, u_s, the momentum exchange) are stored for the
+/// covered cells alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct MemoryParts {
+    /// 19 distributions per cell, with the kernel's padding between directions.
+    pub distributions: u64,
+    /// The coupling's covered-cell entries: about a sphere of diameter d + 2 cells per grain.
+    pub covered_cells: u64,
+    /// Particle state, neighbour list and contacts with their springs.
+    pub particles: u64,
+    /// [`BUFFER_BYTES`].
+    pub buffers: u64,
+}
+
+impl MemoryParts {
+    /// Sum of the parts.
+    pub fn total(&self) -> u64 {
+        self.distributions
+            .saturating_add(self.covered_cells)
+            .saturating_add(self.particles)
+            .saturating_add(self.buffers)
+    }
+}
+
+/// The memory of a run with this lattice (cells and bytes per value), grains of
+/// `cells_per_diameter` cells (coupled runs) and `particles` grains.
+pub fn memory_parts(
+    lattice: Option<(usize, usize)>,
+    cells_per_diameter: Option<f64>,
+    particles: u64,
+) -> MemoryParts {
+    let distributions = lattice.map_or(0, |(cells, bytes)| Fluid::memory_bytes_for(cells, bytes));
+    let covered_cells = cells_per_diameter.map_or(0, |c| {
+        // The cells a sphere of c cells in diameter touches: a sphere of c + 2 cells.
+        let per_grain = std::f64::consts::PI / 6.0 * (c + 2.0).powi(3);
+        (particles as f64 * per_grain * BYTES_PER_COVERED_ENTRY as f64) as u64
+    });
+    let per_particle = BYTES_PER_PARTICLE
+        + 4 * NEIGHBOURS_PER_PARTICLE
+        + CONTACTS_PER_PARTICLE * BYTES_PER_CONTACT;
+    MemoryParts {
+        distributions,
+        covered_cells,
+        particles: particles.saturating_mul(per_particle),
+        buffers: BUFFER_BYTES,
+    }
 }
