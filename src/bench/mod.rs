@@ -284,36 +284,55 @@ fn lbm_table(
     };
     let mut rows = Vec::new();
     println!(
-        "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9}",
-        "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction"
+        "{:<22} {:>5} {:>7} {:>9} {:>8} {:>10} {:>9} {:>10}",
+        "case", "prec", "threads", "MLUPS", "GB/s", "roofline", "fraction", "efficiency"
     );
+    // Parallel efficiency against the fewest threads measured of the same case.
+    let mut base: Vec<(String, crate::lbm::Precision, usize, f64)> = Vec::new();
     for &t in threads {
         let bw = crate::bench::lbm::update_bandwidth_gbs(t, 1 << 28, 9);
         for r in crate::bench::lbm::cases(&grids, &[t], *steps, *reps) {
             let bytes = 2.0 * 19.0 * r.precision.bytes() as f64;
             let roof = bw * 1e9 / bytes / 1e6;
+            let eff = match base
+                .iter()
+                .find(|(c, p, _, _)| *c == r.case && *p == r.precision)
+            {
+                Some(&(_, _, t0, m0)) => parallel_efficiency(t0, m0, r.threads, r.mlups),
+                None => {
+                    base.push((r.case.clone(), r.precision, r.threads, r.mlups));
+                    1.0
+                }
+            };
             println!(
-                "{:<22} {:>5} {:>7} {:>9.1} {:>8.1} {:>10.1} {:>8.0}%",
+                "{:<22} {:>5} {:>7} {:>9.1} {:>8.1} {:>10.1} {:>8.0}% {:>9.0}%",
                 r.case,
                 format!("{:?}", r.precision).to_lowercase(),
                 r.threads,
                 r.mlups,
                 r.gbytes_s,
                 roof,
-                100.0 * r.mlups / roof
+                100.0 * r.mlups / roof,
+                100.0 * eff
             );
             rows.push(format!(
-                "{},{:?},{},{},{},{},{}",
-                r.case, r.precision, r.threads, r.mlups, r.gbytes_s, bw, roof
+                "{},{:?},{},{},{},{},{},{}",
+                r.case, r.precision, r.threads, r.mlups, r.gbytes_s, bw, roof, eff
             ));
         }
     }
     write_csv(
         out,
         "lbm.csv",
-        "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups",
+        "case,precision,threads,mlups,gbytes_s,update_bandwidth_gbs,roofline_mlups,parallel_efficiency",
         &rows,
     )
+}
+
+/// Parallel efficiency of `rate` on `threads` threads against `base_rate` on `base_threads`:
+/// (rate / base_rate) / (threads / base_threads); 1 is perfect scaling.
+pub fn parallel_efficiency(base_threads: usize, base_rate: f64, threads: usize, rate: f64) -> f64 {
+    (rate / base_rate) * (base_threads as f64 / threads.max(1) as f64)
 }
 
 /// `lbdem bench lbm --covered`: the fluid step with and without the covered cells of a packed
@@ -502,9 +521,10 @@ fn dem_table(t: &DemTable<'_>, out: &std::path::Path) -> Result<(), BenchError> 
     }
     let mut rows = Vec::new();
     println!(
-        "{:>7} {:>7} {:>6} {:>14} {:>12}",
-        "threads", "grains", "steps", "M p-steps/s", "list builds"
+        "{:>7} {:>7} {:>6} {:>14} {:>12} {:>10}",
+        "threads", "grains", "steps", "M p-steps/s", "list builds", "efficiency"
     );
+    let mut base: Option<(usize, f64)> = None;
     for &t in threads {
         let mut rates = Vec::new();
         let mut builds = 0;
@@ -515,20 +535,23 @@ fn dem_table(t: &DemTable<'_>, out: &std::path::Path) -> Result<(), BenchError> 
         }
         rates.sort_by(|a, b| a.total_cmp(b));
         let median = rates[rates.len() / 2];
+        let (t0, m0) = *base.get_or_insert((t, median));
+        let eff = parallel_efficiency(t0, m0, t, median);
         println!(
-            "{t:>7} {:>7} {steps:>6} {:>14.3} {builds:>12}",
+            "{t:>7} {:>7} {steps:>6} {:>14.3} {builds:>12} {:>9.0}%",
             dem.particles.len(),
-            median / 1e6
+            median / 1e6,
+            100.0 * eff
         );
         rows.push(format!(
-            "{t},{},{steps},{median},{builds}",
+            "{t},{},{steps},{median},{builds},{eff}",
             dem.particles.len()
         ));
     }
     write_csv(
         out,
         "dem.csv",
-        "threads,grains,steps,particle_steps_per_s,list_builds",
+        "threads,grains,steps,particle_steps_per_s,list_builds,parallel_efficiency",
         &rows,
     )
 }
@@ -617,4 +640,13 @@ fn liggghts_data_file(dem: &crate::dem::Dem) -> String {
         );
     }
     t
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn parallel_efficiency_is_speedup_over_threads() {
+        assert!((super::parallel_efficiency(1, 100.0, 2, 180.0) - 0.9).abs() < 1e-12);
+        assert!((super::parallel_efficiency(2, 180.0, 4, 360.0) - 1.0).abs() < 1e-12);
+    }
 }
