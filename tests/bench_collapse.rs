@@ -120,6 +120,30 @@ fn variants_share_the_parent_and_are_tabulated() {
         .modified()
         .unwrap();
     assert_eq!(parent_final, parent_again, "the parent must not rerun");
+
+    // `bench coupled` times the same collapse's coupled step against its parts, from the
+    // parent's final checkpoint.
+    let o = Command::new(bin())
+        .arg("bench")
+        .arg("coupled")
+        .arg(&child)
+        .arg("--runs")
+        .arg(&runs)
+        .args(["--threads", "1,2", "--steps", "2", "--reps", "1", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let rows = csv_rows(&out.join("coupled.csv"));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for r in &rows {
+        let (grains, substeps): (usize, usize) = (r[2].parse().unwrap(), r[3].parse().unwrap());
+        assert_eq!((grains, substeps), (40, 20), "{r:?}");
+        let v: Vec<f64> = r[4..8].iter().map(|x| x.parse().unwrap()).collect();
+        assert!(v.iter().all(|x| x.is_finite() && *x > 0.0), "{r:?}");
+        // The coupled step does at least the work of its fluid part.
+        assert!(v[0] > 0.5 * v[1], "{r:?}");
+    }
 }
 
 #[test]

@@ -5,6 +5,7 @@
 pub mod accuracy;
 pub mod checkpoint;
 pub mod collapse;
+pub mod coupled;
 pub mod coupling;
 pub mod dem;
 pub mod lbm;
@@ -115,6 +116,24 @@ pub enum BenchWhich {
         /// bit for bit.
         #[arg(long, value_name = "STEPS")]
         hash_steps: Option<usize>,
+    },
+    /// A collapse's coupled step against its parts (a plain fluid step of the same grid, the
+    /// DEM sub-steps of the same grains), from the state the collapse starts in.
+    Coupled {
+        /// A coupled collapse job (a fork) whose parent's final checkpoint is in --runs.
+        job: PathBuf,
+        /// Folder of the run folders holding the parent.
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Timed fluid steps per repeat.
+        #[arg(long, default_value_t = 20)]
+        steps: u64,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
     },
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
@@ -236,6 +255,39 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             reps,
             no_synthetic,
         } => checkpoint_table(*grid, from.as_deref(), threads, *reps, *no_synthetic, out),
+        BenchWhich::Coupled {
+            job,
+            runs,
+            threads,
+            steps,
+            reps,
+        } => {
+            let rows = crate::bench::coupled::run(job, runs, threads, *steps, *reps)?;
+            println!("{} ({} steps x {} repeats):", job.display(), steps, reps);
+            print!("{}", crate::bench::coupled::format_rows(&rows));
+            let csv: Vec<String> = rows
+                .iter()
+                .map(|r| {
+                    format!(
+                        "{},{},{},{},{},{},{},{}",
+                        r.threads,
+                        r.cells,
+                        r.grains,
+                        r.substeps,
+                        r.coupled_s,
+                        r.fluid_s,
+                        r.dem_s,
+                        r.ratio()
+                    )
+                })
+                .collect();
+            write_csv(
+                out,
+                "coupled.csv",
+                "threads,cells,grains,substeps,coupled_s,fluid_s,dem_s,ratio",
+                &csv,
+            )
+        }
         BenchWhich::Accuracy(a) => Ok(crate::bench::accuracy::run(a, out)?),
         BenchWhich::Stability(a) => crate::bench::stability::run(a, out),
         BenchWhich::Collapse(a) => crate::bench::collapse::run(a, out),
