@@ -86,7 +86,7 @@ fn reference_hash(dir: &Path, job_text: &str) -> String {
 #[test]
 fn a_stop_during_a_periodic_write_leaves_a_valid_newest_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let text_job = channel("busy", 2.5e-5, 60, 2);
+    let text_job = channel("busy", 2.5e-5, 240, 2);
     let reference = reference_hash(dir.path(), &text_job);
     let job = write(dir.path(), "busy.toml", &text_job);
     let runs = dir.path().join("runs");
@@ -94,8 +94,16 @@ fn a_stop_during_a_periodic_write_leaves_a_valid_newest_checkpoint() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
     let (mut stops, mut during_write) = (0, 0);
     for round in 0..8 {
+        let before = lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints"));
         let child = spawn(&job, &runs, &["--threads", "2"]);
-        std::thread::sleep(Duration::from_millis(rng.random_range(300..1200)));
+        // Once this run has written a checkpoint, at a random moment within the next few.
+        let t = Instant::now();
+        while lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints")) == before
+            && t.elapsed() < Duration::from_secs(60)
+        {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        std::thread::sleep(Duration::from_millis(rng.random_range(10..300)));
         signal(&child, libc::SIGTERM);
         let o = child.wait_with_output().unwrap();
         let log = text(&o);
@@ -132,7 +140,7 @@ fn a_stop_during_a_periodic_write_leaves_a_valid_newest_checkpoint() {
 #[test]
 fn a_stop_checkpoint_that_cannot_meet_the_grace_period_is_not_attempted() {
     let dir = tempfile::tempdir().unwrap();
-    let text_job = channel("graced", 5e-5, 400, 40);
+    let text_job = channel("graced", 5e-5, 2000, 100);
     let reference = reference_hash(dir.path(), &text_job);
     let job = write(dir.path(), "graced.toml", &text_job);
     let runs = dir.path().join("runs");
