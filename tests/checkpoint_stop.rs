@@ -65,6 +65,16 @@ fn written(log: &str) -> Vec<String> {
         .collect()
 }
 
+/// Waits (up to a minute) until the run folder lists other checkpoints than `before`.
+fn wait_for_a_new_checkpoint(run_dir: &Path, before: &[std::path::PathBuf]) {
+    let t = Instant::now();
+    while lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints")) == before
+        && t.elapsed() < Duration::from_secs(60)
+    {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
 fn reference_hash(dir: &Path, job_text: &str) -> String {
     let job = write(dir, "reference.toml", job_text);
     let runs = dir.join("reference-runs");
@@ -97,12 +107,7 @@ fn a_stop_during_a_periodic_write_leaves_a_valid_newest_checkpoint() {
         let before = lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints"));
         let child = spawn(&job, &runs, &["--threads", "2"]);
         // Once this run has written a checkpoint, at a random moment within the next few.
-        let t = Instant::now();
-        while lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints")) == before
-            && t.elapsed() < Duration::from_secs(60)
-        {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_for_a_new_checkpoint(&run_dir, &before);
         std::thread::sleep(Duration::from_millis(rng.random_range(10..300)));
         signal(&child, libc::SIGTERM);
         let o = child.wait_with_output().unwrap();
@@ -161,12 +166,7 @@ fn a_stop_checkpoint_that_cannot_meet_the_grace_period_is_not_attempted() {
             .spawn()
             .unwrap();
         // Wait for a new periodic checkpoint, then signal between checkpoints.
-        let t = Instant::now();
-        while lbdem::checkpoint::list_checkpoints(&run_dir.join("checkpoints")) == before
-            && t.elapsed() < Duration::from_secs(60)
-        {
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        wait_for_a_new_checkpoint(&run_dir, &before);
         std::thread::sleep(Duration::from_millis(15));
         signal(&child, libc::SIGTERM);
         let o = child.wait_with_output().unwrap();
