@@ -188,7 +188,7 @@ fn measure(
         }
         rt.push(t.elapsed().as_secs_f64());
     }
-    let write_s = median(&mut wt.clone());
+    let write_s = median(&mut wt);
     let stages = writes
         .iter()
         .find(|s| s.seconds == write_s)

@@ -243,16 +243,15 @@ impl State {
         match &self.fluid {
             Some(f) => {
                 let n = f.grid().n;
-                let plane = n[0] * n[1];
                 match f.raw() {
                     crate::lbm::RawDistributions::F32(d) => {
                         state_bytes += 4 * d.len() as u64;
-                        let (n, fields) = sample_fields(n, plane, 4, &d.parts());
+                        let (n, fields) = sample_fields(n, 4, &d.parts());
                         w.add_f32_lattice("sample", n, fields);
                     }
                     crate::lbm::RawDistributions::F64(d) => {
                         state_bytes += 8 * d.len() as u64;
-                        let (n, fields) = sample_fields(n, plane, 8, &d.parts());
+                        let (n, fields) = sample_fields(n, 8, &d.parts());
                         w.add_f64_lattice("sample", n, fields);
                     }
                 }
@@ -279,11 +278,11 @@ impl State {
 /// that make up about [`ESTIMATE_SAMPLE_BYTES`].
 fn sample_fields<'a, T>(
     n: [usize; 3],
-    plane: usize,
     width: usize,
     parts: &[&'a [T]],
 ) -> ([usize; 3], Vec<&'a [T]>) {
-    let field = (n[0] * n[1] * n[2] * width) as u64;
+    let plane = n[0] * n[1];
+    let field = (plane * n[2] * width) as u64;
     let budget = ESTIMATE_SAMPLE_BYTES;
     if field <= budget {
         let k = ((budget / field.max(1)) as usize).clamp(1, parts.len());
