@@ -143,7 +143,76 @@ fn variants_share_the_parent_and_are_tabulated() {
         assert!(v.iter().all(|x| x.is_finite() && *x > 0.0), "{r:?}");
         // The coupled step does at least the work of its fluid part.
         assert!(v[0] > 0.5 * v[1], "{r:?}");
+        // Its phases (build, fluid, forces, DEM, other), timed over as many steps again, add up
+        // to about the coupled step.
+        let ph: Vec<f64> = r[8..13].iter().map(|x| x.parse().unwrap()).collect();
+        assert!(ph.iter().all(|x| x.is_finite() && *x >= 0.0), "{r:?}");
+        assert!(ph[1] > 0.0 && ph[3] > 0.0, "fluid and DEM take time: {r:?}");
+        let sum: f64 = ph.iter().sum();
+        assert!(sum > 0.3 * v[0] && sum < 3.0 * v[0], "{r:?}");
     }
+}
+
+#[test]
+fn a_variant_at_another_resolution_gets_its_fluid_parent_at_that_resolution() {
+    // dry deposition -> immersion (a fluid, so a lattice) -> collapse: a fork keeps its parent's
+    // lattice, so each resolution needs its own immersion; the dry parent is shared.
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "parent.toml",
+        &dry_job("parent", 0.01, 0.01, 40),
+    );
+    let soak = child_job()
+        .replace("tiny-collapse", "tiny-soak")
+        .replace("end = 0.5", "end = 0.004");
+    write(dir.path(), "soak.toml", &soak);
+    let child = write(
+        dir.path(),
+        "child.toml",
+        &child_job().replace("parent.toml", "soak.toml"),
+    );
+    let out = dir.path().join("study");
+    let o = Command::new(bin())
+        .arg("bench")
+        .arg("collapse")
+        .arg(&child)
+        .args(["--cells-per-diameter", "2,4", "--end", "0.004", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let rows = csv_rows(&out.join("collapse.csv"));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    assert!(rows.iter().all(|r| r[4] == "finished"), "{rows:?}");
+    let runs = out.join("runs");
+    for c in ["2", "4"] {
+        let soak_job = out.join("jobs").join(format!("tiny-soak-c{c}.toml"));
+        let text = std::fs::read_to_string(&soak_job).unwrap();
+        assert!(
+            text.contains(&format!("cells_per_diameter = {c}")),
+            "{text}"
+        );
+        assert!(
+            runs.join(format!("tiny-soak-c{c}/checkpoints/final.lbdem"))
+                .exists(),
+            "the immersion variant at {c} cells ran"
+        );
+        let variant = std::fs::read_to_string(
+            out.join("jobs")
+                .join(format!("tiny-collapse-c{c}-sjob.toml")),
+        )
+        .unwrap();
+        assert!(
+            variant.contains(&format!("tiny-soak-c{c}.toml")),
+            "{variant}"
+        );
+    }
+    assert!(runs.join("parent/checkpoints/final.lbdem").exists());
+    assert!(
+        !runs.join("tiny-soak").exists(),
+        "the job's own immersion is not needed"
+    );
 }
 
 #[test]

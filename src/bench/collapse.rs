@@ -10,7 +10,9 @@
 //! simulated second. Results go to collapse.csv, collapse.md and runout.png / pore_pressure.png
 //! (every variant on one figure).
 //!
-//! The parents (depositions) are run first, outside the timing, and shared by all variants.
+//! The parents are run first, outside the timing. A parent with a fluid (the immersion before
+//! release) gets a variant of its own at the variant's resolution and lubrication, since a fork
+//! keeps its parent's lattice; the dry deposition at the top of the chain is shared by all.
 //! Variants are ordinary runs: an interrupted study resumes each run from its checkpoints when
 //! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
 //! across such restarts.
@@ -153,6 +155,21 @@ fn interpolate(x: &[f64], y: &[f64], at: f64) -> f64 {
     }
 }
 
+/// The variant of `job` at `cpd` cells per diameter (its own sub-steps and lubrication), with
+/// its fluid parents' variants, written into `jobs_dir`; the variant's path. For
+/// `lbdem bench coupled --cells-per-diameter`.
+pub(crate) fn resolution_variant(job: &Path, jobs_dir: &Path, cpd: f64) -> Result<PathBuf, String> {
+    write_variant(
+        job,
+        jobs_dir,
+        Some(cpd),
+        &SubstepsChoice::Job,
+        &LubricationChoice::Job,
+        None,
+    )
+    .map(|(path, ..)| path)
+}
+
 /// Write the variant job of `job_path` for (`cpd`, `sub`) into `jobs_dir`; returns its path
 /// and run name.
 fn write_variant(
@@ -186,9 +203,10 @@ fn write_variant(
     if let Some(from) = start.get("from").and_then(|v| v.as_str()) {
         let abs = dir.join(from);
         let abs = abs.canonicalize().unwrap_or(abs);
+        let parent = parent_variant(&abs, jobs_dir, cpd, lub)?;
         start.insert(
             "from".into(),
-            toml::Value::String(abs.display().to_string()),
+            toml::Value::String(parent.display().to_string()),
         );
     }
     let fluid = table
@@ -251,6 +269,101 @@ fn write_variant(
     );
     crate::output::write_atomic(&path, body.as_bytes()).map_err(|e| e.to_string())?;
     Ok((path, name, base, cpd_used))
+}
+
+/// The parent a variant forks from. A fork inherits its parent's lattice (and the grains'
+/// model should be the same on both sides of the fork), so a parent that has a fluid (the
+/// immersion before release) gets a variant of its own at the same resolution and lubrication,
+/// written next to the collapse's (`{name}-c{cpd}{-l...}`), and so on up the chain; the first
+/// dry parent (the deposition) is shared by every variant. Without a resolution or lubrication
+/// to set, or for a parent that is a checkpoint file, the parent itself.
+fn parent_variant(
+    from: &Path,
+    jobs_dir: &Path,
+    cpd: Option<f64>,
+    lub: &LubricationChoice,
+) -> Result<PathBuf, String> {
+    if cpd.is_none() && *lub == LubricationChoice::Job {
+        return Ok(from.to_path_buf());
+    }
+    if from.extension().and_then(|e| e.to_str()) != Some("toml") {
+        return Ok(from.to_path_buf());
+    }
+    let text = std::fs::read_to_string(from).map_err(|e| format!("{}: {e}", from.display()))?;
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("{}: {e}", from.display()))?;
+    if !table.contains_key("fluid") {
+        return Ok(from.to_path_buf());
+    }
+    let base = table
+        .get("name")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| format!("{}: no `name`", from.display()))?
+        .to_string();
+    let dir = from.parent().unwrap_or(Path::new("."));
+    if let Some(start) = table.get_mut("start").and_then(|v| v.as_table_mut()) {
+        if let Some(up) = start.get("from").and_then(|v| v.as_str()) {
+            let abs = dir.join(up);
+            let abs = abs.canonicalize().unwrap_or(abs);
+            let grand = parent_variant(&abs, jobs_dir, cpd, lub)?;
+            start.insert(
+                "from".into(),
+                toml::Value::String(grand.display().to_string()),
+            );
+        }
+    }
+    let mut tag = String::new();
+    if let Some(c) = cpd {
+        let fluid = table
+            .get_mut("fluid")
+            .and_then(|v| v.as_table_mut())
+            .ok_or_else(|| format!("{}: [fluid] is not a table", from.display()))?;
+        fluid.remove("cell_size");
+        fluid.insert("cells_per_diameter".into(), toml::Value::Float(c));
+        tag += &format!("-c{}", format!("{c}").replace('.', "p"));
+    }
+    if let LubricationChoice::Set(l) = lub {
+        if let Some(p) = table.get_mut("particles").and_then(|v| v.as_table_mut()) {
+            p.insert("lubrication".into(), toml::Value::String(l.clone()));
+        }
+        tag += &format!("-l{l}");
+    }
+    let name = format!("{base}{tag}");
+    table.insert("name".into(), toml::Value::String(name.clone()));
+    std::fs::create_dir_all(jobs_dir).map_err(|e| format!("{}: {e}", jobs_dir.display()))?;
+    let path = jobs_dir.join(format!("{name}.toml"));
+    let body = format!(
+        "# Written by `lbdem bench collapse` from {} (the parent of a variant)\n{}",
+        from.display(),
+        toml::to_string(&table).map_err(|e| e.to_string())?
+    );
+    crate::output::write_atomic(&path, body.as_bytes()).map_err(|e| e.to_string())?;
+    Ok(path)
+}
+
+/// Run every unfinished job of `job`'s chain of parents, oldest first (a parent counts as done
+/// when its final checkpoint exists in the runs folder).
+fn ensure_parents(
+    loaded: &crate::job::LoadedJob,
+    ctx: &RunContext,
+    runs_dir: &Path,
+) -> Result<(), BenchError> {
+    if let Ok(Some(crate::job::StartSource::ParentJob(parent))) = loaded.start_source() {
+        let Ok(p) = crate::job::load_job(&parent) else {
+            // The runner names the problem when it loads the parent.
+            run_job(&parent, ctx, false, None, &mut Vec::new())?;
+            return Ok(());
+        };
+        ensure_parents(&p, ctx, runs_dir)?;
+        let done = crate::run::folder::RunFolder::new(runs_dir, p.name())
+            .final_checkpoint()
+            .exists();
+        if !done {
+            run_job(&parent, ctx, false, None, &mut Vec::new())?;
+        }
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -491,19 +604,9 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     }
     let mut results = Vec::new();
     for (path, name, base, cpd_used, sub, lub, loaded) in &variants {
-        // The parent first, outside the timing (it runs once for all variants).
-        if let Ok(Some(crate::job::StartSource::ParentJob(parent))) = loaded.start_source() {
-            let done = crate::job::load_job(&parent).is_ok_and(|p| {
-                crate::run::folder::RunFolder::new(&runs_dir, p.name())
-                    .final_checkpoint()
-                    .exists()
-            });
-            if done {
-                // Shared with an earlier variant or study.
-            } else {
-                run_job(&parent, &ctx, false, None, &mut Vec::new())?;
-            }
-        }
+        // The parents first, outside the timing (each runs once for all the variants that
+        // share it, or was run by an earlier study).
+        ensure_parents(loaded, &ctx, &runs_dir)?;
         println!(
             "{name}: running ({cpd_used} cells/d, sub-steps {})",
             sub.tag()

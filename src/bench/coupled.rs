@@ -13,7 +13,7 @@
 //! parts.
 
 use crate::bench::BenchError;
-use crate::sim::{Model, State};
+use crate::sim::{Model, State, StepPhases};
 use std::path::Path;
 use std::time::Instant;
 
@@ -34,6 +34,9 @@ pub struct CoupledRow {
     pub grains: usize,
     /// DEM sub-steps per fluid step.
     pub substeps: usize,
+    /// The coupled step's phases (seconds per step; medians of the repeats, each phase on its
+    /// own): covered-cell build, fluid step, forces, DEM sub-steps, the rest.
+    pub phases_s: [f64; 5],
 }
 
 impl CoupledRow {
@@ -48,29 +51,54 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// The collapse job's starting state: its parent's final checkpoint in `runs`, forked.
-fn starting_state(job: &Path, runs: &Path) -> Result<(State, Model), BenchError> {
+/// A job's scene and model.
+fn job_model(
+    job: &Path,
+) -> Result<(crate::job::LoadedJob, crate::scene::Scene, Model), BenchError> {
     let invalid = |m: String| BenchError::Invalid(vec![m]);
     let loaded = crate::job::load_job(job).map_err(|e| invalid(e.to_string()))?;
     let scene = loaded.to_scene().map_err(|e| invalid(e.to_string()))?;
     let model = Model::from_scene(&scene).map_err(|e| invalid(e.to_string()))?;
+    Ok((loaded, scene, model))
+}
+
+/// The collapse job's starting state: the newest final checkpoint in `runs` up its chain of
+/// parents, forked down the chain to the job. With the job's parent run, that is the state a
+/// collapse run starts in. A resolution variant's immersion (`--cells-per-diameter`) is usually
+/// not run: then the chain starts at the deposition, and the fork into the immersion fills the
+/// tank with a fluid at rest around the deposited grains (the same grains and cells, so the
+/// same work per step, without the immersion's settling).
+fn starting_state(job: &Path, runs: &Path) -> Result<(State, Model), BenchError> {
+    let invalid = |m: String| BenchError::Invalid(vec![m]);
+    let (loaded, scene, model) = job_model(job)?;
     if model.fluid.is_none() || model.dem.is_none() {
         return Err(invalid(format!(
             "{}: a coupled job (fluid and particles) is needed",
             job.display()
         )));
     }
-    let parent = match loaded.start_source() {
-        Ok(Some(crate::job::StartSource::ParentJob(p))) => {
-            let p = crate::job::load_job(&p).map_err(|e| invalid(e.to_string()))?;
-            crate::run::folder::RunFolder::new(runs, p.name()).final_checkpoint()
-        }
-        Ok(Some(crate::job::StartSource::Checkpoint(file))) => file,
-        _ => {
-            return Err(invalid(format!(
-                "{}: not a fork (the bench starts from the parent's final checkpoint)",
-                job.display()
-            )))
+    // Up the chain until a job whose final checkpoint is in `runs` (or a checkpoint file).
+    let mut below = vec![(scene, model.clone())];
+    let mut cur = loaded;
+    let parent = loop {
+        match cur.start_source() {
+            Ok(Some(crate::job::StartSource::ParentJob(p))) => {
+                let (pl, ps, pm) = job_model(&p)?;
+                let fin = crate::run::folder::RunFolder::new(runs, pl.name()).final_checkpoint();
+                if fin.exists() {
+                    break fin;
+                }
+                below.push((ps, pm));
+                cur = pl;
+            }
+            Ok(Some(crate::job::StartSource::Checkpoint(file))) => break file,
+            _ => {
+                return Err(invalid(format!(
+                    "{}: no final checkpoint of its parents in {} (run the parent job first, e.g. with `lbdem run`)",
+                    job.display(),
+                    runs.display()
+                )))
+            }
         }
     };
     let ck =
@@ -78,14 +106,11 @@ fn starting_state(job: &Path, runs: &Path) -> Result<(State, Model), BenchError>
             path: parent.clone(),
             source,
         })?;
-    let parent_state = State::from_checkpoint_any(&ck).map_err(|e| {
-        invalid(format!(
-            "{}: {e} (run the parent job first, e.g. with `lbdem run {}`)",
-            parent.display(),
-            job.display()
-        ))
-    })?;
-    let state = State::fork(parent_state, &scene, &model).map_err(|e| invalid(e.to_string()))?;
+    let mut state = State::from_checkpoint_any(&ck)
+        .map_err(|e| invalid(format!("{}: {e}", parent.display())))?;
+    for (scene, model) in below.iter().rev() {
+        state = State::fork(state, scene, model).map_err(|e| invalid(e.to_string()))?;
+    }
     Ok((state, model))
 }
 
@@ -111,11 +136,22 @@ pub fn run(
             // Warm-up: the first steps build the neighbour list and the covered cells.
             state.advance(&model, 2).map_err(unstable)?;
             let (mut coupled, mut fluid, mut dem) = (Vec::new(), Vec::new(), Vec::new());
+            let mut phases: [Vec<f64>; 5] = Default::default();
             let grains = state.dem.as_ref().map_or(0, |d| d.particles.len());
             for _ in 0..reps.max(1) {
                 let t0 = Instant::now();
                 state.advance(&model, steps).map_err(unstable)?;
                 coupled.push(t0.elapsed().as_secs_f64() / steps as f64);
+                // The same number of steps again, phase by phase (the clock's own cost, a few
+                // reads of the time per step, stays out of the coupled figure above).
+                let mut ph = StepPhases::default();
+                state
+                    .advance_timed(&model, steps, &mut ph)
+                    .map_err(unstable)?;
+                let per = [ph.build, ph.fluid, ph.forces, ph.dem, ph.other];
+                for (v, d) in phases.iter_mut().zip(per) {
+                    v.push(d.as_secs_f64() / steps as f64);
+                }
                 let f = crate::bench::lbm::measure(fm.grid, fm.precision, t, steps, 1);
                 fluid.push(f.seconds / f.steps as f64);
                 let d = state.dem.as_ref().expect("checked coupled");
@@ -137,6 +173,7 @@ pub fn run(
                 cells: fm.grid.cells(),
                 grains,
                 substeps: dm.substeps,
+                phases_s: phases.map(median),
             })
         })?;
         rows.push(row);
@@ -161,6 +198,16 @@ pub fn format_rows(rows: &[CoupledRow]) -> String {
             1e3 * r.dem_s,
             r.ratio()
         );
+    }
+    s += "\nthe coupled step by phase (ms per step, share of their sum):\n";
+    s += "threads       build       fluid      forces         dem       other\n";
+    for r in rows {
+        let sum: f64 = r.phases_s.iter().sum();
+        s += &format!("{:>7}", r.threads);
+        for p in r.phases_s {
+            s += &format!("  {:>5.2} {:>3.0}%", 1e3 * p, 100.0 * p / sum);
+        }
+        s += "\n";
     }
     s
 }

@@ -134,6 +134,11 @@ pub enum BenchWhich {
         /// Repeats (the median is reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Time the job at this resolution instead of its own: the variant chain of
+        /// `bench collapse` is written to OUT/jobs, and the state is forked from the newest
+        /// finished job up that chain (usually the deposition, the fluid then at rest).
+        #[arg(long)]
+        cells_per_diameter: Option<f64>,
     },
     /// Coupling cost per fluid step (solid fractions, B, u_s, forces) for a packing of the
     /// paper's grains at a given resolution, relative to a plain fluid step.
@@ -261,15 +266,23 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             threads,
             steps,
             reps,
+            cells_per_diameter,
         } => {
+            let job = match cells_per_diameter {
+                Some(c) => crate::bench::collapse::resolution_variant(job, &out.join("jobs"), *c)
+                    .map_err(|e| BenchError::Invalid(vec![e]))?,
+                None => job.clone(),
+            };
+            let job = &job;
             let rows = crate::bench::coupled::run(job, runs, threads, *steps, *reps)?;
             println!("{} ({} steps x {} repeats):", job.display(), steps, reps);
             print!("{}", crate::bench::coupled::format_rows(&rows));
             let csv: Vec<String> = rows
                 .iter()
                 .map(|r| {
+                    let [b, f, fo, d, o] = r.phases_s;
                     format!(
-                        "{},{},{},{},{},{},{},{}",
+                        "{},{},{},{},{},{},{},{},{b},{f},{fo},{d},{o}",
                         r.threads,
                         r.cells,
                         r.grains,
@@ -284,7 +297,7 @@ pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
             write_csv(
                 out,
                 "coupled.csv",
-                "threads,cells,grains,substeps,coupled_s,fluid_s,dem_s,ratio",
+                "threads,cells,grains,substeps,coupled_s,fluid_s,dem_s,ratio,build_s,fluid_psm_s,forces_s,dem_coupled_s,other_s",
                 &csv,
             )
         }

@@ -26,3 +26,4 @@ pub use model::{
 pub use probe::{read_probe, ProbeReading};
 pub use protocol::{PendingInsert, WAVE_SOLID_FRACTION};
 pub use state::{Clock, Lineage, ObserverState, Stage, State, StateError, Unstable};
+pub use step::StepPhases;
