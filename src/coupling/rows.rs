@@ -98,11 +98,13 @@ impl RowChunk {
             let (mut lo, mut hi) = (u32::MAX, 0u32);
             for qi in p0..self.pieces.len() {
                 let off = self.eps.len() as u32;
-                let q = &mut self.pieces[qi];
+                // Copy the piece out before writing its offset back: a narrow store followed by
+                // the wide loads of the copy cannot be forwarded and stalled this loop.
+                let mut q = self.pieces[qi];
                 q.eps_off = off;
+                self.pieces[qi].eps_off = off;
                 lo = lo.min(q.x0);
                 hi = hi.max(q.x0 + q.len);
-                let q = *q;
                 let lp = &particles[q.particle as usize];
                 piece_fractions(
                     &q,
@@ -121,12 +123,19 @@ impl RowChunk {
                     self.nentries += hit as usize;
                 }
             }
-            for x in lo..hi {
-                let n = self.slot[x as usize];
-                if n > 0 {
-                    self.covered.push([x, n]);
-                    self.slot[x as usize] = 0;
+            // The row's covered cells in increasing x, without a branch per cell (whether a
+            // cell is covered follows the grains, not a pattern a predictor learns).
+            if hi > lo {
+                let start = self.covered.len();
+                self.covered.resize(start + (hi - lo) as usize, [0, 0]);
+                let out = &mut self.covered[start..];
+                let mut k = 0usize;
+                for (x, s) in (lo..hi).zip(&mut self.slot[lo as usize..hi as usize]) {
+                    out[k] = [x, *s];
+                    k += (*s > 0) as usize;
+                    *s = 0;
                 }
+                self.covered.truncate(start + k);
             }
             self.row_end.push(self.pieces.len() as u32);
             self.row_cover_end.push(self.covered.len() as u32);
