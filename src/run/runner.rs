@@ -712,13 +712,17 @@ fn run_locked(
     };
 
     let mut times = LoopTimes::default();
+    let t = Instant::now();
     let mut stop_plan = StopPlan::new(name, &state, folder, &sched);
+    times.startup += t.elapsed();
     let level = sched.level;
     let slower_or_same = level == sched.on_stop_level || level == checkpoint::Setting::Small;
 
     // Outputs at the very start (fresh runs only: a resume already has them).
     if !resumed {
+        let t = Instant::now();
         state.refresh_covered_cells(model);
+        times.startup += t.elapsed();
         let t = Instant::now();
         writer.observe(&state, model, None)?;
         times.rows += t.elapsed();
@@ -847,10 +851,12 @@ fn run_locked(
 
 /// Where the run loop's wall time went, for the summary at the end of a run: the time steps,
 /// the guard and series rows, VTK frames, Fig. 2 snapshots, checkpoints, the final checkpoint
-/// and plots, and the rest, the runner's own work between steps (schedule, progress, signals,
-/// clock).
+/// and plots, the start-up (the write-time sample of the grace-period estimate, the first
+/// covered-cell build), and the rest, the runner's own work between steps (schedule, progress,
+/// signals, clock).
 #[derive(Default)]
 struct LoopTimes {
+    startup: Duration,
     stepping: Duration,
     rows: Duration,
     row_count: u64,
@@ -865,11 +871,17 @@ impl LoopTimes {
         let s = |d: Duration| d.as_secs_f64();
         let rest = loop_wall
             .saturating_sub(
-                self.stepping + self.rows + self.vtk + self.snapshots + self.checkpoints,
+                self.startup
+                    + self.stepping
+                    + self.rows
+                    + self.vtk
+                    + self.snapshots
+                    + self.checkpoints,
             )
             .as_secs_f64();
         format!(
-            "wall time: steps {:.2} s, guard and series rows {:.3} s ({} rows, {:.2} ms each), VTK {:.2} s, snapshots {:.2} s, checkpoints {:.2} s, final checkpoint and plots {:.2} s, runner {:.2} us per step",
+            "wall time: start-up {:.2} s, steps {:.2} s, guard and series rows {:.3} s ({} rows, {:.2} ms each), VTK {:.2} s, snapshots {:.2} s, checkpoints {:.2} s, final checkpoint and plots {:.2} s, runner {:.2} us per step",
+            s(self.startup),
             s(self.stepping),
             s(self.rows),
             self.row_count,
