@@ -75,6 +75,8 @@ fn paper_collapse_derived_parameters() {
         Speeds {
             mlups: 100.0,
             particle_steps_per_s: 1e7,
+            coupling_s_per_entry_step: 1e-8,
+            measured: None,
         },
     )
     .unwrap();
@@ -89,7 +91,10 @@ fn paper_collapse_derived_parameters() {
     // With tau given, the expected speed is the settling estimate sqrt(g d (rho_p/rho_f - 1)).
     let u = (9.81f64 * 0.8e-3 * 1.5).sqrt();
     assert!(rel(r.expected_mach.unwrap(), u * dt / 4e-5 * 3f64.sqrt()) < 1e-9);
-    let expect = 3e8 * 357_000.0 / 1e8 + r.particles as f64 * 3.57e7 / 1e7;
+    // Fluid, covered cells (a sphere of d + 1 cells per grain at 20 cells per diameter) and DEM.
+    let entries = r.particles as f64 * std::f64::consts::PI / 6.0 * 21f64.powi(3);
+    let expect =
+        3e8 * 357_000.0 / 1e8 + entries * 357_000.0 * 1e-8 + r.particles as f64 * 3.57e7 / 1e7;
     assert!(rel(r.runtime_s, expect) < 1e-9);
 }
 

@@ -10,6 +10,7 @@ pub mod coupling;
 pub mod dem;
 pub mod lbm;
 pub mod permeability;
+pub mod speeds;
 pub mod stability;
 
 use std::path::PathBuf;

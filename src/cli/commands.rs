@@ -49,7 +49,11 @@ pub fn check(path: &Path) -> Result<(), CommandError> {
     // Loading the job alone first gives its own errors with its own file and keys.
     crate::job::load_job(path)?.to_scene()?;
     // The report of the job merged with its parents: a fork's grains are its root's.
-    let report = crate::job::check::report_job(path, crate::job::check::Speeds::default())?;
+    // The run-time estimate from this machine's speeds with the job's settings, measured now.
+    let (merged, _) = crate::job::resolve::load_merged(path)?;
+    let threads = crate::run::threads::CoreLimits::of_this_process().cores();
+    let speeds = crate::bench::speeds::measure(&merged.to_scene()?, threads).unwrap_or_default();
+    let report = crate::job::check::report_job(path, speeds)?;
     println!("{report}");
     Ok(())
 }

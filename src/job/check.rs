@@ -3,8 +3,9 @@
 //! The report is computed from the validated spec and its [`Scene`]; it does no I/O and
 //! allocates nothing of the simulation. Memory is estimated from the storage the fluid uses
 //! (one distribution array, streamed in place: docs/design.md, "Fluid"), run time from kernel
-//! speeds passed in ([`Speeds`]): fluid cell updates at `mlups` and particle steps at
-//! `particle_steps_per_s`, summed (the coupling's cost is not modelled separately).
+//! speeds passed in ([`Speeds`], measured by the command line: `crate::bench::speeds`): fluid
+//! cell updates at `mlups`, the covered cells' extra work per entry, and particle steps at
+//! `particle_steps_per_s`, summed.
 
 use std::fmt;
 
@@ -12,27 +13,57 @@ use crate::job::spec::{smallest_diameter_m, JobSpec, WARN_RAYLEIGH_FRACTION};
 use crate::scene::description::Scene;
 use crate::units::CS2;
 
-/// Kernel speeds the run-time estimate assumes.
+/// Kernel speeds the run-time estimate assumes, or measured (`crate::bench::speeds`, what
+/// `lbdem check` does).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Speeds {
-    /// Fluid: million lattice-cell updates per second.
+    /// Fluid: million lattice-cell updates per second of a plain step.
     pub mlups: f64,
     /// DEM: particle steps per second (one particle advanced by one DEM step).
     pub particle_steps_per_s: f64,
+    /// Coupling: seconds per covered-cell entry and fluid step beyond the plain fluid step (the
+    /// build, the partially saturated collision and the forces).
+    pub coupling_s_per_entry_step: f64,
+    /// Where the speeds were measured, when they were.
+    pub measured: Option<MeasuredSpeeds>,
+}
+
+/// How [`Speeds`] were measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasuredSpeeds {
+    /// Threads of the measurement's pool.
+    pub threads: usize,
+    /// Grains of the measured column.
+    pub grains: usize,
+    /// Its resolution (the job's).
+    pub cells_per_diameter: f64,
+    /// Covered-cell entries per grain it had (the job's solid-fraction method at that
+    /// resolution).
+    pub entries_per_grain: f64,
 }
 
 impl Default for Speeds {
-    /// Speeds measured on this project's 2-core machine (2026-12-13, while shared, so
-    /// conservative): the fused D3Q19 kernel ran 40-60 MLUPS in f32 on a 128^3 periodic box
-    /// (`lbdem bench lbm`), the DEM 5.0-5.4 million particle-steps per CPU-second on a settled
-    /// packing of 9,000 paper grains (`lbdem bench dem`). The coupling adds to the fluid
-    /// step (`lbdem bench coupling`; not included here).
+    /// Assumed speeds, from this project's 2-core AMD EPYC (Zen 3) at one thread: the fluid
+    /// 40 MLUPS (the kernel runs 140-150 alone, docs/lbm-performance.md; a coupled run's plain
+    /// part is slower), the DEM 5 million particle-steps per second (`lbdem bench dem`: 7 on a
+    /// settled packing), and the coupling 74 ns per entry and fluid step (the quick dense
+    /// collapse, 2026-12-18: build 6.70 + extra fluid 2.70 + forces 1.37 ms over 145,000
+    /// entries, docs/coupling-performance.md).
     fn default() -> Self {
         Self {
             mlups: 40.0,
             particle_steps_per_s: 5.0e6,
+            coupling_s_per_entry_step: 74e-9,
+            measured: None,
         }
     }
+}
+
+/// Covered-cell entries per grain assumed without a measurement: a sphere of d + 1 cells (the
+/// cells whose centre lies within R + 1/2 of the grain's, where the linear estimate lists
+/// them; the quick collapse at 3 cells per diameter has 30.7 per grain against 33.5).
+pub fn assumed_entries_per_grain(cells_per_diameter: f64) -> f64 {
+    std::f64::consts::PI / 6.0 * (cells_per_diameter + 1.0).powi(3)
 }
 
 /// Smallest ratio of the lattice fluid's bulk modulus to the buoyant stress under a bed as tall
@@ -252,6 +283,16 @@ pub fn report_with(
         _ => 0,
     };
     let fluid_time = cells as f64 * fluid_steps as f64 / (speeds.mlups * 1e6);
+    // The covered cells' extra work per fluid step scales with the grains' entries.
+    let coupling_time = match (fluid, cpd) {
+        (Some(_), Some(c)) if scene.particles.is_some() => {
+            let per_grain = speeds
+                .measured
+                .map_or_else(|| assumed_entries_per_grain(c), |m| m.entries_per_grain);
+            particles as f64 * per_grain * fluid_steps as f64 * speeds.coupling_s_per_entry_step
+        }
+        _ => 0.0,
+    };
     // A deposition runs mostly before trimming: its full count; a fork: the hint (post-trim).
     let dem_time = if scene.particles.is_some() {
         particles as f64 * dem_steps as f64 / speeds.particle_steps_per_s
@@ -299,7 +340,7 @@ pub fn report_with(
         fluid_steps,
         dem_steps,
         memory,
-        runtime_s: fluid_time + dem_time,
+        runtime_s: fluid_time + coupling_time + dem_time,
         speeds,
         end_s: end,
         warnings,
@@ -737,14 +778,27 @@ impl fmt::Display for CheckReport {
         if let Some(a) = self.memory.available {
             row("memory: available now", bytes(a));
         }
+        let sp = &self.speeds;
+        let at = format!(
+            "{:.0} MLUPS plain, {:.2e} particle-steps/s, {:.0} ns per covered-cell entry and fluid step",
+            sp.mlups,
+            sp.particle_steps_per_s,
+            1e9 * sp.coupling_s_per_entry_step
+        );
         row(
             "run time estimate",
-            format!(
-                "{} (at {} MLUPS, {:.2e} particle-steps/s)",
-                duration(self.runtime_s),
-                self.speeds.mlups,
-                self.speeds.particle_steps_per_s
-            ),
+            match sp.measured {
+                Some(m) => format!(
+                    "{} (measured here now on {} thread{}: {at}, {:.1} entries per grain; a column of {} grains at {:.3} cells per diameter)",
+                    duration(self.runtime_s),
+                    m.threads,
+                    if m.threads == 1 { "" } else { "s" },
+                    m.entries_per_grain,
+                    m.grains,
+                    m.cells_per_diameter
+                ),
+                None => format!("{} (assumed, not measured: {at})", duration(self.runtime_s)),
+            },
         );
         let w = rows.iter().map(|(k, _)| k.len()).max().unwrap_or(0);
         for (k, v) in &rows {

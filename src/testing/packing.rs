@@ -47,6 +47,25 @@ pub fn unit_lattice(tau: f64) -> FluidUnits {
 
 /// A paper-like column of about `grains` grains at `cells_per_diameter` (module docs).
 pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> Packing {
+    column(grains, cells_per_diameter, 1.0, 0.49, seed)
+}
+
+/// [`paper_like_packing`] with its grains in contact, as in a settled bed: spacing 0.95 d in x
+/// and y (neighbours overlap by 5 % of d) and d in the periodic z, radius d / 2 (the jitter
+/// makes about half the z neighbours overlap), so a grain has 4-6 contacts, and cells between
+/// neighbours carry two entries.
+pub fn touching_column_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> Packing {
+    column(grains, cells_per_diameter, 0.95, 0.5, seed)
+}
+
+/// The column of both: grain spacing `spacing_xy` d in x and y, radius `radius_d` d.
+fn column(
+    grains: usize,
+    cells_per_diameter: f64,
+    spacing_xy: f64,
+    radius_d: f64,
+    seed: u64,
+) -> Packing {
     let d = cells_per_diameter;
     let depth = 10usize; // 8 mm / 0.8 mm
     let per_layer = (grains as f64 / depth as f64).max(1.0);
@@ -78,8 +97,8 @@ pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> 
                     * d;
                 s.pos.push(
                     Vector3::new(
-                        (i as f64 + 0.5) * d,
-                        (j as f64 + 0.5) * d,
+                        (i as f64 * spacing_xy + 0.5) * d,
+                        (j as f64 * spacing_xy + 0.5) * d,
                         (k as f64 + 0.5) * d,
                     ) + jitter,
                 );
@@ -88,7 +107,7 @@ pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> 
                 );
                 s.omega
                     .push(Vector3::new(0.0, 0.0, rng.random::<f64>() - 0.5) * 0.01);
-                s.radius.push(0.5 * d * 0.98);
+                s.radius.push(radius_d * d);
             }
         }
     }
