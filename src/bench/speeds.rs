@@ -7,10 +7,13 @@
 //!
 //! The scene is a paper-like column ([`crate::testing::packing::touching_column_packing`]: a
 //! static simple cubic column of grains in contact in a tank of the paper's proportions) of as many
-//! grains as keep its lattice near 3e5 cells, timed phase by phase with
+//! grains as keep its lattice near 1e6 cells (at most 10,000), timed phase by phase with
 //! [`crate::bench::coupling::time_coupled_step`]. A static column is rebuilt every step like a
 //! moving one, so the build's cost is that of a run; the DEM's grains are the softened quick
 //! ones (E = 1e7 Pa), whose cost per particle-step is that of any modulus at the same packing.
+//! What a static column leaves out (rebinning, neighbour-list rebuilds and contacts that come
+//! and go as grains move) makes the estimate low: 5.6-5.8 min for the quick dense collapse at 2
+//! threads against 7.4 min of stepping extrapolated from its first 0.1 s (docs/job-reference.md).
 
 use crate::bench::coupling::time_coupled_step;
 use crate::coupling::{BWeight, CouplingParams, SolidFractionMethod};
@@ -20,15 +23,16 @@ use crate::scene::Scene;
 use crate::sim::Model;
 use crate::testing::packing::touching_column_packing;
 
-/// Lattice cells the measurement's column aims at (a few ms per fluid step on one core).
-const TARGET_CELLS: f64 = 3e5;
+/// Lattice cells the measurement's column aims at: more than the caches hold (a plain step of
+/// fewer ran faster than a real run's), some 10 ms per fluid step on one core.
+const TARGET_CELLS: f64 = 1e6;
 
 /// Cells per grain of the paper-like column: 4.8 d^3 in cells (its tank is 3.2 x 1.5 column
 /// lengths and heights, 10 grains deep).
 const CELLS_PER_GRAIN_D3: f64 = 4.8;
 
 /// Timed repeats of each phase (the median is used).
-const REPS: usize = 3;
+const REPS: usize = 7;
 
 /// Measure the speeds for `scene` on a pool of `threads` threads. `None` when the scene has
 /// neither a fluid nor particles, or the measurement fails (then the caller keeps the assumed
@@ -46,7 +50,7 @@ pub fn measure(scene: &Scene, threads: usize) -> Option<Speeds> {
         _ => 3.0,
     }
     .clamp(1.0, 40.0);
-    let grains = (TARGET_CELLS / (CELLS_PER_GRAIN_D3 * cpd.powi(3))).clamp(20.0, 3000.0) as usize;
+    let grains = (TARGET_CELLS / (CELLS_PER_GRAIN_D3 * cpd.powi(3))).clamp(20.0, 10_000.0) as usize;
     let packing = touching_column_packing(grains, cpd, 1);
     let params = fm.map_or(
         CouplingParams {

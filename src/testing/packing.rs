@@ -50,12 +50,12 @@ pub fn paper_like_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> 
     column(grains, cells_per_diameter, 1.0, 0.49, seed)
 }
 
-/// [`paper_like_packing`] with its grains in contact, as in a settled bed: spacing 0.95 d in x
-/// and y (neighbours overlap by 5 % of d) and d in the periodic z, radius d / 2 (the jitter
+/// [`paper_like_packing`] with its grains in contact, as in a settled bed: spacing 0.99 d in x
+/// and y (neighbours overlap by 1 % of d) and d in the periodic z, radius d / 2 (the jitter
 /// makes about half the z neighbours overlap), so a grain has 4-6 contacts, and cells between
 /// neighbours carry two entries.
 pub fn touching_column_packing(grains: usize, cells_per_diameter: f64, seed: u64) -> Packing {
-    column(grains, cells_per_diameter, 0.95, 0.5, seed)
+    column(grains, cells_per_diameter, 0.99, 0.5, seed)
 }
 
 /// The column of both: grain spacing `spacing_xy` d in x and y, radius `radius_d` d.
