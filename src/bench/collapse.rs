@@ -259,16 +259,26 @@ fn write_variant(
         LubricationChoice::Set(l) => format!("-l{l}"),
     };
     let name = format!("{base}-c{cpd_tag}-s{}{lub_tag}", sub.tag());
-    table.insert("name".into(), toml::Value::String(name.clone()));
+    let path = write_job(&mut table, &name, jobs_dir, &job_path.display().to_string())?;
+    Ok((path, name, base, cpd_used))
+}
+
+/// Name the job `name` and write it to `jobs_dir/name.toml`, headed by where it came from.
+fn write_job(
+    table: &mut toml::Table,
+    name: &str,
+    jobs_dir: &Path,
+    from: &str,
+) -> Result<PathBuf, String> {
+    table.insert("name".into(), toml::Value::String(name.to_string()));
     std::fs::create_dir_all(jobs_dir).map_err(|e| format!("{}: {e}", jobs_dir.display()))?;
     let path = jobs_dir.join(format!("{name}.toml"));
     let body = format!(
-        "# Written by `lbdem bench collapse` from {}\n{}",
-        job_path.display(),
-        toml::to_string(&table).map_err(|e| e.to_string())?
+        "# Written by `lbdem bench collapse` from {from}\n{}",
+        toml::to_string(&*table).map_err(|e| e.to_string())?
     );
     crate::output::write_atomic(&path, body.as_bytes()).map_err(|e| e.to_string())?;
-    Ok((path, name, base, cpd_used))
+    Ok(path)
 }
 
 /// The parent a variant forks from. A fork inherits its parent's lattice (and the grains'
@@ -329,17 +339,12 @@ fn parent_variant(
         }
         tag += &format!("-l{l}");
     }
-    let name = format!("{base}{tag}");
-    table.insert("name".into(), toml::Value::String(name.clone()));
-    std::fs::create_dir_all(jobs_dir).map_err(|e| format!("{}: {e}", jobs_dir.display()))?;
-    let path = jobs_dir.join(format!("{name}.toml"));
-    let body = format!(
-        "# Written by `lbdem bench collapse` from {} (the parent of a variant)\n{}",
-        from.display(),
-        toml::to_string(&table).map_err(|e| e.to_string())?
-    );
-    crate::output::write_atomic(&path, body.as_bytes()).map_err(|e| e.to_string())?;
-    Ok(path)
+    write_job(
+        &mut table,
+        &format!("{base}{tag}"),
+        jobs_dir,
+        &format!("{} (the parent of a variant)", from.display()),
+    )
 }
 
 /// Run every unfinished job of `job`'s chain of parents, oldest first (a parent counts as done
