@@ -200,15 +200,7 @@ fn write_variant(
                 job_path.display()
             )
         })?;
-    if let Some(from) = start.get("from").and_then(|v| v.as_str()) {
-        let abs = dir.join(from);
-        let abs = abs.canonicalize().unwrap_or(abs);
-        let parent = parent_variant(&abs, jobs_dir, cpd, lub)?;
-        start.insert(
-            "from".into(),
-            toml::Value::String(parent.display().to_string()),
-        );
-    }
+    fork_from_variant(start, dir, jobs_dir, cpd, lub)?;
     let fluid = table
         .get_mut("fluid")
         .and_then(|v| v.as_table_mut())
@@ -218,8 +210,7 @@ fn write_variant(
         .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
     let cpd_used = match cpd {
         Some(c) => {
-            fluid.remove("cell_size");
-            fluid.insert("cells_per_diameter".into(), toml::Value::Float(c));
+            set_resolution(fluid, c);
             c
         }
         None => job_cpd.unwrap_or(f64::NAN),
@@ -313,15 +304,7 @@ fn parent_variant(
         .to_string();
     let dir = from.parent().unwrap_or(Path::new("."));
     if let Some(start) = table.get_mut("start").and_then(|v| v.as_table_mut()) {
-        if let Some(up) = start.get("from").and_then(|v| v.as_str()) {
-            let abs = dir.join(up);
-            let abs = abs.canonicalize().unwrap_or(abs);
-            let grand = parent_variant(&abs, jobs_dir, cpd, lub)?;
-            start.insert(
-                "from".into(),
-                toml::Value::String(grand.display().to_string()),
-            );
-        }
+        fork_from_variant(start, dir, jobs_dir, cpd, lub)?;
     }
     let mut tag = String::new();
     if let Some(c) = cpd {
@@ -329,8 +312,7 @@ fn parent_variant(
             .get_mut("fluid")
             .and_then(|v| v.as_table_mut())
             .ok_or_else(|| format!("{}: [fluid] is not a table", from.display()))?;
-        fluid.remove("cell_size");
-        fluid.insert("cells_per_diameter".into(), toml::Value::Float(c));
+        set_resolution(fluid, c);
         tag += &format!("-c{}", format!("{c}").replace('.', "p"));
     }
     if let LubricationChoice::Set(l) = lub {
@@ -345,6 +327,33 @@ fn parent_variant(
         jobs_dir,
         &format!("{} (the parent of a variant)", from.display()),
     )
+}
+
+/// Point a `[start]` table's `from` (relative to `dir`) at the parent's variant
+/// ([`parent_variant`]), as an absolute path.
+fn fork_from_variant(
+    start: &mut toml::Table,
+    dir: &Path,
+    jobs_dir: &Path,
+    cpd: Option<f64>,
+    lub: &LubricationChoice,
+) -> Result<(), String> {
+    if let Some(from) = start.get("from").and_then(|v| v.as_str()) {
+        let abs = dir.join(from);
+        let abs = abs.canonicalize().unwrap_or(abs);
+        let parent = parent_variant(&abs, jobs_dir, cpd, lub)?;
+        start.insert(
+            "from".into(),
+            toml::Value::String(parent.display().to_string()),
+        );
+    }
+    Ok(())
+}
+
+/// Give a `[fluid]` table the resolution `cpd` cells per diameter (in place of a cell size).
+fn set_resolution(fluid: &mut toml::Table, cpd: f64) {
+    fluid.remove("cell_size");
+    fluid.insert("cells_per_diameter".into(), toml::Value::Float(cpd));
 }
 
 /// Run every unfinished job of `job`'s chain of parents, oldest first (a parent counts as done
