@@ -1,6 +1,7 @@
 //! Forks and spring history through the command line:
 //! a fork runs its parent first, restarts its time at 0 and records its lineage; two forks share
-//! one parent; a fork may not change the domain; a sliding contact's spring survives a
+//! one parent; a fork may not change the domain but may change its gravity; a sliding
+//! contact's spring survives a
 //! checkpoint bitwise.
 
 mod common;
@@ -112,6 +113,67 @@ fn fork_runs_parent_first_and_shares_it() {
         state_hash(&runs.join("child-b")),
         "different friction, different state"
     );
+}
+
+/// The last value of column `name` of a run folder's series.csv.
+fn last_value(run_dir: &std::path::Path, name: &str) -> f64 {
+    let text = std::fs::read_to_string(run_dir.join("series.csv")).unwrap();
+    let mut lines = text.lines();
+    let col = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|h| h.trim() == name)
+        .unwrap_or_else(|| panic!("no column {name}"));
+    let last = lines.last().unwrap();
+    last.split(',').nth(col).unwrap().trim().parse().unwrap()
+}
+
+#[test]
+fn fork_may_change_gravity_only() {
+    // Gravity acts on the grains only, so a fork may set its own (a dry column at its buoyant
+    // weight). Reversed after the packing has settled, it lifts the grains off the floor in
+    // free flight: after 10 ms the fastest moves at g t = 0.098 m/s (plus what it had).
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "parent.toml",
+        &parent_job("parent", 0.4).replace("end = 0.03", "end = 0.1"),
+    );
+    let same = write(
+        dir.path(),
+        "same.toml",
+        &fork_job("same", "parent.toml", 0.4),
+    );
+    let domain = "[domain]\nsize = [0.010, 0.010, 0.004]\nperiodic = [false, false, true]\n";
+    let up = fork_job("up", "parent.toml", 0.4).replacen(
+        "[particles]",
+        &format!("{domain}gravity = [0.0, 9.81, 0.0]\n\n[particles]"),
+        1,
+    );
+    let up = write(dir.path(), "up.toml", &up);
+    let runs = dir.path().join("runs");
+    for job in [&same, &up] {
+        let o = run(job, &runs, &[]);
+        assert_eq!(code(&o), 0, "{}", text(&o));
+    }
+    let still = last_value(&runs.join("same"), "max_speed");
+    let lifted = last_value(&runs.join("up"), "max_speed");
+    assert!(still < 0.02, "the settled packing stays put: {still} m/s");
+    assert!(
+        (lifted - 9.81 * 0.01).abs() < 0.01 + still,
+        "free flight under the reversed gravity: {lifted} m/s"
+    );
+    // Any other change of [domain] is still refused.
+    let wider = fork_job("wider", "parent.toml", 0.4).replacen(
+        "[particles]",
+        "[domain]\nsize = [0.012, 0.010, 0.004]\nperiodic = [false, false, true]\ngravity = [0.0, 9.81, 0.0]\n\n[particles]",
+        1,
+    );
+    let wider = write(dir.path(), "wider.toml", &wider);
+    let o = run(&wider, &runs, &[]);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(text(&o).contains("domain.size"), "{}", text(&o));
 }
 
 #[test]

@@ -10,7 +10,7 @@
 //! them, and replaces a table it gives as a whole; `[[walls]]` merge by name (a wall named like a
 //! parent wall replaces it, others are added); `[time]`, `[checkpoint]`, `[output]`,
 //! `[stability]` are the fork's own. A fork may change materials, walls, add a fluid, outputs and
-//! end time; it may not change `[domain]`, nor the lattice (dx, precision) of a parent that has a
+//! end time; it may not change `[domain]` (but its gravity), nor the lattice (dx, precision) of a parent that has a
 //! fluid, nor the grain diameters, nor insert or place particles.
 
 use std::path::{Path, PathBuf};
@@ -154,7 +154,7 @@ fn lattice_dx(spec: &JobSpec) -> Option<f64> {
     }
 }
 
-/// The fork rules: `child` may not change the parent's `[domain]`, nor the lattice (dx,
+/// The fork rules: `child` may not change the parent's `[domain]` (its gravity excepted), nor the lattice (dx,
 /// precision) of a parent with a fluid. `parent` must be complete (merged with its own parents).
 pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
     let text = child.origin.as_ref().map(|o| o.text.as_str()).unwrap_or("");
@@ -167,13 +167,18 @@ pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
             None,
             format!("the parent {parent_name} has no [domain] (merge its own parents first)"),
         )),
-        (Some(pd), Some(cd)) if pd != cd => {
+        // Gravity acts on the grains only (the fluid carries no hydrostatic gradient), so a
+        // fork may set its own: a dry column at its buoyant weight, a tilted tank. The
+        // lattice's extent, periodicity and face velocities are the parent's state.
+        (Some(pd), Some(cd))
+            if pd.size != cd.size
+                || pd.periodic != cd.periodic
+                || pd.face_velocity != cd.face_velocity =>
+        {
             let key = if pd.size != cd.size {
                 "domain.size"
             } else if pd.periodic != cd.periodic {
                 "domain.periodic"
-            } else if pd.gravity != cd.gravity {
-                "domain.gravity"
             } else {
                 "domain.face_velocity"
             };
@@ -181,8 +186,8 @@ pub fn check_fork(parent: &JobSpec, child: &JobSpec) -> Result<(), JobError> {
                 key,
                 None,
                 format!(
-                    "a fork may not change [domain]: the parent {parent_name} has size {:?}, periodic {:?}, gravity {:?}; omit [domain] to inherit it",
-                    pd.size, pd.periodic, pd.gravity
+                    "a fork may not change [domain] except its gravity: the parent {parent_name} has size {:?}, periodic {:?}; give those exactly or omit [domain] to inherit it",
+                    pd.size, pd.periodic
                 ),
             ));
         }
