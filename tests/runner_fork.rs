@@ -177,6 +177,32 @@ fn fork_may_change_gravity_only() {
 }
 
 #[test]
+fn a_fork_of_a_fork_of_a_run_folder_inherits_the_run() {
+    // child.toml -> mid.toml -> the run folder of parent: the domain and grains come from the
+    // job stored in the run's checkpoint, two forks down.
+    let dir = tempfile::tempdir().unwrap();
+    let parent = write(dir.path(), "parent.toml", &parent_job("parent", 0.0));
+    let runs = dir.path().join("runs");
+    let o = run(&parent, &runs, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let mid = fork_job("mid", "runs/parent", 0.4);
+    write(dir.path(), "mid.toml", &mid);
+    let child = write(
+        dir.path(),
+        "child.toml",
+        &fork_job("child", "mid.toml", 0.8),
+    );
+    let o = run(&child, &runs, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    assert!(
+        runs.join("mid/checkpoints/final.lbdem").exists(),
+        "mid ran first"
+    );
+    let info = inspect_json(&runs.join("child"));
+    assert_eq!(info["lineage"]["parent_job_name"], "mid", "{info}");
+}
+
+#[test]
 fn fork_that_changes_the_domain_is_rejected() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), "parent.toml", &parent_job("parent", 0.0));

@@ -51,17 +51,7 @@ impl LoadedJob {
 /// Load a job file: parse, validate, follow and merge its parents.
 pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
     let own = spec::JobSpec::load(path)?;
-    let (mut merged, lineage) = resolve::load_merged(path)?;
-    // A root forking a run folder or checkpoint: merge the resolved job stored in it in front.
-    if let Some(src) = &lineage.root_start {
-        if let Some(parent) = stored_parent_job(&lineage.jobs[0], src)? {
-            let mut m = resolve::merge_fork(&parent, &lineage.jobs[0])?;
-            for child in &lineage.jobs[1..] {
-                m = resolve::merge_fork(&m, child)?;
-            }
-            merged = m;
-        }
-    }
+    let (mut merged, _) = resolve::load_merged(path)?;
     // Keep the requested job's identity on the merged spec.
     merged.name = Some(own.name());
     merged.origin = own.origin.clone();
@@ -72,34 +62,6 @@ pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
         path: path.to_path_buf(),
         name,
     })
-}
-
-/// The resolved job stored in the checkpoint that `root` forks (a run folder's final checkpoint
-/// or a checkpoint file). None when the checkpoint holds no job text: the fork's own tables are
-/// then all there is.
-fn stored_parent_job(
-    root: &spec::JobSpec,
-    src: &StartSource,
-) -> Result<Option<spec::JobSpec>, JobError> {
-    let file = match src {
-        StartSource::RunFolder(d) => d
-            .join("checkpoints")
-            .join(crate::checkpoint::FINAL_FILE_NAME),
-        StartSource::Checkpoint(f) => f.clone(),
-        // The root of a lineage never starts from a parent job: those are followed to theirs.
-        StartSource::ParentJob(_) => return Ok(None),
-    };
-    let ck = crate::checkpoint::Checkpoint::open(&file).map_err(|source| {
-        JobError::ParentCheckpoint {
-            job: root.file(),
-            source: Box::new(source),
-        }
-    })?;
-    let text = &ck.header().job_text;
-    if text.trim().is_empty() {
-        return Ok(None);
-    }
-    spec::JobSpec::parse(text, src.path()).map(Some)
 }
 
 /// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;

@@ -121,16 +121,49 @@ pub fn load_lineage(path: impl AsRef<Path>) -> Result<Lineage, JobError> {
 }
 
 /// Load a job and merge it with its chain of parent job files (root first), so that the result
-/// has the domain and every inherited table. When the root forks a run folder or checkpoint the
-/// chain is merged from the root on and the root's own tables are all that is known: the caller
-/// merges the checkpoint's resolved job in front with [`merge_fork`].
+/// has the domain and every inherited table. When the root forks a run folder or checkpoint,
+/// the resolved job stored in that checkpoint is merged in front of the root (so a fork of a
+/// fork of a run folder inherits the run's domain too); a checkpoint without job text leaves
+/// the root's own tables as all that is known.
 pub fn load_merged(path: impl AsRef<Path>) -> Result<(JobSpec, Lineage), JobError> {
     let lineage = load_lineage(path)?;
-    let mut merged = lineage.jobs[0].clone();
+    let stored = match &lineage.root_start {
+        Some(src) => stored_parent_job(&lineage.jobs[0], src)?,
+        None => None,
+    };
+    let mut merged = match stored {
+        Some(parent) => merge_fork(&parent, &lineage.jobs[0])?,
+        None => lineage.jobs[0].clone(),
+    };
     for child in &lineage.jobs[1..] {
         merged = merge_fork(&merged, child)?;
     }
     Ok((merged, lineage))
+}
+
+/// The resolved job stored in the checkpoint that `root` forks (a run folder's final checkpoint
+/// or a checkpoint file). None when the checkpoint holds no job text: the fork's own tables are
+/// then all there is.
+fn stored_parent_job(root: &JobSpec, src: &StartSource) -> Result<Option<JobSpec>, JobError> {
+    let file = match src {
+        StartSource::RunFolder(d) => d
+            .join("checkpoints")
+            .join(crate::checkpoint::FINAL_FILE_NAME),
+        StartSource::Checkpoint(f) => f.clone(),
+        // The root of a lineage never starts from a parent job: those are followed to theirs.
+        StartSource::ParentJob(_) => return Ok(None),
+    };
+    let ck = crate::checkpoint::Checkpoint::open(&file).map_err(|source| {
+        JobError::ParentCheckpoint {
+            job: root.file(),
+            source: Box::new(source),
+        }
+    })?;
+    let text = &ck.header().job_text;
+    if text.trim().is_empty() {
+        return Ok(None);
+    }
+    JobSpec::parse(text, src.path()).map(Some)
 }
 
 /// The lattice spacing a spec's fluid implies (None without a fluid or a resolvable resolution).
