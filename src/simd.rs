@@ -25,7 +25,7 @@ use std::sync::OnceLock;
 pub enum Level {
     /// The x86-64 baseline (SSE2), or any other architecture.
     Baseline,
-    /// AVX2 and FMA.
+    /// AVX2, FMA and F16C.
     Avx2,
     /// AVX-512F, besides AVX2 and FMA (every processor with AVX-512F has both).
     Avx512,
@@ -67,7 +67,11 @@ pub fn detected_level() -> Level {
 fn detect() -> Level {
     #[cfg(target_arch = "x86_64")]
     {
-        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        // F16C (the half-float conversions of 16-bit fluid storage) came with or before AVX2
+        // on every x86 processor; it is checked all the same.
+        let avx2 = std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("f16c");
         if avx2 && std::is_x86_feature_detected!("avx512f") {
             return Level::Avx512;
         }
@@ -339,6 +343,149 @@ impl Real for f64 {
     }
 }
 
+/// How the fluid stores a population in memory: the element type, the precision it is
+/// computed in ([`Stored::R`]), and the lane groups of that precision that load and store it at
+/// each level. f32 and f64 are stored as they are computed; [`half::f16`] holds an f32 value
+/// `v` as the IEEE binary16 number nearest to `v * 2^15` ([`F16_SCALE`]).
+///
+/// The lane groups' loads and stores convert without scaling: a kernel sees the values in
+/// storage units, times [`Stored::SCALE`], and scales its constants instead (one multiply per
+/// constant rather than one per population; exact, since the scale is a power of two). The
+/// scalar methods below give and take the values themselves.
+pub(crate) trait Stored: Copy + Default + Send + Sync + 'static {
+    /// The precision the kernels compute in.
+    type R: Real;
+    /// Storage units per unit of the value: 1, or 2^15 for binary16.
+    const SCALE: f64;
+    /// The baseline lane group.
+    type V: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    /// The AVX2 lane group.
+    #[cfg(target_arch = "x86_64")]
+    type Y: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    /// The AVX-512 lane group.
+    #[cfg(target_arch = "x86_64")]
+    type W: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    /// The stored value in the working precision (exact).
+    fn to_real(self) -> Self::R;
+    /// A working-precision value rounded to storage (to nearest, ties to even).
+    fn from_real(v: Self::R) -> Self;
+    /// The stored value as f64 (exact).
+    fn widen(self) -> f64;
+    /// An f64 value rounded to storage once (to nearest, ties to even).
+    fn narrow(v: f64) -> Self;
+    /// `self + k`, computed in the working precision and rounded to storage.
+    #[inline(always)]
+    fn add_real(self, k: Self::R) -> Self {
+        Self::from_real(self.to_real() + k)
+    }
+}
+
+/// The scale of 16-bit storage: a stored binary16 number is the value times 2^15.
+///
+/// Why: the fluid stores g_i = f_i - w_i, whose magnitude stays below 2 wherever the guard
+/// passes (density within [0.5, 2]), while the small deviations of a fluid near rest are
+/// 1e-4 to 1e-7; binary16 is normal from 6.1e-5 to 65504, so 2^15 puts |g| < 2 below the
+/// largest finite value and deviations down to 2e-9 in the normal range (FluidX3D's FP16S
+/// storage uses the same shift by w_i and scale; Lehmann et al. 2022). A power of two, so the
+/// scaling itself never rounds.
+pub(crate) const F16_SCALE: f32 = 32768.0;
+
+impl Stored for f32 {
+    type R = f32;
+    const SCALE: f64 = 1.0;
+    type V = Lanes<f32, 4>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F32x8;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F32x16;
+    #[inline(always)]
+    fn to_real(self) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn from_real(v: f32) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn narrow(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Stored for f64 {
+    type R = f64;
+    const SCALE: f64 = 1.0;
+    type V = Lanes<f64, 2>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F64x4;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F64x8;
+    #[inline(always)]
+    fn to_real(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn from_real(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn narrow(v: f64) -> Self {
+        v
+    }
+}
+
+impl Stored for half::f16 {
+    type R = f32;
+    const SCALE: f64 = F16_SCALE as f64;
+    type V = Lanes<f32, 4>;
+    #[cfg(target_arch = "x86_64")]
+    type Y = x86::F32x8;
+    #[cfg(target_arch = "x86_64")]
+    type W = x86::F32x16;
+    #[inline(always)]
+    fn to_real(self) -> f32 {
+        self.to_f32() * (1.0 / F16_SCALE)
+    }
+    #[inline(always)]
+    fn from_real(v: f32) -> Self {
+        half::f16::from_f32(v * F16_SCALE)
+    }
+    #[inline(always)]
+    fn widen(self) -> f64 {
+        self.to_real() as f64
+    }
+    #[inline(always)]
+    fn narrow(v: f64) -> Self {
+        // One rounding, straight from f64 (the scaling is exact).
+        half::f16::from_f64(v * F16_SCALE as f64)
+    }
+}
+
+impl LaneIo<half::f16> for Lanes<f32, 4> {
+    const LANES: usize = 4;
+    #[inline(always)]
+    unsafe fn load(p: *const half::f16) -> Self {
+        // SAFETY: the caller guarantees 4 readable values at p.
+        let h = unsafe { std::ptr::read_unaligned(p as *const [half::f16; 4]) };
+        Lanes(h.map(half::f16::to_f32))
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut half::f16) {
+        // SAFETY: the caller guarantees 4 writable values at p.
+        unsafe {
+            std::ptr::write_unaligned(p as *mut [half::f16; 4], self.0.map(half::f16::from_f32))
+        }
+    }
+}
+
 /// `N` values of one quantity, operated on lane by lane: the baseline build's lane group.
 /// Written as plain array loops that LLVM turns into one vector instruction per operation
 /// where it can; `mul_add` is one `fmaf` / `fma` call per lane (glibc picks the FMA
@@ -509,7 +656,7 @@ impl<const N: usize> F64Lanes for Lanes<f64, N> {
 /// relies on LLVM's SLP vectoriser, which gives up on large kernels (the fluid's partially
 /// saturated collision came out as scalar code with thousands of spills); these cannot.
 ///
-/// Only for code compiled with `avx512f` (F32x16, F64x8) or `avx2` and `fma` (F32x8, F64x4)
+/// Only for code compiled with `avx512f` (F32x16, F64x8) or `avx2`, `fma` and `f16c` (F32x8, F64x4)
 /// that runs after [`level`] found that feature: the intrinsics are called without a check.
 // The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
 #[cfg(target_arch = "x86_64")]
@@ -648,6 +795,50 @@ pub(crate) mod x86 {
         _mm256_storeu_pd,
         4
     );
+
+    // 16-bit storage ([`super::Stored`] for `half::f16`): the hardware conversions (F16C with
+    // the AVX2 kernels, AVX-512F's own), round to nearest even as the baseline's software
+    // conversion, in storage units (the kernels scale their constants, `Stored::SCALE`).
+    impl LaneIo<half::f16> for F32x8 {
+        const LANES: usize = 8;
+        #[inline(always)]
+        unsafe fn load(p: *const half::f16) -> Self {
+            // SAFETY: 8 readable values at p (the caller); F16C with AVX2 (module doc).
+            unsafe {
+                let h = _mm_loadu_si128(p as *const __m128i);
+                F32x8(_mm256_cvtph_ps(h))
+            }
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut half::f16) {
+            // SAFETY: as above, 8 writable values.
+            unsafe {
+                let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(self.0);
+                _mm_storeu_si128(p as *mut __m128i, h)
+            }
+        }
+    }
+
+    impl LaneIo<half::f16> for F32x16 {
+        const LANES: usize = 16;
+        #[inline(always)]
+        unsafe fn load(p: *const half::f16) -> Self {
+            // SAFETY: 16 readable values at p (the caller); AVX-512F (module doc).
+            unsafe {
+                let h = _mm256_loadu_si256(p as *const __m256i);
+                F32x16(_mm512_cvtph_ps(h))
+            }
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut half::f16) {
+            // SAFETY: as above, 16 writable values.
+            unsafe {
+                let h =
+                    _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(self.0);
+                _mm256_storeu_si256(p as *mut __m256i, h)
+            }
+        }
+    }
 
     impl Neg for F64x4 {
         type Output = Self;

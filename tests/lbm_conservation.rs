@@ -145,6 +145,7 @@ fn guard_stops_unstable_run_before_non_finite() {
 
 fn all_finite(f: &Fluid) -> bool {
     match f.raw() {
+        RawDistributions::F16(d) => d.iter().all(|v| v.is_finite()),
         RawDistributions::F32(d) => d.iter().all(|v| v.is_finite()),
         RawDistributions::F64(d) => d.iter().all(|v| v.is_finite()),
     }
@@ -215,7 +216,7 @@ fn deterministic_across_thread_counts() {
 
 #[test]
 fn raw_round_trip_resumes_bitwise() {
-    for precision in [Precision::F32, Precision::F64] {
+    for precision in [Precision::F32, Precision::F64, Precision::F16] {
         let (mut a, p, mut psm) = busy_case(precision);
         for _ in 0..33 {
             a.step(&p, &mut psm);
@@ -223,6 +224,7 @@ fn raw_round_trip_resumes_bitwise() {
         // odd parity: the restored state must continue exactly
         assert_eq!(a.steps_done() % 2, 1);
         let raw = match a.raw() {
+            RawDistributions::F16(d) => RawOwned::F16(d.to_vec()),
             RawDistributions::F32(d) => RawOwned::F32(d.to_vec()),
             RawDistributions::F64(d) => RawOwned::F64(d.to_vec()),
         };

@@ -109,6 +109,7 @@ fn assert_checkpoints_finite(run: &Path) -> Vec<u64> {
         let s = State::from_checkpoint_any(&ck).unwrap();
         if let Some(f) = &s.fluid {
             match f.raw() {
+                RawDistributions::F16(d) => assert!(d.iter().all(|v| v.is_finite())),
                 RawDistributions::F32(d) => assert!(d.iter().all(|v| v.is_finite())),
                 RawDistributions::F64(d) => assert!(d.iter().all(|v| v.is_finite())),
             }

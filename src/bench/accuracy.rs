@@ -175,9 +175,10 @@ pub fn collision_name(c: Collision) -> &'static str {
     }
 }
 
-/// "f32" or "f64".
+/// "f16", "f32" or "f64".
 pub fn precision_name(p: Precision) -> &'static str {
     match p {
+        Precision::F16 => "f16",
         Precision::F32 => "f32",
         Precision::F64 => "f64",
     }

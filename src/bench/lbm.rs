@@ -181,12 +181,12 @@ pub fn both_ways(n: [usize; 3]) -> Vec<Grid> {
     ]
 }
 
-/// Every grid in f32 and f64 for each thread count.
+/// Every grid in f32, f16 and f64 for each thread count.
 pub fn cases(grids: &[Grid], threads: &[usize], steps: u64, reps: usize) -> Vec<LbmBenchResult> {
     let mut out = Vec::new();
     for &t in threads {
         for &g in grids {
-            for p in [Precision::F32, Precision::F64] {
+            for p in [Precision::F32, Precision::F16, Precision::F64] {
                 out.push(measure(g, p, t, steps, reps));
             }
         }

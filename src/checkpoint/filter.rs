@@ -72,6 +72,19 @@ impl Predictable for f32 {
     }
 }
 
+/// binary16 (the fluid's 16-bit storage); its IEEE arithmetic is f32's rounded back to
+/// binary16, the same on every machine.
+impl Predictable for half::f16 {
+    fn ordered(self) -> u64 {
+        let b = self.to_bits();
+        (b ^ (((b as i16 >> 15) as u16) | 1 << 15)) as u64
+    }
+    fn from_ordered(o: u64) -> Self {
+        let o = o as u16;
+        half::f16::from_bits(o ^ (!((o as i16 >> 15) as u16) | 1 << 15))
+    }
+}
+
 impl Predictable for f64 {
     fn ordered(self) -> u64 {
         let b = self.to_bits();

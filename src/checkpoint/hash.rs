@@ -52,6 +52,11 @@ impl StateHasher {
         self.float_parts(4, parts, |x| x.to_bits().to_le_bytes());
     }
 
+    /// Adds the concatenation of binary16 arrays, as [`StateHasher::f32_parts`].
+    pub fn f16_parts(&mut self, parts: &[&[half::f16]]) {
+        self.float_parts(2, parts, |x| x.to_bits().to_le_bytes());
+    }
+
     /// Adds the concatenation of f64 arrays, as [`StateHasher::f32_parts`].
     pub fn f64_parts(&mut self, parts: &[&[f64]]) {
         self.float_parts(8, parts, |x| x.to_bits().to_le_bytes());

@@ -190,6 +190,8 @@ pub enum SectionKind {
     F32,
     /// A little-endian f64 array.
     F64,
+    /// A little-endian array of IEEE binary16 values (listed last: the index is stored).
+    F16,
 }
 
 impl SectionKind {
@@ -199,6 +201,7 @@ impl SectionKind {
             SectionKind::Serde | SectionKind::Bytes => 1,
             SectionKind::F32 => 4,
             SectionKind::F64 => 8,
+            SectionKind::F16 => 2,
         }
     }
 }

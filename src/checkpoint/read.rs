@@ -364,6 +364,11 @@ impl Checkpoint {
         self.read_floats(name, SectionKind::F32)
     }
 
+    /// Reads a binary16 array section.
+    pub fn read_f16(&self, name: &str) -> Result<Vec<half::f16>, CheckpointError> {
+        self.read_floats(name, SectionKind::F16)
+    }
+
     /// Reads an f64 array section.
     pub fn read_f64(&self, name: &str) -> Result<Vec<f64>, CheckpointError> {
         self.read_floats(name, SectionKind::F64)
@@ -398,8 +403,10 @@ fn frames_consistent(s: &SectionInfo) -> bool {
             let Some(cells) = n[0].checked_mul(n[1]).and_then(|c| c.checked_mul(n[2])) else {
                 return false;
             };
-            if !matches!(s.kind, SectionKind::F32 | SectionKind::F64)
-                || cells == 0
+            if !matches!(
+                s.kind,
+                SectionKind::F32 | SectionKind::F64 | SectionKind::F16
+            ) || cells == 0
                 || !s.raw_bytes.is_multiple_of(cells * width)
             {
                 return false;

@@ -55,6 +55,16 @@ impl Element for f32 {
     }
 }
 
+impl Element for half::f16 {
+    const WIDTH: usize = 2;
+    fn to_bits64(self) -> u64 {
+        self.to_bits() as u64
+    }
+    fn from_bits64(bits: u64) -> Self {
+        half::f16::from_bits(bits as u16)
+    }
+}
+
 impl Element for f64 {
     const WIDTH: usize = 8;
     fn to_bits64(self) -> u64 {

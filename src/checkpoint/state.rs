@@ -27,6 +27,8 @@ mod section {
     pub const FLUID_META: &str = "fluid_meta";
     pub const FLUID_F32: &str = "fluid_f32";
     pub const FLUID_F64: &str = "fluid_f64";
+    /// The distributions of a 16-bit fluid (binary16 bits as stored).
+    pub const FLUID_F16: &str = "fluid_f16";
 }
 
 /// Bincode encodes these plain-data types into a vector without error (no maps with
@@ -51,6 +53,7 @@ impl State {
             match f.raw() {
                 crate::lbm::RawDistributions::F32(d) => h.f32_parts(&d.parts()),
                 crate::lbm::RawDistributions::F64(d) => h.f64_parts(&d.parts()),
+                crate::lbm::RawDistributions::F16(d) => h.f16_parts(&d.parts()),
             }
         }
         h.finish()
@@ -117,6 +120,9 @@ impl State {
                 crate::lbm::RawDistributions::F64(d) => {
                     w.add_f64_lattice(section::FLUID_F64, n, d.parts().to_vec())
                 }
+                crate::lbm::RawDistributions::F16(d) => {
+                    w.add_f16_lattice(section::FLUID_F16, n, d.parts().to_vec())
+                }
             }
         }
         w.write_atomic(path, &opts)
@@ -143,6 +149,9 @@ impl State {
                     }
                     crate::lbm::Precision::F64 => {
                         crate::lbm::RawOwned::F64(ck.read_f64(section::FLUID_F64).map_err(err)?)
+                    }
+                    crate::lbm::Precision::F16 => {
+                        crate::lbm::RawOwned::F16(ck.read_f16(section::FLUID_F16).map_err(err)?)
                     }
                 };
                 Some(
@@ -253,6 +262,11 @@ impl State {
                         state_bytes += 8 * d.len() as u64;
                         let (n, fields) = sample_fields(n, 8, &d.parts());
                         w.add_f64_lattice("sample", n, fields);
+                    }
+                    crate::lbm::RawDistributions::F16(d) => {
+                        state_bytes += 2 * d.len() as u64;
+                        let (n, fields) = sample_fields(n, 2, &d.parts());
+                        w.add_f16_lattice("sample", n, fields);
                     }
                 }
             }

@@ -126,6 +126,7 @@ enum Payload<'a> {
     Bytes(Cow<'a, [u8]>),
     F32(Vec<Cow<'a, [f32]>>),
     F64(Vec<Cow<'a, [f64]>>),
+    F16(Vec<Cow<'a, [half::f16]>>),
 }
 
 fn parts_len<T: Clone>(parts: &[Cow<'_, [T]>]) -> usize {
@@ -138,6 +139,7 @@ impl Payload<'_> {
             Payload::Bytes(b) => b.len() as u64,
             Payload::F32(v) => 4 * parts_len(v) as u64,
             Payload::F64(v) => 8 * parts_len(v) as u64,
+            Payload::F16(v) => 2 * parts_len(v) as u64,
         }
     }
 }
@@ -276,6 +278,16 @@ impl<'a> CheckpointWriter<'a> {
         self.push(name, SectionKind::F64, Some(n), Payload::F64(parts));
     }
 
+    /// The binary16 form of [`CheckpointWriter::add_f32_lattice`].
+    ///
+    /// # Panics
+    /// If a field does not hold `n[0] * n[1] * n[2]` values.
+    pub fn add_f16_lattice(&mut self, name: &str, n: [usize; 3], fields: Vec<&'a [half::f16]>) {
+        assert!(fields.iter().all(|f| f.len() == n[0] * n[1] * n[2]));
+        let parts = fields.into_iter().map(Cow::Borrowed).collect();
+        self.push(name, SectionKind::F16, Some(n), Payload::F16(parts));
+    }
+
     /// Sum of the raw sizes of the sections added so far.
     pub fn raw_bytes(&self) -> u64 {
         self.sections.iter().map(|s| s.payload.raw_len()).sum()
@@ -364,6 +376,7 @@ impl<'a> CheckpointWriter<'a> {
                     let fields = match &s.payload {
                         Payload::F32(v) => v.len(),
                         Payload::F64(v) => v.len(),
+                        Payload::F16(v) => v.len(),
                         Payload::Bytes(_) => unreachable!("lattice sections hold floats"),
                     };
                     for (field, z, planes) in
@@ -644,6 +657,7 @@ struct Scratch {
     out: Vec<u8>,
     gather32: Vec<f32>,
     gather64: Vec<f64>,
+    gather16: Vec<half::f16>,
 }
 
 impl Frame<'_, '_> {
@@ -676,6 +690,14 @@ impl Frame<'_, '_> {
                 let data = gather(parts, *lo, *hi, &mut sc.gather64);
                 encode_floats(data, filters, &mut sc.out);
                 &sc.out
+            }
+            (Payload::F16(parts), FrameOf::Range { lo, hi }) => {
+                let data = gather(parts, *lo, *hi, &mut sc.gather16);
+                encode_floats(data, filters, &mut sc.out);
+                &sc.out
+            }
+            (Payload::F16(parts), FrameOf::Lattice { field, z, planes }) => {
+                lattice_frame(&parts[*field], p.lattice, *z, *planes, sc)
             }
             (Payload::F32(parts), FrameOf::Lattice { field, z, planes }) => {
                 lattice_frame(&parts[*field], p.lattice, *z, *planes, sc)

@@ -8,12 +8,15 @@ use super::kernel::{self, Desc, Geom};
 use super::lattice::{CF, Q, W};
 use super::psm::PartialSolid;
 use super::{Directions, FluidParams, Grid, LbmError, Precision, RawDistributions, RawOwned};
+use crate::simd::Stored;
+use half::f16;
 use rayon::prelude::*;
 
 mod survey;
 
 #[derive(Clone)]
 enum Store {
+    F16(Vec<f16>),
     F32(Vec<f32>),
     F64(Vec<f64>),
 }
@@ -69,6 +72,7 @@ impl Fluid {
         let cells = check_grid(&grid)?;
         let len = Q * kernel::direction_stride(cells);
         let store = match precision {
+            Precision::F16 => Store::F16(vec![f16::ZERO; len]),
             Precision::F32 => Store::F32(vec![0.0; len]),
             Precision::F64 => Store::F64(vec![0.0; len]),
         };
@@ -140,6 +144,7 @@ impl Fluid {
             for i in 0..Q {
                 let (idx, _) = geom.loc(odd, cell, i);
                 match &mut self.store {
+                    Store::F16(d) => d[idx] = f16::ZERO,
                     Store::F32(d) => d[idx] = 0.0,
                     Store::F64(d) => d[idx] = 0.0,
                 }
@@ -164,6 +169,7 @@ impl Fluid {
         let fv = params.face_velocity;
         let geom = Geom::new(self.grid.n, self.grid.periodic, &fv, self.solid.as_deref());
         match &mut self.store {
+            Store::F16(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
             Store::F32(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
             Store::F64(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
         }
@@ -211,6 +217,7 @@ impl Fluid {
     #[inline]
     fn stored(&self, idx: usize) -> f64 {
         match &self.store {
+            Store::F16(d) => d[idx].widen(),
             Store::F32(d) => d[idx] as f64,
             Store::F64(d) => d[idx],
         }
@@ -376,6 +383,7 @@ impl Fluid {
                 writes.push((idx, super::lattice::equilibrium(i, rho, u) - W[i] - k));
             }
             match &mut self.store {
+                Store::F16(d) => writes.iter().for_each(|&(i, v)| d[i] = f16::narrow(v)),
                 Store::F32(d) => writes.iter().for_each(|&(i, v)| d[i] = v as f32),
                 Store::F64(d) => writes.iter().for_each(|&(i, v)| d[i] = v),
             }
@@ -388,6 +396,7 @@ impl Fluid {
         let cells = self.grid.cells();
         let stride = kernel::direction_stride(cells);
         match &self.store {
+            Store::F16(d) => RawDistributions::F16(Directions::new(d, cells, stride)),
             Store::F32(d) => RawDistributions::F32(Directions::new(d, cells, stride)),
             Store::F64(d) => RawDistributions::F64(Directions::new(d, cells, stride)),
         }
@@ -403,23 +412,15 @@ impl Fluid {
         data: RawOwned,
     ) -> Result<Self, LbmError> {
         let cells = check_grid(&grid)?;
+        let got = data.precision();
         let mut store = match (precision, data) {
+            (Precision::F16, RawOwned::F16(d)) => Store::F16(d),
             (Precision::F32, RawOwned::F32(d)) => Store::F32(d),
             (Precision::F64, RawOwned::F64(d)) => Store::F64(d),
-            (p, RawOwned::F32(_)) => {
-                return Err(LbmError::Precision {
-                    expected: p,
-                    got: Precision::F32,
-                })
-            }
-            (p, RawOwned::F64(_)) => {
-                return Err(LbmError::Precision {
-                    expected: p,
-                    got: Precision::F64,
-                })
-            }
+            (expected, _) => return Err(LbmError::Precision { expected, got }),
         };
         let len = match &store {
+            Store::F16(d) => d.len(),
             Store::F32(d) => d.len(),
             Store::F64(d) => d.len(),
         };
@@ -432,6 +433,7 @@ impl Fluid {
         }
         let stride = kernel::direction_stride(cells);
         match &mut store {
+            Store::F16(d) => pad_directions(d, cells, stride),
             Store::F32(d) => pad_directions(d, cells, stride),
             Store::F64(d) => pad_directions(d, cells, stride),
         }
@@ -541,10 +543,10 @@ mod tests {
         };
         let mut a = Fluid::new(grid, Precision::F32).unwrap();
         a.set_equilibrium(|[x, y, z]| (1.0 + 1e-3 * (x + 2 * y + 3 * z) as f64, [0.01, 0.0, 0.0]));
-        let packed = match a.raw() {
-            RawDistributions::F32(d) => d.to_vec(),
-            RawDistributions::F64(_) => unreachable!(),
+        let RawDistributions::F32(d) = a.raw() else {
+            unreachable!()
         };
+        let packed = d.to_vec();
         assert_eq!(packed.len(), Q * 210);
         let b = Fluid::from_raw(grid, Precision::F32, 0, None, RawOwned::F32(packed)).unwrap();
         let (Store::F32(da), Store::F32(db)) = (&a.store, &b.store) else {

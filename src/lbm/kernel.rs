@@ -36,7 +36,7 @@
 use super::lattice::{C, CF, OPP, Q, W};
 use super::psm::PartialSolid;
 use super::FluidParams;
-use crate::simd::{Arith, LaneIo, Level, Real, SyncPtr};
+use crate::simd::{Arith, LaneIo, Level, Real, Stored, SyncPtr};
 use rayon::prelude::*;
 
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
@@ -394,7 +394,15 @@ struct SolidIn<A> {
 /// as balanced sums (short dependency chains) instead of one running sum; pass 2 forms them
 /// again for the even and odd parts it relaxes.
 #[inline(always)]
-fn moments<A: Arith, const FORCE: bool>(load: impl Fn(usize) -> A, k: &Consts<A::S>) -> Moments<A> {
+///
+/// `load` gives the populations in storage units, times `scale` (`Stored::SCALE`, a constant
+/// after inlining): the sums are formed on them and multiplied by 1 / scale, which is exact for
+/// a power of two, so the moments are bitwise those of the unscaled populations.
+fn moments<A: Arith, const FORCE: bool>(
+    load: impl Fn(usize) -> A,
+    k: &Consts<A::S>,
+    scale: f64,
+) -> Moments<A> {
     let one = cst::<A>(1.0);
     let zero = cst::<A>(0.0);
     let g0 = load(0);
@@ -405,13 +413,18 @@ fn moments<A: Arith, const FORCE: bool>(load: impl Fn(usize) -> A, k: &Consts<A:
         sp[p] = gi + go;
         dp_[p] = gi - go;
     });
-    let drho =
+    let mut drho =
         g0 + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8]);
-    let j = [
+    let mut j = [
         ((dp_[0] + dp_[3]) + (dp_[4] + dp_[5])) + dp_[6],
         ((dp_[1] + dp_[3]) - (dp_[4] - dp_[7])) + dp_[8],
         ((dp_[2] + dp_[5]) - (dp_[6] - dp_[7])) - dp_[8],
     ];
+    if scale != 1.0 {
+        let inv = cst::<A>(1.0 / scale);
+        drho = drho * inv;
+        j = j.map(|v| v * inv);
+    }
     let jh = if FORCE {
         let hf = k.hf.map(A::splat);
         [j[0] + hf[0], j[1] + hf[1], j[2] + hf[2]]
@@ -451,19 +464,25 @@ fn moments<A: Arith, const FORCE: bool>(load: impl Fn(usize) -> A, k: &Consts<A:
 /// even-part update is (omega+/2) (2 eq+ - s) = [(omega+ w) drho - (omega+/2) s]
 /// + (omega+ w / rho) (9/2 (c.J)^2 - 3/2 J^2), where only the last product waits on 1/rho.
 #[inline(always)]
+///
+/// With `scale` != 1 (16-bit storage) the populations come and go in storage units (times
+/// `scale`, a power of two): every term that enters a population carries one rest weight w_i,
+/// so scaling the weights scales the update, and each product and sum is then exactly `scale`
+/// times the unscaled one (no rounding changes), while the moments stay unscaled.
 fn collide_group<A: Arith, const FORCE: bool>(
     load: impl Fn(usize) -> A,
     mut store: impl FnMut(usize, A),
     m: &Moments<A>,
     k: &Consts<A::S>,
     solid: Option<SolidIn<A>>,
+    scale: f64,
 ) {
     let c3 = cst::<A>(3.0);
     let c45 = cst::<A>(4.5);
     let c9 = cst::<A>(9.0);
     let half = cst::<A>(0.5);
-    let w0 = cst::<A>(W[0]);
-    let w = [cst::<A>(W[1]), cst::<A>(W[7])];
+    let w0 = cst::<A>(W[0] * scale);
+    let w = [cst::<A>(W[1] * scale), cst::<A>(W[7] * scale)];
     let (op, om, ap, am) = (
         A::splat(k.op),
         A::splat(k.om),
@@ -506,7 +525,7 @@ fn collide_group<A: Arith, const FORCE: bool>(
     let kw = [opw[0] * inv, opw[1] * inv];
     let noph = cst::<A>(-0.5) * op;
     let omh = om * half;
-    let w6 = [cst::<A>(6.0 * W[1]), cst::<A>(6.0 * W[7])];
+    let w6 = [cst::<A>(6.0 * W[1] * scale), cst::<A>(6.0 * W[7] * scale)];
     unroll_pairs!(p => {
         let i = 2 * p + 1;
         let c = if p < 3 { 0 } else { 1 };
@@ -595,21 +614,21 @@ impl<T: Real> PsmCols<T> {
 }
 
 /// The locations of a run of cells (see [`collide_locs`]) and their moving-wall constants.
-struct Group<'a, T, V> {
-    loc: &'a [*mut T; Q],
+struct Group<'a, E, V> {
+    loc: &'a [*mut E; Q],
     /// Whether direction i has a non-zero constant `kv[i]`.
     knz: [bool; Q],
     kv: [V; Q],
 }
 
-impl<T: Real, V: Arith<S = T> + LaneIo<T>> Group<'_, T, V> {
+impl<E: Stored, V: Arith<S = E::R> + LaneIo<E> + LaneIo<E::R>> Group<'_, E, V> {
     /// The pre-collision g_i of the group at offset `s`.
     ///
     /// # Safety
     /// `s + LANES` within the run.
     #[inline(always)]
     unsafe fn load(&self, s: usize, i: usize) -> V {
-        let v = unsafe { V::load(self.loc[i].add(s)) };
+        let v = unsafe { <V as LaneIo<E>>::load(self.loc[i].add(s)) };
         if self.knz[i] {
             v + self.kv[i]
         } else {
@@ -624,7 +643,7 @@ impl<T: Real, V: Arith<S = T> + LaneIo<T>> Group<'_, T, V> {
     #[inline(always)]
     unsafe fn store(&self, s: usize, i: usize, v: V) {
         let v = if self.knz[i] { v + self.kv[i] } else { v };
-        unsafe { v.store(self.loc[i].add(s)) }
+        unsafe { <V as LaneIo<E>>::store(v, self.loc[i].add(s)) }
     }
 
     /// Pass 2 of the group at offset `s`, whose moments are `m` (and, with `PSM`, its
@@ -637,30 +656,31 @@ impl<T: Real, V: Arith<S = T> + LaneIo<T>> Group<'_, T, V> {
         &self,
         s: usize,
         m: &Moments<V>,
-        k: &Consts<T>,
-        pc: &mut PsmCols<T>,
+        k: &Consts<E::R>,
+        pc: &mut PsmCols<E::R>,
     ) {
         let load = |i: usize| unsafe { self.load(s, i) };
         let store = |i: usize, v: V| unsafe { self.store(s, i, v) };
         if PSM {
             unsafe {
+                let at = |p: *const E::R| <V as LaneIo<E::R>>::load(p.add(s));
                 let solid = SolidIn {
-                    b: V::load(pc.b.as_ptr().add(s)),
+                    b: at(pc.b.as_ptr()),
                     v: [
-                        V::load(pc.v[0].as_ptr().add(s)),
-                        V::load(pc.v[1].as_ptr().add(s)),
-                        V::load(pc.v[2].as_ptr().add(s)),
+                        at(pc.v[0].as_ptr()),
+                        at(pc.v[1].as_ptr()),
+                        at(pc.v[2].as_ptr()),
                     ],
                 };
-                collide_group::<V, FORCE>(load, store, m, k, Some(solid));
+                collide_group::<V, FORCE>(load, store, m, k, Some(solid), E::SCALE);
                 let zero = cst::<V>(0.0);
                 for a in 0..3 {
-                    (zero - m.j[a]).store(pc.jm[a].as_mut_ptr().add(s));
+                    <V as LaneIo<E::R>>::store(zero - m.j[a], pc.jm[a].as_mut_ptr().add(s));
                 }
-                m.rho.store(pc.rho.as_mut_ptr().add(s));
+                <V as LaneIo<E::R>>::store(m.rho, pc.rho.as_mut_ptr().add(s));
             }
         } else {
-            collide_group::<V, FORCE>(load, store, m, k, None);
+            collide_group::<V, FORCE>(load, store, m, k, None, E::SCALE);
         }
     }
 }
@@ -686,25 +706,27 @@ impl<T: Real, V: Arith<S = T> + LaneIo<T>> Group<'_, T, V> {
 /// touching them; `n` a multiple of CH, and CH with `PSM`.
 #[inline(always)]
 unsafe fn collide_locs<
-    T: Real,
-    V: Arith<S = T> + LaneIo<T>,
+    E: Stored,
+    V: Arith<S = E::R> + LaneIo<E> + LaneIo<E::R>,
     const FORCE: bool,
     const K: bool,
     const PSM: bool,
 >(
-    loc: &[*mut T; Q],
+    loc: &[*mut E; Q],
     kt: &[f64; Q],
-    k: &Consts<T>,
-    pc: &mut PsmCols<T>,
+    k: &Consts<E::R>,
+    pc: &mut PsmCols<E::R>,
     n: usize,
 ) {
     debug_assert!(n.is_multiple_of(CH) && (!PSM || n == CH));
     let knz: [bool; Q] = std::array::from_fn(|i| K && kt[i] != 0.0);
-    let kv: [V; Q] = std::array::from_fn(|i| V::splat(T::from_f64(kt[i])));
+    // The moving-wall constants in storage units (times `E::SCALE`, a power of two).
+    let kv: [V; Q] = std::array::from_fn(|i| V::splat(<E::R as Real>::from_f64(kt[i] * E::SCALE)));
+    let lanes = <V as LaneIo<E>>::LANES;
     let g = Group { loc, knz, kv };
     let mut s = 0;
     // One prefetch per 64-byte line of each run.
-    let pf_every = (64 / std::mem::size_of::<T>()).max(V::LANES);
+    let pf_every = (64 / std::mem::size_of::<E>()).max(lanes);
     while s < n {
         #[cfg(target_arch = "x86_64")]
         if s.is_multiple_of(pf_every) {
@@ -720,20 +742,26 @@ unsafe fn collide_locs<
         }
         // SAFETY: s + LANES <= n (LANES divides CH), and <= CH with PSM (then n = CH).
         unsafe {
-            let m = moments::<V, FORCE>(|i| g.load(s, i), k);
+            let m = moments::<V, FORCE>(|i| g.load(s, i), k, E::SCALE);
             g.update::<FORCE, PSM>(s, &m, k, pc);
         }
-        s += V::LANES;
+        s += lanes;
     }
 }
 
-type ChunkFn<T> = unsafe fn(&[*mut T; Q], &[f64; Q], &Consts<T>, &mut PsmCols<T>, usize);
+type ChunkFn<E> = unsafe fn(
+    &[*mut E; Q],
+    &[f64; Q],
+    &Consts<<E as Stored>::R>,
+    &mut PsmCols<<E as Stored>::R>,
+    usize,
+);
 
 /// The chunk kernels of one instruction set, picked once per step:
 /// `chunk[force + 2 k + 4 psm]` is [`collide_locs`] without / with body force, moving-wall
 /// constants on direct locations, partially saturated cells.
-struct Kernels<T> {
-    chunk: [ChunkFn<T>; 8],
+struct Kernels<E: Stored> {
+    chunk: [ChunkFn<E>; 8],
 }
 
 /// The kernels compiled for one instruction set. Each is a small `#[inline(never)]` function
@@ -746,26 +774,26 @@ macro_rules! level_kernels {
             use super::*;
             $(#[target_feature(enable = $feat)])?
             #[inline(never)]
-            pub(super) unsafe fn chunk<T: Real, const FORCE: bool, const K: bool, const PSM: bool>(
-                loc: &[*mut T; Q],
+            pub(super) unsafe fn chunk<E: Stored, const FORCE: bool, const K: bool, const PSM: bool>(
+                loc: &[*mut E; Q],
                 kt: &[f64; Q],
-                k: &Consts<T>,
-                pc: &mut PsmCols<T>,
+                k: &Consts<E::R>,
+                pc: &mut PsmCols<E::R>,
                 n: usize,
             ) {
-                unsafe { collide_locs::<T, T::$v, FORCE, K, PSM>(loc, kt, k, pc, n) }
+                unsafe { collide_locs::<E, E::$v, FORCE, K, PSM>(loc, kt, k, pc, n) }
             }
-            pub(super) fn kernels<T: Real>() -> Kernels<T> {
+            pub(super) fn kernels<E: Stored>() -> Kernels<E> {
                 Kernels {
                     chunk: [
-                        chunk::<T, false, false, false>,
-                        chunk::<T, true, false, false>,
-                        chunk::<T, false, true, false>,
-                        chunk::<T, true, true, false>,
-                        chunk::<T, false, false, true>,
-                        chunk::<T, true, false, true>,
-                        chunk::<T, false, true, true>,
-                        chunk::<T, true, true, true>,
+                        chunk::<E, false, false, false>,
+                        chunk::<E, true, false, false>,
+                        chunk::<E, false, true, false>,
+                        chunk::<E, true, true, false>,
+                        chunk::<E, false, false, true>,
+                        chunk::<E, true, false, true>,
+                        chunk::<E, false, true, true>,
+                        chunk::<E, true, true, true>,
                     ],
                 }
             }
@@ -774,11 +802,11 @@ macro_rules! level_kernels {
 }
 level_kernels!(base, V);
 #[cfg(target_arch = "x86_64")]
-level_kernels!(avx2, Y, "avx2,fma");
+level_kernels!(avx2, Y, "avx2,fma,f16c");
 #[cfg(target_arch = "x86_64")]
 level_kernels!(avx512, W, "avx512f");
 
-impl<T: Real> Kernels<T> {
+impl<E: Stored> Kernels<E> {
     /// The kernels compiled for `level` ([`crate::simd::level`]).
     fn for_level(level: Level) -> Self {
         match level {
@@ -808,8 +836,8 @@ unsafe fn copy_run<T: Copy>(src: *const T, dst: *mut T, n: usize) {
 }
 
 /// One fused stream + collide step over the whole lattice.
-pub(crate) fn step<T: Real>(
-    data: &mut [T],
+pub(crate) fn step<E: Stored>(
+    data: &mut [E],
     geom: &Geom<'_>,
     slow_rows: &[bool],
     odd: bool,
@@ -833,7 +861,7 @@ pub(crate) fn step<T: Real>(
         psm.cells.windows(2).all(|w| w[0] < w[1]),
         "PartialSolid cells must be strictly increasing"
     );
-    let consts = Consts::<T>::new(params);
+    let consts = Consts::<E::R>::new(params);
     let ptr = SyncPtr::new(data);
     let mom_ptr = SyncPtr::new(&mut psm.entry_momentum);
     let psm_ref: &PartialSolid = psm;
@@ -856,21 +884,21 @@ pub(crate) fn step<T: Real>(
 }
 
 /// Everything one block of rows needs.
-struct Ctx<'a, T> {
-    ptr: SyncPtr<T>,
+struct Ctx<'a, E: Stored> {
+    ptr: SyncPtr<E>,
     mom_ptr: SyncPtr<[f64; 3]>,
     geom: &'a Geom<'a>,
     slow_rows: &'a [bool],
     odd: bool,
-    consts: Consts<T>,
+    consts: Consts<E::R>,
     psm: &'a PartialSolid,
     rows: usize,
     n_blocks: usize,
-    kern: Kernels<T>,
+    kern: Kernels<E>,
 }
 
 // SAFETY: the raw pointers are only used for disjoint accesses (module doc).
-unsafe impl<T: Send> Sync for Ctx<'_, T> {}
+unsafe impl<E: Stored> Sync for Ctx<'_, E> {}
 
 /// Stream + collide the rows of block `b`.
 ///
@@ -880,7 +908,7 @@ unsafe impl<T: Send> Sync for Ctx<'_, T> {}
 /// lattice; the others are staged in `buf` (copied in with their bounce-back constants,
 /// collided in place, copied back): the x-end links, partial chunks at the end of a row, and
 /// rows next to obstacles (per cell, through [`Geom::loc`]).
-fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
+fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
     let Ctx {
         ptr,
         mom_ptr,
@@ -897,8 +925,8 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
     let r0 = rows * b / n_blocks;
     let r1 = rows * (b + 1) / n_blocks;
     let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
-    let mut buf = [[T::default(); CH]; Q];
-    let mut pc = PsmCols::<T>::new();
+    let mut buf = [[E::default(); CH]; Q];
+    let mut pc = PsmCols::<E::R>::new();
     for row in r0..r1 {
         let slow = !slow_rows.is_empty() && slow_rows[row];
         let desc = geom.row_desc(odd, row);
@@ -925,7 +953,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                     .map_or(usize::MAX, |&c| c as usize - row * nx);
                 let end = interior_end.min(x0 + (next_psm - x0) / CH * CH);
                 if end > x0 {
-                    let loc: [*mut T; Q] =
+                    let loc: [*mut E; Q] =
                         // SAFETY: inside the lattice: lo <= 1 and hi >= nx - 1 for every
                         // direction, and x0 >= CH, end <= nx - 1.
                         std::array::from_fn(|i| unsafe { ptr.get().add(run[i] + x0) });
@@ -940,7 +968,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
             let len = CH.min(nx - x0);
             let cell0 = row * nx + x0;
             // ---- locations: direct runs in the lattice, or staged in `buf` ----
-            let mut loc = [std::ptr::null_mut::<T>(); Q];
+            let mut loc = [std::ptr::null_mut::<E>(); Q];
             let mut kt = [0.0f64; Q];
             let mut staged = [false; Q];
             // SAFETY: every index is inside the lattice (lo/hi clip the runs; link and loc
@@ -960,7 +988,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         }
                         for i in 0..Q {
                             let (idx, k) = geom.loc(odd, cell0 + c, i);
-                            buf[i][c] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                            buf[i][c] = E::narrow((*ptr.get().add(idx)).widen() + k);
                         }
                     }
                     for i in 0..Q {
@@ -984,9 +1012,9 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                             let dst = &mut buf[i][lo - x0..hi - x0];
                             copy_run(ptr.get().add(run + lo), dst.as_mut_ptr(), hi - lo);
                             if d.k != 0.0 {
-                                let kt = T::from_f64(d.k);
+                                let kt = <E::R as Real>::from_f64(d.k);
                                 for v in dst.iter_mut() {
-                                    *v = *v + kt;
+                                    *v = v.add_real(kt);
                                 }
                             }
                         }
@@ -995,7 +1023,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         for (x, side) in edge_columns(x0, len, nx) {
                             for (m, &i) in X_DIRS[side].iter().enumerate() {
                                 let (idx, k) = edges[side][m];
-                                buf[i][x - x0] = T::from_f64((*ptr.get().add(idx)).to_f64() + k);
+                                buf[i][x - x0] = E::narrow((*ptr.get().add(idx)).widen() + k);
                             }
                         }
                     }
@@ -1013,9 +1041,9 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         v[a] += b * u[a];
                     }
                 }
-                pc.b[col] = T::from_f64(bt);
+                pc.b[col] = <E::R as Real>::from_f64(bt);
                 for a in 0..3 {
-                    pc.v[a][col] = T::from_f64(v[a]);
+                    pc.v[a][col] = <E::R as Real>::from_f64(v[a]);
                 }
                 cursor += 1;
             }
@@ -1041,9 +1069,9 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                     *m = [0, 1, 2].map(|a| b * (jm[a] + rho * u[a]));
                 }
                 // Leave the columns empty for the next chunk.
-                pc.b[col] = T::default();
+                pc.b[col] = Default::default();
                 for a in 0..3 {
-                    pc.v[a][col] = T::default();
+                    pc.v[a][col] = Default::default();
                 }
             }
             // ---- copy the staged locations back ----
@@ -1057,7 +1085,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         }
                         for i in 0..Q {
                             let (idx, k) = geom.loc(odd, cell0 + c, i);
-                            *ptr.get().add(idx) = T::from_f64(buf[i][c].to_f64() + k);
+                            *ptr.get().add(idx) = E::narrow(buf[i][c].widen() + k);
                         }
                     }
                 } else {
@@ -1071,9 +1099,9 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         if lo < hi {
                             let src = &mut buf[i][lo - x0..hi - x0];
                             if d.k != 0.0 {
-                                let kt = T::from_f64(d.k);
+                                let kt = <E::R as Real>::from_f64(d.k);
                                 for v in src.iter_mut() {
-                                    *v = *v + kt;
+                                    *v = v.add_real(kt);
                                 }
                             }
                             let run = (d.base as isize + d.shift) as usize;
@@ -1084,7 +1112,7 @@ fn run_block<T: Real>(ctx: &Ctx<'_, T>, b: usize) {
                         for (x, side) in edge_columns(x0, len, nx) {
                             for (m, &i) in X_DIRS[side].iter().enumerate() {
                                 let (idx, k) = edges[side][m];
-                                *ptr.get().add(idx) = T::from_f64(buf[i][x - x0].to_f64() + k);
+                                *ptr.get().add(idx) = E::narrow(buf[i][x - x0].widen() + k);
                             }
                         }
                     }
@@ -1156,6 +1184,7 @@ mod tests {
             momenta.extend(psm.entry_momentum.iter().flatten().map(|v| v.to_bits()));
         }
         let bits = match f.raw() {
+            RawDistributions::F16(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
             RawDistributions::F32(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
             RawDistributions::F64(d) => d.iter().map(|v| v.to_bits()).collect(),
         };
@@ -1164,7 +1193,7 @@ mod tests {
 
     #[test]
     fn simd_levels_give_bitwise_identical_lattices() {
-        for precision in [Precision::F32, Precision::F64] {
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
             for trt in [false, true] {
                 let base = fingerprint(Level::Baseline, precision, trt);
                 assert!(base.1.len() > 1000);

@@ -94,7 +94,8 @@ impl Grid {
     }
 }
 
-/// Storage precision of the distributions. Arithmetic runs in the same precision.
+/// Storage precision of the distributions. Arithmetic runs in the same precision, f32 for
+/// 16-bit storage.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
@@ -103,12 +104,16 @@ pub enum Precision {
     F32,
     /// 8 bytes per population.
     F64,
+    /// 2 bytes per population: IEEE binary16 of the shifted population times 2^15, computed
+    /// in f32 (`simd::F16_SCALE`). Listed last: checkpoints store the variant's index.
+    F16,
 }
 
 impl Precision {
     /// Bytes per stored population.
     pub fn bytes(self) -> usize {
         match self {
+            Precision::F16 => 2,
             Precision::F32 => 4,
             Precision::F64 => 8,
         }
@@ -263,6 +268,8 @@ pub enum LbmError {
 /// Borrowed raw distributions (shifted by the weights, AA layout of the current parity).
 #[derive(Clone, Copy, Debug)]
 pub enum RawDistributions<'a> {
+    /// 16-bit storage (binary16 of the value times 2^15).
+    F16(Directions<'a, half::f16>),
     /// f32 storage.
     F32(Directions<'a, f32>),
     /// f64 storage.
@@ -330,10 +337,23 @@ impl<T: Copy + PartialEq> PartialEq for Directions<'_, T> {
 /// Owned raw distributions, as read back from a checkpoint.
 #[derive(Clone, Debug, PartialEq)]
 pub enum RawOwned {
+    /// 16-bit storage (binary16 of the value times 2^15).
+    F16(Vec<half::f16>),
     /// f32 storage.
     F32(Vec<f32>),
     /// f64 storage.
     F64(Vec<f64>),
+}
+
+impl RawOwned {
+    /// The storage precision of the values.
+    pub fn precision(&self) -> Precision {
+        match self {
+            RawOwned::F16(_) => Precision::F16,
+            RawOwned::F32(_) => Precision::F32,
+            RawOwned::F64(_) => Precision::F64,
+        }
+    }
 }
 
 /// Excess pressure in Pa from a lattice density: c_s^2 (rho - 1) times rho_f dx^2/dt^2.

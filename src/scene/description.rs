@@ -135,6 +135,8 @@ pub enum Precision {
     F32,
     /// 8-byte floats.
     F64,
+    /// 2-byte floats (IEEE binary16 of the shifted value times 2^15), computed in f32.
+    F16,
 }
 
 impl Precision {
@@ -143,6 +145,7 @@ impl Precision {
         match self {
             Precision::F32 => 4,
             Precision::F64 => 8,
+            Precision::F16 => 2,
         }
     }
 }

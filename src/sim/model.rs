@@ -256,6 +256,7 @@ fn fluid_model(scene: &Scene) -> Option<FluidModel> {
         let precision = match f.precision {
             sd::Precision::F32 => crate::lbm::Precision::F32,
             sd::Precision::F64 => crate::lbm::Precision::F64,
+            sd::Precision::F16 => crate::lbm::Precision::F16,
         };
         let method = match f.solid_fraction {
             sd::SolidFraction::Cells { subsamples } => {

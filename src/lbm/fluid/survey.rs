@@ -22,7 +22,7 @@ use super::{moments, Fluid, Store};
 use crate::lbm::kernel::{Desc, Geom, X_DIRS};
 use crate::lbm::lattice::{C, Q};
 use crate::lbm::{FluidParams, Instability, StabilityLimits};
-use crate::simd::Real;
+use crate::simd::Stored;
 use rayon::prelude::*;
 
 /// Cells per lane group: two AVX registers of f64 (four SSE2 ones) per accumulated moment.
@@ -138,8 +138,8 @@ fn moments_of<const N: usize, const SCREEN: bool>(
 /// `run[i] + x0 + L <= data.len()` for every i (checked once per row by the caller: with 19
 /// bounds checks per group LLVM staged all 19 lane groups on the stack before using them).
 #[inline(always)]
-unsafe fn group<T: Real, const SCREEN: bool>(
-    data: &[T],
+unsafe fn group<E: Stored, const SCREEN: bool>(
+    data: &[E],
     run: &[usize; Q],
     x0: usize,
     screen: &Screen,
@@ -156,8 +156,8 @@ unsafe fn group<T: Real, const SCREEN: bool>(
         };
         debug_assert!(at + L <= data.len());
         // SAFETY: within `data` (the caller's guarantee).
-        let s = unsafe { &*(data.as_ptr().add(at) as *const [T; L]) };
-        std::array::from_fn(|l| s[l].to_f64())
+        let s = unsafe { &*(data.as_ptr().add(at) as *const [E; L]) };
+        std::array::from_fn(|l| s[l].widen())
     });
     let mut bad = false;
     if SCREEN {
@@ -250,6 +250,7 @@ impl Fluid {
 
     fn row_sum_base(&self, row: usize, geom0: &Geom<'_>, guard: Option<&Guard<'_>>) -> RowSum {
         match &self.store {
+            Store::F16(d) => self.row_sum(d, row, geom0, guard),
             Store::F32(d) => self.row_sum(d, row, geom0, guard),
             Store::F64(d) => self.row_sum(d, row, geom0, guard),
         }
@@ -268,6 +269,7 @@ impl Fluid {
         guard: Option<&Guard<'_>>,
     ) -> RowSum {
         match &self.store {
+            Store::F16(d) => self.row_sum(d, row, geom0, guard),
             Store::F32(d) => self.row_sum(d, row, geom0, guard),
             Store::F64(d) => self.row_sum(d, row, geom0, guard),
         }
@@ -277,9 +279,9 @@ impl Fluid {
     /// in lane groups (all 19 runs are contiguous there on both parities), rows near obstacles
     /// and short rows cell by cell.
     #[inline(always)]
-    fn row_sum<T: Real>(
+    fn row_sum<E: Stored>(
         &self,
-        data: &[T],
+        data: &[E],
         row: usize,
         geom0: &Geom<'_>,
         guard: Option<&Guard<'_>>,
@@ -310,10 +312,10 @@ impl Fluid {
         // An end cell: its x-leaving links (odd steps) from the x-end locations, the others
         // from the runs.
         let end = |x: usize, side: usize, acc: &mut [f64; L]| -> bool {
-            let mut v: [f64; Q] = std::array::from_fn(|i| data[run[i] + x].to_f64());
+            let mut v: [f64; Q] = std::array::from_fn(|i| data[run[i] + x].widen());
             if let Some(e) = &edges {
                 for (m, &i) in X_DIRS[side].iter().enumerate() {
-                    v[i] = data[e[side][m].0].to_f64();
+                    v[i] = data[e[side][m].0].widen();
                 }
             }
             let (d, j) = if plain {
@@ -334,9 +336,9 @@ impl Fluid {
             // SAFETY: run[i] + x0 + L <= run[i] + nx - 1 <= data.len() (the assert above).
             let (d, bad) = unsafe {
                 if plain {
-                    group::<T, true>(data, &run, x0, &screen)
+                    group::<E, true>(data, &run, x0, &screen)
                 } else {
-                    group::<T, false>(data, &run, x0, &screen)
+                    group::<E, false>(data, &run, x0, &screen)
                 }
             };
             for l in 0..L {
@@ -351,9 +353,9 @@ impl Fluid {
             // SAFETY: as above (s + L = nx - 1).
             let (d, bad) = unsafe {
                 if plain {
-                    group::<T, true>(data, &run, s, &screen)
+                    group::<E, true>(data, &run, s, &screen)
                 } else {
-                    group::<T, false>(data, &run, s, &screen)
+                    group::<E, false>(data, &run, s, &screen)
                 }
             };
             for l in x0 - s..L {
@@ -584,7 +586,7 @@ mod tests {
 
     #[test]
     fn mass_matches_the_cell_by_cell_sum() {
-        for precision in [Precision::F32, Precision::F64] {
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
             for (f, p) in cases(precision) {
                 let m = f.total_mass();
                 let old = mass_cell_by_cell(&f);
@@ -602,7 +604,7 @@ mod tests {
     /// at the first cell that reaches it), and with a non-finite population.
     #[test]
     fn guard_matches_the_cell_by_cell_test() {
-        for precision in [Precision::F32, Precision::F64] {
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
             for (mut f, p) in cases(precision) {
                 let def = StabilityLimits::default();
                 let (old, rs) = guard_cell_by_cell(&f, &p, &def);
@@ -642,6 +644,7 @@ mod tests {
                 let cells = f.grid.cells();
                 let idx = 5 * kernel::direction_stride(cells) + cells / 2 + 3;
                 match &mut f.store {
+                    Store::F16(d) => d[idx] = half::f16::INFINITY,
                     Store::F32(d) => d[idx] = f32::NAN,
                     Store::F64(d) => d[idx] = f64::INFINITY,
                 }
@@ -659,7 +662,7 @@ mod tests {
             max_speed: 0.03,
             ..StabilityLimits::default()
         };
-        for precision in [Precision::F32, Precision::F64] {
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
             for (f, p) in cases(precision) {
                 let run = || {
                     (
