@@ -308,3 +308,25 @@ fn a_16_bit_job_resumes_bitwise() {
     assert_eq!(code(&o), 0, "{}", common::text(&o));
     assert_eq!(state_hash(&runs.join("fluid-f16")), straight);
 }
+
+#[test]
+fn check_says_what_16_bits_cost() {
+    let dir = tempfile::tempdir().unwrap();
+    let f16 = fluid_job("f16", 0.01, 0.005).replace("tau = 0.8", "tau = 0.8\nprecision = \"f16\"");
+    let check = |text: &str| {
+        let job = write(dir.path(), "job.toml", text);
+        let o = std::process::Command::new(bin())
+            .arg("check")
+            .arg(&job)
+            .output()
+            .unwrap();
+        assert_eq!(code(&o), 0, "{}", common::text(&o));
+        common::text(&o)
+    };
+    let out = check(&f16);
+    assert!(
+        out.contains("11 significant bits") && out.contains("1.8 % low"),
+        "{out}"
+    );
+    assert!(!check(&fluid_job("f32", 0.01, 0.005)).contains("significant bits"));
+}

@@ -9,7 +9,7 @@
 //!   dt = (tau - 1/2) dx^2 / (3 nu), so t_nu is d^2 / nu_lattice steps and the cost grows as d^5
 //!   (d^3 cells times d^2 steps). This is the unit a user pays: the paper's collapse lasts a
 //!   fixed number of grain viscous times whatever the resolution.
-//! * `precision`: f32 against f64 over a long run (1e5 steps by default) of a body-force channel
+//! * `precision`: f32 and f16 against f64 over a long run (1e5 steps by default) of a body-force channel
 //!   with a fixed sphere: mass drift and the noise of a pressure probe.
 //!
 //! The drag set-up is the coupling's own (tests/coupling_fluid.rs): one sphere in a periodic
@@ -640,7 +640,7 @@ pub enum Which {
     /// collision operator, precision, solid-fraction method and B weight; error against wall
     /// time per viscous time d^2/nu (drag.csv, drag.md, drag.png).
     Drag(DragArgs),
-    /// f32 against f64 over a long channel run past a fixed sphere: mass drift and pressure
+    /// f32 and f16 against f64 over a long channel run past a fixed sphere: mass drift and pressure
     /// probe noise (precision.csv, precision.md, precision.png).
     Precision(PrecisionArgs),
     /// Darcy permeability of a deposit (a deposition checkpoint) at several resolutions and B
@@ -670,7 +670,7 @@ pub struct DragArgs {
     /// Collision operators (bgk, trt).
     #[arg(long, value_delimiter = ',', default_value = "bgk,trt")]
     pub collisions: Vec<String>,
-    /// Precisions (f32, f64).
+    /// Precisions (f32, f64, f16).
     #[arg(long, value_delimiter = ',', default_value = "f32,f64")]
     pub precisions: Vec<String>,
     /// Solid-fraction methods (cell, analytic).
@@ -721,6 +721,7 @@ pub fn drag_cases(args: &DragArgs, d_given: bool) -> Result<Vec<DragCase>, Accur
     let mut precisions = parse_list("precision", &args.precisions, |s| match s {
         "f32" => Some(Precision::F32),
         "f64" => Some(Precision::F64),
+        "f16" => Some(Precision::F16),
         _ => None,
     })?;
     let mut methods = parse_list("method", &args.methods, |s| match s {
@@ -1024,6 +1025,7 @@ fn run_precision(a: &PrecisionArgs, out: &Path) -> Result<(), AccuracyError> {
     let mut results = Vec::new();
     for (p, sphere) in [
         (Precision::F32, true),
+        (Precision::F16, true),
         (Precision::F64, true),
         (Precision::F64, false),
     ] {
@@ -1046,12 +1048,15 @@ fn run_precision(a: &PrecisionArgs, out: &Path) -> Result<(), AccuracyError> {
         );
         results.push(r);
     }
-    if let [a32, a64, ..] = &results[..] {
-        println!(
-            "f32 - f64: probe mean {:.2e} relative, force {:.2e} relative",
-            (a32.probe_mean - a64.probe_mean) / a64.probe_mean,
-            (a32.force_x - a64.force_x) / a64.force_x
-        );
+    // Each storage against f64 past the same sphere.
+    if let [a32, a16, a64, ..] = &results[..] {
+        for (name, a) in [("f32", a32), ("f16", a16)] {
+            println!(
+                "{name} - f64: probe mean {:.2e} relative, force {:.2e} relative",
+                (a.probe_mean - a64.probe_mean) / a64.probe_mean,
+                (a.force_x - a64.force_x) / a64.force_x
+            );
+        }
     }
     write_precision(out, &results)?;
     println!("(written to {})", out.display());

@@ -4,7 +4,8 @@
 //!
 //! Why it looks the way it does: the fluid is most of the cost of a coupled run, so the kernel
 //! is built to run at memory bandwidth. Distributions live in one structure-of-arrays lattice
-//! (direction-major), stored in f32 or f64, shifted by their rest weights (`g_i = f_i - w_i`,
+//! (direction-major), stored in f32, f64 or 16 bits (binary16 of the value times 2^15,
+//! computed in f32), shifted by their rest weights (`g_i = f_i - w_i`,
 //! so round-off scales with the deviation from rest, not with 1). Streaming is in place with the
 //! AA pattern (Bailey et al. 2009; Wittmann et al. 2013): even steps collide locally and write
 //! each population to its opposite slot, odd steps gather from the neighbours, collide, and
@@ -17,8 +18,9 @@
 //! step, so a checkpoint needs only [`Fluid::raw`], [`Fluid::steps_done`] and the obstacles.
 //!
 //! Choices made here (the contract is silent on them):
-//! - Both precisions store g_i = f_i - w_i (not only f32), so the code is one generic kernel;
-//!   arithmetic runs in the storage precision, the partially saturated cells included (they
+//! - Every precision stores g_i = f_i - w_i (not only f32), so the code is one generic kernel;
+//!   arithmetic runs in the storage precision (f32 for 16 bits, whose kernel works in storage
+//!   units and scales the weights instead of every population), the partially saturated cells included (they
 //!   go through the same vectorised chunk loop as the bulk, each entry's weight and solid
 //!   velocity reduced to B_tot and V = sum B u per cell; with f32 storage this is f32
 //!   arithmetic). The per-entry momentum transfer is the closed form B_e (rho u_e - j),
