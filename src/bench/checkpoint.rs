@@ -23,6 +23,8 @@ pub enum BenchArray<'a> {
     F64(&'a [f64]),
     /// f32 lattice fields of `n` cells each, back to back (written with the lattice filter).
     F32Lattice(&'a [f32], [usize; 3]),
+    /// binary16 lattice fields (16-bit fluid storage), as [`BenchArray::F32Lattice`].
+    F16Lattice(&'a [half::f16], [usize; 3]),
     /// Opaque bytes (e.g. a serde section of a real checkpoint).
     Bytes(&'a [u8]),
 }
@@ -146,6 +148,10 @@ fn measure(
                 w.add_f32_lattice(name, n, v.chunks(n[0] * n[1] * n[2]).collect())
             }
             BenchArray::F32Lattice(v, _) => w.add_f32(name, v),
+            BenchArray::F16Lattice(v, n) if setting.lattice => {
+                w.add_f16_lattice(name, n, v.chunks(n[0] * n[1] * n[2]).collect())
+            }
+            BenchArray::F16Lattice(v, _) => w.add_f16(name, v),
             BenchArray::Bytes(b) => w.add_bytes(name, b),
         }
     }
@@ -177,6 +183,11 @@ fn measure(
                     bits_eq32(&c.read_f32(name)?, v)
                 }
                 BenchArray::F64(v) => bits_eq64(&c.read_f64(name)?, v),
+                BenchArray::F16Lattice(v, _) => {
+                    let back = c.read_f16(name)?;
+                    back.len() == v.len()
+                        && back.iter().zip(*v).all(|(a, b)| a.to_bits() == b.to_bits())
+                }
                 BenchArray::Bytes(b) => c.read_bytes(name)? == *b,
             };
             if !same {

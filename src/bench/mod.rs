@@ -455,11 +455,15 @@ fn checkpoint_table(
             .ok()
             .and_then(|s| s.fluid.as_ref().map(|f| f.grid().n));
         let mut floats = Vec::new();
+        let mut halves = Vec::new();
         let mut bytes = Vec::new();
         for s in c.sections() {
             match s.kind {
                 crate::checkpoint::SectionKind::F32 => {
                     floats.push((s.name.clone(), c.read_f32(&s.name).map_err(ck_err(path))?))
+                }
+                crate::checkpoint::SectionKind::F16 => {
+                    halves.push((s.name.clone(), c.read_f16(&s.name).map_err(ck_err(path))?))
                 }
                 crate::checkpoint::SectionKind::F64 => {
                     return Err(BenchError::Invalid(vec![format!(
@@ -486,6 +490,15 @@ fn checkpoint_table(
                     None => BenchArray::F32(v),
                 },
             ));
+        }
+        for (name, v) in &halves {
+            let Some(n) = n else {
+                return Err(BenchError::Invalid(vec![format!(
+                    "{}: a 16-bit section '{name}' without a lattice",
+                    path.display()
+                )]));
+            };
+            arrays.push((name, BenchArray::F16Lattice(v, n)));
         }
         let res = ck::run(&dir, &arrays, &ck::SETTINGS, threads, reps).map_err(ck_err(&dir))?;
         println!("{} (every section):", path.display());

@@ -58,6 +58,14 @@ pub trait Predictable: Element + Add<Output = Self> + Sub<Output = Self> {
     fn ordered(self) -> u64;
     /// Inverse of [`Predictable::ordered`].
     fn from_ordered(o: u64) -> Self;
+    /// [`encode_lattice`] for this type (binary16 predicts in f32, below).
+    fn encode_frame(src: &[Self], nx: usize, ny: usize, out: &mut Vec<u8>) {
+        encode_lattice(src, nx, ny, out)
+    }
+    /// [`decode_lattice`] for this type.
+    fn decode_frame(src: &[u8], nx: usize, ny: usize, dst: &mut [Self]) {
+        decode_lattice(src, nx, ny, dst)
+    }
 }
 
 impl Predictable for f32 {
@@ -72,9 +80,17 @@ impl Predictable for f32 {
     }
 }
 
-/// binary16 (the fluid's 16-bit storage); its IEEE arithmetic is f32's rounded back to
-/// binary16, the same on every machine.
+/// binary16 (the fluid's 16-bit storage). The prediction is formed in f32 from the exact f32
+/// values of the neighbours, in the order of [`lorenzo_rest`], and rounded to binary16 once
+/// (`encode_lattice_f16`): binary16 arithmetic op by op goes through a conversion per
+/// operation and ran at 55 MB/s.
 impl Predictable for half::f16 {
+    fn encode_frame(src: &[Self], nx: usize, ny: usize, out: &mut Vec<u8>) {
+        encode_lattice_f16(src, nx, ny, out)
+    }
+    fn decode_frame(src: &[u8], nx: usize, ny: usize, dst: &mut [Self]) {
+        decode_lattice_f16(src, nx, ny, dst)
+    }
     fn ordered(self) -> u64 {
         let b = self.to_bits();
         (b ^ (((b as i16 >> 15) as u16) | 1 << 15)) as u64
@@ -254,6 +270,80 @@ pub fn decode_lattice<T: Predictable>(src: &[u8], nx: usize, ny: usize, dst: &mu
     }
 }
 
+/// [`encode_lattice`] for binary16 fields: the prediction of f(x) is binary16(f(x-1) + q[x])
+/// with `q` from [`lorenzo_rest`] on the neighbours' exact f32 values, every operation in f32.
+fn encode_lattice_f16(src: &[half::f16], nx: usize, ny: usize, out: &mut Vec<u8>) {
+    use half::slice::HalfFloatSliceExt;
+    const W: usize = 2;
+    let plane = nx * ny;
+    let len = src.len();
+    debug_assert_eq!(len % plane.max(1), 0);
+    out.clear();
+    out.resize(len * W, 0);
+    let mut wide = vec![0.0f32; len];
+    src.convert_to_f32_slice(&mut wide);
+    let zeros = vec![0.0f32; nx];
+    let mut q = vec![0.0f32; nx];
+    let mut p = vec![half::f16::ZERO; nx];
+    let mut at = 0;
+    for z in 0..len / plane.max(1) {
+        let cur = &wide[z * plane..(z + 1) * plane];
+        let prev = (z > 0).then(|| &wide[(z - 1) * plane..z * plane]);
+        for y in 0..ny {
+            let row = &cur[y * nx..(y + 1) * nx];
+            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
+            lorenzo_rest(b, c, d, &mut q);
+            // f(x-1) + q[x], then one rounding of the whole row to binary16; at x = 0 the
+            // decoder adds q to +0, which turns a -0 into +0 as this does.
+            q[0] += 0.0;
+            for x in (1..nx).rev() {
+                q[x] += row[x - 1];
+            }
+            p.convert_from_f32_slice(&q);
+            let stored = &src[at..at + nx];
+            for (x, (&v, &px)) in stored.iter().zip(&p).enumerate() {
+                let r = zigzag(v.ordered().wrapping_sub(px.ordered()), W);
+                out[at + x] = r as u8;
+                out[len + at + x] = (r >> 8) as u8;
+            }
+            at += nx;
+        }
+    }
+}
+
+/// Inverse of [`encode_lattice_f16`].
+fn decode_lattice_f16(src: &[u8], nx: usize, ny: usize, dst: &mut [half::f16]) {
+    const W: usize = 2;
+    let plane = nx * ny;
+    let len = dst.len();
+    debug_assert_eq!(src.len(), len * W);
+    let zeros = vec![0.0f32; nx];
+    let mut q = vec![0.0f32; nx];
+    // The decoded values in f32 (exact), which the predictions read.
+    let mut wide = vec![0.0f32; len];
+    let mut at = 0;
+    for z in 0..len / plane.max(1) {
+        let (done, rest) = wide.split_at_mut(z * plane);
+        let prev = (z > 0).then(|| &done[(z - 1) * plane..]);
+        let cur = &mut rest[..plane];
+        for y in 0..ny {
+            let (above, row) = cur.split_at_mut(y * nx);
+            let (b, c, d) = neighbour_rows(above, prev, y, nx, &zeros);
+            lorenzo_rest(b, c, d, &mut q);
+            let mut a = 0.0f32;
+            for x in 0..nx {
+                let r = src[at + x] as u64 | (src[len + at + x] as u64) << 8;
+                let p = half::f16::from_f32(a + q[x]);
+                let v = half::f16::from_ordered(p.ordered().wrapping_add(unzigzag(r)) & mask(W));
+                dst[at + x] = v;
+                a = v.to_f32();
+                row[x] = a;
+            }
+            at += nx;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,9 +374,9 @@ mod tests {
 
     fn round_trip<T: Predictable + std::fmt::Debug>(v: &[T], nx: usize, ny: usize) -> usize {
         let mut out = Vec::new();
-        encode_lattice(v, nx, ny, &mut out);
+        T::encode_frame(v, nx, ny, &mut out);
         let mut back = vec![T::default(); v.len()];
-        decode_lattice(&out, nx, ny, &mut back);
+        T::decode_frame(&out, nx, ny, &mut back);
         for (a, b) in v.iter().zip(&back) {
             assert_eq!(a.to_bits64(), b.to_bits64());
         }
@@ -296,6 +386,34 @@ mod tests {
             .iter()
             .filter(|&&b| b == 0)
             .count()
+    }
+
+    #[test]
+    fn binary16_lattice_filter_is_lossless() {
+        // A smooth field (most residuals fit the low byte) and every awkward value: signed
+        // zeros, subnormals, infinities, NaN, the largest finite value.
+        let (nx, ny, nz) = (13, 7, 5);
+        let smooth: Vec<half::f16> = (0..nx * ny * nz)
+            .map(|i| {
+                let (x, y, z) = (i % nx, i / nx % ny, i / (nx * ny));
+                let v = 300.0 * ((x as f32 * 0.3).sin() + (y as f32 * 0.2).cos() - 0.1 * z as f32);
+                half::f16::from_f32(v)
+            })
+            .collect();
+        let zeros_top = round_trip(&smooth, nx, ny);
+        assert!(zeros_top > smooth.len() / 2, "{zeros_top}");
+        let odd: Vec<half::f16> = (0..nx * ny * nz)
+            .map(|i| match i % 7 {
+                0 => half::f16::NAN,
+                1 => half::f16::NEG_ZERO,
+                2 => half::f16::from_bits(1),
+                3 => half::f16::INFINITY,
+                4 => half::f16::MAX,
+                5 => half::f16::from_f32(-(i as f32)),
+                _ => half::f16::ZERO,
+            })
+            .collect();
+        round_trip(&odd, nx, ny);
     }
 
     #[test]

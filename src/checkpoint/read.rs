@@ -334,7 +334,7 @@ impl Checkpoint {
                     }
                 }
                 Filter::Lattice { n } => {
-                    filter::decode_lattice(&bytes, n[0] as usize, n[1] as usize, dst);
+                    T::decode_frame(&bytes, n[0] as usize, n[1] as usize, dst);
                 }
             }
             Ok(())

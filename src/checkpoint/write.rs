@@ -278,6 +278,16 @@ impl<'a> CheckpointWriter<'a> {
         self.push(name, SectionKind::F64, Some(n), Payload::F64(parts));
     }
 
+    /// Adds a binary16 array (borrowed); stored byte-shuffled and zstd-compressed.
+    pub fn add_f16(&mut self, name: &str, data: &'a [half::f16]) {
+        self.push(
+            name,
+            SectionKind::F16,
+            None,
+            Payload::F16(vec![Cow::Borrowed(data)]),
+        );
+    }
+
     /// The binary16 form of [`CheckpointWriter::add_f32_lattice`].
     ///
     /// # Panics
@@ -721,7 +731,7 @@ fn lattice_frame<'s, T: Predictable>(
 ) -> &'s [u8] {
     let n = n.expect("a lattice frame has dimensions");
     let plane = n[0] * n[1];
-    filter::encode_lattice(
+    T::encode_frame(
         &field[z * plane..(z + planes) * plane],
         n[0],
         n[1],
