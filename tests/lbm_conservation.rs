@@ -244,6 +244,10 @@ fn raw_round_trip_resumes_bitwise() {
         let same = match (a.raw(), b.raw()) {
             (RawDistributions::F32(x), RawDistributions::F32(y)) => x == y,
             (RawDistributions::F64(x), RawDistributions::F64(y)) => x == y,
+            (RawDistributions::F16(x), RawDistributions::F16(y)) => x
+                .iter()
+                .zip(y.iter())
+                .all(|(u, v)| u.to_bits() == v.to_bits()),
             _ => false,
         };
         assert!(same);
