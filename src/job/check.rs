@@ -141,6 +141,9 @@ pub struct CheckReport {
     /// Estimated lattice density deviation of the squeeze film under a grain one cell from a
     /// wall or another grain at the expected speed ([`squeeze_density_deviation`]).
     pub squeeze_density: Option<f64>,
+    /// The bed's consolidation time against its fall time, for a job whose grains make a bed
+    /// in a fluid ([`consolidation`]).
+    pub consolidation: Option<Consolidation>,
     /// True for a fork.
     pub forked: bool,
     /// Lattice spacing (m).
@@ -311,6 +314,7 @@ pub fn report_with(
             .as_ref()
             .and_then(|d| d.settle_pore_pressure_pa),
         squeeze_density: squeeze,
+        consolidation: consolidation(scene, known),
         forked: scene.forked,
         dx_m: units.map(|u| u.dx_m),
         cells_per_diameter: cpd,
@@ -525,6 +529,66 @@ fn grain_warnings(scene: &Scene, warnings: &mut Vec<String>) {
 /// cell it is what the lattice must carry as a grain lands.
 pub fn squeeze_density_deviation(u_lattice: f64, nu_lattice: f64, radius_cells: f64) -> f64 {
     9.0 * nu_lattice * u_lattice * radius_cells
+}
+
+/// How fast a grain bed's excess pore pressure diffuses away through the lattice fluid, against
+/// how fast the bed moves.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Consolidation {
+    /// t_c = H^2 n mu / (k K_f) (s), Terzaghi's consolidation time of a bed of height H,
+    /// porosity n and permeability k in a fluid of viscosity mu and bulk modulus K_f (the
+    /// skeleton taken rigid beside the lattice fluid).
+    pub time_s: f64,
+    /// sqrt(H / g) (s), the time scale of a column's collapse.
+    pub fall_time_s: f64,
+    /// H: the tank's height along gravity (m), an upper bound of the bed's.
+    pub height_m: f64,
+    /// k: Kozeny-Carman, d^2 n^3 / (180 (1 - n)^2) at n = 0.4 (m^2).
+    pub permeability_m2: f64,
+    /// K_f = rho c_s^2 (dx/dt)^2 of the lattice fluid (Pa).
+    pub bulk_modulus_pa: f64,
+}
+
+/// [`Consolidation`] for a job whose grains make a bed (as [`compressibility_warning`]) in a
+/// fluid under gravity; None otherwise.
+fn consolidation(scene: &Scene, particles: Option<usize>) -> Option<Consolidation> {
+    let (f, p) = (scene.fluid.as_ref()?, scene.particles.as_ref()?);
+    let g = gravity_magnitude(scene);
+    let axis = gravity_axis(scene);
+    let d = p.diameter.max_m();
+    let floor: f64 = (0..3)
+        .filter(|&a| a != axis)
+        .map(|a| scene.domain.size_m[a])
+        .product();
+    let grain = std::f64::consts::PI / 6.0 * d * d * d;
+    let bed = particles.is_none_or(|n| n as f64 * grain >= 0.6 * floor * d);
+    if g <= 0.0 || scene.domain.periodic[axis] || !bed {
+        return None;
+    }
+    let n = 1.0 - ASSUMED_SETTLED_PACKING;
+    let h = scene.domain.size_m[axis];
+    let k = d * d * n.powi(3) / (180.0 * (1.0 - n).powi(2));
+    let c = f.units.dx_m / f.units.dt_s;
+    let k_f = f.units.rho_kg_m3 * CS2 * c * c;
+    let mu = f.units.rho_kg_m3 * f.units.nu_m2_s;
+    Some(Consolidation {
+        time_s: h * h * n * mu / (k * k_f),
+        fall_time_s: (h / g).sqrt(),
+        height_m: h,
+        permeability_m2: k,
+        bulk_modulus_pa: k_f,
+    })
+}
+
+/// The axis gravity mostly acts along (y when there is none).
+fn gravity_axis(scene: &Scene) -> usize {
+    (0..3)
+        .max_by(|&a, &b| {
+            scene.domain.gravity_m_s2[a]
+                .abs()
+                .total_cmp(&scene.domain.gravity_m_s2[b].abs())
+        })
+        .unwrap_or(1)
 }
 
 /// The bed-compressibility warning: only for a job whose grains make a bed, at least one grain
@@ -762,6 +826,20 @@ impl fmt::Display for CheckReport {
             row(
                 "settled when",
                 format!("|excess pore pressure| < {pa} Pa at every probe, and the kinetic energy"),
+            );
+        }
+        if let Some(c) = &self.consolidation {
+            row(
+                "consolidation time (estimate)",
+                format!(
+                    "{:.3} s = H^2 n mu / (k K_f) (H {:.1} mm the tank, n 0.4, Kozeny-Carman k {:.2e} m^2, K_f {:.0} Pa) against the fall time sqrt(H/g) {:.3} s: ratio {:.1}",
+                    c.time_s,
+                    c.height_m * 1e3,
+                    c.permeability_m2,
+                    c.bulk_modulus_pa,
+                    c.fall_time_s,
+                    c.time_s / c.fall_time_s
+                ),
             );
         }
         if let Some(sq) = self.squeeze_density {
