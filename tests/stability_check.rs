@@ -161,6 +161,21 @@ fn compressibility_warning_follows_the_bulk_modulus() {
     assert!(!sparse.contains("bulk modulus"), "{sparse}");
 }
 
+/// The consolidation warning: t_c = H^2 n mu / (k K_f) of the 30 mm bed against sqrt(H/g) =
+/// 0.055 s. max_velocity 0.8 m/s gives K_f = 21.3 kPa, t_c = 0.27 s (ratio 4.8: warned); 4 m/s
+/// gives 533 kPa, t_c = 0.011 s (0.19: not warned).
+#[test]
+fn consolidation_warning_follows_the_consolidation_time() {
+    let soft = check(&column(0.8, 1000));
+    assert!(soft.contains("consolidation time H^2"), "{soft}");
+    assert!(soft.contains("4.8 times its fall time"), "{soft}");
+    let stiff = check(&column(4.0, 1000));
+    assert!(stiff.contains("consolidation time (estimate)"), "{stiff}");
+    assert!(!stiff.contains("consolidation time H^2"), "{stiff}");
+    let sparse = check(&column(0.8, 100));
+    assert!(!sparse.contains("consolidation time"), "{sparse}");
+}
+
 /// A job larger than the machine: `lbdem check` names its memory against what is available and
 /// warns, and `lbdem run` refuses it (exit 2) before allocating anything; the same job at a
 /// size that fits gives no such warning, and the report's parts add up to its total.

@@ -251,6 +251,9 @@ pub fn report_with(
     let known =
         (!scene.forked || particle_hint.is_some()).then_some(after_trim.unwrap_or(particles));
     compressibility_warning(scene, known, &mut warnings);
+    if let Some(c) = consolidation(scene, known) {
+        consolidation_warning(&c, &mut warnings);
+    }
     deposition_warnings(scene, &mut warnings);
     let squeeze = match (expected, units, scene.particles.as_ref()) {
         (Some((u, _)), Some(un), Some(p)) => Some(squeeze_density_deviation(
@@ -578,6 +581,23 @@ fn consolidation(scene: &Scene, particles: Option<usize>) -> Option<Consolidatio
         permeability_m2: k,
         bulk_modulus_pa: k_f,
     })
+}
+
+/// Consolidation time over fall time above which `check` warns. Every ratio measured, 7.1, 3.2
+/// and 1.8 on the quick collapses (docs/accuracy.md, "The lattice fluid's stiffness"), still
+/// moved the pore pressure with K_f; below 1 the pressure diffuses faster than the column falls,
+/// as in water (about 1e-5 for the paper's grains).
+pub const CONSOLIDATION_RATIO_MAX: f64 = 1.0;
+
+/// The warning of a bed whose excess pore pressure the lattice fluid's compressibility sets.
+fn consolidation_warning(c: &Consolidation, warnings: &mut Vec<String>) {
+    let ratio = c.time_s / c.fall_time_s;
+    if ratio > CONSOLIDATION_RATIO_MAX {
+        warnings.push(format!(
+            "the bed's consolidation time H^2 n mu / (k K_f) = {:.3} s is {ratio:.1} times its fall time sqrt(H/g): pore pressure diffuses slower than the column moves, so the lattice fluid's compressibility (K_f = {:.0} Pa) sets it; measured on the quick collapses (docs/accuracy.md, \"The lattice fluid's stiffness\"), from K_f = 12 to 48 kPa (ratio 7.1 to 1.8) the dense column's mean suction over 0-0.4 s grew from -24.7 to -30.6 Pa (over 0-20 ms from -23 to -50 Pa) and its front at 0.2 s moved back 3.7 %; K_f grows as (dx/dt)^2 (a lower tau or a higher max_velocity)",
+            c.time_s, c.bulk_modulus_pa
+        ));
+    }
 }
 
 /// The axis gravity mostly acts along (y when there is none).
