@@ -557,17 +557,8 @@ pub struct Consolidation {
 fn consolidation(scene: &Scene, particles: Option<usize>) -> Option<Consolidation> {
     let (f, p) = (scene.fluid.as_ref()?, scene.particles.as_ref()?);
     let g = gravity_magnitude(scene);
-    let axis = gravity_axis(scene);
+    let axis = bed_axis(scene, particles)?;
     let d = p.diameter.max_m();
-    let floor: f64 = (0..3)
-        .filter(|&a| a != axis)
-        .map(|a| scene.domain.size_m[a])
-        .product();
-    let grain = std::f64::consts::PI / 6.0 * d * d * d;
-    let bed = particles.is_none_or(|n| n as f64 * grain >= 0.6 * floor * d);
-    if g <= 0.0 || scene.domain.periodic[axis] || !bed {
-        return None;
-    }
     let n = 1.0 - ASSUMED_SETTLED_PACKING;
     let h = scene.domain.size_m[axis];
     let k = d * d * n.powi(3) / (180.0 * (1.0 - n).powi(2));
@@ -600,15 +591,26 @@ fn consolidation_warning(c: &Consolidation, warnings: &mut Vec<String>) {
     }
 }
 
-/// The axis gravity mostly acts along (y when there is none).
-fn gravity_axis(scene: &Scene) -> usize {
-    (0..3)
+/// The axis gravity mostly acts along, when the job's grains make a bed on a wall across it
+/// (gravity non-zero, the axis not periodic, at least one grain layer over the floor at a
+/// packing fraction of 0.6; `particles`: the count, when known).
+fn bed_axis(scene: &Scene, particles: Option<usize>) -> Option<usize> {
+    let p = scene.particles.as_ref()?;
+    let axis = (0..3)
         .max_by(|&a, &b| {
             scene.domain.gravity_m_s2[a]
                 .abs()
                 .total_cmp(&scene.domain.gravity_m_s2[b].abs())
         })
-        .unwrap_or(1)
+        .unwrap_or(1);
+    let d = p.diameter.max_m();
+    let floor: f64 = (0..3)
+        .filter(|&a| a != axis)
+        .map(|a| scene.domain.size_m[a])
+        .product();
+    let grain = std::f64::consts::PI / 6.0 * d * d * d;
+    let bed = particles.is_none_or(|n| n as f64 * grain >= 0.6 * floor * d);
+    (gravity_magnitude(scene) > 0.0 && !scene.domain.periodic[axis] && bed).then_some(axis)
 }
 
 /// The bed-compressibility warning: only for a job whose grains make a bed, at least one grain
@@ -618,22 +620,8 @@ fn compressibility_warning(scene: &Scene, particles: Option<usize>, warnings: &m
         return;
     };
     let g = gravity_magnitude(scene);
-    let axis = (0..3)
-        .max_by(|&a, &b| {
-            scene.domain.gravity_m_s2[a]
-                .abs()
-                .total_cmp(&scene.domain.gravity_m_s2[b].abs())
-        })
-        .unwrap_or(1);
     let drho = p.materials[0].density_kg_m3 - f.units.rho_kg_m3;
-    let d = p.diameter.max_m();
-    let floor: f64 = (0..3)
-        .filter(|&a| a != axis)
-        .map(|a| scene.domain.size_m[a])
-        .product();
-    let grain = std::f64::consts::PI / 6.0 * d * d * d;
-    let bed = particles.is_none_or(|n| n as f64 * grain >= 0.6 * floor * d);
-    if g > 0.0 && drho > 0.0 && !scene.domain.periodic[axis] && bed {
+    if let (Some(axis), true) = (bed_axis(scene, particles), drho > 0.0) {
         // A settled bed, phi = 0.6.
         let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
         let c = f.units.dx_m / f.units.dt_s;
