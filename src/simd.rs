@@ -390,57 +390,38 @@ pub(crate) trait Stored: Copy + Default + Send + Sync + 'static {
 /// scaling itself never rounds.
 pub(crate) const F16_SCALE: f32 = 32768.0;
 
-impl Stored for f32 {
-    type R = f32;
-    const SCALE: f64 = 1.0;
-    type V = Lanes<f32, 4>;
-    #[cfg(target_arch = "x86_64")]
-    type Y = x86::F32x8;
-    #[cfg(target_arch = "x86_64")]
-    type W = x86::F32x16;
-    #[inline(always)]
-    fn to_real(self) -> f32 {
-        self
-    }
-    #[inline(always)]
-    fn from_real(v: f32) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        self as f64
-    }
-    #[inline(always)]
-    fn narrow(v: f64) -> Self {
-        v as f32
-    }
+/// f32 and f64: stored as computed, with [`Real`]'s lane groups.
+macro_rules! stored_as_computed {
+    ($t:ty) => {
+        impl Stored for $t {
+            type R = $t;
+            const SCALE: f64 = 1.0;
+            type V = <$t as Real>::V;
+            #[cfg(target_arch = "x86_64")]
+            type Y = <$t as Real>::Y;
+            #[cfg(target_arch = "x86_64")]
+            type W = <$t as Real>::W;
+            #[inline(always)]
+            fn to_real(self) -> $t {
+                self
+            }
+            #[inline(always)]
+            fn from_real(v: $t) -> Self {
+                v
+            }
+            #[inline(always)]
+            fn widen(self) -> f64 {
+                self as f64
+            }
+            #[inline(always)]
+            fn narrow(v: f64) -> Self {
+                v as $t
+            }
+        }
+    };
 }
-
-impl Stored for f64 {
-    type R = f64;
-    const SCALE: f64 = 1.0;
-    type V = Lanes<f64, 2>;
-    #[cfg(target_arch = "x86_64")]
-    type Y = x86::F64x4;
-    #[cfg(target_arch = "x86_64")]
-    type W = x86::F64x8;
-    #[inline(always)]
-    fn to_real(self) -> f64 {
-        self
-    }
-    #[inline(always)]
-    fn from_real(v: f64) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn widen(self) -> f64 {
-        self
-    }
-    #[inline(always)]
-    fn narrow(v: f64) -> Self {
-        v
-    }
-}
+stored_as_computed!(f32);
+stored_as_computed!(f64);
 
 impl Stored for half::f16 {
     type R = f32;

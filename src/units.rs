@@ -94,6 +94,11 @@ impl FluidUnits {
     pub fn pressure_scale_pa(&self) -> f64 {
         self.rho_kg_m3 * self.dx_m * self.dx_m / (self.dt_s * self.dt_s)
     }
+    /// The lattice fluid's bulk modulus K_f = rho_f c_s^2 (dx/dt)^2 (Pa): its artificial
+    /// compressibility.
+    pub fn bulk_modulus_pa(&self) -> f64 {
+        CS2 * self.pressure_scale_pa()
+    }
     /// Body-force density N/m^3 -> lattice force density (per unit lattice volume).
     pub fn force_density_to_lattice(&self, f_n_m3: f64) -> f64 {
         f_n_m3 * self.dt_s * self.dt_s / (self.rho_kg_m3 * self.dx_m)

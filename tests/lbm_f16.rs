@@ -175,53 +175,15 @@ fn couette_profile_in_16_bits() {
     assert!(worst_rho < 2e-4, "{worst_rho:e}");
 }
 
-/// Relative error of the viscosity from the decay of a shear wave u_x = U sin(k y) over one
-/// e-folding time (from T/4), N cells per wavelength, BGK tau = 0.8.
-fn shear_wave_error(n: usize, precision: Precision) -> f64 {
-    let u0 = 0.01;
-    let grid = Grid {
-        n: [2, n, 2],
-        periodic: [true; 3],
-    };
-    let p = FluidParams::bgk(0.8);
-    let k = 2.0 * PI / n as f64;
-    let rate = p.nu() * k * k;
-    let pos = |i: usize| (i as f64 + 0.5) * k;
-    let mut fluid = Fluid::new(grid, precision).unwrap();
-    fluid.set_equilibrium(|[_, y, _]| (1.0, [u0 * pos(y).sin(), 0.0, 0.0]));
-    let amplitude = |f: &Fluid| {
-        let (mut num, mut den) = (0.0, 0.0);
-        for cell in 0..grid.cells() {
-            let [_, y, _] = grid.coords(cell);
-            let (_, u) = f.density_velocity(cell, &p);
-            num += u[0] * pos(y).sin();
-            den += pos(y).sin().powi(2);
-        }
-        num / den
-    };
-    let t_end = (1.0 / rate).round() as usize;
-    let t1 = t_end / 4;
-    let mut psm = PartialSolid::new();
-    let mut a1 = 0.0;
-    for t in 0..t_end {
-        if t == t1 {
-            a1 = amplitude(&fluid);
-        }
-        fluid.step(&p, &mut psm);
-    }
-    let measured = (a1 / amplitude(&fluid)).ln() / (t_end - t1) as f64;
-    (measured / rate - 1.0).abs()
-}
-
 #[test]
 fn shear_wave_decays_at_second_order_in_16_bits() {
     let e16: Vec<f64> = [16, 32, 64]
         .iter()
-        .map(|&n| shear_wave_error(n, Precision::F16))
+        .map(|&n| common::decay::viscosity_error(n, 0.8, false, Precision::F16))
         .collect();
     let e32: Vec<f64> = [16, 32, 64]
         .iter()
-        .map(|&n| shear_wave_error(n, Precision::F32))
+        .map(|&n| common::decay::viscosity_error(n, 0.8, false, Precision::F32))
         .collect();
     let order = |e: &[f64]| [(e[0] / e[1]).log2(), (e[1] / e[2]).log2()];
     println!(

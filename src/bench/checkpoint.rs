@@ -179,15 +179,9 @@ fn measure(
             .collect();
         for (name, a) in arrays {
             let same = match a {
-                BenchArray::F32(v) | BenchArray::F32Lattice(v, _) => {
-                    bits_eq32(&c.read_f32(name)?, v)
-                }
-                BenchArray::F64(v) => bits_eq64(&c.read_f64(name)?, v),
-                BenchArray::F16Lattice(v, _) => {
-                    let back = c.read_f16(name)?;
-                    back.len() == v.len()
-                        && back.iter().zip(*v).all(|(a, b)| a.to_bits() == b.to_bits())
-                }
+                BenchArray::F32(v) | BenchArray::F32Lattice(v, _) => bits_eq(&c.read_f32(name)?, v),
+                BenchArray::F64(v) => bits_eq(&c.read_f64(name)?, v),
+                BenchArray::F16Lattice(v, _) => bits_eq(&c.read_f16(name)?, v),
                 BenchArray::Bytes(b) => c.read_bytes(name)? == *b,
             };
             if !same {
@@ -222,12 +216,9 @@ fn measure(
     })
 }
 
-fn bits_eq32(a: &[f32], b: &[f32]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
-}
-
-fn bits_eq64(a: &[f64], b: &[f64]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+/// Whether two float arrays hold the same bits (NaNs and signed zeros included).
+fn bits_eq<T: crate::checkpoint::shuffle::Element>(a: &[T], b: &[T]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits64() == y.to_bits64())
 }
 
 /// The CSV header of [`csv_row`].

@@ -251,8 +251,9 @@ pub fn report_with(
     let known =
         (!scene.forked || particle_hint.is_some()).then_some(after_trim.unwrap_or(particles));
     compressibility_warning(scene, known, &mut warnings);
-    if let Some(c) = consolidation(scene, known) {
-        consolidation_warning(&c, &mut warnings);
+    let consolidation = consolidation(scene, known);
+    if let Some(c) = &consolidation {
+        consolidation_warning(c, &mut warnings);
     }
     deposition_warnings(scene, &mut warnings);
     let squeeze = match (expected, units, scene.particles.as_ref()) {
@@ -317,7 +318,7 @@ pub fn report_with(
             .as_ref()
             .and_then(|d| d.settle_pore_pressure_pa),
         squeeze_density: squeeze,
-        consolidation: consolidation(scene, known),
+        consolidation,
         forked: scene.forked,
         dx_m: units.map(|u| u.dx_m),
         cells_per_diameter: cpd,
@@ -562,8 +563,7 @@ fn consolidation(scene: &Scene, particles: Option<usize>) -> Option<Consolidatio
     let n = 1.0 - ASSUMED_SETTLED_PACKING;
     let h = scene.domain.size_m[axis];
     let k = d * d * n.powi(3) / (180.0 * (1.0 - n).powi(2));
-    let c = f.units.dx_m / f.units.dt_s;
-    let k_f = f.units.rho_kg_m3 * CS2 * c * c;
+    let k_f = f.units.bulk_modulus_pa();
     let mu = f.units.rho_kg_m3 * f.units.nu_m2_s;
     Some(Consolidation {
         time_s: h * h * n * mu / (k * k_f),
@@ -624,8 +624,7 @@ fn compressibility_warning(scene: &Scene, particles: Option<usize>, warnings: &m
     if let (Some(axis), true) = (bed_axis(scene, particles), drho > 0.0) {
         // A settled bed, phi = 0.6.
         let sigma = 0.6 * drho * g * scene.domain.size_m[axis];
-        let c = f.units.dx_m / f.units.dt_s;
-        let k_f = f.units.rho_kg_m3 * CS2 * c * c;
+        let k_f = f.units.bulk_modulus_pa();
         if k_f < COMPRESSIBILITY_RATIO_MIN * sigma {
             warnings.push(format!(
                 "the lattice fluid's bulk modulus rho c_s^2 (dx/dt)^2 = {k_f:.0} Pa is only {:.1} times the buoyant stress under a bed as tall as the tank ({sigma:.0} Pa): dilation and contraction will compress the fluid instead of driving pore pressure, damping the pore-pressure feedback; shorten dt to {:.2e} s or less (raise max_velocity, or lower tau) for {COMPRESSIBILITY_RATIO_MIN}x",

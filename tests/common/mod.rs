@@ -2,6 +2,8 @@
 //! state hashes and series.
 #![allow(dead_code)]
 
+pub mod decay;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
