@@ -216,6 +216,72 @@ fn a_variant_at_another_resolution_gets_its_fluid_parent_at_that_resolution() {
 }
 
 #[test]
+fn seeds_vary_the_deposition_and_every_job_below_it() {
+    // dry deposition (seed 7) -> immersion -> collapse, at two other seeds: each seed gets its
+    // own deposition, immersion and collapse; the job's own chain is not run.
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "parent.toml",
+        &dry_job("parent", 0.01, 0.01, 40),
+    );
+    let soak = child_job()
+        .replace("tiny-collapse", "tiny-soak")
+        .replace("end = 0.5", "end = 0.004");
+    write(dir.path(), "soak.toml", &soak);
+    let child = write(
+        dir.path(),
+        "child.toml",
+        &child_job().replace("parent.toml", "soak.toml"),
+    );
+    let out = dir.path().join("study");
+    let o = Command::new(bin())
+        .arg("bench")
+        .arg("collapse")
+        .arg(&child)
+        .args(["--seeds", "3,4", "--end", "0.004", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let rows = csv_rows(&out.join("collapse.csv"));
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    assert!(rows.iter().all(|r| r[4] == "finished"), "{rows:?}");
+    assert_eq!(
+        rows.iter().map(|r| r[15].as_str()).collect::<Vec<_>>(),
+        ["3", "4"]
+    );
+    let runs = out.join("runs");
+    let jobs = out.join("jobs");
+    let mut depositions = Vec::new();
+    for s in ["3", "4"] {
+        let dep = std::fs::read_to_string(jobs.join(format!("parent-seed{s}.toml"))).unwrap();
+        assert!(dep.contains(&format!("seed = {s}")), "{dep}");
+        let soak = std::fs::read_to_string(jobs.join(format!("tiny-soak-seed{s}.toml"))).unwrap();
+        assert!(soak.contains(&format!("parent-seed{s}.toml")), "{soak}");
+        let collapse =
+            std::fs::read_to_string(jobs.join(format!("tiny-collapse-c4-sjob-seed{s}.toml")))
+                .unwrap();
+        assert!(
+            collapse.contains(&format!("tiny-soak-seed{s}.toml")),
+            "{collapse}"
+        );
+        assert!(runs
+            .join(format!("tiny-soak-seed{s}/checkpoints/final.lbdem"))
+            .exists());
+        depositions.push(
+            std::fs::read_to_string(runs.join(format!("parent-seed{s}/series.csv"))).unwrap(),
+        );
+    }
+    assert_ne!(depositions[0], depositions[1], "the seeds pack differently");
+    assert!(
+        !runs.join("parent").exists(),
+        "the job's own seed is not run"
+    );
+    assert!(!runs.join("tiny-soak").exists());
+}
+
+#[test]
 fn bad_arguments_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     write(

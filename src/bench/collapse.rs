@@ -1,8 +1,8 @@
 //! `lbdem bench collapse`: the column collapse against resolution and DEM sub-steps.
 //!
 //! For each collapse job given (typically jobs/quick/collapse-dense.toml and -loose.toml) and
-//! each combination of `--cells-per-diameter`, `--dem-substeps` and `--lubrication`, the study
-//! writes a variant job (the original text with `name`, `[fluid] cells_per_diameter`,
+//! each combination of `--cells-per-diameter`, `--dem-substeps`, `--lubrication` and `--seeds`,
+//! the study writes a variant job (the original text with `name`, `[fluid] cells_per_diameter`,
 //! `[particles] dem_substeps` and `lubrication` and, with `--end`, `[time] end` replaced; `[start] from` made absolute; no VTK)
 //! to `OUT/jobs/`, runs it with the ordinary runner into `OUT/runs/` (or `--runs`) and reads its series back:
 //! final runout, runout at 0.2 s, time to 95 % of the runout, mean excess pore pressure before
@@ -12,7 +12,11 @@
 //!
 //! The parents are run first, outside the timing. A parent with a fluid (the immersion before
 //! release) gets a variant of its own at the variant's resolution and lubrication, since a fork
-//! keeps its parent's lattice; the dry deposition at the top of the chain is shared by all.
+//! keeps its parent's lattice; the dry deposition at the top of the chain is shared by all
+//! variants of one seed. With `--seeds`, the deposition (the job of the chain with a
+//! `[particles.insert]` table) is run once per seed with its insertion's `seed` replaced, and
+//! every job below it in the chain gets a variant of that seed: the run-to-run scatter of the
+//! whole protocol.
 //! Variants are ordinary runs: an interrupted study resumes each run from its checkpoints when
 //! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
 //! across such restarts.
@@ -42,6 +46,10 @@ pub struct CollapseArgs {
     /// Sub-grid lubrication of each variant: `none`, `normal` (default: each job's own).
     #[arg(long, value_delimiter = ',')]
     pub lubrication: Vec<String>,
+    /// Insertion seeds of the deposition at the top of each chain (default: the job's own):
+    /// one whole chain (deposition, immersion, collapse) per seed.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
     /// Simulated time of each variant in seconds (default: each job's `[time] end`).
     #[arg(long)]
     pub end: Option<f64>,
@@ -110,6 +118,33 @@ impl LubricationChoice {
     }
 }
 
+/// What a variant changes in its chain of parents: the resolution and lubrication of every job
+/// with a fluid, and the insertion seed of the deposition.
+#[derive(Clone, Debug, PartialEq)]
+struct ChainChoice {
+    cpd: Option<f64>,
+    lub: LubricationChoice,
+    seed: Option<u64>,
+}
+
+impl ChainChoice {
+    /// The name suffix of a parent's variant: `-c{cpd}`, `-l{lub}`, `-seed{seed}` where set.
+    fn fluid_tag(&self) -> String {
+        let mut tag = String::new();
+        if let Some(c) = self.cpd {
+            tag += &format!("-c{}", format!("{c}").replace('.', "p"));
+        }
+        if let LubricationChoice::Set(l) = &self.lub {
+            tag += &format!("-l{l}");
+        }
+        tag + &self.seed_tag()
+    }
+
+    fn seed_tag(&self) -> String {
+        self.seed.map(|s| format!("-seed{s}")).unwrap_or_default()
+    }
+}
+
 /// One measured variant.
 #[derive(Clone, Debug)]
 pub struct CollapseResult {
@@ -123,6 +158,8 @@ pub struct CollapseResult {
     pub substeps: String,
     /// Lubrication as written (`none`, `normal`, or the job's own).
     pub lubrication: String,
+    /// The deposition's insertion seed (`job` for the job's own).
+    pub seed: String,
     /// Final runout L/L_i.
     pub final_runout: f64,
     /// Runout at t = 0.2 s (interpolated), the acceptance's comparison time.
@@ -159,27 +196,24 @@ fn interpolate(x: &[f64], y: &[f64], at: f64) -> f64 {
 /// its fluid parents' variants, written into `jobs_dir`; the variant's path. For
 /// `lbdem bench coupled --cells-per-diameter`.
 pub(crate) fn resolution_variant(job: &Path, jobs_dir: &Path, cpd: f64) -> Result<PathBuf, String> {
-    write_variant(
-        job,
-        jobs_dir,
-        Some(cpd),
-        &SubstepsChoice::Job,
-        &LubricationChoice::Job,
-        None,
-    )
-    .map(|(path, ..)| path)
+    let chain = ChainChoice {
+        cpd: Some(cpd),
+        lub: LubricationChoice::Job,
+        seed: None,
+    };
+    write_variant(job, jobs_dir, &chain, &SubstepsChoice::Job, None).map(|(path, ..)| path)
 }
 
-/// Write the variant job of `job_path` for (`cpd`, `sub`) into `jobs_dir`; returns its path
+/// Write the variant job of `job_path` for (`chain`, `sub`) into `jobs_dir`; returns its path
 /// and run name.
 fn write_variant(
     job_path: &Path,
     jobs_dir: &Path,
-    cpd: Option<f64>,
+    chain: &ChainChoice,
     sub: &SubstepsChoice,
-    lub: &LubricationChoice,
     end: Option<f64>,
 ) -> Result<(PathBuf, String, String, f64), String> {
+    let (cpd, lub) = (chain.cpd, &chain.lub);
     let text =
         std::fs::read_to_string(job_path).map_err(|e| format!("{}: {e}", job_path.display()))?;
     let mut table: toml::Table = text
@@ -200,7 +234,7 @@ fn write_variant(
                 job_path.display()
             )
         })?;
-    fork_from_variant(start, dir, jobs_dir, cpd, lub)?;
+    fork_from_variant(start, dir, jobs_dir, chain)?;
     let fluid = table
         .get_mut("fluid")
         .and_then(|v| v.as_table_mut())
@@ -249,7 +283,11 @@ fn write_variant(
         LubricationChoice::Job => String::new(),
         LubricationChoice::Set(l) => format!("-l{l}"),
     };
-    let name = format!("{base}-c{cpd_tag}-s{}{lub_tag}", sub.tag());
+    let name = format!(
+        "{base}-c{cpd_tag}-s{}{lub_tag}{}",
+        sub.tag(),
+        chain.seed_tag()
+    );
     let path = write_job(&mut table, &name, jobs_dir, &job_path.display().to_string())?;
     Ok((path, name, base, cpd_used))
 }
@@ -276,54 +314,83 @@ fn write_job(
 /// model should be the same on both sides of the fork), so a parent that has a fluid (the
 /// immersion before release) gets a variant of its own at the same resolution and lubrication,
 /// written next to the collapse's (`{name}-c{cpd}{-l...}`), and so on up the chain; the first
-/// dry parent (the deposition) is shared by every variant. Without a resolution or lubrication
-/// to set, or for a parent that is a checkpoint file, the parent itself.
-fn parent_variant(
-    from: &Path,
-    jobs_dir: &Path,
-    cpd: Option<f64>,
-    lub: &LubricationChoice,
-) -> Result<PathBuf, String> {
-    if cpd.is_none() && *lub == LubricationChoice::Job {
+/// dry parent (the deposition) is shared by every variant of one seed. With a seed, the dry
+/// parent that inserts the grains gets a variant with that insertion seed (`{name}-seed{S}`),
+/// and every job below it one of that seed too. Without anything to set, or for a parent that
+/// is a checkpoint file, the parent itself.
+fn parent_variant(from: &Path, jobs_dir: &Path, chain: &ChainChoice) -> Result<PathBuf, String> {
+    if chain.cpd.is_none() && chain.lub == LubricationChoice::Job && chain.seed.is_none() {
         return Ok(from.to_path_buf());
     }
     if from.extension().and_then(|e| e.to_str()) != Some("toml") {
-        return Ok(from.to_path_buf());
+        return match chain.seed {
+            Some(_) => Err(format!(
+                "{}: a checkpoint has no insertion to seed (--seeds needs the chain's jobs)",
+                from.display()
+            )),
+            None => Ok(from.to_path_buf()),
+        };
     }
     let text = std::fs::read_to_string(from).map_err(|e| format!("{}: {e}", from.display()))?;
     let mut table: toml::Table = text
         .parse()
         .map_err(|e| format!("{}: {e}", from.display()))?;
-    if !table.contains_key("fluid") {
-        return Ok(from.to_path_buf());
-    }
     let base = table
         .get("name")
         .and_then(|v| v.as_str())
         .ok_or_else(|| format!("{}: no `name`", from.display()))?
         .to_string();
     let dir = from.parent().unwrap_or(Path::new("."));
-    if let Some(start) = table.get_mut("start").and_then(|v| v.as_table_mut()) {
-        fork_from_variant(start, dir, jobs_dir, cpd, lub)?;
+    if !table.contains_key("fluid") {
+        // A dry parent: shared by every resolution and lubrication; varied only by seed.
+        let Some(seed) = chain.seed else {
+            return Ok(from.to_path_buf());
+        };
+        let insert = table
+            .get_mut("particles")
+            .and_then(|v| v.as_table_mut())
+            .and_then(|p| p.get_mut("insert"))
+            .and_then(|v| v.as_table_mut());
+        if let Some(insert) = insert {
+            insert.insert("seed".into(), toml::Value::Integer(seed as i64));
+        } else if let Some(start) = table.get_mut("start").and_then(|v| v.as_table_mut()) {
+            let seed_only = ChainChoice {
+                cpd: None,
+                lub: LubricationChoice::Job,
+                seed: chain.seed,
+            };
+            fork_from_variant(start, dir, jobs_dir, &seed_only)?;
+        } else {
+            return Err(format!(
+                "{}: no [particles.insert] to seed and no [start] to follow (--seeds)",
+                from.display()
+            ));
+        }
+        return write_job(
+            &mut table,
+            &format!("{base}{}", chain.seed_tag()),
+            jobs_dir,
+            &format!("{} (the parent of a variant)", from.display()),
+        );
     }
-    let mut tag = String::new();
-    if let Some(c) = cpd {
+    if let Some(start) = table.get_mut("start").and_then(|v| v.as_table_mut()) {
+        fork_from_variant(start, dir, jobs_dir, chain)?;
+    }
+    if let Some(c) = chain.cpd {
         let fluid = table
             .get_mut("fluid")
             .and_then(|v| v.as_table_mut())
             .ok_or_else(|| format!("{}: [fluid] is not a table", from.display()))?;
         set_resolution(fluid, c);
-        tag += &format!("-c{}", format!("{c}").replace('.', "p"));
     }
-    if let LubricationChoice::Set(l) = lub {
+    if let LubricationChoice::Set(l) = &chain.lub {
         if let Some(p) = table.get_mut("particles").and_then(|v| v.as_table_mut()) {
             p.insert("lubrication".into(), toml::Value::String(l.clone()));
         }
-        tag += &format!("-l{l}");
     }
     write_job(
         &mut table,
-        &format!("{base}{tag}"),
+        &format!("{base}{}", chain.fluid_tag()),
         jobs_dir,
         &format!("{} (the parent of a variant)", from.display()),
     )
@@ -335,13 +402,12 @@ fn fork_from_variant(
     start: &mut toml::Table,
     dir: &Path,
     jobs_dir: &Path,
-    cpd: Option<f64>,
-    lub: &LubricationChoice,
+    chain: &ChainChoice,
 ) -> Result<(), String> {
     if let Some(from) = start.get("from").and_then(|v| v.as_str()) {
         let abs = dir.join(from);
         let abs = abs.canonicalize().unwrap_or(abs);
-        let parent = parent_variant(&abs, jobs_dir, cpd, lub)?;
+        let parent = parent_variant(&abs, jobs_dir, chain)?;
         start.insert(
             "from".into(),
             toml::Value::String(parent.display().to_string()),
@@ -387,7 +453,7 @@ fn read_result(
     job: &str,
     cpd: f64,
     sub: &SubstepsChoice,
-    lub: &LubricationChoice,
+    chain: &ChainChoice,
     wall_s: f64,
     status: String,
 ) -> CollapseResult {
@@ -396,7 +462,8 @@ fn read_result(
         job: job.into(),
         cells_per_diameter: cpd,
         substeps: sub.tag(),
-        lubrication: lub.tag(),
+        lubrication: chain.lub.tag(),
+        seed: chain.seed.map_or_else(|| "job".into(), |s| s.to_string()),
         final_runout: f64::NAN,
         runout_0p2: f64::NAN,
         t95_s: None,
@@ -469,11 +536,11 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 }
 
 /// CSV header of collapse.csv.
-pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication";
+pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication,seed";
 
 fn csv_row(r: &CollapseResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.name,
         r.job,
         r.cells_per_diameter,
@@ -488,7 +555,8 @@ fn csv_row(r: &CollapseResult) -> String {
         opt(r.pressure_late_pa, 6),
         r.wall_s,
         r.wall_s / r.end_s,
-        r.lubrication
+        r.lubrication,
+        r.seed
     )
 }
 
@@ -497,17 +565,21 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     let mut m = String::new();
     let _ = writeln!(
         m,
-        "| job | cells/d | DEM sub-steps | lubrication | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
+        "| job | cells/d | DEM sub-steps | lubrication | seed | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
     );
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        m,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for r in results {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
             r.job,
             r.cells_per_diameter,
             r.substeps,
             r.lubrication,
+            r.seed,
             r.status,
             r.end_s,
             r.final_runout,
@@ -571,6 +643,11 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     } else {
         args.cells_per_diameter.iter().map(|&c| Some(c)).collect()
     };
+    let seeds: Vec<Option<u64>> = if args.seeds.is_empty() {
+        vec![None]
+    } else {
+        args.seeds.iter().map(|&s| Some(s)).collect()
+    };
     let signals =
         StopSignals::install().map_err(BenchError::io("cannot install signal handlers"))?;
     let runs_dir = args.runs.clone().unwrap_or_else(|| out.join("runs"));
@@ -586,10 +663,18 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     let mut variants = Vec::new();
     let mut problems = Vec::new();
     for job in &args.jobs {
-        for cpd in &cpds {
+        for (cpd, seed) in cpds
+            .iter()
+            .flat_map(|c| seeds.iter().map(move |s| (*c, *s)))
+        {
             for sub in &subs {
                 for lub in &lubs {
-                    match write_variant(job, &jobs_dir, *cpd, sub, lub, args.end) {
+                    let chain = ChainChoice {
+                        cpd,
+                        lub: lub.clone(),
+                        seed,
+                    };
+                    match write_variant(job, &jobs_dir, &chain, sub, args.end) {
                         Ok((path, name, base, cpd_used)) => {
                             // to_scene resolves the parent's domain: a resolution that does not
                             // divide the tank is caught here.
@@ -601,7 +686,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
                                     base,
                                     cpd_used,
                                     sub.clone(),
-                                    lub.clone(),
+                                    chain,
                                     loaded,
                                 )),
                                 Err(e) => problems.push(e.to_string()),
@@ -617,7 +702,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
         return Err(BenchError::Invalid(problems));
     }
     let mut results = Vec::new();
-    for (path, name, base, cpd_used, sub, lub, loaded) in &variants {
+    for (path, name, base, cpd_used, sub, chain, loaded) in &variants {
         // The parents first, outside the timing (each runs once for all the variants that
         // share it, or was run by an earlier study).
         ensure_parents(loaded, &ctx, &runs_dir)?;
@@ -649,7 +734,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             base,
             *cpd_used,
             sub,
-            lub,
+            chain,
             wall,
             one_line(&status),
         );
@@ -692,8 +777,12 @@ fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), BenchErro
                 "job" => String::new(),
                 l => format!(", lub. {l}"),
             };
+            let seed = match r.seed.as_str() {
+                "job" => String::new(),
+                s => format!(", seed {s}"),
+            };
             format!(
-                "{} {} c/d, {} sub{lub}",
+                "{} {} c/d, {} sub{lub}{seed}",
                 r.job, r.cells_per_diameter, r.substeps
             )
         })
