@@ -61,7 +61,8 @@ fn check_csr(psm: &PartialSolid, ncells_total: usize) {
     assert_eq!(psm.entry_particle.len(), ne);
     assert_eq!(psm.entry_b.len(), ne);
     assert_eq!(psm.entry_us.len(), ne);
-    assert_eq!(psm.entry_momentum.len(), ne);
+    assert_eq!(psm.cell_b.len(), psm.cells.len());
+    assert_eq!(psm.cell_v.len(), psm.cells.len());
     for w in psm.cells.windows(2) {
         assert!(w[0] < w[1], "cells not strictly increasing");
     }
@@ -358,14 +359,10 @@ fn build_and_forces(
         for _ in 0..2 {
             c.build(n, periodic, &unit_lattice(), &p, &x, &v, &w, &r, &mut psm);
         }
-        for e in 0..psm.entry_momentum.len() {
-            let b = psm.entry_b[e];
-            psm.entry_momentum[e] = [
-                b * 1e-3 * (e % 7) as f64,
-                -b * psm.entry_us[e][1],
-                1e-5 / (1 + e % 3) as f64,
-            ];
-        }
+        // Synthetic cell moments (m, rho): each entry's momentum B_e (m + rho u_e).
+        psm.cell_moments = (0..psm.len())
+            .map(|k| [1e-3 * (k % 7) as f64, 0.0, 1e-5 / (1 + k % 3) as f64, -1.0])
+            .collect();
         let mut f = vec![Vector3::zeros(); x.len()];
         let mut t = vec![Vector3::zeros(); x.len()];
         c.forces(&psm, &unit_lattice(), &x, n, periodic, &mut f, &mut t);
@@ -400,7 +397,7 @@ fn deterministic_for_any_thread_count() {
 
 #[test]
 fn force_and_torque_reduction() {
-    // With entry_momentum = -B u_s for a sphere spinning about z in a periodic box that cuts
+    // With entry momenta -B u_s (cell moments m = 0, rho = -1) for a sphere spinning about z in a periodic box that cuts
     // through it, F = sum B u_s = 0 by symmetry (up to round-off) and
     // T_z = sum B (x^2 + y^2) omega > 0, computed here independently from the entries.
     let units = FluidUnits {
@@ -429,10 +426,14 @@ fn force_and_torque_reduction() {
     );
     let mut expect_tz = 0.0;
     let wl = w.z * units.dt_s;
+    psm.cell_moments = vec![[0.0, 0.0, 0.0, -1.0]; psm.len()];
     for k in 0..psm.len() {
         for e in psm.entries(k) {
             let (b, us) = (psm.entry_b[e], psm.entry_us[e]);
-            psm.entry_momentum[e] = [-b * us[0], -b * us[1], -b * us[2]];
+            assert_eq!(
+                psm.entry_momentum(k, e),
+                [-b * us[0], -b * us[1], -b * us[2]]
+            );
             // r_perp^2 = |u_s|^2 / omega^2 for a pure spin about z.
             expect_tz += b * (us[0] * us[0] + us[1] * us[1]) / wl;
         }

@@ -183,6 +183,7 @@ fn busy_case(precision: Precision) -> (Fluid, FluidParams, PartialSolid) {
         psm.entry_us.extend([[0.01, 0.0, 0.0], [0.0, -0.02, 0.01]]);
         psm.entry_start.push(psm.entry_particle.len() as u32);
     }
+    psm.sum_cells();
     (fluid, p, psm)
 }
 
@@ -203,7 +204,7 @@ fn deterministic_across_thread_counts() {
             };
             (
                 d.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                psm.entry_momentum.clone(),
+                psm.cell_moments.clone(),
             )
         })
     };

@@ -68,6 +68,7 @@ fn sixteen_bit_lattice_is_the_f32_kernel_rounded_at_every_store() {
             psm.cells.push(c as u32);
             psm.entry_start.push(psm.entry_b.len() as u32);
         }
+        psm.sum_cells();
         let start = |precision| {
             let mut f = Fluid::new(grid, precision).unwrap();
             f.set_obstacles(&solid).unwrap();
@@ -93,7 +94,7 @@ fn sixteen_bit_lattice_is_the_f32_kernel_rounded_at_every_store() {
                 .all(|(x, y)| x.to_f32().to_bits() == (y * 32768.0).to_bits());
             assert!(same, "TRT {trt}: lattices differ after step {step}");
             assert_eq!(
-                psm.entry_momentum, psm_b.entry_momentum,
+                psm.cell_moments, psm_b.cell_moments,
                 "TRT {trt}: entry momenta differ after step {step}"
             );
         }

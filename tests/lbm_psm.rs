@@ -16,6 +16,7 @@ fn fill(psm: &mut PartialSolid, cells: impl Iterator<Item = usize>, entries: &[(
         }
         psm.entry_start.push(psm.entry_particle.len() as u32);
     }
+    psm.sum_cells();
 }
 
 #[test]
@@ -68,7 +69,7 @@ fn solid_slab_stops_poiseuille_flow() {
 #[test]
 fn moving_solid_drags_fluid_and_conserves_momentum() {
     // Every cell of a periodic box is covered by two "particles" moving at U (B = 0.3 + 0.2):
-    // the fluid is accelerated to U, and in every step the sum of entry_momentum equals the
+    // the fluid is accelerated to U, and in every step the sum of the entry momenta equals the
     // change of the total fluid momentum (no other source of momentum in a periodic box).
     let grid = Grid {
         n: [6, 5, 4],
@@ -92,7 +93,7 @@ fn moving_solid_drags_fluid_and_conserves_momentum() {
         f.step(&p, &mut psm);
         let m1 = f.total_momentum();
         let mut transfer = [0.0; 3];
-        for m in &psm.entry_momentum {
+        for m in psm.entry_momenta() {
             for a in 0..3 {
                 transfer[a] += m[a];
             }
@@ -132,7 +133,7 @@ fn zero_weight_entries_change_nothing() {
     for _ in 0..100 {
         a.step(&p, &mut empty);
         b.step(&p, &mut zero);
-        assert!(zero.entry_momentum.iter().all(|m| m == &[0.0; 3]));
+        assert!(zero.entry_momenta().all(|m| m == [0.0; 3]));
     }
     for cell in 0..grid.cells() {
         let (ra, ua) = a.density_velocity(cell, &p);
@@ -160,7 +161,7 @@ fn solid_fraction_momentum_sign() {
         &[(0.5, [0.01, 0.0, 0.0])],
     );
     f.step(&FluidParams::bgk(0.8), &mut psm);
-    let m = psm.entry_momentum[0];
+    let m = psm.entry_momentum(0, 0);
     // Omega^s for a fluid at rest: f_i^eq(u_s) - f_i^eq(0) summed with c_i gives rho u_s.
     assert!((m[0] - 0.5 * 0.01).abs() < 1e-9, "{m:?}");
     assert!(m[1].abs() < 1e-12 && m[2].abs() < 1e-12);

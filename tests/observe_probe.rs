@@ -29,8 +29,8 @@ fn covering(cells: &mut [u32]) -> PartialSolid {
         psm.entry_particle.push(0);
         psm.entry_b.push(0.5);
         psm.entry_us.push([0.0; 3]);
-        psm.entry_momentum.push([0.0; 3]);
     }
+    psm.sum_cells();
     psm
 }
 

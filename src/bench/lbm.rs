@@ -276,7 +276,7 @@ pub fn packed_grains(grid: Grid, grains: usize, d_cells: f64) -> PartialSolid {
         psm.entry_start.push(psm.entry_b.len() as u32);
         k = end;
     }
-    psm.entry_momentum = vec![[0.0; 3]; psm.entry_b.len()];
+    psm.sum_cells();
     psm
 }
 

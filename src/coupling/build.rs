@@ -42,6 +42,8 @@ pub(super) struct CsrOut {
     pub(super) particle: *mut u32,
     pub(super) b: *mut f64,
     pub(super) us: *mut [f64; 3],
+    pub(super) cell_b: *mut f64,
+    pub(super) cell_v: *mut [f64; 3],
 }
 // SAFETY: the pointers are only written through at disjoint indices (above).
 unsafe impl Send for CsrOut {}
@@ -65,8 +67,8 @@ impl Coupling {
     /// B by `params.b_weight` (eq. 2.10 of a cell's total solid fraction, shared among its
     /// entries in proportion to their fractions), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
     /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
-    /// `entry_momentum` is sized to the new entry count; its values are those of the fluid step
-    /// that follows (until then, stale).
+    /// `cell_b` and `cell_v` hold each cell's sums of B_e and B_e u_e (entry order);
+    /// `cell_moments` is left to the fluid step that follows.
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         &mut self,
@@ -182,8 +184,8 @@ fn place_chunks(chunks: &mut [RowChunk], psm: &mut PartialSolid) -> CsrOut {
     psm.entry_particle.resize(nentries, 0);
     psm.entry_b.resize(nentries, 0.0);
     psm.entry_us.resize(nentries, [0.0; 3]);
-    // Only sized: the fluid step writes every entry's momentum before anyone reads it.
-    psm.entry_momentum.resize(nentries, [0.0; 3]);
+    psm.cell_b.resize(ncells, 0.0);
+    psm.cell_v.resize(ncells, [0.0; 3]);
     psm.entry_start[ncells] = nentries as u32;
     CsrOut {
         cells: psm.cells.as_mut_ptr(),
@@ -191,5 +193,7 @@ fn place_chunks(chunks: &mut [RowChunk], psm: &mut PartialSolid) -> CsrOut {
         particle: psm.entry_particle.as_mut_ptr(),
         b: psm.entry_b.as_mut_ptr(),
         us: psm.entry_us.as_mut_ptr(),
+        cell_b: psm.cell_b.as_mut_ptr(),
+        cell_v: psm.cell_v.as_mut_ptr(),
     }
 }

@@ -1,6 +1,7 @@
 //! [`Coupling::forces`]: the hydrodynamic force and torque on each particle (Noble &
 //! Torczynski 1998, eqs. 2.12-2.13) from the momentum the fluid step's solid collisions gave
-//! the fluid, entry by entry (`PartialSolid::entry_momentum`).
+//! the fluid, entry by entry (`PartialSolid::entry_momentum`, formed here from each cell's
+//! moments and the entry's B and u_s).
 //!
 //! The reduction is split into a number of entry chunks that depends only on the entry count,
 //! each summed in entry order and added in chunk order, so the result has the same bits for
@@ -22,7 +23,7 @@ const FORCE_CHUNK_MIN: usize = 1 << 15;
 
 impl Coupling {
     /// After the fluid step: hydrodynamic force (N) and torque (N m) on every particle,
-    /// F = -sum over its entries of `entry_momentum` (eq. 2.12, with the sign of the momentum
+    /// F = -sum over its entries of the entry momentum (eq. 2.12, with the sign of the momentum
     /// the fluid lost) and T = sum (x_cell - x_p) x F_entry (eq. 2.13), minimum image on
     /// periodic axes. The entries are split into a fixed number of chunks that depends only on
     /// the entry count; each chunk sums in entry order and the chunks are added in order, so
@@ -42,8 +43,8 @@ impl Coupling {
         let np = pos_m.len().min(force_n.len()).min(torque_nm.len());
         force_n.iter_mut().for_each(|f| *f = Vector3::zeros());
         torque_nm.iter_mut().for_each(|t| *t = Vector3::zeros());
-        let nentries = psm.entry_particle.len().min(psm.entry_momentum.len());
-        if np == 0 || psm.cells.is_empty() || nentries == 0 {
+        let nentries = psm.entry_particle.len();
+        if np == 0 || psm.cells.is_empty() || nentries == 0 || psm.cell_moments.len() < psm.len() {
             return;
         }
         let [nx, ny, _] = grid_n;
@@ -121,7 +122,7 @@ fn force_chunk(
     }
     let starts = &psm.entry_start[k0..=k1];
     let particle = &psm.entry_particle;
-    let momentum = &psm.entry_momentum;
+    let (b, us) = (&psm.entry_b, &psm.entry_us);
     // Cells increase, so the row (and its y, z) changes rarely: divide only then.
     let mut row_base = usize::MAX / 2;
     let mut yz = [0.0; 2];
@@ -134,11 +135,19 @@ fn force_chunk(
         }
         let x = [(cell - row_base) as f64 + 0.5, yz[0], yz[1]];
         let (e0, e1) = (starts[k] as usize, starts[k + 1] as usize);
-        for (&p, m) in particle[e0..e1].iter().zip(&momentum[e0..e1]) {
+        // The cell's moments; each entry's momentum is B_e (m + rho u_e)
+        // (`PartialSolid::entry_momentum`, the same operations).
+        let [m0, m1, m2, rho] = psm.cell_moments[k0 + k];
+        for ((&p, &b), u) in particle[e0..e1].iter().zip(&b[e0..e1]).zip(&us[e0..e1]) {
             let p = p as usize;
             if p >= np {
                 continue;
             }
+            let m = [
+                b * (m0 + rho * u[0]),
+                b * (m1 + rho * u[1]),
+                b * (m2 + rho * u[2]),
+            ];
             let f = [-m[0], -m[1], -m[2]];
             let c = &centre[p];
             let mut r = [0.0; 3];

@@ -10,10 +10,12 @@
 //! `lbm::psm`:
 //!
 //! 1. [`Coupling::build`] (before a fluid step) lists every cell any particle touches, with one
-//!    entry per particle: its B and its u_s = v + omega x (x_cell - x_p) (lattice units).
-//! 2. The fluid kernel applies eq. 2.9 to those cells only and writes, per entry, the momentum
-//!    the entry's solid collision added to the fluid (`entry_momentum`).
-//! 3. [`Coupling::forces`] (after the step) sums minus that momentum per particle into the
+//!    entry per particle: its B and its u_s = v + omega x (x_cell - x_p) (lattice units), and
+//!    per cell the sums B_n = sum B_e and V = sum B_e u_e that the fluid kernel takes.
+//! 2. The fluid kernel applies eq. 2.9 to those cells only and writes, per cell, the moments
+//!    from which each entry's momentum follows (`cell_moments`).
+//! 3. [`Coupling::forces`] (after the step) forms the momentum each entry's solid collision
+//!    added to the fluid and sums minus that per particle into the
 //!    hydrodynamic force (eq. 2.12) and torque (eq. 2.13), converted to SI. The caller holds
 //!    them fixed during the DEM sub-steps of the fluid step ([`auto_substeps`]).
 //!

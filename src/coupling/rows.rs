@@ -161,13 +161,15 @@ impl RowChunk {
     ) {
         let nx = geo.n[0];
         // The chunk's own parts of the CSR, as slices (no other writer, no aliasing).
-        let (cells, start, particle, bw, us) = unsafe {
+        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe {
             (
                 std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
                 std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
                 std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
                 std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
                 std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.cell_b.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.cell_v.add(self.cell_base), self.ncells),
             )
         };
         let (tau, weight) = (geo.params.tau, geo.params.b_weight);
@@ -189,6 +191,7 @@ impl RowChunk {
             // counter becomes its next entry slot.
             let base = ((r0 + ri) * nx) as u32;
             let row_first = e as usize;
+            let row_cell = c;
             for &[x, n] in cover {
                 cells[c] = base + x;
                 start[c] = entry_base + e;
@@ -221,16 +224,28 @@ impl RowChunk {
                 }
             }
             // Each cell's weight: eq. 2.10 on one particle's fraction, or on a shared cell's
-            // total, shared in proportion (`weight`).
+            // total, shared in proportion (`weight`); then the cell's sums B_n = sum B_e and
+            // V = sum B_e u_e that the fluid kernel takes (`PartialSolid::sum_cells`, the
+            // same operations in the same order).
             let mut k = row_first;
-            for &[_, n] in cover {
-                let cell = &mut bw[k..k + n as usize];
+            for (ci, &[_, n]) in cover.iter().enumerate() {
+                let n = n as usize;
+                let cell = &mut bw[k..k + n];
                 if let [one] = cell {
                     *one = b_weight(*one, tau, weight);
                 } else {
                     share_cell_weight(cell, tau, weight);
                 }
-                k += n as usize;
+                let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
+                for (&b, u) in bw[k..k + n].iter().zip(&us[k..k + n]) {
+                    bt += b;
+                    for a in 0..3 {
+                        v[a] += b * u[a];
+                    }
+                }
+                cell_b[row_cell + ci] = bt;
+                cell_v[row_cell + ci] = v;
+                k += n;
             }
             for &[x, _] in cover {
                 slot[x as usize] = 0;

@@ -161,8 +161,9 @@ impl Fluid {
     }
 
     /// Advance one time step: one fused stream + collide pass (AA pattern), with the
-    /// Noble-Torczynski collision in the cells listed in `psm` (whose `entry_momentum` is
-    /// overwritten with each entry's momentum transfer to the fluid). Deterministic for any
+    /// Noble-Torczynski collision in the cells listed in `psm` (whose `cell_moments` are
+    /// overwritten with each covered cell's moments, from which each entry's momentum transfer
+    /// to the fluid follows: `PartialSolid::entry_momentum`). Deterministic for any
     /// number of rayon threads.
     pub fn step(&mut self, params: &FluidParams, psm: &mut PartialSolid) {
         let odd = self.steps % 2 == 1;

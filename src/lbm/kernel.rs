@@ -847,10 +847,13 @@ pub(crate) fn step<E: Stored>(
     let [_, ny, nz] = geom.n;
     assert_eq!(data.len(), Q * geom.stride);
     let rows = ny * nz;
-    let n_entries = *psm.entry_start.last().unwrap_or(&0) as usize;
-    psm.entry_momentum.resize(n_entries, [0.0; 3]);
-    assert!(psm.entry_b.len() >= n_entries && psm.entry_us.len() >= n_entries);
-    assert_eq!(psm.entry_start.len(), psm.cells.len() + 1);
+    let ncov = psm.cells.len();
+    psm.cell_moments.resize(ncov, [0.0; 4]);
+    assert!(
+        psm.cell_b.len() == ncov && psm.cell_v.len() == ncov,
+        "PartialSolid cell sums missing (PartialSolid::sum_cells)"
+    );
+    assert_eq!(psm.entry_start.len(), ncov + 1);
     if let Some(&last) = psm.cells.last() {
         assert!(
             (last as usize) < geom.ncell,
@@ -863,7 +866,7 @@ pub(crate) fn step<E: Stored>(
     );
     let consts = Consts::<E::R>::new(params);
     let ptr = SyncPtr::new(data);
-    let mom_ptr = SyncPtr::new(&mut psm.entry_momentum);
+    let mom_ptr = SyncPtr::new(&mut psm.cell_moments);
     let psm_ref: &PartialSolid = psm;
     let n_blocks = rows.min(8 * rayon::current_num_threads()).max(1);
     let ctx = Ctx {
@@ -886,7 +889,7 @@ pub(crate) fn step<E: Stored>(
 /// Everything one block of rows needs.
 struct Ctx<'a, E: Stored> {
     ptr: SyncPtr<E>,
-    mom_ptr: SyncPtr<[f64; 3]>,
+    mom_ptr: SyncPtr<[f64; 4]>,
     geom: &'a Geom<'a>,
     slow_rows: &'a [bool],
     odd: bool,
@@ -1033,14 +1036,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
             let psm_first = cursor;
             while cursor < psm_ref.cells.len() && (psm_ref.cells[cursor] as usize) < cell0 + len {
                 let col = psm_ref.cells[cursor] as usize - cell0;
-                let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
-                for e in psm_ref.entries(cursor) {
-                    let (b, u) = (psm_ref.entry_b[e], psm_ref.entry_us[e]);
-                    bt += b;
-                    for a in 0..3 {
-                        v[a] += b * u[a];
-                    }
-                }
+                let (bt, v) = (psm_ref.cell_b[cursor], psm_ref.cell_v[cursor]);
                 pc.b[col] = <E::R as Real>::from_f64(bt);
                 for a in 0..3 {
                     pc.v[a][col] = <E::R as Real>::from_f64(v[a]);
@@ -1054,20 +1050,19 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
             // SAFETY: the locations are valid and this chunk's own (above); the kernels need
             // only the CPU features of the level `crate::simd::level` found.
             unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, CH) };
-            // ---- per-entry momentum B_e sum_i Omega_i^s c_i = B_e (-2 j + 2 rho u_e) ----
-            // (the first moment of the bounce-back solid collision of `psm_pair`).
+            // ---- per-cell moments (-2 j, rho), from which each entry's momentum
+            // B_e (-2 j + 2 rho u_e) of the bounce-back solid collision of `psm_pair` follows ----
             for kcell in psm_first..cursor {
                 let col = psm_ref.cells[kcell] as usize - cell0;
-                let jm = [0, 1, 2].map(|a| pc.jm[a][col].to_f64());
-                let rho = pc.rho[col].to_f64();
-                let e = psm_ref.entries(kcell);
-                // SAFETY: entry ranges of distinct cells are disjoint.
-                let mom =
-                    unsafe { std::slice::from_raw_parts_mut(mom_ptr.get().add(e.start), e.len()) };
-                for (m, ei) in mom.iter_mut().zip(e) {
-                    let (b, u) = (psm_ref.entry_b[ei], psm_ref.entry_us[ei]);
-                    *m = [0, 1, 2].map(|a| b * (jm[a] + rho * u[a]));
-                }
+                let m = [
+                    pc.jm[0][col].to_f64(),
+                    pc.jm[1][col].to_f64(),
+                    pc.jm[2][col].to_f64(),
+                    pc.rho[col].to_f64(),
+                ];
+                // SAFETY: each covered cell belongs to one chunk; `cell_moments` has one
+                // element per covered cell.
+                unsafe { *mom_ptr.get().add(kcell) = m };
                 // Leave the columns empty for the next chunk.
                 pc.b[col] = Default::default();
                 for a in 0..3 {
@@ -1178,10 +1173,11 @@ mod tests {
             psm.cells.push(c as u32);
             psm.entry_start.push(psm.entry_b.len() as u32);
         }
+        psm.sum_cells();
         let mut momenta = Vec::new();
         for _ in 0..9 {
             f.step(&p, &mut psm);
-            momenta.extend(psm.entry_momentum.iter().flatten().map(|v| v.to_bits()));
+            momenta.extend(psm.entry_momenta().flatten().map(|v| v.to_bits()));
         }
         let bits = match f.raw() {
             RawDistributions::F16(d) => d.iter().map(|v| v.to_bits() as u64).collect(),

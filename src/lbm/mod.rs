@@ -22,9 +22,10 @@
 //!   arithmetic runs in the storage precision (f32 for 16 bits, whose kernel works in storage
 //!   units and scales the weights instead of every population), the partially saturated cells included (they
 //!   go through the same vectorised chunk loop as the bulk, each entry's weight and solid
-//!   velocity reduced to B_tot and V = sum B u per cell; with f32 storage this is f32
-//!   arithmetic). The per-entry momentum transfer is the closed form B_e (rho u_e - j),
-//!   evaluated in f64 from the cell's j and rho.
+//!   velocity reduced to B_tot and V = sum B u per cell by the coupling's build; with f32
+//!   storage this is f32 arithmetic). The kernel writes each covered cell's j and rho; the
+//!   per-entry momentum transfer is the closed form B_e (rho u_e - j), evaluated in f64 from
+//!   them where it is used (`PartialSolid::entry_momentum`).
 //! - The solid collision of a partially saturated cell is not literally the paper's eq. 2.11
 //!   (f_{-i} - f_{-i}^eq(rho, u) + f_i^eq(rho, u_s) - f_i) but its odd part: the bounce-back
 //!   f_{-i} - f_i plus 3 w_i c_i . (j + rho u_s), which has the same mass and momentum
