@@ -415,10 +415,11 @@ pub const BYTES_PER_CONTACT: u64 = 48;
 pub const CONTACTS_PER_PARTICLE: u64 = 12;
 /// Verlet neighbour list entries per particle (u32 each).
 pub const NEIGHBOURS_PER_PARTICLE: u64 = 24;
-/// Bytes per covered-cell entry of the coupling (`lbm::PartialSolid`): cell, entry start and
-/// particle (u32 each), B (f64), u_s and the momentum exchange (3 f64 each), and the build's
-/// solid fraction.
-pub const BYTES_PER_COVERED_ENTRY: u64 = 3 * 4 + 8 + 2 * 24 + 4;
+/// Bytes per covered-cell entry of the coupling (`lbm::PartialSolid`), counting one covered
+/// cell per entry (a bound: a cell holds at least one entry): per entry the particle (u32), B
+/// (f64), u_s (3 f64) and the build's solid fraction (f64); per cell its index and entry start
+/// (u32 each), B_n and V (4 f64) and the step's moments (4 f64).
+pub const BYTES_PER_COVERED_ENTRY: u64 = (4 + 8 + 24 + 8) + (2 * 4 + 32 + 32);
 /// Working buffers of the runner, the outputs and the thread pools, beyond the state.
 pub const BUFFER_BYTES: u64 = 64 << 20;
 
