@@ -8,7 +8,11 @@
 //! final runout, runout at 0.2 s, time to 95 % of the runout, mean excess pore pressure before
 //! and after 0.4 s (the summary's definitions, output/summary.rs), and the wall time per
 //! simulated second. Results go to collapse.csv, collapse.md and runout.png / pore_pressure.png
-//! (every variant on one figure).
+//! (every variant on one figure). Variants that differ only in resolution are extrapolated to
+//! zero cell size (Richardson, bench/convergence.rs): convergence.md gives each group's final
+//! runout distance per resolution, the observed (or, from two resolutions, assumed) order, the
+//! extrapolated value and the resolution within 5 % of it; accuracy_cost.png plots each run's
+//! error against that value over its wall time, log-log.
 //!
 //! The parents are run first, outside the timing. A parent with a fluid (the immersion before
 //! release) gets a variant of its own at the variant's resolution and lubrication, since a fork
@@ -21,8 +25,9 @@
 //! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
 //! across such restarts.
 
+use crate::bench::convergence::{richardson, Extrapolation, NoExtrapolation};
 use crate::bench::BenchError;
-use crate::output::plot::{plot_pore_pressure, plot_runout, Curve};
+use crate::output::plot::{plot_pore_pressure, plot_runout, plot_xy, Curve, XyPlot};
 use crate::output::series::read_series;
 use crate::output::summary::{summarize, CollapseSeries};
 use crate::run::runner::{run_job, Outcome, RunContext, RunError};
@@ -600,6 +605,129 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     m
 }
 
+/// Relative accuracy the convergence table asks of a resolution: within 5 % of the
+/// extrapolated runout distance.
+pub const CONVERGED_WITHIN: f64 = 0.05;
+
+/// Finished variants that differ only in resolution, coarsest first.
+struct ResolutionGroup<'a> {
+    label: String,
+    rows: Vec<&'a CollapseResult>,
+}
+
+fn resolution_groups(results: &[CollapseResult]) -> Vec<ResolutionGroup<'_>> {
+    let mut groups: Vec<ResolutionGroup<'_>> = Vec::new();
+    for r in results.iter().filter(|r| r.status == "finished") {
+        let label = format!(
+            "{}, {} sub-steps, lubrication {}, seed {}",
+            r.job, r.substeps, r.lubrication, r.seed
+        );
+        match groups.iter_mut().find(|g| g.label == label) {
+            Some(g) => g.rows.push(r),
+            None => groups.push(ResolutionGroup {
+                label,
+                rows: vec![r],
+            }),
+        }
+    }
+    for g in &mut groups {
+        g.rows
+            .sort_by(|a, b| a.cells_per_diameter.total_cmp(&b.cells_per_diameter));
+    }
+    groups
+}
+
+/// The final runout distance (L - L_i) / L_i of each row against cell size in diameters.
+fn runout_points(rows: &[&CollapseResult]) -> Vec<(f64, f64)> {
+    rows.iter()
+        .map(|r| (1.0 / r.cells_per_diameter, r.final_runout - 1.0))
+        .collect()
+}
+
+/// The extrapolation of a group: observed from three resolutions, else first order assumed
+/// (the immersed boundary's order for a moving, staircased surface), with the second-order
+/// alternative reported beside it.
+fn group_extrapolation(rows: &[&CollapseResult]) -> Result<Extrapolation, NoExtrapolation> {
+    richardson(&runout_points(rows), 1.0)
+}
+
+/// The convergence table: per group of resolutions, the runout distances, the order, the
+/// extrapolated value and the resolution within [`CONVERGED_WITHIN`] of it.
+pub fn convergence_markdown(results: &[CollapseResult]) -> String {
+    let mut m = String::new();
+    let groups = resolution_groups(results);
+    let _ = writeln!(
+        m,
+        "| variants | cells/d: final runout distance | order | extrapolated | cells/d within {:.0} % | error of the finest |",
+        100.0 * CONVERGED_WITHIN
+    );
+    let _ = writeln!(m, "|---|---|---|---|---|---|");
+    for g in groups.iter().filter(|g| g.rows.len() >= 2) {
+        let values = g
+            .rows
+            .iter()
+            .map(|r| format!("{}: {:.3}", r.cells_per_diameter, r.final_runout - 1.0))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let pts = runout_points(&g.rows);
+        let fits: Vec<Result<Extrapolation, NoExtrapolation>> = match group_extrapolation(&g.rows) {
+            Ok(e) if !e.observed => vec![Ok(e), richardson(&pts, 2.0)],
+            other => vec![other],
+        };
+        for fit in fits {
+            match fit {
+                Ok(e) => {
+                    let finest = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+                    let _ = writeln!(
+                        m,
+                        "| {} | {values} | {:.2} ({}) | {:.3} | {:.1} | {:+.1} % |",
+                        g.label,
+                        e.order,
+                        if e.observed { "observed" } else { "assumed" },
+                        e.limit,
+                        1.0 / e.cell_size_within(CONVERGED_WITHIN),
+                        100.0 * e.error_at(finest) / e.limit
+                    );
+                }
+                Err(why) => {
+                    let _ = writeln!(m, "| {} | {values} | {why} | | | |", g.label);
+                }
+            }
+        }
+    }
+    let _ = writeln!(
+        m,
+        "\nRunout distance (L - L_i) / L_i; f(h) = f_0 + C h^p in the cell size h = d / (cells/d). \
+         From two resolutions the order is assumed (1 and 2); from three or more it is observed \
+         from the three finest. Paper (20 cells/d): 1.19 (dense), 1.45 (loose)."
+    );
+    m
+}
+
+/// The accuracy-cost curves: per group, each finished run's wall time and the relative error
+/// of its runout distance against the group's extrapolation.
+fn accuracy_cost_curves(results: &[CollapseResult]) -> Vec<(String, Vec<f64>, Vec<f64>)> {
+    let mut curves = Vec::new();
+    for g in resolution_groups(results) {
+        let Ok(e) = group_extrapolation(&g.rows) else {
+            continue;
+        };
+        let wall = g.rows.iter().map(|r| r.wall_s).collect();
+        let err = g
+            .rows
+            .iter()
+            .map(|r| ((r.final_runout - 1.0 - e.limit) / e.limit).abs())
+            .collect();
+        let how = if e.observed {
+            format!("p = {:.2}", e.order)
+        } else {
+            "p = 1 assumed".to_string()
+        };
+        curves.push((format!("{} ({how})", g.label), wall, err));
+    }
+    curves
+}
+
 fn wall_file(runs_dir: &Path, name: &str) -> PathBuf {
     runs_dir.join(name).join("bench-wall-s")
 }
@@ -757,6 +885,12 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     }
     write_results(out, &results)?;
     print!("{}", markdown(&results));
+    if resolution_groups(&results)
+        .iter()
+        .any(|g| g.rows.len() >= 2)
+    {
+        print!("\n{}", convergence_markdown(&results));
+    }
     Ok(())
 }
 
@@ -770,6 +904,28 @@ fn write_results(out: &Path, results: &[CollapseResult]) -> Result<(), BenchErro
     let w = |name: &str, body: &str| crate::output::write_atomic(&out.join(name), body.as_bytes());
     w("collapse.csv", &csv)?;
     w("collapse.md", &markdown(results))?;
+    w("convergence.md", &convergence_markdown(results))?;
+    let cost = accuracy_cost_curves(results);
+    if !cost.is_empty() {
+        let curves: Vec<Curve<'_>> = cost
+            .iter()
+            .map(|(label, x, y)| Curve { label, x, y })
+            .collect();
+        plot_xy(
+            &out.join("accuracy_cost.png"),
+            &XyPlot {
+                title: "Collapse: runout error against its extrapolation, over wall time",
+                x_label: "wall time (s)",
+                y_label: "|runout distance - extrapolated| / extrapolated",
+                log_x: true,
+                log_y: true,
+                markers: true,
+                lines: true,
+                ..XyPlot::default()
+            },
+            &curves,
+        )?;
+    }
     let labels: Vec<String> = results
         .iter()
         .map(|r| {
@@ -846,5 +1002,68 @@ mod tests {
         let y = [1.0, 2.0, 4.0];
         assert!((interpolate(&x, &y, 0.2) - 3.0).abs() < 1e-12);
         assert!(interpolate(&x, &y, 0.5).is_nan());
+    }
+
+    fn synthetic(job: &str, cpd: f64, distance: f64, wall_s: f64) -> CollapseResult {
+        CollapseResult {
+            name: format!("{job}-c{cpd}"),
+            job: job.into(),
+            cells_per_diameter: cpd,
+            substeps: "job".into(),
+            lubrication: "job".into(),
+            seed: "job".into(),
+            final_runout: 1.0 + distance,
+            runout_0p2: 1.2,
+            t95_s: Some(0.8),
+            pressure_early_pa: Some(-20.0),
+            pressure_late_pa: Some(-2.0),
+            end_s: 1.904,
+            steps: 1000.0,
+            wall_s,
+            status: "finished".into(),
+            time: vec![0.0, 1.904],
+            runout: vec![1.0, 1.0 + distance],
+            pressure: Some(vec![0.0, -2.0]),
+        }
+    }
+
+    #[test]
+    fn resolutions_of_one_variant_are_extrapolated_and_plotted() {
+        // f = 1.19 + 2 h^1.5 at 3, 4 and 5 cells per diameter; a second group at two
+        // resolutions, and an unfinished run that must not count.
+        let f = |cpd: f64| 1.19 + 2.0 * (1.0 / cpd).powf(1.5);
+        let mut results = vec![
+            synthetic("dense", 3.0, f(3.0), 700.0),
+            synthetic("dense", 4.0, f(4.0), 3500.0),
+            synthetic("dense", 5.0, f(5.0), 9000.0),
+            synthetic("loose", 3.0, 1.562, 700.0),
+            synthetic("loose", 4.0, 1.521, 3500.0),
+        ];
+        let mut stopped = synthetic("loose", 5.0, 0.1, 10.0);
+        stopped.status = "stopped".into();
+        results.push(stopped);
+        let md = convergence_markdown(&results);
+        let dense = md.lines().find(|l| l.starts_with("| dense")).unwrap();
+        assert!(dense.contains("1.50 (observed)"), "{dense}");
+        assert!(dense.contains("| 1.190 |"), "{dense}");
+        // 2 h^1.5 = 0.05 * 1.19 at h = 0.0960: 10.4 cells per diameter.
+        assert!(dense.contains("| 10.4 |"), "{dense}");
+        let loose: Vec<&str> = md.lines().filter(|l| l.starts_with("| loose")).collect();
+        assert_eq!(loose.len(), 2, "{md}");
+        assert!(loose[0].contains("1.00 (assumed)") && loose[1].contains("2.00 (assumed)"));
+        assert!(
+            !loose[0].contains("5: "),
+            "the stopped run is left out: {md}"
+        );
+        let curves = accuracy_cost_curves(&results);
+        assert_eq!(curves.len(), 2);
+        let (_, wall, err) = &curves[0];
+        assert_eq!(wall, &vec![700.0, 3500.0, 9000.0]);
+        assert!((err[2] - 2.0 * 0.2f64.powf(1.5) / 1.19).abs() < 1e-9);
+        let dir = tempfile::tempdir().unwrap();
+        write_results(dir.path(), &results).unwrap();
+        for f in ["collapse.csv", "convergence.md", "accuracy_cost.png"] {
+            assert!(dir.path().join(f).is_file(), "{f}");
+        }
     }
 }

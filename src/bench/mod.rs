@@ -5,6 +5,7 @@
 pub mod accuracy;
 pub mod checkpoint;
 pub mod collapse;
+pub mod convergence;
 pub mod coupled;
 pub mod coupling;
 pub mod dem;
