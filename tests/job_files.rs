@@ -10,7 +10,7 @@ use lbdem::job::spec::JobSpec;
 fn job_files() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("jobs");
     let mut out = Vec::new();
-    for sub in ["paper", "quick", "validation"] {
+    for sub in ["paper", "quick", "quick-stiff", "validation"] {
         let mut v: Vec<PathBuf> = std::fs::read_dir(root.join(sub))
             .unwrap()
             .map(|e| e.unwrap().path())
