@@ -169,6 +169,18 @@ pub struct CollapseResult {
     pub final_runout: f64,
     /// Runout at t = 0.2 s (interpolated), the acceptance's comparison time.
     pub runout_0p2: f64,
+    /// Runout at t = 0.08 s, the paper's first snapshot.
+    pub runout_0p08: f64,
+    /// Final runout distance by the 99th-percentile front and by the gap rule.
+    pub distance_p99: Option<f64>,
+    /// See `distance_p99`.
+    pub distance_gap: Option<f64>,
+    /// Smallest and largest excess pore pressure (Pa).
+    pub pressure_range_pa: Option<(f64, f64)>,
+    /// Share of grains moved <= d at the paper's snapshot times (the Fig. 2 black class).
+    pub immobile_share_at_s: Vec<(f64, f64)>,
+    /// Lattice cells of the variant (0 for a dry one).
+    pub cells: f64,
     /// Time to 95 % of the runout distance (s).
     pub t95_s: Option<f64>,
     /// Mean excess pore pressure over 0-0.4 s (Pa).
@@ -471,6 +483,12 @@ fn read_result(
         seed: chain.seed.map_or_else(|| "job".into(), |s| s.to_string()),
         final_runout: f64::NAN,
         runout_0p2: f64::NAN,
+        runout_0p08: f64::NAN,
+        distance_p99: None,
+        distance_gap: None,
+        pressure_range_pa: None,
+        immobile_share_at_s: Vec::new(),
+        cells: 0.0,
         t95_s: None,
         pressure_early_pa: None,
         pressure_late_pa: None,
@@ -493,6 +511,11 @@ fn read_result(
         .first()
         .and_then(|c| series.column(c));
     let front = series.column("front_x");
+    let other_fronts: Vec<(String, Vec<f64>)> = ["front_p99_x", "front_gap_x"]
+        .iter()
+        .filter_map(|c| series.column(c).map(|v| (c.to_string(), v)))
+        .collect();
+    let immobile = series.column("immobile_share");
     let s = summarize(
         &CollapseSeries {
             time_s: &time,
@@ -500,8 +523,8 @@ fn read_result(
             front_x_m: front.as_deref(),
             pore_pressure_pa: pressure.as_deref(),
             runout_length_m: 0.025,
-            other_fronts_m: &[],
-            immobile_share: None,
+            other_fronts_m: &other_fronts,
+            immobile_share: immobile.as_deref(),
             face_angle_deg: None,
         },
         None,
@@ -509,6 +532,17 @@ fn read_result(
     );
     r.final_runout = s.final_runout;
     r.runout_0p2 = interpolate(&time, &runout, 0.2);
+    r.runout_0p08 = interpolate(&time, &runout, 0.08);
+    let by_front = |name: &str| {
+        s.runout_distance_by_front
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+    };
+    r.distance_p99 = by_front("front_p99_x");
+    r.distance_gap = by_front("front_gap_x");
+    r.pressure_range_pa = s.pressure_range_pa;
+    r.immobile_share_at_s = s.immobile_share_at_s.clone();
     r.t95_s = s.t95_s;
     r.pressure_early_pa = s.mean_pressure_early_pa;
     r.pressure_late_pa = s.mean_pressure_late_pa;
@@ -541,11 +575,11 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 }
 
 /// CSV header of collapse.csv.
-pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication,seed";
+pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication,seed,runout_at_0.08s,final_distance_p99,final_distance_gap,pressure_min_pa,pressure_max_pa,immobile_share_at_snapshots,cells";
 
 fn csv_row(r: &CollapseResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.name,
         r.job,
         r.cells_per_diameter,
@@ -561,8 +595,23 @@ fn csv_row(r: &CollapseResult) -> String {
         r.wall_s,
         r.wall_s / r.end_s,
         r.lubrication,
-        r.seed
+        r.seed,
+        r.runout_0p08,
+        opt(r.distance_p99, 6),
+        opt(r.distance_gap, 6),
+        opt(r.pressure_range_pa.map(|p| p.0), 6),
+        opt(r.pressure_range_pa.map(|p| p.1), 6),
+        shares(&r.immobile_share_at_s, " "),
+        r.cells
     )
+}
+
+/// The shares at the snapshot times, `sep`-separated (empty without them).
+fn shares(v: &[(f64, f64)], sep: &str) -> String {
+    v.iter()
+        .map(|(_, x)| format!("{x:.2}"))
+        .collect::<Vec<_>>()
+        .join(sep)
 }
 
 /// The Markdown table of the study.
@@ -570,16 +619,16 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     let mut m = String::new();
     let _ = writeln!(
         m,
-        "| job | cells/d | DEM sub-steps | lubrication | seed | status | end (s) | final runout | runout at 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | wall (s) | wall per simulated s |"
+        "| job | cells/d | DEM sub-steps | lubrication | seed | status | end (s) | final runout | final distance: p99 / gap rule | runout at 0.08 / 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | p extremes (Pa) | moved <= d at 0.08 / 0.224 / 0.384 / 0.624 / 1.904 s | cells x steps | wall (s) | wall per simulated s |"
     );
     let _ = writeln!(
         m,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for r in results {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.0} | {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} / {} | {:.3} / {:.3} | {} | {} | {} | {} | {} | {:.3e} | {:.0} | {:.0} |",
             r.job,
             r.cells_per_diameter,
             r.substeps,
@@ -588,17 +637,24 @@ pub fn markdown(results: &[CollapseResult]) -> String {
             r.status,
             r.end_s,
             r.final_runout,
+            opt(r.distance_p99, 3),
+            opt(r.distance_gap, 3),
+            r.runout_0p08,
             r.runout_0p2,
             opt(r.t95_s, 3),
             opt(r.pressure_early_pa, 2),
             opt(r.pressure_late_pa, 2),
+            r.pressure_range_pa
+                .map_or_else(String::new, |(a, b)| format!("{a:.1} / {b:.1}")),
+            shares(&r.immobile_share_at_s, " / "),
+            r.cells * r.steps,
             r.wall_s,
             r.wall_s / r.end_s
         );
     }
     let _ = writeln!(
         m,
-        "\nRunouts are L/L_i. Paper (20 cells/d, 100 sub-steps): final runout distance (L - L_i)/L_i \
+        "\nRunouts are L/L_i; the final distances by the other fronts are (x_front - x_front(0)) / L_i. Paper (20 cells/d, 100 sub-steps): final runout distance (L - L_i)/L_i \
          1.45 (loose), 1.19 (dense), i.e. L/L_i 2.45 and 2.19; late pore pressure positive \
          (loose), negative (dense)."
     );
@@ -712,12 +768,16 @@ fn accuracy_cost_curves(results: &[CollapseResult]) -> Vec<(String, Vec<f64>, Ve
         let Ok(e) = group_extrapolation(&g.rows) else {
             continue;
         };
-        let wall = g.rows.iter().map(|r| r.wall_s).collect();
-        let err = g
+        // A log-log plot: runs on the extrapolated value (error 0) have no point on it.
+        let (wall, err): (Vec<f64>, Vec<f64>) = g
             .rows
             .iter()
-            .map(|r| ((r.final_runout - 1.0 - e.limit) / e.limit).abs())
-            .collect();
+            .map(|r| (r.wall_s, ((r.final_runout - 1.0 - e.limit) / e.limit).abs()))
+            .filter(|&(w, x)| w > 0.0 && x > 0.0 && x.is_finite())
+            .unzip();
+        if wall.is_empty() {
+            continue;
+        }
         let how = if e.observed {
             format!("p = {:.2}", e.order)
         } else {
@@ -856,7 +916,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             Err(e @ RunError::Unstable { .. }) => format!("unstable: {e}"),
             Err(e) => format!("failed: {e}"),
         };
-        let r = read_result(
+        let mut r = read_result(
             &runs_dir,
             name,
             base,
@@ -866,6 +926,11 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             wall,
             one_line(&status),
         );
+        r.cells = loaded
+            .to_scene()
+            .ok()
+            .and_then(|sc| sc.fluid.map(|f| f.grid.iter().product::<usize>() as f64))
+            .unwrap_or(0.0);
         println!(
             "{name}: {} at t = {:.3} s, final runout {:.3}, at 0.2 s {:.3}, pore pressure {} / {} Pa, {:.0} s wall",
             r.status,
@@ -1014,6 +1079,12 @@ mod tests {
             seed: "job".into(),
             final_runout: 1.0 + distance,
             runout_0p2: 1.2,
+            runout_0p08: 1.05,
+            distance_p99: Some(distance - 0.1),
+            distance_gap: Some(distance + 0.05),
+            pressure_range_pa: Some((-30.0, 1.0)),
+            immobile_share_at_s: vec![(0.08, 0.8), (0.224, 0.6)],
+            cells: 4.5e5,
             t95_s: Some(0.8),
             pressure_early_pa: Some(-20.0),
             pressure_late_pa: Some(-2.0),
