@@ -167,6 +167,9 @@ pub struct CollapseResult {
     pub seed: String,
     /// Final runout L/L_i.
     pub final_runout: f64,
+    /// Final runout distance (x_front - x_front(0)) / L_i, the summary's (and the paper's
+    /// Fig. 3a) quantity.
+    pub final_distance: f64,
     /// Runout at t = 0.2 s (interpolated), the acceptance's comparison time.
     pub runout_0p2: f64,
     /// Runout at t = 0.08 s, the paper's first snapshot.
@@ -482,6 +485,7 @@ fn read_result(
         lubrication: chain.lub.tag(),
         seed: chain.seed.map_or_else(|| "job".into(), |s| s.to_string()),
         final_runout: f64::NAN,
+        final_distance: f64::NAN,
         runout_0p2: f64::NAN,
         runout_0p08: f64::NAN,
         distance_p99: None,
@@ -531,6 +535,7 @@ fn read_result(
         0.4,
     );
     r.final_runout = s.final_runout;
+    r.final_distance = s.final_runout_distance;
     r.runout_0p2 = interpolate(&time, &runout, 0.2);
     r.runout_0p08 = interpolate(&time, &runout, 0.08);
     let by_front = |name: &str| {
@@ -575,11 +580,11 @@ fn opt(v: Option<f64>, prec: usize) -> String {
 }
 
 /// CSV header of collapse.csv.
-pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication,seed,runout_at_0.08s,final_distance_p99,final_distance_gap,pressure_min_pa,pressure_max_pa,immobile_share_at_snapshots,cells";
+pub const COLLAPSE_CSV_HEADER: &str = "name,job,cells_per_diameter,dem_substeps,status,end_s,steps,final_runout,runout_at_0.2s,t95_s,mean_pressure_0_0.4s_pa,mean_pressure_0.4s_end_pa,wall_s,wall_per_simulated_s,lubrication,seed,runout_at_0.08s,final_distance_p99,final_distance_gap,pressure_min_pa,pressure_max_pa,immobile_share_at_snapshots,cells,final_distance";
 
 fn csv_row(r: &CollapseResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.name,
         r.job,
         r.cells_per_diameter,
@@ -602,7 +607,8 @@ fn csv_row(r: &CollapseResult) -> String {
         opt(r.pressure_range_pa.map(|p| p.0), 6),
         opt(r.pressure_range_pa.map(|p| p.1), 6),
         shares(&r.immobile_share_at_s, " "),
-        r.cells
+        r.cells,
+        r.final_distance
     )
 }
 
@@ -619,7 +625,7 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     let mut m = String::new();
     let _ = writeln!(
         m,
-        "| job | cells/d | DEM sub-steps | lubrication | seed | status | end (s) | final runout | final distance: p99 / gap rule | runout at 0.08 / 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | p extremes (Pa) | moved <= d at 0.08 / 0.224 / 0.384 / 0.624 / 1.904 s | cells x steps | wall (s) | wall per simulated s |"
+        "| job | cells/d | DEM sub-steps | lubrication | seed | status | end (s) | final runout | final distance: thickness front / p99 / gap rule | runout at 0.08 / 0.2 s | t95 (s) | p 0-0.4 s (Pa) | p 0.4 s-end (Pa) | p extremes (Pa) | moved <= d at 0.08 / 0.224 / 0.384 / 0.624 / 1.904 s | cells x steps | wall (s) | wall per simulated s |"
     );
     let _ = writeln!(
         m,
@@ -628,7 +634,7 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     for r in results {
         let _ = writeln!(
             m,
-            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {} / {} | {:.3} / {:.3} | {} | {} | {} | {} | {} | {:.3e} | {:.0} | {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} / {} / {} | {:.3} / {:.3} | {} | {} | {} | {} | {} | {:.3e} | {:.0} | {:.0} |",
             r.job,
             r.cells_per_diameter,
             r.substeps,
@@ -637,6 +643,7 @@ pub fn markdown(results: &[CollapseResult]) -> String {
             r.status,
             r.end_s,
             r.final_runout,
+            r.final_distance,
             opt(r.distance_p99, 3),
             opt(r.distance_gap, 3),
             r.runout_0p08,
@@ -654,7 +661,7 @@ pub fn markdown(results: &[CollapseResult]) -> String {
     }
     let _ = writeln!(
         m,
-        "\nRunouts are L/L_i; the final distances by the other fronts are (x_front - x_front(0)) / L_i. Paper (20 cells/d, 100 sub-steps): final runout distance (L - L_i)/L_i \
+        "\nRunouts are L/L_i; final distances are (x_front - x_front(0)) / L_i, by the thickness front and the other two. Paper (20 cells/d, 100 sub-steps): final runout distance (L - L_i)/L_i \
          1.45 (loose), 1.19 (dense), i.e. L/L_i 2.45 and 2.19; late pore pressure positive \
          (loose), negative (dense)."
     );
@@ -693,10 +700,10 @@ fn resolution_groups(results: &[CollapseResult]) -> Vec<ResolutionGroup<'_>> {
     groups
 }
 
-/// The final runout distance (L - L_i) / L_i of each row against cell size in diameters.
+/// The final runout distance of each row against cell size in diameters.
 fn runout_points(rows: &[&CollapseResult]) -> Vec<(f64, f64)> {
     rows.iter()
-        .map(|r| (1.0 / r.cells_per_diameter, r.final_runout - 1.0))
+        .map(|r| (1.0 / r.cells_per_diameter, r.final_distance))
         .collect()
 }
 
@@ -722,7 +729,7 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
         let values = g
             .rows
             .iter()
-            .map(|r| format!("{}: {:.3}", r.cells_per_diameter, r.final_runout - 1.0))
+            .map(|r| format!("{}: {:.3}", r.cells_per_diameter, r.final_distance))
             .collect::<Vec<_>>()
             .join(", ");
         let pts = runout_points(&g.rows);
@@ -753,7 +760,7 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
     }
     let _ = writeln!(
         m,
-        "\nRunout distance (L - L_i) / L_i; f(h) = f_0 + C h^p in the cell size h = d / (cells/d). \
+        "\nRunout distance (x_front - x_front(0)) / L_i, as the run summaries; f(h) = f_0 + C h^p in the cell size h = d / (cells/d). \
          From two resolutions the order is assumed (1 and 2); from three or more it is observed \
          from the three finest. Paper (20 cells/d): 1.19 (dense), 1.45 (loose)."
     );
@@ -772,7 +779,7 @@ fn accuracy_cost_curves(results: &[CollapseResult]) -> Vec<(String, Vec<f64>, Ve
         let (wall, err): (Vec<f64>, Vec<f64>) = g
             .rows
             .iter()
-            .map(|r| (r.wall_s, ((r.final_runout - 1.0 - e.limit) / e.limit).abs()))
+            .map(|r| (r.wall_s, ((r.final_distance - e.limit) / e.limit).abs()))
             .filter(|&(w, x)| w > 0.0 && x > 0.0 && x.is_finite())
             .unzip();
         if wall.is_empty() {
@@ -1078,6 +1085,7 @@ mod tests {
             lubrication: "job".into(),
             seed: "job".into(),
             final_runout: 1.0 + distance,
+            final_distance: distance,
             runout_0p2: 1.2,
             runout_0p08: 1.05,
             distance_p99: Some(distance - 0.1),
