@@ -3,6 +3,7 @@
 
 mod common;
 use common::*;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn child_job() -> String {
@@ -153,31 +154,26 @@ fn variants_share_the_parent_and_are_tabulated() {
     }
 }
 
-#[test]
-fn a_variant_at_another_resolution_gets_its_fluid_parent_at_that_resolution() {
-    // dry deposition -> immersion (a fluid, so a lattice) -> collapse: a fork keeps its parent's
-    // lattice, so each resolution needs its own immersion; the dry parent is shared.
-    let dir = tempfile::tempdir().unwrap();
-    write(
-        dir.path(),
-        "parent.toml",
-        &dry_job("parent", 0.01, 0.01, 40),
-    );
+/// A dry deposition, an immersion forked from it and a collapse forked from that, studied with
+/// `args` over 4 ms; the study's folder (inside `dir`) once its two variants have finished.
+fn chain_study(dir: &Path, args: &[&str]) -> PathBuf {
+    write(dir, "parent.toml", &dry_job("parent", 0.01, 0.01, 40));
     let soak = child_job()
         .replace("tiny-collapse", "tiny-soak")
         .replace("end = 0.5", "end = 0.004");
-    write(dir.path(), "soak.toml", &soak);
+    write(dir, "soak.toml", &soak);
     let child = write(
-        dir.path(),
+        dir,
         "child.toml",
         &child_job().replace("parent.toml", "soak.toml"),
     );
-    let out = dir.path().join("study");
+    let out = dir.join("study");
     let o = Command::new(bin())
         .arg("bench")
         .arg("collapse")
         .arg(&child)
-        .args(["--cells-per-diameter", "2,4", "--end", "0.004", "--out"])
+        .args(args)
+        .args(["--end", "0.004", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -185,6 +181,15 @@ fn a_variant_at_another_resolution_gets_its_fluid_parent_at_that_resolution() {
     let rows = csv_rows(&out.join("collapse.csv"));
     assert_eq!(rows.len(), 2, "{rows:?}");
     assert!(rows.iter().all(|r| r[4] == "finished"), "{rows:?}");
+    out
+}
+
+#[test]
+fn a_variant_at_another_resolution_gets_its_fluid_parent_at_that_resolution() {
+    // dry deposition -> immersion (a fluid, so a lattice) -> collapse: a fork keeps its parent's
+    // lattice, so each resolution needs its own immersion; the dry parent is shared.
+    let dir = tempfile::tempdir().unwrap();
+    let out = chain_study(dir.path(), &["--cells-per-diameter", "2,4"]);
     let runs = out.join("runs");
     for c in ["2", "4"] {
         let soak_job = out.join("jobs").join(format!("tiny-soak-c{c}.toml"));
@@ -220,33 +225,8 @@ fn seeds_vary_the_deposition_and_every_job_below_it() {
     // dry deposition (seed 7) -> immersion -> collapse, at two other seeds: each seed gets its
     // own deposition, immersion and collapse; the job's own chain is not run.
     let dir = tempfile::tempdir().unwrap();
-    write(
-        dir.path(),
-        "parent.toml",
-        &dry_job("parent", 0.01, 0.01, 40),
-    );
-    let soak = child_job()
-        .replace("tiny-collapse", "tiny-soak")
-        .replace("end = 0.5", "end = 0.004");
-    write(dir.path(), "soak.toml", &soak);
-    let child = write(
-        dir.path(),
-        "child.toml",
-        &child_job().replace("parent.toml", "soak.toml"),
-    );
-    let out = dir.path().join("study");
-    let o = Command::new(bin())
-        .arg("bench")
-        .arg("collapse")
-        .arg(&child)
-        .args(["--seeds", "3,4", "--end", "0.004", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert_eq!(code(&o), 0, "{}", text(&o));
+    let out = chain_study(dir.path(), &["--seeds", "3,4"]);
     let rows = csv_rows(&out.join("collapse.csv"));
-    assert_eq!(rows.len(), 2, "{rows:?}");
-    assert!(rows.iter().all(|r| r[4] == "finished"), "{rows:?}");
     assert_eq!(
         rows.iter().map(|r| r[15].as_str()).collect::<Vec<_>>(),
         ["3", "4"]
