@@ -743,12 +743,16 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
                     let finest = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
                     let _ = writeln!(
                         m,
-                        "| {} | {values} | {:.2} ({}) | {:.3} | {:.1} | {:+.1} % |",
+                        "| {} | {values} | {:.2} ({}) | {:.3} | {} | {:+.1} % |",
                         g.label,
                         e.order,
                         if e.observed { "observed" } else { "assumed" },
                         e.limit,
-                        1.0 / e.cell_size_within(CONVERGED_WITHIN),
+                        match e.cell_size_within(CONVERGED_WITHIN) {
+                            h if h.is_finite() => format!("{:.1}", 1.0 / h),
+                            // No error left in the model: every resolution is within it.
+                            _ => "any".to_string(),
+                        },
                         100.0 * e.error_at(finest) / e.limit
                     );
                 }
@@ -1134,6 +1138,12 @@ mod tests {
             !loose[0].contains("5: "),
             "the stopped run is left out: {md}"
         );
+        let flat = [
+            synthetic("flat", 3.0, 1.2, 700.0),
+            synthetic("flat", 4.0, 1.2, 3500.0),
+        ];
+        let flat_md = convergence_markdown(&flat);
+        assert!(flat_md.contains("| 1.200 | any |"), "{flat_md}");
         let curves = accuracy_cost_curves(&results);
         assert_eq!(curves.len(), 2);
         let (_, wall, err) = &curves[0];
