@@ -708,8 +708,8 @@ fn runout_points(rows: &[&CollapseResult]) -> Vec<(f64, f64)> {
 }
 
 /// The extrapolation of a group: observed from three resolutions, else first order assumed
-/// (the immersed boundary's order for a moving, staircased surface), with the second-order
-/// alternative reported beside it.
+/// (the immersed boundary's order for a moving, staircased surface; the table adds the
+/// second-order alternative).
 fn group_extrapolation(rows: &[&CollapseResult]) -> Result<Extrapolation, NoExtrapolation> {
     richardson(&runout_points(rows), 1.0)
 }
@@ -876,10 +876,16 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
                     match write_variant(job, &jobs_dir, &chain, sub, args.end) {
                         Ok((path, name, base, cpd_used)) => {
                             // to_scene resolves the parent's domain: a resolution that does not
-                            // divide the tank is caught here.
-                            match crate::job::load_job(&path).and_then(|l| l.to_scene().map(|_| l))
-                            {
-                                Ok(loaded) => variants.push((
+                            // divide the tank is caught here. Its grid gives the variant's cells.
+                            match crate::job::load_job(&path).and_then(|l| {
+                                l.to_scene().map(|sc| {
+                                    let cells = sc
+                                        .fluid
+                                        .map_or(0.0, |f| f.grid.iter().product::<usize>() as f64);
+                                    (l, cells)
+                                })
+                            }) {
+                                Ok((loaded, cells)) => variants.push((
                                     path,
                                     name,
                                     base,
@@ -887,6 +893,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
                                     sub.clone(),
                                     chain,
                                     loaded,
+                                    cells,
                                 )),
                                 Err(e) => problems.push(e.to_string()),
                             }
@@ -901,7 +908,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
         return Err(BenchError::Invalid(problems));
     }
     let mut results = Vec::new();
-    for (path, name, base, cpd_used, sub, chain, loaded) in &variants {
+    for (path, name, base, cpd_used, sub, chain, loaded, cells) in &variants {
         // The parents first, outside the timing (each runs once for all the variants that
         // share it, or was run by an earlier study).
         ensure_parents(loaded, &ctx, &runs_dir)?;
@@ -937,11 +944,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             wall,
             one_line(&status),
         );
-        r.cells = loaded
-            .to_scene()
-            .ok()
-            .and_then(|sc| sc.fluid.map(|f| f.grid.iter().product::<usize>() as f64))
-            .unwrap_or(0.0);
+        r.cells = *cells;
         println!(
             "{name}: {} at t = {:.3} s, final runout {:.3}, at 0.2 s {:.3}, pore pressure {} / {} Pa, {:.0} s wall",
             r.status,
