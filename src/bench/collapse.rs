@@ -428,6 +428,8 @@ fn fork_from_variant(
         let abs = dir.join(from);
         let abs = abs.canonicalize().unwrap_or(abs);
         let parent = parent_variant(&abs, jobs_dir, chain)?;
+        // A relative `jobs_dir` would otherwise be read relative to the variant's own folder.
+        let parent = parent.canonicalize().unwrap_or(parent);
         start.insert(
             "from".into(),
             toml::Value::String(parent.display().to_string()),
@@ -1063,6 +1065,27 @@ mod tests {
         assert_eq!(SubstepsChoice::parse(" 20 "), Ok(SubstepsChoice::Fixed(20)));
         assert!(SubstepsChoice::parse("0").is_err());
         assert!(SubstepsChoice::parse("x").is_err());
+    }
+
+    #[test]
+    fn a_variant_in_a_relative_folder_names_a_parent_that_loads() {
+        // The jobs folder as a user gives it (`--out study`): relative to the working directory,
+        // while a variant's `from` is read relative to the variant's own folder.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let rel = Path::new("target").join(format!("variant-rel-{}", std::process::id()));
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(cwd.canonicalize().unwrap(), root.canonicalize().unwrap());
+        let job = root.join("jobs/quick/collapse-dense.toml");
+        let variant = resolution_variant(&job, &rel.join("jobs"), 5.0).unwrap();
+        let loaded = crate::job::load_job(&variant).unwrap();
+        match loaded.start_source() {
+            Ok(Some(crate::job::StartSource::ParentJob(p))) => {
+                assert!(p.is_absolute() && p.exists(), "{}", p.display());
+                assert!(crate::job::load_job(&p).is_ok());
+            }
+            other => panic!("{other:?}"),
+        }
+        std::fs::remove_dir_all(root.join(&rel)).unwrap();
     }
 
     #[test]
