@@ -126,6 +126,8 @@ fn bits(psm: &PartialSolid) -> Vec<u64> {
     out.extend(psm.entry_particle.iter().map(|&c| c as u64));
     out.extend(psm.entry_b.iter().map(|b| b.to_bits()));
     out.extend(psm.entry_us.iter().flat_map(|u| u.map(f64::to_bits)));
+    out.extend(psm.cell_b.iter().map(|b| b.to_bits()));
+    out.extend(psm.cell_v.iter().flat_map(|v| v.map(f64::to_bits)));
     out
 }
 
@@ -172,6 +174,10 @@ fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], ste
             bits(&fresh_psm),
             "reused bins changed the result"
         );
+        // The build's per-cell sums are those of `PartialSolid::sum_cells`, bit for bit.
+        let mut summed = psm.clone();
+        summed.sum_cells();
+        assert_eq!(bits(&psm), bits(&summed), "cell sums differ from sum_cells");
         let got = entries(&psm);
         let want = reference(n, periodic, &p, &x, &v, &w, &r);
         assert_eq!(got.len(), want.len());

@@ -16,6 +16,10 @@ use super::solid_fraction::piece_fractions;
 use super::weight::{b_weight, share_cell_weight};
 use super::SolidFractionMethod;
 
+/// The flag of [`RowChunk`]'s `cell_of` for a cell covered by one particle (a chunk holds
+/// fewer than 2^31 cells).
+const SINGLE: u32 = 1 << 31;
+
 /// One particle's chord in one row: cells `x0..x0+len` (already wrapped into the box), and the
 /// x of the particle's centre image that this piece uses.
 #[derive(Clone, Copy, Debug)]
@@ -58,6 +62,11 @@ pub(super) struct RowChunk {
     /// Per cell of a row (length nx): entries counted, then the next entry slot; all zero
     /// between rows.
     slot: Vec<u32>,
+    /// Per cell of a row (length nx), in the second pass: the covered cell's index in the
+    /// chunk, with [`SINGLE`] set where one particle covers it.
+    cell_of: Vec<u32>,
+    /// The shared covered cells of the row being written (indices in the chunk).
+    shared: Vec<u32>,
     /// Piece scratch: the cut cells of one piece (indices into `eps`).
     cut: Vec<u32>,
     /// Piece scratch: sub-sample counts per cell of a piece, and their difference array.
@@ -179,6 +188,12 @@ impl RowChunk {
         let mut e = 0u32;
         let (mut p0, mut k0) = (0usize, 0usize);
         let slot = &mut self.slot;
+        let cell_of = &mut self.cell_of;
+        if cell_of.len() != nx {
+            cell_of.clear();
+            cell_of.resize(nx, 0);
+        }
+        let shared = &mut self.shared;
         for (ri, (&end, &kend)) in self.row_end.iter().zip(&self.row_cover_end).enumerate() {
             let pieces = &self.pieces[p0..end as usize];
             let cover = &self.covered[k0..kend as usize];
@@ -188,14 +203,19 @@ impl RowChunk {
                 continue;
             }
             // The row's covered cells (increasing, counted by the first pass); each cell's
-            // counter becomes its next entry slot.
+            // counter becomes its next entry slot, and `cell_of` its index in the chunk. A cell
+            // of one entry is finished in the entry loop below (its weight and sums need no
+            // other entry); shared cells are listed for the loop after it.
             let base = ((r0 + ri) * nx) as u32;
-            let row_first = e as usize;
-            let row_cell = c;
+            shared.clear();
             for &[x, n] in cover {
                 cells[c] = base + x;
                 start[c] = entry_base + e;
                 slot[x as usize] = e;
+                cell_of[x as usize] = c as u32 | if n == 1 { SINGLE } else { 0 };
+                if n != 1 {
+                    shared.push(c as u32);
+                }
                 e += n;
                 c += 1;
             }
@@ -204,9 +224,11 @@ impl RowChunk {
                 let lp = &particles[q.particle as usize];
                 let (v0, w) = (lp.vel, lp.omega);
                 let (xc, dy, dz) = (q.xc, q.dy, q.dz);
+                let (x0, x1) = (q.x0 as usize, (q.x0 + q.len) as usize);
                 let eps = &self.eps[q.eps_off as usize..(q.eps_off + q.len) as usize];
-                let s = &mut slot[q.x0 as usize..(q.x0 + q.len) as usize];
-                for (i, (&v, s)) in eps.iter().zip(s.iter_mut()).enumerate() {
+                let s = &mut slot[x0..x1];
+                let owner = &cell_of[x0..x1];
+                for (i, ((&v, s), &own)) in eps.iter().zip(s.iter_mut()).zip(owner).enumerate() {
                     if v <= 0.0 {
                         continue;
                     }
@@ -214,38 +236,48 @@ impl RowChunk {
                     *s += 1;
                     let d = [(q.x0 + i as u32) as f64 + 0.5 - xc, dy, dz];
                     particle[k] = q.particle;
-                    // The solid fraction for now; the cell's weight follows below.
-                    bw[k] = v;
-                    us[k] = [
+                    let u = [
                         v0[0] + w[1] * d[2] - w[2] * d[1],
                         v0[1] + w[2] * d[0] - w[0] * d[2],
                         v0[2] + w[0] * d[1] - w[1] * d[0],
                     ];
+                    us[k] = u;
+                    if own & SINGLE != 0 {
+                        // Eq. 2.10 on the one particle's fraction; the cell's sums B_n = B and
+                        // V = B u as `PartialSolid::sum_cells` forms them (from zero, so that
+                        // a -0 product sums to +0 there and here).
+                        let b = b_weight(v, tau, weight);
+                        bw[k] = b;
+                        let ci = (own & !SINGLE) as usize;
+                        cell_b[ci] = 0.0 + b;
+                        cell_v[ci] = [0.0 + b * u[0], 0.0 + b * u[1], 0.0 + b * u[2]];
+                    } else {
+                        // The solid fraction for now; the shared cell's weight follows below.
+                        bw[k] = v;
+                    }
                 }
             }
-            // Each cell's weight: eq. 2.10 on one particle's fraction, or on a shared cell's
-            // total, shared in proportion (`weight`); then the cell's sums B_n = sum B_e and
-            // V = sum B_e u_e that the fluid kernel takes (`PartialSolid::sum_cells`, the
-            // same operations in the same order).
-            let mut k = row_first;
-            for (ci, &[_, n]) in cover.iter().enumerate() {
-                let n = n as usize;
-                let cell = &mut bw[k..k + n];
-                if let [one] = cell {
-                    *one = b_weight(*one, tau, weight);
+            // Each shared cell's weight: eq. 2.10 on the cell's total, shared in proportion
+            // (`weight`); then the cell's sums B_n = sum B_e and V = sum B_e u_e that the fluid
+            // kernel takes (`PartialSolid::sum_cells`, the same operations in the same order).
+            for &ci in shared.iter() {
+                let ci = ci as usize;
+                let k = (start[ci] - entry_base) as usize;
+                let kend = if ci + 1 < c {
+                    (start[ci + 1] - entry_base) as usize
                 } else {
-                    share_cell_weight(cell, tau, weight);
-                }
+                    e as usize
+                };
+                share_cell_weight(&mut bw[k..kend], tau, weight);
                 let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
-                for (&b, u) in bw[k..k + n].iter().zip(&us[k..k + n]) {
+                for (&b, u) in bw[k..kend].iter().zip(&us[k..kend]) {
                     bt += b;
                     for a in 0..3 {
                         v[a] += b * u[a];
                     }
                 }
-                cell_b[row_cell + ci] = bt;
-                cell_v[row_cell + ci] = v;
-                k += n;
+                cell_b[ci] = bt;
+                cell_v[ci] = v;
             }
             for &[x, _] in cover {
                 slot[x as usize] = 0;
@@ -267,32 +299,48 @@ impl RowChunk {
         let [nx, ny, nz] = geo.n;
         let j = row % ny;
         let k = row / ny;
+        let n = nx as i64;
+        let analytic = matches!(geo.params.method, SolidFractionMethod::Analytic);
         for &p in list {
             let lp = &particles[p as usize];
             let dy = min_image(j as f64 + 0.5 - lp.centre[1], ny as f64, geo.periodic[1]);
             let dz = min_image(k as f64 + 0.5 - lp.centre[2], nz as f64, geo.periodic[2]);
+            let xc = lp.centre[0];
+            if analytic {
+                // Only cells with centre distance below R_eff + 1/2 get eps > 0 (the linear
+                // estimate); a relative margin of 1e-9, far above round-off, keeps every cell
+                // whose computed eps could be positive, so only cells of eps 0 are dropped.
+                // Every such cell's cube meets the sphere (it holds the ball of radius 1/2
+                // about its centre, and R_eff < R), so the sphere's chord below would drop
+                // nothing more than cells of eps 0: it is needed only where a periodic row is
+                // shorter than the estimate's span and the chord decides the centre image.
+                let top = lp.r_eff + 0.5;
+                let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
+                if t2.is_nan() || t2 <= 0.0 {
+                    continue;
+                }
+                let h = t2.sqrt();
+                let lo = floor_i64(xc - 0.5 - h);
+                let hi = ceil_i64(xc - 0.5 + h);
+                if !(geo.periodic[0] && hi - lo + 1 > n) {
+                    self.push_chord(p, lo, hi, n, geo.periodic[0], [xc, dy, dz]);
+                    continue;
+                }
+            }
             let dyz = interval_distance(dy).powi(2) + interval_distance(dz).powi(2);
             let r2 = lp.radius * lp.radius;
             if dyz >= r2 {
                 continue;
             }
             let hw = (r2 - dyz).sqrt();
-            let xc = lp.centre[0];
             let mut lo = floor_i64(xc - hw);
             let mut hi = ceil_i64(xc + hw) - 1;
-            let n = nx as i64;
             if geo.periodic[0] && hi - lo + 1 > n {
                 hi = lo + n - 1;
             }
-            if let SolidFractionMethod::Analytic = geo.params.method {
-                // Only cells with centre distance below R_eff + 1/2 get eps > 0 (the linear
-                // estimate); a relative margin of 1e-9, far above round-off, keeps every cell
-                // whose computed eps could be positive, so only cells of eps 0 are dropped.
+            if analytic {
                 let top = lp.r_eff + 0.5;
                 let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
-                if t2.is_nan() || t2 <= 0.0 {
-                    continue;
-                }
                 let h = t2.sqrt();
                 lo = lo.max(floor_i64(xc - 0.5 - h));
                 hi = hi.min(ceil_i64(xc - 0.5 + h));
