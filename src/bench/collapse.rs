@@ -25,7 +25,7 @@
 //! started again, and the wall time of each run is accumulated in `OUT/runs/<name>/bench-wall-s`
 //! across such restarts.
 
-use crate::bench::convergence::{richardson, Extrapolation, NoExtrapolation};
+use crate::bench::convergence::{limit_band, richardson, Extrapolation, NoExtrapolation};
 use crate::bench::BenchError;
 use crate::output::plot::{plot_pore_pressure, plot_runout, plot_xy, Curve, XyPlot};
 use crate::output::series::read_series;
@@ -716,6 +716,60 @@ fn group_extrapolation(rows: &[&CollapseResult]) -> Result<Extrapolation, NoExtr
     richardson(&runout_points(rows), 1.0)
 }
 
+/// The run-to-run scatter of a group's runout distance, from the study's seed variants.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SeedScatter {
+    /// Half the range of the final runout distance over the seeds.
+    half_range: f64,
+    /// Seeds it comes from (the job's own counts as one).
+    seeds: usize,
+    /// The resolution they ran at.
+    cells_per_diameter: f64,
+}
+
+/// The scatter over insertion seeds of the variants that share `row`'s job, sub-steps and
+/// lubrication: at the resolution with the most finished seeds (the coarsest of a tie), half
+/// the range of their final runout distances. `None` without two seeds at one resolution.
+fn seed_scatter(results: &[CollapseResult], row: &CollapseResult) -> Option<SeedScatter> {
+    let same = |r: &&CollapseResult| {
+        r.status == "finished"
+            && r.job == row.job
+            && r.substeps == row.substeps
+            && r.lubrication == row.lubrication
+    };
+    let mut best: Option<SeedScatter> = None;
+    let mut cpds: Vec<f64> = results
+        .iter()
+        .filter(same)
+        .map(|r| r.cells_per_diameter)
+        .collect();
+    cpds.sort_by(f64::total_cmp);
+    cpds.dedup();
+    for cpd in cpds {
+        let mut seen: Vec<&str> = Vec::new();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for r in results
+            .iter()
+            .filter(same)
+            .filter(|r| r.cells_per_diameter == cpd)
+        {
+            if !seen.contains(&r.seed.as_str()) {
+                seen.push(&r.seed);
+                lo = lo.min(r.final_distance);
+                hi = hi.max(r.final_distance);
+            }
+        }
+        if seen.len() >= 2 && best.is_none_or(|b| seen.len() > b.seeds) {
+            best = Some(SeedScatter {
+                half_range: 0.5 * (hi - lo),
+                seeds: seen.len(),
+                cells_per_diameter: cpd,
+            });
+        }
+    }
+    best
+}
+
 /// The convergence table: per group of resolutions, the runout distances, the order, the
 /// extrapolated value and the resolution within [`CONVERGED_WITHIN`] of it.
 pub fn convergence_markdown(results: &[CollapseResult]) -> String {
@@ -723,10 +777,10 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
     let groups = resolution_groups(results);
     let _ = writeln!(
         m,
-        "| variants | cells/d: final runout distance | order | extrapolated | cells/d within {:.0} % | error of the finest |",
+        "| variants | cells/d: final runout distance | order | extrapolated | cells/d within {:.0} % | error of the finest | extrapolated within the seed scatter |",
         100.0 * CONVERGED_WITHIN
     );
-    let _ = writeln!(m, "|---|---|---|---|---|---|");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for g in groups.iter().filter(|g| g.rows.len() >= 2) {
         let values = g
             .rows
@@ -739,13 +793,40 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
             Ok(e) if !e.observed => vec![Ok(e), richardson(&pts, 2.0)],
             other => vec![other],
         };
+        let scatter = seed_scatter(results, g.rows[0]);
         for fit in fits {
+            let band = match scatter {
+                None => "no seed variants".to_string(),
+                Some(sc) => {
+                    // The order only matters where it is assumed (two resolutions).
+                    let order = fit.as_ref().map_or(1.0, |e| e.order);
+                    match limit_band(&pts, sc.half_range, order) {
+                        Some(b) => format!(
+                            "{:.3} to {:.3} (+-{:.3}: {} seeds at {} cells/d{})",
+                            b.low,
+                            b.high,
+                            sc.half_range,
+                            sc.seeds,
+                            sc.cells_per_diameter,
+                            if b.refused > 0 {
+                                format!("; {} of {} corners do not converge", b.refused, b.tried)
+                            } else {
+                                String::new()
+                            }
+                        ),
+                        None => format!(
+                            "none converges within +-{:.3} ({} seeds at {} cells/d)",
+                            sc.half_range, sc.seeds, sc.cells_per_diameter
+                        ),
+                    }
+                }
+            };
             match fit {
                 Ok(e) => {
                     let finest = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
                     let _ = writeln!(
                         m,
-                        "| {} | {values} | {:.2} ({}) | {:.3} | {} | {:+.1} % |",
+                        "| {} | {values} | {:.2} ({}) | {:.3} | {} | {:+.1} % | {band} |",
                         g.label,
                         e.order,
                         if e.observed { "observed" } else { "assumed" },
@@ -759,7 +840,7 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
                     );
                 }
                 Err(why) => {
-                    let _ = writeln!(m, "| {} | {values} | {why} | | | |", g.label);
+                    let _ = writeln!(m, "| {} | {values} | {why} | | | | {band} |", g.label);
                 }
             }
         }
@@ -768,7 +849,10 @@ pub fn convergence_markdown(results: &[CollapseResult]) -> String {
         m,
         "\nRunout distance (x_front - x_front(0)) / L_i, as the run summaries; f(h) = f_0 + C h^p in the cell size h = d / (cells/d). \
          From two resolutions the order is assumed (1 and 2); from three or more it is observed \
-         from the three finest. Paper (20 cells/d): 1.19 (dense), 1.45 (loose)."
+         from the three finest. The last column repeats the fit with every point that enters it \
+         moved by plus and minus half the range over the study's insertion seeds (`--seeds`), at \
+         the resolution with the most seeds: the band the run-to-run scatter allows. \
+         Paper (20 cells/d): 1.19 (dense), 1.45 (loose)."
     );
     m
 }
@@ -1164,6 +1248,33 @@ mod tests {
             !loose[0].contains("5: "),
             "the stopped run is left out: {md}"
         );
+        assert!(dense.contains("no seed variants"), "{dense}");
+        // Two more seeds of the dense chain at 3 cells: distances 0.02 apart, so +-0.01.
+        let mut seeded = results.clone();
+        for (seed, d) in [("2", f(3.0) + 0.01), ("3", f(3.0) - 0.01)] {
+            let mut r = synthetic("dense", 3.0, d, 700.0);
+            r.seed = seed.into();
+            seeded.push(r);
+        }
+        let md = convergence_markdown(&seeded);
+        let dense = md
+            .lines()
+            .find(|l| l.starts_with("| dense") && l.contains("seed job"))
+            .unwrap();
+        let band = limit_band(
+            &runout_points(&resolution_groups(&seeded)[0].rows),
+            0.01,
+            1.0,
+        )
+        .unwrap();
+        assert!(
+            dense.contains(&format!(
+                "{:.3} to {:.3} (+-0.010: 3 seeds at 3 cells/d",
+                band.low, band.high
+            )),
+            "{dense}"
+        );
+        assert!(band.low < 1.19 && band.high > 1.19);
         let flat = [
             synthetic("flat", 3.0, 1.2, 700.0),
             synthetic("flat", 4.0, 1.2, 3500.0),

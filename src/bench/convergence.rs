@@ -136,6 +136,64 @@ fn observed_order(
     Ok(0.5 * (lo + hi))
 }
 
+/// How far the extrapolated value moves when each point may lie anywhere within +-`half_width`
+/// of its measured value (the run-to-run scatter: half the range over insertion seeds).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LimitBand {
+    /// Smallest and largest f_0 over the shifted sets that still extrapolate.
+    pub low: f64,
+    /// See `low`.
+    pub high: f64,
+    /// Shifted sets tried (each point of the fit at -half_width and +half_width: 2^n).
+    pub tried: usize,
+    /// Of those, the sets that gave no extrapolation (oscillating or not converging): when
+    /// some do, the scatter alone can undo the fit.
+    pub refused: usize,
+}
+
+/// [`richardson`] on every corner of the scatter box: each point that enters the fit (the three
+/// finest, or both of two) moved by -`half_width` and by +`half_width`. The extrapolation is
+/// monotone in each point for a fixed order, and the corners bound the order's own movement
+/// well enough for a band (not a confidence interval). `None` if no corner extrapolates.
+pub fn limit_band(points: &[(f64, f64)], half_width: f64, assumed_order: f64) -> Option<LimitBand> {
+    let mut p: Vec<(f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|(h, f)| *h > 0.0 && h.is_finite() && f.is_finite())
+        .collect();
+    p.sort_by(|a, b| a.0.total_cmp(&b.0));
+    p.dedup_by(|a, b| a.0 == b.0);
+    p.truncate(3);
+    if p.len() < 2 || !(half_width.is_finite() && half_width >= 0.0) {
+        return None;
+    }
+    let n = p.len();
+    let (mut low, mut high, mut refused) = (f64::INFINITY, f64::NEG_INFINITY, 0usize);
+    for corner in 0..(1usize << n) {
+        let shifted: Vec<(f64, f64)> = p
+            .iter()
+            .enumerate()
+            .map(|(i, &(h, f))| {
+                let sign = if corner >> i & 1 == 1 { 1.0 } else { -1.0 };
+                (h, f + sign * half_width)
+            })
+            .collect();
+        match richardson(&shifted, assumed_order) {
+            Ok(e) => {
+                low = low.min(e.limit);
+                high = high.max(e.limit);
+            }
+            Err(_) => refused += 1,
+        }
+    }
+    (refused < 1 << n).then_some(LimitBand {
+        low,
+        high,
+        tried: 1 << n,
+        refused,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -201,6 +259,34 @@ mod tests {
         // Differences growing as h falls: diverging.
         let div = [(0.2, 1.0), (0.25, 1.5), (1.0 / 3.0, 1.6)];
         assert_eq!(richardson(&div, 1.0), Err(NoExtrapolation::NotConverging));
+    }
+
+    #[test]
+    fn the_band_of_two_points_is_the_linear_propagation() {
+        // First order from h = 1/3 and 1/4: f0 = 4 f4 - 3 f3, so +-w on each point moves f0 by
+        // up to 7 w.
+        let pts = [(1.0 / 3.0, 1.343), (0.25, 1.198)];
+        let b = limit_band(&pts, 0.015, 1.0).unwrap();
+        let f0 = richardson(&pts, 1.0).unwrap().limit;
+        assert_eq!((b.tried, b.refused), (4, 0));
+        assert!((b.low - (f0 - 7.0 * 0.015)).abs() < 1e-12, "{b:?}");
+        assert!((b.high - (f0 + 7.0 * 0.015)).abs() < 1e-12, "{b:?}");
+        // No scatter: the band is the value itself.
+        let z = limit_band(&pts, 0.0, 1.0).unwrap();
+        assert!((z.low - f0).abs() < 1e-12 && (z.high - f0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_scatter_as_large_as_the_differences_undoes_an_observed_order() {
+        // f = 1.19 + 0.8 h^1.5 at 3, 4, 5 cells: differences of about 0.03 and 0.04.
+        let pts = model(1.19, 0.8, 1.5, &[3.0, 4.0, 5.0]);
+        let tight = limit_band(&pts, 1e-4, 1.0).unwrap();
+        assert_eq!(tight.refused, 0);
+        assert!(tight.low < 1.19 && tight.high > 1.19 && tight.high - tight.low < 0.02);
+        let wide = limit_band(&pts, 0.03, 1.0).unwrap();
+        assert_eq!(wide.tried, 8);
+        assert!(wide.refused > 0, "{wide:?}");
+        assert!(limit_band(&pts[..1], 0.01, 1.0).is_none());
     }
 
     #[test]
