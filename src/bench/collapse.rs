@@ -55,6 +55,11 @@ pub struct CollapseArgs {
     /// one whole chain (deposition, immersion, collapse) per seed.
     #[arg(long, value_delimiter = ',')]
     pub seeds: Vec<u64>,
+    /// Run the `--seeds` chains at this resolution only (cells per diameter), besides the job's
+    /// own seed at every resolution: the run-to-run scatter at one resolution, as the
+    /// extrapolation's band needs (default: every variant at every seed).
+    #[arg(long)]
+    pub seed_resolution: Option<f64>,
     /// Simulated time of each variant in seconds (default: each job's `[time] end`).
     #[arg(long)]
     pub end: Option<f64>,
@@ -222,6 +227,27 @@ pub(crate) fn resolution_variant(job: &Path, jobs_dir: &Path, cpd: f64) -> Resul
         seed: None,
     };
     write_variant(job, jobs_dir, &chain, &SubstepsChoice::Job, None).map(|(path, ..)| path)
+}
+
+/// The (resolution, seed) of every chain of a study: each resolution at each seed, or, with a
+/// `seed_resolution`, each resolution at the job's own seed and the seeds at that resolution
+/// only (after the others, in the order given).
+fn resolution_seed_pairs(
+    cpds: &[Option<f64>],
+    seeds: &[Option<u64>],
+    seed_resolution: Option<f64>,
+) -> Vec<(Option<f64>, Option<u64>)> {
+    match seed_resolution {
+        None => cpds
+            .iter()
+            .flat_map(|c| seeds.iter().map(move |s| (*c, *s)))
+            .collect(),
+        Some(at) => cpds
+            .iter()
+            .map(|c| (*c, None))
+            .chain(seeds.iter().map(|s| (Some(at), *s)))
+            .collect(),
+    }
 }
 
 /// Write the variant job of `job_path` for (`chain`, `sub`) into `jobs_dir`; returns its path
@@ -909,6 +935,13 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
             "--cells-per-diameter {c}: at least 2"
         )]));
     }
+    if let Some(c) = args.seed_resolution {
+        if !(c.is_finite() && c >= 2.0) || args.seeds.is_empty() {
+            return Err(BenchError::Invalid(vec![format!(
+                "--seed-resolution {c}: at least 2 cells per diameter, with --seeds"
+            )]));
+        }
+    }
     if let Some(e) = args.end.filter(|e| !(e.is_finite() && *e > 0.0)) {
         return Err(BenchError::Invalid(vec![format!(
             "--end {e}: a positive time in seconds"
@@ -948,10 +981,7 @@ pub fn run(args: &CollapseArgs, out: &Path) -> Result<(), BenchError> {
     let mut variants = Vec::new();
     let mut problems = Vec::new();
     for job in &args.jobs {
-        for (cpd, seed) in cpds
-            .iter()
-            .flat_map(|c| seeds.iter().map(move |s| (*c, *s)))
-        {
+        for (cpd, seed) in resolution_seed_pairs(&cpds, &seeds, args.seed_resolution) {
             for sub in &subs {
                 for lub in &lubs {
                     let chain = ChainChoice {
@@ -1170,6 +1200,28 @@ mod tests {
             other => panic!("{other:?}"),
         }
         std::fs::remove_dir_all(root.join(&rel)).unwrap();
+    }
+
+    #[test]
+    fn seeds_run_at_every_resolution_or_at_the_one_named() {
+        let cpds = [Some(3.0), Some(4.0), Some(5.0)];
+        let seeds = [Some(2), Some(3)];
+        let all = resolution_seed_pairs(&cpds, &seeds, None);
+        assert_eq!(all.len(), 6);
+        assert!(all.contains(&(Some(5.0), Some(3))));
+        let at3 = resolution_seed_pairs(&cpds, &seeds, Some(3.0));
+        assert_eq!(
+            at3,
+            vec![
+                (Some(3.0), None),
+                (Some(4.0), None),
+                (Some(5.0), None),
+                (Some(3.0), Some(2)),
+                (Some(3.0), Some(3)),
+            ]
+        );
+        // Without --seeds the list is the resolutions at the job's own seed.
+        assert_eq!(resolution_seed_pairs(&cpds, &[None], None).len(), 3);
     }
 
     #[test]
