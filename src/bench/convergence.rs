@@ -71,13 +71,7 @@ pub fn richardson(
     points: &[(f64, f64)],
     assumed_order: f64,
 ) -> Result<Extrapolation, NoExtrapolation> {
-    let mut p: Vec<(f64, f64)> = points
-        .iter()
-        .copied()
-        .filter(|(h, f)| *h > 0.0 && h.is_finite() && f.is_finite())
-        .collect();
-    p.sort_by(|a, b| a.0.total_cmp(&b.0));
-    p.dedup_by(|a, b| a.0 == b.0);
+    let p = finest_first(points);
     match p.len() {
         0 | 1 => Err(NoExtrapolation::TooFewResolutions),
         2 => Ok(fit(p[0], p[1], assumed_order, false)),
@@ -87,6 +81,18 @@ pub fn richardson(
             Ok(fit(a, b, order, true))
         }
     }
+}
+
+/// The usable points (h > 0, both finite), finest first, one per cell size (the first given).
+fn finest_first(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut p: Vec<(f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|(h, f)| *h > 0.0 && h.is_finite() && f.is_finite())
+        .collect();
+    p.sort_by(|a, b| a.0.total_cmp(&b.0));
+    p.dedup_by(|a, b| a.0 == b.0);
+    p
 }
 
 /// f_0 and C through the two finest points at order `order`.
@@ -156,13 +162,7 @@ pub struct LimitBand {
 /// monotone in each point for a fixed order, and the corners bound the order's own movement
 /// well enough for a band (not a confidence interval). `None` if no corner extrapolates.
 pub fn limit_band(points: &[(f64, f64)], half_width: f64, assumed_order: f64) -> Option<LimitBand> {
-    let mut p: Vec<(f64, f64)> = points
-        .iter()
-        .copied()
-        .filter(|(h, f)| *h > 0.0 && h.is_finite() && f.is_finite())
-        .collect();
-    p.sort_by(|a, b| a.0.total_cmp(&b.0));
-    p.dedup_by(|a, b| a.0 == b.0);
+    let mut p = finest_first(points);
     p.truncate(3);
     if p.len() < 2 || !(half_width.is_finite() && half_width >= 0.0) {
         return None;
