@@ -306,27 +306,29 @@ impl RowChunk {
             let dy = min_image(j as f64 + 0.5 - lp.centre[1], ny as f64, geo.periodic[1]);
             let dz = min_image(k as f64 + 0.5 - lp.centre[2], nz as f64, geo.periodic[2]);
             let xc = lp.centre[0];
-            if analytic {
-                // Only cells with centre distance below R_eff + 1/2 get eps > 0 (the linear
-                // estimate); a relative margin of 1e-9, far above round-off, keeps every cell
-                // whose computed eps could be positive, so only cells of eps 0 are dropped.
-                // Every such cell's cube meets the sphere (it holds the ball of radius 1/2
-                // about its centre, and R_eff < R), so the sphere's chord below would drop
-                // nothing more than cells of eps 0: it is needed only where a periodic row is
-                // shorter than the estimate's span and the chord decides the centre image.
+            // The analytic estimate's own bound: only cells with centre distance below
+            // R_eff + 1/2 get eps > 0 (the linear estimate); a relative margin of 1e-9, far
+            // above round-off, keeps every cell whose computed eps could be positive, so only
+            // cells of eps 0 are dropped. Every such cell's cube meets the sphere (it holds the
+            // ball of radius 1/2 about its centre, and R_eff < R), so the sphere's chord below
+            // would drop nothing more than cells of eps 0: it is needed only where a periodic
+            // row is shorter than the estimate's span and the chord decides the centre image.
+            let bound = if analytic {
                 let top = lp.r_eff + 0.5;
                 let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
                 if t2.is_nan() || t2 <= 0.0 {
                     continue;
                 }
                 let h = t2.sqrt();
-                let lo = floor_i64(xc - 0.5 - h);
-                let hi = ceil_i64(xc - 0.5 + h);
+                let (lo, hi) = (floor_i64(xc - 0.5 - h), ceil_i64(xc - 0.5 + h));
                 if !(geo.periodic[0] && hi - lo + 1 > n) {
                     self.push_chord(p, lo, hi, n, geo.periodic[0], [xc, dy, dz]);
                     continue;
                 }
-            }
+                Some((lo, hi))
+            } else {
+                None
+            };
             let dyz = interval_distance(dy).powi(2) + interval_distance(dz).powi(2);
             let r2 = lp.radius * lp.radius;
             if dyz >= r2 {
@@ -338,12 +340,9 @@ impl RowChunk {
             if geo.periodic[0] && hi - lo + 1 > n {
                 hi = lo + n - 1;
             }
-            if analytic {
-                let top = lp.r_eff + 0.5;
-                let t2 = top * top * (1.0 + 1e-9) + 1e-9 - (dy * dy + dz * dz);
-                let h = t2.sqrt();
-                lo = lo.max(floor_i64(xc - 0.5 - h));
-                hi = hi.min(ceil_i64(xc - 0.5 + h));
+            if let Some((blo, bhi)) = bound {
+                lo = lo.max(blo);
+                hi = hi.min(bhi);
                 if hi < lo {
                     continue;
                 }
