@@ -202,19 +202,77 @@ pub(crate) trait Arith:
     fn mul_add(self, a: Self, b: Self) -> Self;
 }
 
+/// What the fluid step's observing variant needs of a lane group besides [`Arith`]: a screen
+/// (which lanes are not <= 0) and the lanes added into eight f64 accumulators. Both are exact,
+/// lane by lane, so they give the same result at every level and group width.
+pub(crate) trait Observe: Copy {
+    /// Bit l set where lane l is not <= 0 (greater than zero, or NaN).
+    fn not_le_zero(self) -> u32;
+    /// Add lane l, widened to f64 (exact), to `acc[(at + l) % 8]`, in lane order; `at` is a
+    /// multiple of the group width, or of 8 for groups wider than 8.
+    fn add_to_f64(self, acc: &mut [f64; 8], at: usize);
+}
+
+/// 1 unless the comparison with zero says less or equal (so 1 for NaN).
+#[inline(always)]
+fn not_le_zero(c: Option<std::cmp::Ordering>) -> u32 {
+    use std::cmp::Ordering::{Equal, Less};
+    (!matches!(c, Some(Less | Equal))) as u32
+}
+
+impl Observe for f32 {
+    #[inline(always)]
+    fn not_le_zero(self) -> u32 {
+        not_le_zero(self.partial_cmp(&0.0))
+    }
+    #[inline(always)]
+    fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+        acc[at % 8] += self as f64;
+    }
+}
+
+impl Observe for f64 {
+    #[inline(always)]
+    fn not_le_zero(self) -> u32 {
+        not_le_zero(self.partial_cmp(&0.0))
+    }
+    #[inline(always)]
+    fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+        acc[at % 8] += self;
+    }
+}
+
+impl<T: Real, const N: usize> Observe for Lanes<T, N> {
+    #[inline(always)]
+    fn not_le_zero(self) -> u32 {
+        let zero = T::default();
+        let mut bits = 0;
+        for l in 0..N {
+            bits |= not_le_zero(self.0[l].partial_cmp(&zero)) << l;
+        }
+        bits
+    }
+    #[inline(always)]
+    fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+        for l in 0..N {
+            acc[(at + l) % 8] += self.0[l].to_f64();
+        }
+    }
+}
+
 /// The precisions the kernels run in (f32, f64), with their lane group at each level.
 pub(crate) trait Real:
-    Arith<S = Self> + Send + Sync + Default + PartialEq + 'static
+    Arith<S = Self> + Send + Sync + Default + PartialOrd + 'static
 {
     /// One lane group of this precision as a plain array of the width of an SSE2 register
     /// (4 f32 or 2 f64), for the baseline build.
-    type V: Arith<S = Self> + LaneIo<Self>;
+    type V: Arith<S = Self> + LaneIo<Self> + Observe;
     /// One AVX register (8 f32 or 4 f64), for code compiled with AVX2 and FMA only.
     #[cfg(target_arch = "x86_64")]
-    type Y: Arith<S = Self> + LaneIo<Self>;
+    type Y: Arith<S = Self> + LaneIo<Self> + Observe;
     /// One AVX-512 register (16 f32 or 8 f64), for code compiled with AVX-512F only.
     #[cfg(target_arch = "x86_64")]
-    type W: Arith<S = Self> + LaneIo<Self>;
+    type W: Arith<S = Self> + LaneIo<Self> + Observe;
     /// `v` rounded to this precision.
     fn from_f64(v: f64) -> Self;
     /// `self` as f64 (exact).
@@ -358,13 +416,13 @@ pub(crate) trait Stored: Copy + Default + Send + Sync + 'static {
     /// Storage units per unit of the value: 1, or 2^15 for binary16.
     const SCALE: f64;
     /// The baseline lane group.
-    type V: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    type V: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self> + Observe;
     /// The AVX2 lane group.
     #[cfg(target_arch = "x86_64")]
-    type Y: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    type Y: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self> + Observe;
     /// The AVX-512 lane group.
     #[cfg(target_arch = "x86_64")]
-    type W: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self>;
+    type W: Arith<S = Self::R> + LaneIo<Self::R> + LaneIo<Self> + Observe;
     /// The stored value in the working precision (exact).
     fn to_real(self) -> Self::R;
     /// A working-precision value rounded to storage (to nearest, ties to even).
@@ -642,7 +700,7 @@ impl<const N: usize> F64Lanes for Lanes<f64, N> {
 // The AVX-512 intrinsics are stable since Rust 1.89, the crate's declared rust-version.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod x86 {
-    use super::{Arith, F64Lanes, LaneIo};
+    use super::{Arith, F64Lanes, LaneIo, Observe};
     use std::arch::x86_64::*;
     use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -776,6 +834,85 @@ pub(crate) mod x86 {
         _mm256_storeu_pd,
         4
     );
+
+    // The observing step's screen and mass accumulators ([`super::Observe`]): an unordered
+    // not-less-or-equal compare (true for NaN) and exact widenings to f64.
+    impl Observe for F32x8 {
+        #[inline(always)]
+        fn not_le_zero(self) -> u32 {
+            // SAFETY: as for the arithmetic (module doc).
+            unsafe {
+                _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NLE_UQ>(self.0, _mm256_setzero_ps())) as u32
+            }
+        }
+        #[inline(always)]
+        fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+            debug_assert!(at.is_multiple_of(8));
+            // SAFETY: as above; `acc` holds 8 values.
+            unsafe {
+                let lo = _mm256_cvtps_pd(_mm256_castps256_ps128(self.0));
+                let hi = _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(self.0));
+                let p = acc.as_mut_ptr();
+                _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), lo));
+                _mm256_storeu_pd(p.add(4), _mm256_add_pd(_mm256_loadu_pd(p.add(4)), hi));
+            }
+        }
+    }
+    impl Observe for F64x4 {
+        #[inline(always)]
+        fn not_le_zero(self) -> u32 {
+            // SAFETY: as for the arithmetic (module doc).
+            unsafe {
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NLE_UQ>(self.0, _mm256_setzero_pd())) as u32
+            }
+        }
+        #[inline(always)]
+        fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+            debug_assert!(at.is_multiple_of(4));
+            // SAFETY: as above; at % 8 is 0 or 4, so four values from there lie in `acc`.
+            unsafe {
+                let p = acc.as_mut_ptr().add(at % 8);
+                _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), self.0));
+            }
+        }
+    }
+    impl Observe for F32x16 {
+        #[inline(always)]
+        fn not_le_zero(self) -> u32 {
+            // SAFETY: as for the arithmetic (module doc).
+            unsafe { _mm512_cmp_ps_mask::<_CMP_NLE_UQ>(self.0, _mm512_setzero_ps()) as u32 }
+        }
+        #[inline(always)]
+        fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+            debug_assert!(at.is_multiple_of(8));
+            // SAFETY: as above; lanes 0-7 first, then 8-15, as eight-lane groups add them.
+            unsafe {
+                let lo = _mm512_cvtps_pd(_mm512_castps512_ps256(self.0));
+                let hi = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(
+                    _mm512_castps_pd(self.0),
+                )));
+                let p = acc.as_mut_ptr();
+                _mm512_storeu_pd(p, _mm512_add_pd(_mm512_loadu_pd(p), lo));
+                _mm512_storeu_pd(p, _mm512_add_pd(_mm512_loadu_pd(p), hi));
+            }
+        }
+    }
+    impl Observe for F64x8 {
+        #[inline(always)]
+        fn not_le_zero(self) -> u32 {
+            // SAFETY: as for the arithmetic (module doc).
+            unsafe { _mm512_cmp_pd_mask::<_CMP_NLE_UQ>(self.0, _mm512_setzero_pd()) as u32 }
+        }
+        #[inline(always)]
+        fn add_to_f64(self, acc: &mut [f64; 8], at: usize) {
+            debug_assert!(at.is_multiple_of(8));
+            // SAFETY: as above.
+            unsafe {
+                let p = acc.as_mut_ptr();
+                _mm512_storeu_pd(p, _mm512_add_pd(_mm512_loadu_pd(p), self.0));
+            }
+        }
+    }
 
     // 16-bit storage ([`super::Stored`] for `half::f16`): the hardware conversions (F16C with
     // the AVX2 kernels, AVX-512F's own), round to nearest even as the baseline's software

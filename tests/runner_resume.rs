@@ -158,3 +158,35 @@ fn sigterm_twice_then_resume_is_bitwise() {
     assert_eq!(state_hash(&run_dir), reference);
     assert_eq!(series_times(&run_dir), ref_times);
 }
+
+/// A series row takes its fluid mass and guard from the next step's observation of its state
+/// where nothing else is written at its step, and from the read pass where a VTK frame, a
+/// checkpoint or a stop is: series.csv is byte for byte the same either way, and across a stop
+/// with `--until` at a row and a resume.
+#[test]
+fn series_rows_are_the_same_from_the_observing_step_and_from_the_read_pass() {
+    // 200 steps of 1e-4 s: a row every 5 steps, checkpoints at steps 100 and 200.
+    let observed =
+        fluid_job("fluid-rows", 0.02, 0.01).replace("series_every = 0.01", "series_every = 0.0005");
+    let passed = observed.replace(
+        "series_every = 0.0005",
+        "series_every = 0.0005\nvtk_every = 0.0005",
+    );
+    assert_ne!(observed, passed);
+    let series = |job_text: &str, stops: &[&str]| {
+        let dir = tempfile::tempdir().unwrap();
+        let job = write(dir.path(), "job.toml", job_text);
+        let runs = dir.path().join("runs");
+        for until in stops {
+            let o = run(&job, &runs, &["--until", until]);
+            assert_eq!(code(&o), 75, "{}", text(&o));
+        }
+        let o = run(&job, &runs, &[]);
+        assert_eq!(code(&o), 0, "{}", text(&o));
+        std::fs::read_to_string(runs.join("fluid-rows").join("series.csv")).unwrap()
+    };
+    let a = series(&observed, &[]);
+    assert_eq!(a.lines().count(), 1 + 41, "{a}");
+    assert_eq!(a, series(&passed, &[]), "observing step against read pass");
+    assert_eq!(a, series(&observed, &["0.0125", "0.0151"]), "with stops");
+}

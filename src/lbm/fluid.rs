@@ -7,7 +7,10 @@
 use super::kernel::{self, Desc, Geom};
 use super::lattice::{CF, Q, W};
 use super::psm::PartialSolid;
-use super::{Directions, FluidParams, Grid, LbmError, Precision, RawDistributions, RawOwned};
+use super::{
+    Directions, FluidParams, Grid, Instability, LbmError, Precision, RawDistributions, RawOwned,
+    StabilityLimits, StepSurvey,
+};
 use crate::simd::Stored;
 use half::f16;
 use rayon::prelude::*;
@@ -35,6 +38,10 @@ pub struct Fluid {
     /// Per row (y, z): the row or a neighbouring row holds a solid cell, so it takes the
     /// per-cell path. Empty without obstacles.
     slow_rows: Vec<bool>,
+    /// Cells that are not obstacles.
+    fluid_cells: usize,
+    /// Scratch of [`Fluid::step_observed`]: one observation per row (not state).
+    obs_rows: Vec<kernel::RowObs>,
 }
 
 impl std::fmt::Debug for Fluid {
@@ -83,6 +90,8 @@ impl Fluid {
             store,
             solid: None,
             slow_rows: Vec::new(),
+            fluid_cells: cells,
+            obs_rows: Vec::new(),
         })
     }
 
@@ -134,10 +143,12 @@ impl Fluid {
         if !solid.iter().any(|&s| s) {
             self.solid = None;
             self.slow_rows.clear();
+            self.fluid_cells = cells;
             return Ok(());
         }
         self.solid = Some(solid.to_vec());
         self.slow_rows = slow_rows(&self.grid, solid);
+        self.fluid_cells = solid.iter().filter(|&&s| !s).count();
         let odd = self.steps % 2 == 1;
         let geom = Geom::new(self.grid.n, self.grid.periodic, &[[[0.0; 3]; 2]; 3], None);
         for (cell, _) in solid.iter().enumerate().filter(|(_, &s)| s) {
@@ -170,11 +181,61 @@ impl Fluid {
         let fv = params.face_velocity;
         let geom = Geom::new(self.grid.n, self.grid.periodic, &fv, self.solid.as_deref());
         match &mut self.store {
-            Store::F16(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
-            Store::F32(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
-            Store::F64(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm),
+            Store::F16(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, None),
+            Store::F32(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, None),
+            Store::F64(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, None),
         }
         self.steps += 1;
+    }
+
+    /// [`Fluid::step`], observing the state it starts from in the same pass: that state's total
+    /// mass (bitwise [`Fluid::total_mass`] of it) and the guard's first failing cell in index
+    /// order against `limits` and against `hard` (a band at least as wide), decided on the
+    /// moments the collision computes (in the working precision, widened exactly to f64),
+    /// where [`Fluid::check_stability`] recomputes them in f64: the verdicts can differ only for
+    /// a value within a rounding of the working precision of a limit. The lattice after the
+    /// step is bitwise that of [`Fluid::step`].
+    pub fn step_observed(
+        &mut self,
+        params: &FluidParams,
+        psm: &mut PartialSolid,
+        limits: &StabilityLimits,
+        hard: &StabilityLimits,
+    ) -> StepSurvey {
+        let before = self.steps;
+        let odd = before % 2 == 1;
+        let fv = params.face_velocity;
+        let geom = Geom::new(self.grid.n, self.grid.periodic, &fv, self.solid.as_deref());
+        let rows = self.grid.n[1] * self.grid.n[2];
+        self.obs_rows.resize(rows, kernel::RowObs::default());
+        let lim = kernel::ObsLimits {
+            soft: *limits,
+            hard: *hard,
+        };
+        let survey = Some((&mut self.obs_rows[..], lim));
+        match &mut self.store {
+            Store::F16(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, survey),
+            Store::F32(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, survey),
+            Store::F64(d) => kernel::step(d, &geom, &self.slow_rows, odd, params, psm, survey),
+        }
+        self.steps += 1;
+        let mut drho = 0.0;
+        for r in &self.obs_rows {
+            drho += r.drho;
+        }
+        let fail = |f: Option<(usize, &'static str, f64)>| {
+            f.map(|(cell, what, value)| Instability {
+                step: before,
+                cell: self.grid.coords(cell),
+                what: what.to_string(),
+                value,
+            })
+        };
+        StepSurvey {
+            mass: self.fluid_cells as f64 + drho,
+            soft: fail(self.obs_rows.iter().find_map(|r| r.soft)),
+            hard: fail(self.obs_rows.iter().find_map(|r| r.hard)),
+        }
     }
 
     /// True for solid (obstacle) cells.
@@ -445,6 +506,8 @@ impl Fluid {
             store,
             solid: None,
             slow_rows: Vec::new(),
+            fluid_cells: cells,
+            obs_rows: Vec::new(),
         };
         if let Some(mask) = obstacles {
             if mask.len() != cells {
@@ -456,6 +519,7 @@ impl Fluid {
             }
             if mask.iter().any(|&s| s) {
                 fluid.slow_rows = slow_rows(&grid, &mask);
+                fluid.fluid_cells = mask.iter().filter(|&&s| !s).count();
                 fluid.solid = Some(mask);
             }
         }

@@ -36,7 +36,8 @@
 use super::lattice::{C, CF, OPP, Q, W};
 use super::psm::PartialSolid;
 use super::FluidParams;
-use crate::simd::{Arith, LaneIo, Level, Real, Stored, SyncPtr};
+use crate::lbm::StabilityLimits;
+use crate::simd::{Arith, LaneIo, Level, Observe, Real, Stored, SyncPtr};
 use rayon::prelude::*;
 
 /// Cells per chunk of a row (buffer of Q x CH values on the stack).
@@ -387,6 +388,14 @@ struct SolidIn<A> {
     v: [A; 3],
 }
 
+/// The density deviation of a cell as [`moments`] forms it, from g_0 and the sums g_i + g_-i
+/// of the nine opposite pairs: a fixed tree (the read pass forms the mass with it too, so that
+/// an observing step and the pass give the same bits).
+#[inline(always)]
+pub(crate) fn drho_tree<A: Arith>(g0: A, sp: &[A; 9]) -> A {
+    g0 + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8])
+}
+
 /// Pass 1 of the collision of one lane group: its moments, from `load(i)` = the
 /// pre-collision g_i (shifted populations g_i = f_i - w_i).
 ///
@@ -413,8 +422,7 @@ fn moments<A: Arith, const FORCE: bool>(
         sp[p] = gi + go;
         dp_[p] = gi - go;
     });
-    let mut drho =
-        g0 + ((((sp[0] + sp[1]) + (sp[2] + sp[3])) + ((sp[4] + sp[5]) + (sp[6] + sp[7]))) + sp[8]);
+    let mut drho = drho_tree(g0, &sp);
     let mut j = [
         ((dp_[0] + dp_[3]) + (dp_[4] + dp_[5])) + dp_[6],
         ((dp_[1] + dp_[3]) - (dp_[4] - dp_[7])) + dp_[8],
@@ -613,6 +621,151 @@ impl<T: Real> PsmCols<T> {
     }
 }
 
+/// Relative margin of the observing step's lane screen: the band and the speed limit are
+/// narrowed by it, so that a cell whose kernel-precision moments (rounded at 6e-8 in f32) could
+/// fail the exact test is always looked at by [`Obs::decide`], which then decides exactly.
+const OBS_MARGIN: f64 = 1e-5;
+
+/// What the observing step ([`step`] with a survey) reports for one row of the state it starts
+/// from: the sum of the cells' density deviations (cell x into accumulator x mod 8, the
+/// accumulators as a fixed tree) and the row's first cell (in x) that fails the job's limits
+/// and the hard limits: (cell index, quantity, value).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct RowObs {
+    pub drho: f64,
+    pub soft: Option<(usize, &'static str, f64)>,
+    pub hard: Option<(usize, &'static str, f64)>,
+}
+
+/// The limits an observing step tests (the job's and the hard band) and the force's half
+/// step that the speed includes.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ObsLimits {
+    pub soft: StabilityLimits,
+    pub hard: StabilityLimits,
+}
+
+/// The fixed tree over a row's eight mass accumulators (as the read pass forms it).
+#[inline(always)]
+pub(crate) fn acc_tree(a: &[f64; 8]) -> f64 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+}
+
+/// One block's observation scratch: the screen's constants in the working precision, the
+/// current row's accumulators and first failures.
+pub(crate) struct Obs<T> {
+    /// The screen: rho above `hi` or below `lo`, or |j + F/2|^2 above `s2` rho^2, or any NaN,
+    /// sends a lane group to [`Obs::decide`]. The soft limits narrowed by [`OBS_MARGIN`] (the
+    /// hard band is at least as wide).
+    hi: T,
+    lo: T,
+    s2: T,
+    limits: Option<ObsLimits>,
+    half_force: [f64; 3],
+    acc: [f64; 8],
+    /// Cell index of offset 0 of the current kernel call.
+    cell0: usize,
+    soft: Option<(usize, &'static str, f64)>,
+    hard: Option<(usize, &'static str, f64)>,
+}
+
+impl<T: Real> Obs<T> {
+    fn new(limits: Option<ObsLimits>, half_force: [f64; 3]) -> Self {
+        let (hi, lo, s2) = limits.map_or((0.0, 0.0, 0.0), |l| {
+            let s = l.soft;
+            (
+                s.max_density - OBS_MARGIN * s.max_density.abs(),
+                s.min_density + OBS_MARGIN * s.min_density.abs(),
+                s.max_speed * s.max_speed * (1.0 - OBS_MARGIN),
+            )
+        });
+        Self {
+            hi: T::from_f64(hi),
+            lo: T::from_f64(lo),
+            s2: T::from_f64(s2),
+            limits,
+            half_force,
+            acc: [0.0; 8],
+            cell0: 0,
+            soft: None,
+            hard: None,
+        }
+    }
+
+    /// Start a row.
+    fn begin_row(&mut self) {
+        self.acc = [0.0; 8];
+        self.soft = None;
+        self.hard = None;
+    }
+
+    /// The row's result.
+    fn end_row(&self) -> RowObs {
+        RowObs {
+            drho: acc_tree(&self.acc),
+            soft: self.soft,
+            hard: self.hard,
+        }
+    }
+
+    /// Observe the lane group at offset `s` of the current call, whose moments are `m`.
+    #[inline(always)]
+    fn see<V: Arith<S = T> + Observe + LaneIo<T>>(&mut self, s: usize, m: &Moments<V>) {
+        m.drho.add_to_f64(&mut self.acc, s);
+        let q = m.jh[0].mul_add(m.jh[0], m.jh[1].mul_add(m.jh[1], m.jh[2] * m.jh[2]));
+        let bits = (m.rho - V::splat(self.hi)).not_le_zero()
+            | (V::splat(self.lo) - m.rho).not_le_zero()
+            | (q - V::splat(self.s2) * (m.rho * m.rho)).not_le_zero();
+        if bits != 0 {
+            self.decide(s, m, bits);
+        }
+    }
+
+    /// The exact test (`Fluid::check_cell`'s order: non-finite, density, speed) of the
+    /// screened lanes `bits` of the group at offset `s`, on the kernel's moments widened to
+    /// f64, against both limits; the row keeps its first failure of each.
+    #[cold]
+    #[inline(never)]
+    fn decide<V: Arith<S = T> + LaneIo<T>>(&mut self, s: usize, m: &Moments<V>, bits: u32) {
+        let Some(limits) = self.limits else { return };
+        let mut d = [T::default(); 16];
+        let mut j = [[T::default(); 16]; 3];
+        // SAFETY: a group has at most 16 lanes.
+        unsafe {
+            m.drho.store(d.as_mut_ptr());
+            for a in 0..3 {
+                m.j[a].store(j[a].as_mut_ptr());
+            }
+        }
+        for l in 0..<V as LaneIo<T>>::LANES {
+            if bits & (1 << l) == 0 {
+                continue;
+            }
+            let cell = self.cell0 + s + l;
+            let drho = d[l].to_f64();
+            let jl = [j[0][l].to_f64(), j[1][l].to_f64(), j[2][l].to_f64()];
+            let test = |lim: &StabilityLimits| -> Option<(usize, &'static str, f64)> {
+                if let Some(v) = std::iter::once(drho).chain(jl).find(|v| !v.is_finite()) {
+                    return Some((cell, "non-finite distribution", v));
+                }
+                let rho = 1.0 + drho;
+                if !(lim.min_density..=lim.max_density).contains(&rho) {
+                    return Some((cell, "density", rho));
+                }
+                let u = [0, 1, 2].map(|a| (jl[a] + self.half_force[a]) / rho);
+                let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+                (speed > lim.max_speed).then_some((cell, "speed", speed))
+            };
+            if self.soft.is_none() {
+                self.soft = test(&limits.soft);
+            }
+            if self.hard.is_none() {
+                self.hard = test(&limits.hard);
+            }
+        }
+    }
+}
+
 /// The locations of a run of cells (see [`collide_locs`]) and their moving-wall constants.
 struct Group<'a, E, V> {
     loc: &'a [*mut E; Q],
@@ -707,15 +860,17 @@ impl<E: Stored, V: Arith<S = E::R> + LaneIo<E> + LaneIo<E::R>> Group<'_, E, V> {
 #[inline(always)]
 unsafe fn collide_locs<
     E: Stored,
-    V: Arith<S = E::R> + LaneIo<E> + LaneIo<E::R>,
+    V: Arith<S = E::R> + LaneIo<E> + LaneIo<E::R> + Observe,
     const FORCE: bool,
     const K: bool,
     const PSM: bool,
+    const OBS: bool,
 >(
     loc: &[*mut E; Q],
     kt: &[f64; Q],
     k: &Consts<E::R>,
     pc: &mut PsmCols<E::R>,
+    obs: &mut Obs<E::R>,
     n: usize,
 ) {
     debug_assert!(n.is_multiple_of(CH) && (!PSM || n == CH));
@@ -743,6 +898,9 @@ unsafe fn collide_locs<
         // SAFETY: s + LANES <= n (LANES divides CH), and <= CH with PSM (then n = CH).
         unsafe {
             let m = moments::<V, FORCE>(|i| g.load(s, i), k, E::SCALE);
+            if OBS {
+                obs.see(s, &m);
+            }
             g.update::<FORCE, PSM>(s, &m, k, pc);
         }
         s += lanes;
@@ -754,14 +912,16 @@ type ChunkFn<E> = unsafe fn(
     &[f64; Q],
     &Consts<<E as Stored>::R>,
     &mut PsmCols<<E as Stored>::R>,
+    &mut Obs<<E as Stored>::R>,
     usize,
 );
 
 /// The chunk kernels of one instruction set, picked once per step:
-/// `chunk[force + 2 k + 4 psm]` is [`collide_locs`] without / with body force, moving-wall
-/// constants on direct locations, partially saturated cells.
+/// `chunk[force + 2 k + 4 psm + 8 obs]` is [`collide_locs`] without / with body force,
+/// moving-wall constants on direct locations, partially saturated cells, the observation of
+/// the state the step starts from ([`Obs`]).
 struct Kernels<E: Stored> {
-    chunk: [ChunkFn<E>; 8],
+    chunk: [ChunkFn<E>; 16],
 }
 
 /// The kernels compiled for one instruction set. Each is a small `#[inline(never)]` function
@@ -774,26 +934,41 @@ macro_rules! level_kernels {
             use super::*;
             $(#[target_feature(enable = $feat)])?
             #[inline(never)]
-            pub(super) unsafe fn chunk<E: Stored, const FORCE: bool, const K: bool, const PSM: bool>(
+            pub(super) unsafe fn chunk<
+                E: Stored,
+                const FORCE: bool,
+                const K: bool,
+                const PSM: bool,
+                const OBS: bool,
+            >(
                 loc: &[*mut E; Q],
                 kt: &[f64; Q],
                 k: &Consts<E::R>,
                 pc: &mut PsmCols<E::R>,
+                obs: &mut Obs<E::R>,
                 n: usize,
             ) {
-                unsafe { collide_locs::<E, E::$v, FORCE, K, PSM>(loc, kt, k, pc, n) }
+                unsafe { collide_locs::<E, E::$v, FORCE, K, PSM, OBS>(loc, kt, k, pc, obs, n) }
             }
             pub(super) fn kernels<E: Stored>() -> Kernels<E> {
                 Kernels {
                     chunk: [
-                        chunk::<E, false, false, false>,
-                        chunk::<E, true, false, false>,
-                        chunk::<E, false, true, false>,
-                        chunk::<E, true, true, false>,
-                        chunk::<E, false, false, true>,
-                        chunk::<E, true, false, true>,
-                        chunk::<E, false, true, true>,
-                        chunk::<E, true, true, true>,
+                        chunk::<E, false, false, false, false>,
+                        chunk::<E, true, false, false, false>,
+                        chunk::<E, false, true, false, false>,
+                        chunk::<E, true, true, false, false>,
+                        chunk::<E, false, false, true, false>,
+                        chunk::<E, true, false, true, false>,
+                        chunk::<E, false, true, true, false>,
+                        chunk::<E, true, true, true, false>,
+                        chunk::<E, false, false, false, true>,
+                        chunk::<E, true, false, false, true>,
+                        chunk::<E, false, true, false, true>,
+                        chunk::<E, true, true, false, true>,
+                        chunk::<E, false, false, true, true>,
+                        chunk::<E, true, false, true, true>,
+                        chunk::<E, false, true, true, true>,
+                        chunk::<E, true, true, true, true>,
                     ],
                 }
             }
@@ -835,7 +1010,10 @@ unsafe fn copy_run<T: Copy>(src: *const T, dst: *mut T, n: usize) {
     }
 }
 
-/// One fused stream + collide step over the whole lattice.
+/// One fused stream + collide step over the whole lattice. With `survey`, the step also
+/// observes the state it starts from, row by row ([`RowObs`], one per row of y + ny z): the
+/// moments it collides with give the density deviations and the guard's verdicts at no extra
+/// pass over the lattice (docs/lbm-performance.md, "Observers").
 pub(crate) fn step<E: Stored>(
     data: &mut [E],
     geom: &Geom<'_>,
@@ -843,6 +1021,7 @@ pub(crate) fn step<E: Stored>(
     odd: bool,
     params: &FluidParams,
     psm: &mut PartialSolid,
+    survey: Option<(&mut [RowObs], ObsLimits)>,
 ) {
     let [_, ny, nz] = geom.n;
     assert_eq!(data.len(), Q * geom.stride);
@@ -869,9 +1048,19 @@ pub(crate) fn step<E: Stored>(
     let mom_ptr = SyncPtr::new(&mut psm.cell_moments);
     let psm_ref: &PartialSolid = psm;
     let n_blocks = rows.min(8 * rayon::current_num_threads()).max(1);
+    let (obs_rows, obs_limits) = match survey {
+        Some((out, limits)) => {
+            assert_eq!(out.len(), rows, "one RowObs per row");
+            (Some(SyncPtr::new(out)), Some(limits))
+        }
+        None => (None, None),
+    };
     let ctx = Ctx {
         ptr,
         mom_ptr,
+        obs_rows,
+        obs_limits,
+        half_force: params.body_force.map(|f| 0.5 * f),
         geom,
         slow_rows,
         odd,
@@ -890,6 +1079,10 @@ pub(crate) fn step<E: Stored>(
 struct Ctx<'a, E: Stored> {
     ptr: SyncPtr<E>,
     mom_ptr: SyncPtr<[f64; 4]>,
+    /// Where an observing step writes each row's [`RowObs`], and the limits it tests.
+    obs_rows: Option<SyncPtr<RowObs>>,
+    obs_limits: Option<ObsLimits>,
+    half_force: [f64; 3],
     geom: &'a Geom<'a>,
     slow_rows: &'a [bool],
     odd: bool,
@@ -915,6 +1108,9 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
     let Ctx {
         ptr,
         mom_ptr,
+        obs_rows,
+        obs_limits,
+        half_force,
         geom,
         slow_rows,
         odd,
@@ -930,7 +1126,12 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
     let mut cursor = psm_ref.cells.partition_point(|&c| (c as usize) < r0 * nx);
     let mut buf = [[E::default(); CH]; Q];
     let mut pc = PsmCols::<E::R>::new();
+    let observing = obs_rows.is_some();
+    let mut obs = Obs::<E::R>::new(obs_limits, half_force);
     for row in r0..r1 {
+        if observing {
+            obs.begin_row();
+        }
         let slow = !slow_rows.is_empty() && slow_rows[row];
         let desc = geom.row_desc(odd, row);
         let edges = if odd && !slow {
@@ -960,10 +1161,14 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         // SAFETY: inside the lattice: lo <= 1 and hi >= nx - 1 for every
                         // direction, and x0 >= CH, end <= nx - 1.
                         std::array::from_fn(|i| unsafe { ptr.get().add(run[i] + x0) });
-                    let which = consts.force as usize + 2 * row_any_k as usize;
+                    let which =
+                        consts.force as usize + 2 * row_any_k as usize + 8 * observing as usize;
+                    obs.cell0 = row * nx + x0;
                     // SAFETY: these chunks' own locations (module doc); the kernels need only
                     // the CPU features of the level `crate::simd::level` found.
-                    unsafe { (kern.chunk[which])(&loc, &row_kt, consts, &mut pc, end - x0) };
+                    unsafe {
+                        (kern.chunk[which])(&loc, &row_kt, consts, &mut pc, &mut obs, end - x0)
+                    };
                     x0 = end;
                     continue;
                 }
@@ -985,8 +1190,16 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                     kt = row_kt;
                 } else if slow {
                     let solid = geom.solid.expect("slow rows exist only with obstacles");
-                    for c in 0..len {
-                        if solid[cell0 + c] {
+                    for c in 0..CH {
+                        if c >= len || solid[cell0 + c] {
+                            // An observing step reads every column: a solid cell or one past
+                            // the row's end is a zero (rho = 1, j = 0), which adds nothing to
+                            // the mass and passes the guard; a plain step leaves it as it is.
+                            if observing {
+                                for b in buf.iter_mut() {
+                                    b[c] = E::default();
+                                }
+                            }
                             continue;
                         }
                         for i in 0..Q {
@@ -1030,6 +1243,15 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                             }
                         }
                     }
+                    // A partial chunk is staged in every direction (len < CH); an observing
+                    // step zeroes the columns past the row's end (see the slow rows above).
+                    if observing && len < CH {
+                        for b in buf.iter_mut() {
+                            for v in &mut b[len..] {
+                                *v = E::default();
+                            }
+                        }
+                    }
                 }
             }
             // ---- partially saturated cells: B_tot and V per column (see `PsmCols`) ----
@@ -1045,11 +1267,14 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
             }
             // ---- collide ----
             let any_k = kt.iter().any(|&k| k != 0.0);
-            let which =
-                consts.force as usize + 2 * any_k as usize + 4 * (cursor > psm_first) as usize;
+            let which = consts.force as usize
+                + 2 * any_k as usize
+                + 4 * (cursor > psm_first) as usize
+                + 8 * observing as usize;
+            obs.cell0 = cell0;
             // SAFETY: the locations are valid and this chunk's own (above); the kernels need
             // only the CPU features of the level `crate::simd::level` found.
-            unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, CH) };
+            unsafe { (kern.chunk[which])(&loc, &kt, consts, &mut pc, &mut obs, CH) };
             // ---- per-cell moments (-2 j, rho), from which each entry's momentum
             // B_e (-2 j + 2 rho u_e) of the bounce-back solid collision of `psm_pair` follows ----
             for kcell in psm_first..cursor {
@@ -1115,6 +1340,10 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
             }
             x0 += len;
         }
+        if let Some(out) = obs_rows {
+            // SAFETY: each row belongs to one block; `out` has one element per row.
+            unsafe { *out.get().add(row) = obs.end_row() };
+        }
     }
 }
 
@@ -1139,6 +1368,17 @@ mod tests {
     /// moving walls, a body force, obstacles and partially saturated cells (1 or 2 entries)
     /// on a grid whose rows hold end chunks, interior runs and a partial chunk.
     fn fingerprint(level: Level, precision: Precision, trt: bool) -> (Vec<u64>, Vec<u64>) {
+        fingerprint_observed(level, precision, trt, false).0
+    }
+
+    /// The lattice and entry momenta after nine steps (every other one observing with
+    /// `observe`), and what the observing steps reported: mass bits and verdicts.
+    fn fingerprint_observed(
+        level: Level,
+        precision: Precision,
+        trt: bool,
+        observe: bool,
+    ) -> ((Vec<u64>, Vec<u64>), Vec<String>) {
         let _forced = simd::testing::force(level);
         let grid = Grid {
             n: [70, 9, 6],
@@ -1175,8 +1415,20 @@ mod tests {
         }
         psm.sum_cells();
         let mut momenta = Vec::new();
-        for _ in 0..9 {
-            f.step(&p, &mut psm);
+        let mut seen = Vec::new();
+        // Tight enough that some cells fail: the verdicts are compared too.
+        let soft = crate::lbm::StabilityLimits {
+            max_speed: 0.012,
+            ..Default::default()
+        };
+        let hard = crate::lbm::StabilityLimits::default();
+        for k in 0..9 {
+            if observe && k % 2 == 1 {
+                let s = f.step_observed(&p, &mut psm, &soft, &hard);
+                seen.push(format!("{:x} {:?} {:?}", s.mass.to_bits(), s.soft, s.hard));
+            } else {
+                f.step(&p, &mut psm);
+            }
             momenta.extend(psm.entry_momenta().flatten().map(|v| v.to_bits()));
         }
         let bits = match f.raw() {
@@ -1184,7 +1436,32 @@ mod tests {
             RawDistributions::F32(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
             RawDistributions::F64(d) => d.iter().map(|v| v.to_bits()).collect(),
         };
-        (bits, momenta)
+        ((bits, momenta), seen)
+    }
+
+    /// Observing steps (with covered cells, obstacles, moving walls, a body force) leave every
+    /// bit of the lattice and of the entry momenta of plain steps, and report the same mass
+    /// and verdicts at every SIMD level.
+    #[test]
+    fn observing_steps_change_nothing_and_agree_across_levels() {
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
+            let plain = fingerprint(Level::Baseline, precision, false);
+            let (base, seen) = fingerprint_observed(Level::Baseline, precision, false, true);
+            assert!(
+                base == plain,
+                "{precision:?}: observing changed the lattice"
+            );
+            assert_eq!(seen.len(), 4);
+            assert!(seen.iter().any(|s| s.contains("speed")), "{seen:?}");
+            for level in [Level::Avx2, Level::Avx512] {
+                if level > simd::detected_level() {
+                    continue;
+                }
+                let other = fingerprint_observed(level, precision, false, true);
+                assert!(other.0 == plain, "{level:?} {precision:?}: lattice");
+                assert_eq!(other.1, seen, "{level:?} {precision:?}: observations");
+            }
+        }
     }
 
     #[test]

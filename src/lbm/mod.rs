@@ -212,6 +212,17 @@ impl Default for StabilityLimits {
     }
 }
 
+/// What [`Fluid::step_observed`] saw of the state it started from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepSurvey {
+    /// The fluid's total mass (lattice units), bitwise [`Fluid::total_mass`] of that state.
+    pub mass: f64,
+    /// The first cell (in index order) failing the limits asked for.
+    pub soft: Option<Instability>,
+    /// The first cell failing the hard limits.
+    pub hard: Option<Instability>,
+}
+
 /// A failed stability check: where and what.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Instability {

@@ -32,6 +32,9 @@ pub struct Outputs {
     disp: Vec<f64>,
     probe: Vec<(f64, f64)>,
     row: Vec<f64>,
+    /// Where the row's mass drift goes, and the initial mass it is relative to.
+    mass_at: Option<usize>,
+    mass0: f64,
 }
 
 /// Errors of the outputs.
@@ -116,6 +119,8 @@ impl Outputs {
             disp: Vec::new(),
             probe: Vec::new(),
             row: Vec::new(),
+            mass_at: None,
+            mass0: f64::NAN,
         })
     }
 
@@ -123,7 +128,20 @@ impl Outputs {
     /// this state when the caller has it from the guard's pass
     /// ([`State::check_sound_and_mass`]); without it the mass is summed here.
     pub fn observe(&mut self, state: &State, model: &Model, fluid_mass: Option<f64>) -> Result<()> {
+        self.begin_row(state, model);
+        let m = state
+            .fluid
+            .as_ref()
+            .map(|f| fluid_mass.unwrap_or_else(|| f.total_mass()));
+        self.finish_row(m)
+    }
+
+    /// Form the series row of the current state, all but its fluid mass, which
+    /// [`Outputs::finish_row`] adds (from the next fluid step's observation of this state, or a
+    /// read pass) before the row is written.
+    pub fn begin_row(&mut self, state: &State, model: &Model) {
         self.row.clear();
+        self.mass_at = None;
         self.row.push(state.clock.time_s());
         self.row.push(state.clock.step as f64);
         let mut grains = [f64::NAN; 6];
@@ -162,14 +180,14 @@ impl Outputs {
             ];
         }
         let mut reference = f64::NAN;
-        if let Some(f) = &state.fluid {
+        if state.fluid.is_some() {
             reference = state.probe_pressures(model, &mut self.probe);
             for &(p, _) in &self.probe {
                 self.row.push(p);
             }
-            let m0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
-            let m = fluid_mass.unwrap_or_else(|| f.total_mass());
-            self.row.push((m - m0) / m0);
+            self.mass0 = state.observers.initial_fluid_mass.unwrap_or(f64::NAN);
+            self.mass_at = Some(self.row.len());
+            self.row.push(f64::NAN);
         }
         if self.has_particles {
             self.row.extend_from_slice(&grains);
@@ -181,6 +199,14 @@ impl Outputs {
             self.row.push(reference);
         }
         debug_assert!(self.probes == model.fluid.as_ref().map_or(0, |f| f.probes_m.len()));
+    }
+
+    /// Write the row [`Outputs::begin_row`] formed, with the fluid's total mass of its state
+    /// (lattice units; `None` without a fluid).
+    pub fn finish_row(&mut self, fluid_mass: Option<f64>) -> Result<()> {
+        if let (Some(i), Some(m)) = (self.mass_at, fluid_mass) {
+            self.row[i] = (m - self.mass0) / self.mass0;
+        }
         self.series.write_row(&self.row)?;
         Ok(())
     }

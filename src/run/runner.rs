@@ -734,6 +734,10 @@ fn run_locked(
         }
     }
 
+    // The step of a series row formed but not yet written: its fluid mass and guard come from
+    // the next fluid step, which observes the state it starts from (`State::observe_next_step`)
+    // instead of a read pass over the lattice of their own.
+    let mut pending_row: Option<u64> = None;
     while !state.is_done() {
         let now = state.clock.step;
         if until_step.is_some_and(|u| now >= u) {
@@ -748,14 +752,34 @@ fn run_locked(
         }
         // Advance in chunks so signals and the wall clock are checked often.
         let next = next_event_step(&state, model, &sched, &writer, until_step);
-        let target = next.min(now + model.chunk_steps().max(1));
+        let target = if pending_row.is_some() {
+            now + 1
+        } else {
+            next.min(now + model.chunk_steps().max(1))
+        };
         let t = Instant::now();
-        state.advance(model, target - now).map_err(|e| {
+        let advanced = state.advance(model, target - now);
+        times.stepping += t.elapsed();
+        if let Some(row_step) = pending_row.take() {
+            // The row's own verdict first: a state unsound at the row's step stops the run
+            // there, as the read pass before the row would have.
+            let t = Instant::now();
+            match state.take_observed_guard(model, row_step) {
+                Some(Ok(mass)) => writer.finish_row(Some(mass))?,
+                Some(Err(e)) => {
+                    let e = unstable(e);
+                    error!("{e}");
+                    return Err(e);
+                }
+                None => {}
+            }
+            times.rows += t.elapsed();
+        }
+        advanced.map_err(|e| {
             let e = unstable(e);
             error!("{e}");
             e
         })?;
-        times.stepping += t.elapsed();
         state.apply_stage_transitions(model, sched.settle_check_every);
         progress.update(&state, model);
 
@@ -763,8 +787,32 @@ fn run_locked(
         let series_due = sched.is_series_step(step) || state.stage_just_changed();
         let vtk_due = sched.is_vtk_step(step);
         let t = Instant::now();
+        let wall_due = sched
+            .every_wall
+            .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
+        let checkpoint_due = sched.is_checkpoint_step(step) || wall_due;
+        // A row defers its mass and guard to the next step only where nothing else is written
+        // at its step and a next step follows (otherwise the read pass decides, as before).
+        let defer = series_due
+            && !vtk_due
+            && !checkpoint_due
+            && !state.is_done()
+            && !state.stage_just_changed()
+            && until_step.is_none_or(|u| step < u)
+            && state.can_observe_in_step(model);
         let mut fluid_mass = None;
-        if series_due || vtk_due {
+        if defer {
+            state.check_particles().map_err(|e| {
+                let e = unstable(e);
+                error!("{e}");
+                e
+            })?;
+            writer.begin_row(&state, model);
+            state.observe_next_step();
+            pending_row = Some(step);
+            times.rows += t.elapsed();
+            times.row_count += 1;
+        } else if series_due || vtk_due {
             // The guard runs before every output, not only every `guard_every` steps, so no
             // non-finite or out-of-limit value reaches series.csv or a VTK file. Its pass
             // over the lattice also gives the series row's fluid mass.
@@ -774,7 +822,7 @@ fn run_locked(
                 e
             })?;
         }
-        if series_due {
+        if series_due && !defer {
             writer.observe(&state, model, fluid_mass)?;
             times.rows += t.elapsed();
             times.row_count += 1;
@@ -788,10 +836,7 @@ fn run_locked(
         let t = Instant::now();
         writer.snapshot_if_due(&state, model)?;
         times.snapshots += t.elapsed();
-        let wall_due = sched
-            .every_wall
-            .is_some_and(|w| last_ckpt_wall.elapsed() >= w);
-        if sched.is_checkpoint_step(step) || wall_due {
+        if checkpoint_due {
             let t = Instant::now();
             let (path, stats) = write_checkpoint(&state, model, folder, job, &sched, false, level)?;
             stop_plan.wrote(step, path, stats.seconds, slower_or_same);
@@ -799,6 +844,20 @@ fn run_locked(
             last_ckpt_wall = Instant::now();
         }
         if let Some((reason, graced)) = stop_reason(ctx) {
+            if let Some(row_step) = pending_row.take() {
+                // The row waits for a step that will not come in this process: the read pass
+                // gives its mass and guard now, before anything is written for the stop.
+                debug_assert_eq!(row_step, step);
+                state.cancel_observation();
+                let t = Instant::now();
+                let mass = state.guard_before_output(model).map_err(|e| {
+                    let e = unstable(e);
+                    error!("{e}");
+                    e
+                })?;
+                writer.finish_row(mass)?;
+                times.rows += t.elapsed();
+            }
             if !state.is_done() {
                 let t = state.clock.time_s();
                 match &stop_plan.newest {

@@ -112,6 +112,62 @@ impl State {
         }
     }
 
+    /// Whether the next fluid step can observe the state it starts from in place of a read
+    /// pass before a series row: a fluid without moving walls (a moving wall's constants enter
+    /// the step's moments but not the stored populations the pass sums).
+    pub fn can_observe_in_step(&self, model: &Model) -> bool {
+        model.fluid.as_ref().is_some_and(|fm| {
+            self.fluid.is_some()
+                && fm
+                    .params
+                    .face_velocity
+                    .iter()
+                    .flatten()
+                    .flatten()
+                    .all(|&v| v == 0.0)
+        })
+    }
+
+    /// Have the next fluid step observe the state it starts from (this one): its mass and the
+    /// guard's verdict then come from that step's own pass ([`State::take_observed_guard`]),
+    /// not from a read pass of their own.
+    pub fn observe_next_step(&mut self) {
+        self.observe_next = true;
+        self.survey = None;
+    }
+
+    /// Drop a request of [`State::observe_next_step`] that no step will serve.
+    pub fn cancel_observation(&mut self) {
+        self.observe_next = false;
+        self.survey = None;
+    }
+
+    /// The guard before an output ([`State::guard_before_output`]) of the state at step
+    /// `step`, from what the fluid step after it observed (`None` if no step observed it):
+    /// the same verdicts and excursion bookkeeping, and that state's fluid mass.
+    pub fn take_observed_guard(
+        &mut self,
+        model: &Model,
+        step: u64,
+    ) -> Option<Result<f64, Unstable>> {
+        self.observe_next = false;
+        let s = self.survey.take()?;
+        Some(match s.soft {
+            None => {
+                self.end_excursion();
+                Ok(s.mass)
+            }
+            Some(soft) if soft.what == "density" => match s.hard {
+                Some(hard) => Err(hard.into()),
+                None => {
+                    self.note_excursion_at(model, &soft, step);
+                    Ok(s.mass)
+                }
+            },
+            Some(e) => Err(e.into()),
+        })
+    }
+
     fn end_excursion(&mut self) {
         if let Some(e) = self.guard.current.take() {
             if self.guard.count <= EXCURSIONS_LOGGED {
@@ -126,8 +182,11 @@ impl State {
     }
 
     fn note_excursion(&mut self, model: &Model, soft: &crate::lbm::Instability) {
+        self.note_excursion_at(model, soft, self.clock.step);
+    }
+
+    fn note_excursion_at(&mut self, model: &Model, soft: &crate::lbm::Instability, step: u64) {
         let Some(fm) = &model.fluid else { return };
-        let step = self.clock.step;
         let dev = (soft.value - 1.0).abs();
         self.guard.peak = self.guard.peak.max(dev);
         if let Some(e) = self.guard.current.as_mut() {

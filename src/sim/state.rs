@@ -95,6 +95,10 @@ pub struct State {
     pub(super) psm: PartialSolid,
     pub(super) stage_changed: bool,
     pub(super) guard: super::guard::GuardLog,
+    /// Whether the next fluid step observes the state it starts from
+    /// ([`State::observe_next_step`]), and what it saw.
+    pub(super) observe_next: bool,
+    pub(super) survey: Option<crate::lbm::StepSurvey>,
 }
 
 /// Errors while building or restoring a state.
@@ -161,6 +165,8 @@ impl State {
             psm: PartialSolid::new(),
             stage_changed: false,
             guard: Default::default(),
+            observe_next: false,
+            survey: None,
         }
     }
 
@@ -325,7 +331,7 @@ impl State {
     }
 
     /// Every particle's position and velocity finite.
-    pub(super) fn check_particles(&self) -> Result<(), Unstable> {
+    pub fn check_particles(&self) -> Result<(), Unstable> {
         if let Some(d) = &self.dem {
             let p = &d.particles;
             if let Some(k) = (0..p.len()).find(|&k| {

@@ -93,7 +93,13 @@ impl State {
                         break;
                     };
                     let p = &mut dem.particles;
-                    fluid.step(&fm.params, &mut self.psm);
+                    if std::mem::take(&mut self.observe_next) {
+                        let hard = super::guard::hard_limits(&fm.limits);
+                        self.survey =
+                            Some(fluid.step_observed(&fm.params, &mut self.psm, &fm.limits, &hard));
+                    } else {
+                        fluid.step(&fm.params, &mut self.psm);
+                    }
                     clock.mark(|p| &mut p.fluid);
                     self.coupling.forces(
                         &self.psm,
@@ -120,7 +126,13 @@ impl State {
                         .fluid
                         .as_mut()
                         .expect("fluid model without fluid state");
-                    fluid.step(&fm.params, &mut self.psm);
+                    if std::mem::take(&mut self.observe_next) {
+                        let hard = super::guard::hard_limits(&fm.limits);
+                        self.survey =
+                            Some(fluid.step_observed(&fm.params, &mut self.psm, &fm.limits, &hard));
+                    } else {
+                        fluid.step(&fm.params, &mut self.psm);
+                    }
                     clock.mark(|p| &mut p.fluid);
                     self.clock.step += 1;
                     if self.guard_due(model) {

@@ -19,10 +19,10 @@
 //! moving-wall term, is tested again cell by cell.
 
 use super::{moments, Fluid, Store};
-use crate::lbm::kernel::{Desc, Geom, X_DIRS};
+use crate::lbm::kernel::{drho_tree, Desc, Geom, X_DIRS};
 use crate::lbm::lattice::{C, Q};
 use crate::lbm::{FluidParams, Instability, StabilityLimits};
-use crate::simd::Stored;
+use crate::simd::{Lanes, Real, Stored};
 use rayon::prelude::*;
 
 /// Cells per lane group: two AVX registers of f64 (four SSE2 ones) per accumulated moment.
@@ -131,6 +131,16 @@ fn moments_of<const N: usize, const SCREEN: bool>(
     (d, j)
 }
 
+/// The density deviation of one cell for the mass, as the step kernel forms it ([`drho_tree`]
+/// in the working precision, `E::R`), from its 19 stored populations widened to f64 (exact, so
+/// narrowing back is exact).
+#[inline(always)]
+fn mass_drho<E: Stored>(g: &[f64; Q]) -> f64 {
+    let r = |i: usize| <E::R as Real>::from_f64(g[i]);
+    let sp: [E::R; 9] = std::array::from_fn(|p| r(2 * p + 1) + r(2 * p + 2));
+    drho_tree(r(0), &sp).to_f64()
+}
+
 /// drho of the L cells from x0 of a row whose direction-i run starts at `run[i]`, and (with
 /// `SCREEN`) whether any of them fails the screen.
 ///
@@ -159,13 +169,21 @@ unsafe fn group<E: Stored, const SCREEN: bool>(
         let s = unsafe { &*(data.as_ptr().add(at) as *const [E; L]) };
         std::array::from_fn(|l| s[l].widen())
     });
+    // The mass takes drho as the step kernel forms it (`mass_drho`), lane by lane.
+    let real = |i: usize| -> Lanes<E::R, L> {
+        // SAFETY: as above.
+        let s = unsafe { &*(data.as_ptr().add(run[i] + x0) as *const [E; L]) };
+        Lanes(std::array::from_fn(|l| s[l].to_real()))
+    };
+    let sp: [Lanes<E::R, L>; 9] = std::array::from_fn(|p| real(2 * p + 1) + real(2 * p + 2));
+    let kd = drho_tree(real(0), &sp).0.map(|v| v.to_f64());
     let mut bad = false;
     if SCREEN {
         for l in 0..L {
             bad |= !screen.passes(d[l], [j[0][l], j[1][l], j[2][l]]);
         }
     }
-    (d, bad)
+    (kd, bad)
 }
 
 impl Fluid {
@@ -323,7 +341,7 @@ impl Fluid {
             } else {
                 moments_of::<1, false>(|i| [v[i]])
             };
-            acc[(x + L - 1) % L] += d[0];
+            acc[x % L] += mass_drho::<E>(&v);
             plain && !screen.passes(d[0], [j[0][0], j[1][0], j[2][0]])
         };
         let mut acc = [0.0f64; L];
@@ -342,7 +360,7 @@ impl Fluid {
                 }
             };
             for l in 0..L {
-                acc[l] += d[l];
+                acc[(x0 + l) % L] += d[l];
             }
             suspect |= bad;
             x0 += L;
@@ -359,7 +377,7 @@ impl Fluid {
                 }
             };
             for l in x0 - s..L {
-                acc[(s + l + L - 1) % L] += d[l];
+                acc[(s + l) % L] += d[l];
             }
             suspect |= bad;
         }
@@ -387,13 +405,22 @@ impl Fluid {
                 continue;
             }
             let g = self.shifted_in_row(geom0, desc.as_ref(), cell, x);
-            acc[(x + L - 1) % L] += moments_of::<1, false>(|i| [g[i]]).0[0];
+            acc[x % L] += self.mass_drho_cell(&g);
             cells += 1;
         }
         RowSum {
             drho: tree(&acc),
             cells,
             fail: guard.and_then(|g| self.first_failure_in_row(row, g)),
+        }
+    }
+
+    /// [`mass_drho`] in this fluid's working precision.
+    fn mass_drho_cell(&self, g: &[f64; Q]) -> f64 {
+        match &self.store {
+            Store::F16(_) => mass_drho::<half::f16>(g),
+            Store::F32(_) => mass_drho::<f32>(g),
+            Store::F64(_) => mass_drho::<f64>(g),
         }
     }
 
@@ -534,6 +561,29 @@ mod tests {
             .sum()
     }
 
+    /// Every stored value's bits.
+    fn bits(f: &Fluid) -> Vec<u64> {
+        match &f.store {
+            Store::F16(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
+            Store::F32(d) => d.iter().map(|v| v.to_bits() as u64).collect(),
+            Store::F64(d) => d.iter().map(|v| v.to_bits()).collect(),
+        }
+    }
+
+    /// Sum over fluid cells of sum_i |g_i|.
+    fn abs_sum(f: &Fluid) -> f64 {
+        let geom = f.geom(None);
+        (0..f.grid.cells())
+            .filter(|&c| !f.is_solid(c))
+            .map(|c| {
+                f.shifted_with(&geom, c)
+                    .iter()
+                    .map(|v| v.abs())
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
     /// The guard as the per-cell test gave it, and each fluid cell's (rho, speed).
     fn guard_cell_by_cell(
         f: &Fluid,
@@ -584,13 +634,152 @@ mod tests {
         }
     }
 
+    /// A limit halfway between two neighbouring values of `v` (sorted, descending when `down`)
+    /// that lie further apart (1e-4 relative) than the working precision's rounding, so that the
+    /// exact test in f64 and the observing step's test on kernel-precision moments must agree.
+    fn separated_limit(mut v: Vec<f64>, down: bool) -> Option<f64> {
+        v.sort_by(f64::total_cmp);
+        if down {
+            v.reverse();
+        }
+        v.windows(2)
+            .skip(v.len() / 50)
+            .find(|w| (w[0] - w[1]).abs() > 1e-4 * w[0].abs().max(1e-3))
+            .map(|w| 0.5 * (w[0] + w[1]))
+    }
+
+    /// An observing step (`Fluid::step_observed`) leaves the lattice of a plain step, gives the
+    /// mass of the state it starts from bit for bit as the read pass (jobs without moving
+    /// walls), and the guard's verdicts of the per-cell test: the same cell and quantity, the
+    /// value within the working precision, for limits that separate the fluid's values, at
+    /// every SIMD level.
+    #[test]
+    fn an_observing_step_reports_what_the_pass_reports() {
+        let mut levels = vec![Level::Baseline];
+        for l in [Level::Avx2, Level::Avx512] {
+            if l <= simd::detected_level() {
+                levels.push(l);
+            }
+        }
+        for precision in [Precision::F32, Precision::F64, Precision::F16] {
+            // The kernel's moments in the working precision; with 16-bit storage a staged
+            // link with a moving-wall constant is also rounded to binary16 once more (the
+            // kernel's staging), an error of about 2^-11 of that population.
+            let tol = match precision {
+                Precision::F64 => 1e-14,
+                Precision::F32 => 1e-6,
+                Precision::F16 => 1e-3,
+            };
+            for (f, p) in cases(precision) {
+                let still = p
+                    .face_velocity
+                    .iter()
+                    .flatten()
+                    .flatten()
+                    .all(|&v| v == 0.0);
+                let (_, rs) = guard_cell_by_cell(&f, &p, &StabilityLimits::default());
+                let mut limit_sets = vec![StabilityLimits::default()];
+                let rho: Vec<f64> = rs.iter().map(|r| r.0).collect();
+                let speed: Vec<f64> = rs.iter().map(|r| r.1).collect();
+                if let Some(m) = separated_limit(rho.clone(), true) {
+                    limit_sets.push(StabilityLimits {
+                        max_density: m,
+                        ..Default::default()
+                    });
+                }
+                if let Some(m) = separated_limit(rho, false) {
+                    limit_sets.push(StabilityLimits {
+                        min_density: m,
+                        ..Default::default()
+                    });
+                }
+                if let Some(m) = separated_limit(speed, true) {
+                    limit_sets.push(StabilityLimits {
+                        max_speed: m,
+                        ..Default::default()
+                    });
+                }
+                assert!(limit_sets.len() >= 3, "{f:?}: too few separated values");
+                let hard = StabilityLimits::default();
+                for limits in &limit_sets {
+                    let (want, _) = guard_cell_by_cell(&f, &p, limits);
+                    let mut plain = f.clone();
+                    plain.step(&p, &mut PartialSolid::new());
+                    for &level in &levels {
+                        let _forced = simd::testing::force(level);
+                        let mut g = f.clone();
+                        let got = g.step_observed(&p, &mut PartialSolid::new(), limits, &hard);
+                        assert!(
+                            bits(&g) == bits(&plain),
+                            "{f:?} {level:?}: the lattice differs"
+                        );
+                        if still {
+                            assert_eq!(
+                                got.mass.to_bits(),
+                                f.total_mass().to_bits(),
+                                "{f:?} {level:?}"
+                            );
+                        }
+                        let close =
+                            |a: &Option<Instability>, b: &Result<(), Instability>| match (a, b) {
+                                (None, Ok(())) => true,
+                                (Some(x), Err(y)) => {
+                                    x.step == y.step
+                                        && x.cell == y.cell
+                                        && x.what == y.what
+                                        && (x.value - y.value).abs() <= tol * y.value.abs()
+                                }
+                                _ => false,
+                            };
+                        assert!(
+                            close(&got.soft, &want),
+                            "{f:?} {level:?} {limits:?}: {:?} against {want:?}",
+                            got.soft
+                        );
+                        assert!(got.hard.is_none(), "{f:?} {level:?}: {:?}", got.hard);
+                    }
+                }
+                // A non-finite population: both limits fail at its cell.
+                let mut bad = f.clone();
+                let cells = bad.grid.cells();
+                let idx = 5 * kernel::direction_stride(cells) + cells / 2 + 3;
+                match &mut bad.store {
+                    Store::F16(d) => d[idx] = half::f16::NAN,
+                    Store::F32(d) => d[idx] = f32::NAN,
+                    Store::F64(d) => d[idx] = f64::NAN,
+                }
+                let (want, _) = guard_cell_by_cell(&bad, &p, &hard);
+                let want = want.expect_err("a NaN population fails");
+                for &level in &levels {
+                    let _forced = simd::testing::force(level);
+                    let mut g = bad.clone();
+                    let got = g.step_observed(&p, &mut PartialSolid::new(), &hard, &hard);
+                    for r in [&got.soft, &got.hard] {
+                        let r = r.as_ref().expect("a NaN population fails");
+                        assert_eq!(r.what, "non-finite distribution");
+                        assert_eq!(r.cell, want.cell, "{level:?}");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn mass_matches_the_cell_by_cell_sum() {
         for precision in [Precision::F32, Precision::F64, Precision::F16] {
             for (f, p) in cases(precision) {
                 let m = f.total_mass();
                 let old = mass_cell_by_cell(&f);
-                assert!((m - old).abs() <= 1e-13 * old, "{f:?}: {m} against {old}");
+                // Each cell's drho is formed in the working precision (the step kernel's
+                // tree): six roundings of partial sums bounded by sum_i |g_i|, each within
+                // half an ulp (2^-24 in f32, 2^-53 in f64), against the f64 sum here.
+                let eps = if precision == Precision::F64 {
+                    2f64.powi(-53)
+                } else {
+                    2f64.powi(-24)
+                };
+                let bound = 6.0 * eps * abs_sum(&f) + 1e-13 * old;
+                assert!((m - old).abs() <= bound, "{f:?}: {m} against {old}");
                 let guarded = f
                     .check_stability_and_mass(&p, &StabilityLimits::default())
                     .unwrap();
@@ -699,7 +888,9 @@ mod tests {
     /// The pass against a step and against a plain sum of the lattice (the read floor), on
     /// the periodic 128^3 f32 lattice of `lbdem bench lbm` with 2 threads: medians of 9, each
     /// round a step, the mass, the guard with the mass, and the plain sum in turn
-    /// (docs/lbm-performance.md, "Observers"). `N=64` for another cube.
+    /// (docs/lbm-performance.md, "Observers"), and an observing step against a plain one (each
+    /// the mean of two consecutive steps, one of each parity).
+    /// `N=64` for another cube.
     #[test]
     #[ignore]
     fn pass_timing() {
@@ -754,11 +945,17 @@ mod tests {
             for _ in 0..3 {
                 f.step(&p, &mut psm);
             }
-            let mut t: [Vec<f64>; 4] = Default::default();
+            let mut t: [Vec<f64>; 5] = Default::default();
             for _ in 0..9 {
+                // Two of each, so that both parities (the odd step stages the x-end links) count.
                 let a = std::time::Instant::now();
                 f.step(&p, &mut psm);
-                t[0].push(ms(a));
+                f.step(&p, &mut psm);
+                t[0].push(0.5 * ms(a));
+                let a = std::time::Instant::now();
+                std::hint::black_box(f.step_observed(&p, &mut psm, &limits, &limits));
+                std::hint::black_box(f.step_observed(&p, &mut psm, &limits, &limits));
+                t[4].push(0.5 * ms(a));
                 let a = std::time::Instant::now();
                 std::hint::black_box(f.total_mass());
                 t[1].push(ms(a));
@@ -773,8 +970,8 @@ mod tests {
                 v.sort_by(f64::total_cmp);
             }
             println!(
-                "{n}^3 f32, 2 threads, median ms: step {:.2}, mass {:.2}, guard and mass {:.2}, plain sum {:.2}",
-                t[0][4], t[1][4], t[2][4], t[3][4]
+                "{n}^3 f32, 2 threads, median ms: step {:.2}, observing step {:.2}, mass {:.2}, guard and mass {:.2}, plain sum {:.2}",
+                t[0][4], t[4][4], t[1][4], t[2][4], t[3][4]
             );
         });
     }
