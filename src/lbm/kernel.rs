@@ -27,7 +27,9 @@
 //! Every lane runs the same sequence of IEEE operations, with fused multiply-adds exactly
 //! where the code calls `mul_add` (a correctly rounded library call in the baseline), so
 //! every level, thread count and chunk path gives bitwise the same lattice, and a run resumed
-//! on another machine goes on with the same bits. Design, bytes per update and measurements:
+//! on another machine goes on with the same bits. An observing variant of each kernel ([`Obs`])
+//! also sums the pre-collision density deviations and screens the guard's limits, so that a
+//! series row needs no read pass of its own. Design, bytes per update and measurements:
 //! docs/lbm-performance.md.
 
 // Index loops over directions and axes read like the equations they implement.
@@ -637,8 +639,7 @@ pub(crate) struct RowObs {
     pub hard: Option<(usize, &'static str, f64)>,
 }
 
-/// The limits an observing step tests (the job's and the hard band) and the force's half
-/// step that the speed includes.
+/// The limits an observing step tests: the job's and the hard band.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct ObsLimits {
     pub soft: StabilityLimits,

@@ -8,11 +8,14 @@
 //! lattice; here each row's 19 runs are read as lane groups of [`L`] cells, and the pass takes
 //! about three quarters of a step.
 //!
-//! Nothing depends on the thread count or the SIMD level. A cell's density deviation is
-//! drho = sum_i g_i in direction order (g_i the stored, shifted population), as `moments`
-//! forms it; within a row cell x adds its drho to accumulator (x + L - 1) mod L in increasing
-//! x, the accumulators are added as a fixed tree, the rows in index order, and the total mass
-//! is the fluid cell count plus that sum. (Adding the small drho rather than rho = 1 + drho
+//! Nothing depends on the thread count or the SIMD level. For the mass a cell's density
+//! deviation drho is formed from its stored, shifted populations g_i as the step kernel forms
+//! it (`kernel::drho_tree`, in the working precision); within a row cell x adds its drho to
+//! accumulator x mod L in increasing x, the accumulators are added as a fixed tree, the rows in
+//! index order, and the total mass is the fluid cell count plus that sum: bitwise what an
+//! observing step (`Fluid::step_observed`) reports for the state it starts from, which gives most
+//! series rows their mass. The guard's screen and exact test use drho and j summed in f64 in
+//! direction order. (Adding the small drho rather than rho = 1 + drho
 //! keeps the low bits the mass drift is made of.) The guard decides every cell as the per-cell
 //! test [`Fluid::check_cell`] does: the lane pass only screens (a cell it clears passes the
 //! exact test whatever the rounding), and a row with a cell it cannot clear, or with a
