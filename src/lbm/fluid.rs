@@ -189,12 +189,13 @@ impl Fluid {
     }
 
     /// [`Fluid::step`], observing the state it starts from in the same pass: that state's total
-    /// mass (bitwise [`Fluid::total_mass`] of it) and the guard's first failing cell in index
-    /// order against `limits` and against `hard` (a band at least as wide), decided on the
-    /// moments the collision computes (in the working precision, widened exactly to f64),
-    /// where [`Fluid::check_stability`] recomputes them in f64: the verdicts can differ only for
-    /// a value within a rounding of the working precision of a limit. The lattice after the
-    /// step is bitwise that of [`Fluid::step`].
+    /// mass (bitwise [`Fluid::total_mass`] of it where no wall moves: a moving wall's constants
+    /// enter the step's moments, not the stored populations) and the guard's first failing cell
+    /// in index order against `limits` and against `hard` (a band at least as wide), decided
+    /// on the moments the collision computes (in the working precision, widened exactly to
+    /// f64), where [`Fluid::check_stability`] recomputes them in f64: the verdicts can differ
+    /// only for a value within a rounding of the working precision of a limit. The lattice
+    /// after the step is bitwise that of [`Fluid::step`].
     pub fn step_observed(
         &mut self,
         params: &FluidParams,
@@ -202,6 +203,12 @@ impl Fluid {
         limits: &StabilityLimits,
         hard: &StabilityLimits,
     ) -> StepSurvey {
+        debug_assert!(
+            hard.min_density <= limits.min_density
+                && hard.max_density >= limits.max_density
+                && hard.max_speed >= limits.max_speed,
+            "the screen tests `limits` only, so `hard` must be at least as wide"
+        );
         let before = self.steps;
         let odd = before % 2 == 1;
         let fv = params.face_velocity;

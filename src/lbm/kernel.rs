@@ -1193,10 +1193,12 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                     let solid = geom.solid.expect("slow rows exist only with obstacles");
                     for c in 0..CH {
                         if c >= len || solid[cell0 + c] {
-                            // An observing step reads every column: a solid cell or one past
-                            // the row's end is a zero (rho = 1, j = 0), which adds nothing to
-                            // the mass and passes the guard; a plain step leaves it as it is.
-                            if observing {
+                            // A solid cell's column is a zero (rho = 1, j = 0): it adds nothing
+                            // to an observing step's mass, passes its guard, and gives the same
+                            // moments to a covered cell there in either kind of step. Columns
+                            // past the row's end (no cells, never covered) are zeroed only
+                            // where an observing step reads them.
+                            if c < len || observing {
                                 for b in buf.iter_mut() {
                                     b[c] = E::default();
                                 }

@@ -760,18 +760,15 @@ fn run_locked(
         let t = Instant::now();
         let advanced = state.advance(model, target - now);
         times.stepping += t.elapsed();
-        if let Some(row_step) = pending_row.take() {
-            // The row's own verdict first: a state unsound at the row's step stops the run
-            // there, as the read pass before the row would have.
+        if pending_row.take().is_some() {
+            // The step decided the row's state first (a state unsound at the row's step
+            // stops the run there, as the read pass before the row would have) and kept its
+            // mass; a step that failed before its fluid step leaves none, and no row.
             let t = Instant::now();
-            match state.take_observed_guard(model, row_step) {
-                Some(Ok(mass)) => writer.finish_row(Some(mass))?,
-                Some(Err(e)) => {
-                    let e = unstable(e);
-                    error!("{e}");
-                    return Err(e);
-                }
-                None => {}
+            let mass = state.take_observed_mass();
+            debug_assert!(mass.is_some() || advanced.is_err());
+            if let Some(m) = mass {
+                writer.finish_row(Some(m))?;
             }
             times.rows += t.elapsed();
         }
@@ -799,6 +796,7 @@ fn run_locked(
             && !state.is_done()
             && !state.stage_just_changed()
             && until_step.is_none_or(|u| step < u)
+            && !writer.snapshot_steps.contains(&step)
             && state.can_observe_in_step(model);
         let mut fluid_mass = None;
         if defer {

@@ -129,7 +129,7 @@ impl State {
     }
 
     /// Have the next fluid step observe the state it starts from (this one): its mass and the
-    /// guard's verdict then come from that step's own pass ([`State::take_observed_guard`]),
+    /// guard's verdict then come from that step's own pass ([`State::take_observed_mass`]),
     /// not from a read pass of their own.
     pub fn observe_next_step(&mut self) {
         self.observe_next = true;
@@ -140,41 +140,48 @@ impl State {
     pub fn cancel_observation(&mut self) {
         self.observe_next = false;
         self.survey = None;
+        self.observed_mass = None;
     }
 
-    /// The guard before an output ([`State::guard_before_output`]) of the state at step
-    /// `step`, from what the fluid step after it observed (`None` if no step observed it):
-    /// the same verdicts and excursion bookkeeping, and that state's fluid mass.
-    pub fn take_observed_guard(
-        &mut self,
-        model: &Model,
-        step: u64,
-    ) -> Option<Result<f64, Unstable>> {
+    /// The fluid mass of the state a step observed ([`State::observe_next_step`]), once the
+    /// guard passed it; `None` if no step observed one since the request.
+    pub fn take_observed_mass(&mut self) -> Option<f64> {
         self.observe_next = false;
-        let s = self.survey.take()?;
-        Some(match s.soft {
-            None => {
-                self.end_excursion();
-                Ok(s.mass)
-            }
+        self.observed_mass.take()
+    }
+
+    /// The guard before an output ([`State::guard_before_output`]) of the state at the current
+    /// step, from what the fluid step that starts from it observed: the same verdicts and
+    /// excursion bookkeeping; the mass is kept for [`State::take_observed_mass`]. Called by the
+    /// step before its own periodic guard, so the two see the states in order.
+    pub(super) fn decide_observed(&mut self, model: &Model) -> Result<(), Unstable> {
+        let Some(s) = self.survey.take() else {
+            return Ok(());
+        };
+        let step = self.clock.step;
+        match s.soft {
+            None => self.end_excursion_at(step),
             Some(soft) if soft.what == "density" => match s.hard {
-                Some(hard) => Err(hard.into()),
-                None => {
-                    self.note_excursion_at(model, &soft, step);
-                    Ok(s.mass)
-                }
+                Some(hard) => return Err(hard.into()),
+                None => self.note_excursion_at(model, &soft, step),
             },
-            Some(e) => Err(e.into()),
-        })
+            Some(e) => return Err(e.into()),
+        }
+        self.observed_mass = Some(s.mass);
+        Ok(())
     }
 
     fn end_excursion(&mut self) {
+        self.end_excursion_at(self.clock.step);
+    }
+
+    fn end_excursion_at(&mut self, step: u64) {
         if let Some(e) = self.guard.current.take() {
             if self.guard.count <= EXCURSIONS_LOGGED {
                 tracing::info!(
                     "fluid: the density excursion of steps {}-{} is over (largest |rho - 1| {:.3})",
                     e.since_step,
-                    self.clock.step,
+                    step,
                     e.peak
                 );
             }

@@ -96,9 +96,11 @@ pub struct State {
     pub(super) stage_changed: bool,
     pub(super) guard: super::guard::GuardLog,
     /// Whether the next fluid step observes the state it starts from
-    /// ([`State::observe_next_step`]), and what it saw.
+    /// ([`State::observe_next_step`]), what it saw, and the mass of that state once the guard
+    /// has passed it.
     pub(super) observe_next: bool,
     pub(super) survey: Option<crate::lbm::StepSurvey>,
+    pub(super) observed_mass: Option<f64>,
 }
 
 /// Errors while building or restoring a state.
@@ -167,6 +169,7 @@ impl State {
             guard: Default::default(),
             observe_next: false,
             survey: None,
+            observed_mass: None,
         }
     }
 

@@ -111,8 +111,12 @@ impl State {
                         &mut p.torque_ext,
                     );
                     clock.mark(|p| &mut p.forces);
-                    dem.step(&dm.params, dm.substeps)?;
+                    let dem_step = dem.step(&dm.params, dm.substeps);
                     clock.mark(|p| &mut p.dem);
+                    // What the fluid step observed of the state before it is that state's
+                    // verdict: decided first, and before this step's own guard below.
+                    self.decide_observed(model)?;
+                    dem_step?;
                     self.clock.step += 1;
                     if self.guard_due(model) {
                         self.guard_fluid(model)?;
@@ -134,6 +138,7 @@ impl State {
                         fluid.step(&fm.params, &mut self.psm);
                     }
                     clock.mark(|p| &mut p.fluid);
+                    self.decide_observed(model)?;
                     self.clock.step += 1;
                     if self.guard_due(model) {
                         self.guard_fluid(model)?;
