@@ -55,6 +55,23 @@ impl Marks for PhaseClock<'_> {
     }
 }
 
+/// One fluid step; an observing one ([`crate::lbm::Fluid::step_observed`], the job's limits and
+/// the hard band) where `observe` asks for it, which it clears, leaving what it saw in `survey`.
+fn fluid_step(
+    fluid: &mut crate::lbm::Fluid,
+    fm: &super::FluidModel,
+    psm: &mut crate::lbm::PartialSolid,
+    observe: &mut bool,
+    survey: &mut Option<crate::lbm::StepSurvey>,
+) {
+    if std::mem::take(observe) {
+        let hard = super::guard::hard_limits(&fm.limits);
+        *survey = Some(fluid.step_observed(&fm.params, psm, &fm.limits, &hard));
+    } else {
+        fluid.step(&fm.params, psm);
+    }
+}
+
 impl State {
     /// Advance `n` runner steps: coupled (IMB, fluid, DEM sub-steps), fluid-only or dry.
     pub fn advance(&mut self, model: &Model, n: u64) -> Result<(), Unstable> {
@@ -93,13 +110,13 @@ impl State {
                         break;
                     };
                     let p = &mut dem.particles;
-                    if std::mem::take(&mut self.observe_next) {
-                        let hard = super::guard::hard_limits(&fm.limits);
-                        self.survey =
-                            Some(fluid.step_observed(&fm.params, &mut self.psm, &fm.limits, &hard));
-                    } else {
-                        fluid.step(&fm.params, &mut self.psm);
-                    }
+                    fluid_step(
+                        fluid,
+                        fm,
+                        &mut self.psm,
+                        &mut self.observe_next,
+                        &mut self.survey,
+                    );
                     clock.mark(|p| &mut p.fluid);
                     self.coupling.forces(
                         &self.psm,
@@ -130,13 +147,13 @@ impl State {
                         .fluid
                         .as_mut()
                         .expect("fluid model without fluid state");
-                    if std::mem::take(&mut self.observe_next) {
-                        let hard = super::guard::hard_limits(&fm.limits);
-                        self.survey =
-                            Some(fluid.step_observed(&fm.params, &mut self.psm, &fm.limits, &hard));
-                    } else {
-                        fluid.step(&fm.params, &mut self.psm);
-                    }
+                    fluid_step(
+                        fluid,
+                        fm,
+                        &mut self.psm,
+                        &mut self.observe_next,
+                        &mut self.survey,
+                    );
                     clock.mark(|p| &mut p.fluid);
                     self.decide_observed(model)?;
                     self.clock.step += 1;
