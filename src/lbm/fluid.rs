@@ -188,14 +188,28 @@ impl Fluid {
         self.steps += 1;
     }
 
+    /// Whether [`Fluid::step_observed`] can take a step with these parameters: no wall moves (a
+    /// moving wall's constants would enter the step's moments but not the stored populations
+    /// the mass sums, and no observing kernel takes them).
+    pub fn can_observe(params: &FluidParams) -> bool {
+        params
+            .face_velocity
+            .iter()
+            .flatten()
+            .flatten()
+            .all(|&v| v == 0.0)
+    }
+
     /// [`Fluid::step`], observing the state it starts from in the same pass: that state's total
-    /// mass (bitwise [`Fluid::total_mass`] of it where no wall moves: a moving wall's constants
-    /// enter the step's moments, not the stored populations) and the guard's first failing cell
-    /// in index order against `limits` and against `hard` (a band at least as wide), decided
+    /// mass (bitwise [`Fluid::total_mass`] of it) and the guard's first failing cell in index
+    /// order against `limits` and against `hard` (a band at least as wide), decided
     /// on the moments the collision computes (in the working precision, widened exactly to
     /// f64), where [`Fluid::check_stability`] recomputes them in f64: the verdicts can differ
     /// only for a value within a rounding of the working precision of a limit. The lattice
     /// after the step is bitwise that of [`Fluid::step`].
+    ///
+    /// # Panics
+    /// If a wall moves ([`Fluid::can_observe`]).
     pub fn step_observed(
         &mut self,
         params: &FluidParams,
@@ -208,6 +222,10 @@ impl Fluid {
                 && hard.max_density >= limits.max_density
                 && hard.max_speed >= limits.max_speed,
             "the screen tests `limits` only, so `hard` must be at least as wide"
+        );
+        assert!(
+            Self::can_observe(params),
+            "an observing step takes no moving walls"
         );
         let before = self.steps;
         let odd = before % 2 == 1;

@@ -918,11 +918,24 @@ type ChunkFn<E> = unsafe fn(
 );
 
 /// The chunk kernels of one instruction set, picked once per step:
-/// `chunk[force + 2 k + 4 psm + 8 obs]` is [`collide_locs`] without / with body force,
+/// `chunk[kernel_index(force, k, psm, obs)]` is [`collide_locs`] without / with body force,
 /// moving-wall constants on direct locations, partially saturated cells, the observation of
-/// the state the step starts from ([`Obs`]).
+/// the state the step starts from ([`Obs`]; only without moving-wall constants, the only case
+/// a run observes: each kernel more costs the build about 15 s).
 struct Kernels<E: Stored> {
-    chunk: [ChunkFn<E>; 16],
+    chunk: [ChunkFn<E>; 12],
+}
+
+/// Where [`Kernels::chunk`] holds the kernel of a chunk: 0-7 the plain ones by force, k and
+/// psm, 8-11 the observing ones (no moving-wall constant) by force and psm.
+#[inline(always)]
+fn kernel_index(force: bool, k: bool, psm: bool, observing: bool) -> usize {
+    if observing {
+        assert!(!k, "an observing step takes no moving-wall constants");
+        8 + force as usize + 2 * psm as usize
+    } else {
+        force as usize + 2 * k as usize + 4 * psm as usize
+    }
 }
 
 /// The kernels compiled for one instruction set. Each is a small `#[inline(never)]` function
@@ -964,12 +977,8 @@ macro_rules! level_kernels {
                         chunk::<E, true, true, true, false>,
                         chunk::<E, false, false, false, true>,
                         chunk::<E, true, false, false, true>,
-                        chunk::<E, false, true, false, true>,
-                        chunk::<E, true, true, false, true>,
                         chunk::<E, false, false, true, true>,
                         chunk::<E, true, false, true, true>,
-                        chunk::<E, false, true, true, true>,
-                        chunk::<E, true, true, true, true>,
                     ],
                 }
             }
@@ -1162,8 +1171,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         // SAFETY: inside the lattice: lo <= 1 and hi >= nx - 1 for every
                         // direction, and x0 >= CH, end <= nx - 1.
                         std::array::from_fn(|i| unsafe { ptr.get().add(run[i] + x0) });
-                    let which =
-                        consts.force as usize + 2 * row_any_k as usize + 8 * observing as usize;
+                    let which = kernel_index(consts.force, row_any_k, false, observing);
                     obs.cell0 = row * nx + x0;
                     // SAFETY: these chunks' own locations (module doc); the kernels need only
                     // the CPU features of the level `crate::simd::level` found.
@@ -1270,10 +1278,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
             }
             // ---- collide ----
             let any_k = kt.iter().any(|&k| k != 0.0);
-            let which = consts.force as usize
-                + 2 * any_k as usize
-                + 4 * (cursor > psm_first) as usize
-                + 8 * observing as usize;
+            let which = kernel_index(consts.force, any_k, cursor > psm_first, observing);
             obs.cell0 = cell0;
             // SAFETY: the locations are valid and this chunk's own (above); the kernels need
             // only the CPU features of the level `crate::simd::level` found.
@@ -1371,15 +1376,17 @@ mod tests {
     /// moving walls, a body force, obstacles and partially saturated cells (1 or 2 entries)
     /// on a grid whose rows hold end chunks, interior runs and a partial chunk.
     fn fingerprint(level: Level, precision: Precision, trt: bool) -> (Vec<u64>, Vec<u64>) {
-        fingerprint_observed(level, precision, trt, false).0
+        fingerprint_observed(level, precision, trt, true, false).0
     }
 
-    /// The lattice and entry momenta after nine steps (every other one observing with
-    /// `observe`), and what the observing steps reported: mass bits and verdicts.
+    /// The lattice and entry momenta after nine steps (with `moving`, two walls move; with
+    /// `observe`, every other step observes), and what the observing steps reported: mass bits
+    /// and verdicts.
     fn fingerprint_observed(
         level: Level,
         precision: Precision,
         trt: bool,
+        moving: bool,
         observe: bool,
     ) -> ((Vec<u64>, Vec<u64>), Vec<String>) {
         let _forced = simd::testing::force(level);
@@ -1404,8 +1411,10 @@ mod tests {
             p.collision = super::super::Collision::Trt { magic: 3.0 / 16.0 };
         }
         p.body_force = [1e-5, 2e-6, 0.0];
-        p.face_velocity[0][1] = [0.0, 0.02, 0.01];
-        p.face_velocity[2][0] = [0.01, -0.02, 0.0];
+        if moving {
+            p.face_velocity[0][1] = [0.0, 0.02, 0.01];
+            p.face_velocity[2][0] = [0.01, -0.02, 0.0];
+        }
         let mut psm = PartialSolid::new();
         for c in (0..grid.cells()).filter(|&c| c % 11 == 3 && !solid[c]) {
             for e in 0..1 + c % 2 {
@@ -1442,14 +1451,14 @@ mod tests {
         ((bits, momenta), seen)
     }
 
-    /// Observing steps (with covered cells, obstacles, moving walls, a body force) leave every
+    /// Observing steps (with covered cells, obstacles, walls at rest, a body force) leave every
     /// bit of the lattice and of the entry momenta of plain steps, and report the same mass
     /// and verdicts at every SIMD level.
     #[test]
     fn observing_steps_change_nothing_and_agree_across_levels() {
         for precision in [Precision::F32, Precision::F64, Precision::F16] {
-            let plain = fingerprint(Level::Baseline, precision, false);
-            let (base, seen) = fingerprint_observed(Level::Baseline, precision, false, true);
+            let (plain, _) = fingerprint_observed(Level::Baseline, precision, false, false, false);
+            let (base, seen) = fingerprint_observed(Level::Baseline, precision, false, false, true);
             assert!(
                 base == plain,
                 "{precision:?}: observing changed the lattice"
@@ -1460,7 +1469,7 @@ mod tests {
                 if level > simd::detected_level() {
                     continue;
                 }
-                let other = fingerprint_observed(level, precision, false, true);
+                let other = fingerprint_observed(level, precision, false, false, true);
                 assert!(other.0 == plain, "{level:?} {precision:?}: lattice");
                 assert_eq!(other.1, seen, "{level:?} {precision:?}: observations");
             }

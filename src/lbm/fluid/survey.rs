@@ -652,10 +652,10 @@ mod tests {
     }
 
     /// An observing step (`Fluid::step_observed`) leaves the lattice of a plain step, gives the
-    /// mass of the state it starts from bit for bit as the read pass (jobs without moving
-    /// walls), and the guard's verdicts of the per-cell test: the same cell and quantity, the
-    /// value within the working precision, for limits that separate the fluid's values, at
-    /// every SIMD level.
+    /// mass of the state it starts from bit for bit as the read pass, and the guard's verdicts
+    /// of the per-cell test: the same cell and quantity, the value within the working
+    /// precision, for limits that separate the fluid's values, at every SIMD level (the cases
+    /// without moving walls).
     #[test]
     fn an_observing_step_reports_what_the_pass_reports() {
         let mut levels = vec![Level::Baseline];
@@ -665,21 +665,17 @@ mod tests {
             }
         }
         for precision in [Precision::F32, Precision::F64, Precision::F16] {
-            // The kernel's moments in the working precision; with 16-bit storage a staged
-            // link with a moving-wall constant is also rounded to binary16 once more (the
-            // kernel's staging), an error of about 2^-11 of that population.
-            let tol = match precision {
-                Precision::F64 => 1e-14,
-                Precision::F32 => 1e-6,
-                Precision::F16 => 1e-3,
+            // The kernel's moments in the working precision (f32 for 16-bit storage).
+            let tol = if precision == Precision::F64 {
+                1e-14
+            } else {
+                1e-6
             };
-            for (f, p) in cases(precision) {
-                let still = p
-                    .face_velocity
-                    .iter()
-                    .flatten()
-                    .flatten()
-                    .all(|&v| v == 0.0);
+            // Observing steps take no moving walls (`Fluid::can_observe`).
+            for (f, p) in cases(precision)
+                .into_iter()
+                .filter(|(_, p)| Fluid::can_observe(p))
+            {
                 let (_, rs) = guard_cell_by_cell(&f, &p, &StabilityLimits::default());
                 let mut limit_sets = vec![StabilityLimits::default()];
                 let rho: Vec<f64> = rs.iter().map(|r| r.0).collect();
@@ -716,13 +712,11 @@ mod tests {
                             bits(&g) == bits(&plain),
                             "{f:?} {level:?}: the lattice differs"
                         );
-                        if still {
-                            assert_eq!(
-                                got.mass.to_bits(),
-                                f.total_mass().to_bits(),
-                                "{f:?} {level:?}"
-                            );
-                        }
+                        assert_eq!(
+                            got.mass.to_bits(),
+                            f.total_mass().to_bits(),
+                            "{f:?} {level:?}"
+                        );
                         let close =
                             |a: &Option<Instability>, b: &Result<(), Instability>| match (a, b) {
                                 (None, Ok(())) => true,
