@@ -921,7 +921,7 @@ type ChunkFn<E> = unsafe fn(
 /// `chunk[kernel_index(force, k, psm, obs)]` is [`collide_locs`] without / with body force,
 /// moving-wall constants on direct locations, partially saturated cells, the observation of
 /// the state the step starts from ([`Obs`]; only without moving-wall constants, the only case
-/// a run observes: each kernel more costs the build about 15 s).
+/// a run observes, so that no kernel is compiled that nothing calls).
 struct Kernels<E: Stored> {
     chunk: [ChunkFn<E>; 12],
 }
