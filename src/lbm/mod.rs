@@ -215,8 +215,7 @@ impl Default for StabilityLimits {
 /// What [`Fluid::step_observed`] saw of the state it started from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StepSurvey {
-    /// The fluid's total mass (lattice units), bitwise [`Fluid::total_mass`] of that state where
-    /// no wall moves.
+    /// The fluid's total mass (lattice units), bitwise [`Fluid::total_mass`] of that state.
     pub mass: f64,
     /// The first cell (in index order) failing the limits asked for.
     pub soft: Option<Instability>,

@@ -113,19 +113,12 @@ impl State {
     }
 
     /// Whether the next fluid step can observe the state it starts from in place of a read
-    /// pass before a series row: a fluid without moving walls (a moving wall's constants enter
-    /// the step's moments but not the stored populations the pass sums).
+    /// pass before a series row: a fluid without moving walls ([`crate::lbm::Fluid::can_observe`]).
     pub fn can_observe_in_step(&self, model: &Model) -> bool {
-        model.fluid.as_ref().is_some_and(|fm| {
-            self.fluid.is_some()
-                && fm
-                    .params
-                    .face_velocity
-                    .iter()
-                    .flatten()
-                    .flatten()
-                    .all(|&v| v == 0.0)
-        })
+        model
+            .fluid
+            .as_ref()
+            .is_some_and(|fm| self.fluid.is_some() && crate::lbm::Fluid::can_observe(&fm.params))
     }
 
     /// Have the next fluid step observe the state it starts from (this one): its mass and the
