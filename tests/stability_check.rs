@@ -84,6 +84,33 @@ fn fluid_warnings_follow_the_map() {
     assert!(!out.contains("measured stability map"), "{out}");
 }
 
+#[test]
+fn a_body_force_that_nothing_resists_is_warned_of() {
+    // The channel made periodic in y too: no wall, no grains. dt = (tau - 1/2)/3 dx^2/nu =
+    // 1.25e-4 s at tau 0.875, so dx/dt = 0.8 m/s and the guard's Mach 0.3 is 0.3 c_s dx/dt =
+    // 0.1386 m/s, reached at f / rho = 1.111 m/s^2 after 0.1247 s.
+    let f = force_for(0.875, 0.1);
+    let open = channel(0.875, "bgk", f)
+        .replace(
+            "periodic = [true, false, true]",
+            "periodic = [true, true, true]",
+        )
+        .replace("end = 0.001", "end = 1.0");
+    let out = check(&open);
+    assert!(out.contains("nothing resists it"), "{out}");
+    let expect = 0.3 / 3f64.sqrt() * 0.8 / (f / 1000.0);
+    assert!((expect - 0.1247).abs() < 1e-3, "{expect}");
+    assert!(out.contains("stops the run at about t = 0.1247 s"), "{out}");
+    // Short of the limit it says how fast the fluid is at the end.
+    let out = check(&open.replace("end = 1.0", "end = 0.01"));
+    assert!(
+        out.contains("at the end time it moves at 0.0111 m/s"),
+        "{out}"
+    );
+    // With a wall the flow has a steady state: no such warning.
+    assert!(!check(&channel(0.875, "bgk", f)).contains("nothing resists it"));
+}
+
 /// A dry job of paper grains softened to E = 1e7 Pa (Rayleigh time 3.417e-5 s) at `dt_s`.
 fn dry(dt_s: f64) -> String {
     common::dry_job("d", 0.001, 0.001, 50)

@@ -238,6 +238,7 @@ pub fn report_with(
     };
     let mut warnings = Vec::new();
     lattice_warnings(scene, expected_mach, &mut warnings);
+    body_force_warning(scene, &mut warnings);
     if let Some(n) = cpd {
         if n < 5.0 {
             warnings.push(format!(
@@ -467,6 +468,55 @@ fn lattice_warnings(scene: &Scene, expected_mach: Option<f64>, warnings: &mut Ve
             "expected lattice speed {:.3} exceeds 0.1 (accuracy practice, docs/stability.md)",
             m * CS2.sqrt()
         ));
+    }
+}
+
+/// A body force that nothing resists: every axis periodic (no wall), no grains of the job's
+/// own and no parent to inherit them from. The fluid then accelerates uniformly, u = f t / rho,
+/// until the guard's Mach limit stops the run; say when that is.
+fn body_force_warning(scene: &Scene, warnings: &mut Vec<String>) {
+    let Some(f) = scene.fluid.as_ref() else {
+        return;
+    };
+    let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if fmag == 0.0
+        || scene.particles.is_some()
+        || scene.forked
+        || scene.domain.periodic != [true; 3]
+    {
+        return;
+    }
+    let accel = fmag / f.units.rho_kg_m3;
+    let u_stop = f
+        .units
+        .velocity_to_si(scene.stability.max_lattice_mach * CS2.sqrt());
+    let t_stop = u_stop / accel;
+    let when = if t_stop < scene.end_time_s {
+        format!(
+            "the guard's Mach limit {} stops the run at about t = {} s of the {} s",
+            scene.stability.max_lattice_mach,
+            sig(t_stop),
+            sig(scene.end_time_s)
+        )
+    } else {
+        format!(
+            "at the end time it moves at {} m/s",
+            sig(accel * scene.end_time_s)
+        )
+    };
+    warnings.push(format!(
+        "a body force of {} N/m^3 in a domain periodic on every axis, with no walls and no grains: nothing resists it, so the whole fluid accelerates uniformly at f / rho = {} m/s^2 and never reaches a steady flow; {when} (make an axis a wall, or add grains)",
+        sig(fmag),
+        sig(accel)
+    ));
+}
+
+/// `v` to four significant digits, without a trailing exponent for ordinary magnitudes.
+fn sig(v: f64) -> String {
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e5) {
+        format!("{v:.3e}")
+    } else {
+        format!("{}", (v * 1e4).round() / 1e4)
     }
 }
 
