@@ -118,16 +118,23 @@ impl AtomicFile {
         &self.path
     }
 
-    /// Flush, fsync, rename over the final path, fsync the folder.
+    /// Flush, fsync, rename over the final path, fsync the folder. On an error (a full disk
+    /// fails the flush or the fsync) the temporary is removed and the old file stays.
     pub fn commit(mut self) -> Result<()> {
         let w = self.writer.take().expect("writer present until commit");
-        let f = w.into_inner().map_err(|e| OutputError::Io {
-            path: self.tmp.clone(),
-            source: e.into_error(),
-        })?;
-        f.sync_all().map_err(io_err(&self.tmp))?;
-        drop(f);
-        fs::rename(&self.tmp, &self.path).map_err(io_err(&self.path))?;
+        let done = (|| {
+            let f = w.into_inner().map_err(|e| OutputError::Io {
+                path: self.tmp.clone(),
+                source: e.into_error(),
+            })?;
+            f.sync_all().map_err(io_err(&self.tmp))?;
+            drop(f);
+            fs::rename(&self.tmp, &self.path).map_err(io_err(&self.path))
+        })();
+        if done.is_err() {
+            let _ = fs::remove_file(&self.tmp);
+            return done;
+        }
         // fsync of the folder makes the rename durable. Deliberately best-effort: some
         // filesystems refuse to open or fsync a folder, and the file itself is already durable
         // and in place, so failing the write here would only lose a good file.
@@ -166,4 +173,34 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// `fluid_<step, 10 digits>.vti` (docs/design.md, "Run folder").
 pub fn fluid_vti_name(step: u64) -> String {
     format!("fluid_{step:010}.vti")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_commit_leaves_the_old_file_and_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        // A final path that a file cannot be renamed over: a folder that holds a file (the
+        // same path a full disk takes through a failed flush or fsync).
+        let target = dir.path().join("series.csv");
+        fs::create_dir(&target).unwrap();
+        fs::write(target.join("kept"), b"old").unwrap();
+        let mut f = AtomicFile::create(&target).unwrap();
+        f.writer().write_all(b"new").unwrap();
+        assert!(f.commit().is_err());
+        let names: Vec<_> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(names, ["series.csv"], "a temporary was left: {names:?}");
+        assert_eq!(fs::read(target.join("kept")).unwrap(), b"old");
+        // And a commit that succeeds replaces the file.
+        let plain = dir.path().join("a.txt");
+        write_atomic(&plain, b"one").unwrap();
+        write_atomic(&plain, b"two").unwrap();
+        assert_eq!(fs::read(&plain).unwrap(), b"two");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
 }
