@@ -109,7 +109,14 @@ fn other_process_holding_the_lock_is_named_and_released_on_exit() {
         LockError::Busy { holder, .. } => {
             assert!(holder.contains(&format!("pid={pid}")), "{holder}");
             assert!(holder.contains("slurm_job_id=4242"), "{holder}");
-            assert!(holder.contains("started="), "{holder}");
+            // The start as a UTC time a reader can take in (RFC 3339), and a recent one.
+            let started = holder
+                .split(['\n', ','])
+                .find_map(|f| f.trim().strip_prefix("started="))
+                .unwrap_or_else(|| panic!("no start time: {holder}"));
+            let t = humantime::parse_rfc3339(started.trim()).unwrap();
+            let age = std::time::SystemTime::now().duration_since(t).unwrap();
+            assert!(age.as_secs() < 600, "{holder}");
         }
         other => panic!("expected Busy, got {other}"),
     }

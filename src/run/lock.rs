@@ -120,17 +120,14 @@ impl Drop for RunLock {
     }
 }
 
-/// `host=..\npid=..\nslurm_job_id=..\nstarted=<unix s>\n`.
+/// `host=..\npid=..\nslurm_job_id=..\nstarted=<UTC, RFC 3339>\n`.
 fn holder_description() -> String {
-    let started = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let started = humantime::format_rfc3339_seconds(std::time::SystemTime::now());
     let mut s = format!("host={}\npid={}\n", hostname(), std::process::id());
     if let Ok(job) = std::env::var("SLURM_JOB_ID") {
         s += &format!("slurm_job_id={job}\n");
     }
-    s += &format!("started={started} (unix s)\n");
+    s += &format!("started={started}\n");
     s
 }
 
