@@ -16,6 +16,7 @@
 //! slurmctld, slurmd, slurm-client and munge (`.ci/run` installs them); without them it says
 //! why and skips, unless LBDEM_REQUIRE_SLURM=1 (set by `.ci/run`) makes that a failure.
 
+#[path = "suite/common/mod.rs"]
 mod common;
 use common::*;
 

@@ -12,7 +12,7 @@
 //! * `precision`: f32 and f16 against f64 over a long run (1e5 steps by default) of a body-force channel
 //!   with a fixed sphere: mass drift and the noise of a pressure probe.
 //!
-//! The drag set-up is the coupling's own (tests/coupling_fluid.rs): one sphere in a periodic
+//! The drag set-up is the coupling's own (tests/suite/coupling_fluid.rs): one sphere in a periodic
 //! cube of side L = d / chi, the flow driven by a body force G on the fluid. Since the force acts
 //! on the fluid only, the sphere's hydrodynamic force is (1 - phi) G L^3 and
 //! K = F / ((1 - phi) 6 pi mu a U) with U the superficial velocity (Hasimoto 1959). Every time

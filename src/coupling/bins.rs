@@ -6,7 +6,7 @@
 //! when some particle has moved more than the skin in y and z (or the radii, the lattice or the
 //! particle count changed). Every listed particle is tested against its current position in
 //! each row, so reused bins give exactly the result of fresh ones: the bins are a list of
-//! candidates, never of results (`tests/coupling_build.rs`).
+//! candidates, never of results (`tests/suite/coupling_build.rs`).
 
 use super::build::LatticeParticle;
 use super::grid::{ceil_i64, floor_i64, interval_distance};

@@ -6,8 +6,8 @@
 //! order place each chunk in the CSR, and the second writes each chunk straight into the final
 //! arrays. The result is the canonical CSR order whatever the thread count or chunking, and
 //! nothing is sorted, copied, or reallocated once the largest configuration has been seen.
-//! Costs: docs/coupling-performance.md; the bitwise checks: `tests/coupling_build.rs` and
-//! `tests/coupling_geometry.rs`.
+//! Costs: docs/coupling-performance.md; the bitwise checks: `tests/suite/coupling_build.rs` and
+//! `tests/suite/coupling_geometry.rs`.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;

@@ -5,7 +5,7 @@
 //!
 //! The reduction is split into a number of entry chunks that depends only on the entry count,
 //! each summed in entry order and added in chunk order, so the result has the same bits for
-//! any thread count (`tests/coupling_geometry.rs`, `tests/runner_coupled.rs`).
+//! any thread count (`tests/suite/coupling_geometry.rs`, `tests/suite/runner_coupled.rs`).
 
 use nalgebra::Vector3;
 use rayon::prelude::*;

@@ -9,7 +9,7 @@
 //!   shared by all cells of a row (they have the same y, z offset): each line's inside points
 //!   are one interval of the row's fine x sub-samples, added to the cells with a difference
 //!   array, O(1) per line and row instead of per line and cell (same counts as the per-cell
-//!   function, checked in `tests/coupling_geometry.rs`).
+//!   function, checked in `tests/suite/coupling_geometry.rs`).
 //! * [`SolidFractionMethod::Analytic`]: the linear distance-based estimate of Strack & Cook
 //!   (2007) / Jones & Williams (2017), eps = clamp(R_eff + 1/2 - r, 0, 1), with the radius
 //!   corrected to R_eff = R - 1/(12 R) so that the estimate is unbiased on average: averaged

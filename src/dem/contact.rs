@@ -17,7 +17,7 @@
 //! `limitForce off`): near the end of a damped contact the viscous term can make F_n slightly
 //! attractive, and the contact ends when the overlap returns to zero. With this choice the
 //! realised restitution coefficient equals the input `e` (docs/validation.md, "Restitution", checked in
-//! tests/dem_contact.rs). The Coulomb limit uses |F_n|.
+//! tests/suite/dem_contact.rs). The Coulomb limit uses |F_n|.
 
 use nalgebra::Vector3;
 

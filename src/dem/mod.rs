@@ -16,7 +16,7 @@
 //! **Determinism.** Each pair's force is computed once (in parallel over pairs, each pair reading
 //! only its own state); each particle then sums its touching pairs in ascending partner index,
 //! then its walls in wall order. Neither the thread count nor the moment the Verlet list was
-//! rebuilt changes a single bit of the trajectory (tests/dem_determinism.rs). The list is derived
+//! rebuilt changes a single bit of the trajectory (tests/suite/dem_determinism.rs). The list is derived
 //! data: it is not serialized, and after a resume it is rebuilt from [`Contacts`].
 //!
 //! **Step layout (performance).** Pass A evaluates each listed pair once (per-pair R*, m* and

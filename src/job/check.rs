@@ -414,7 +414,7 @@ fn lattice_warnings(scene: &Scene, expected_mach: Option<f64>, warnings: &mut Ve
     };
     let un = f.units;
     if f.precision == crate::scene::description::Precision::F16 {
-        // Measured in tests/lbm_f16.rs and docs/validation.md, "16-bit storage".
+        // Measured in tests/suite/lbm_f16.rs and docs/validation.md, "16-bit storage".
         warnings.push(
             "precision = \"f16\" keeps 11 significant bits per population: one that changes by less than half a unit in its last place per step does not change, so slow steady flows come out percents off (a Poiseuille profile at u_max = 1.8e-3 lattice units 1.8 % low, a shear wave of 64 cells decays 2.4 % off); the quick collapses' probe pressures over their first 50 ms agree with f32 to 0.01 Pa (docs/validation.md, \"16-bit storage\"); use f32 for steady flows, drag and permeability"
                 .to_string(),

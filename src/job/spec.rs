@@ -37,7 +37,7 @@ pub const AUTO_RAYLEIGH_FRACTION: f64 = 0.2;
 /// "Rayleigh time").
 pub const WARN_RAYLEIGH_FRACTION: f64 = 0.3;
 /// Default lubrication cutoff h_c in lattice spacings (docs/job-reference.md,
-/// "Lubrication": the gap below which tests/lubrication.rs finds the resolved squeeze force
+/// "Lubrication": the gap below which tests/suite/lubrication.rs finds the resolved squeeze force
 /// falling short of Brenner's).
 pub const DEFAULT_LUBRICATION_CUTOFF_CELLS: f64 = 2.0 / 3.0;
 /// Default lubrication roughness h_min as a fraction of the smallest diameter (docs/job-reference.md,

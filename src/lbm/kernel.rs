@@ -583,7 +583,7 @@ fn collide_group<A: Arith, const FORCE: bool>(
 /// w_i rho (9/2 ((c_i.u_s)^2 - (c_i.u)^2) - 3/2 (u_s^2 - u^2)), moves mass between directions
 /// wherever the fluid velocity u of a covered cell differs from u_s. In a fixed sphere in a
 /// steadily driven flow that fed mass into the B = 1 cells at a constant rate, quadratic in the
-/// flow speed and without bound (measured: `tests/coupling_mass.rs`). With the odd part only,
+/// flow speed and without bound (measured: `tests/suite/coupling_mass.rs`). With the odd part only,
 /// the even part of a wholly covered cell is bounced back unchanged, and the fluid a solid
 /// encloses keeps its mass. (The full bounce-back with the moving-wall term, f_{-i} - f_i +
 /// 6 w_i rho c_i . u_s, also keeps the mass but reflects the momentum instead of relaxing it:

@@ -31,7 +31,7 @@
 //!   f_{-i} - f_i plus 3 w_i c_i . (j + rho u_s), which has the same mass and momentum
 //!   (the cell's momentum relaxes to rho u_s when B = 1) and leaves the even part alone. The
 //!   even part of eq. 2.11 moved mass between directions and so, in a fixed sphere in a driven
-//!   flow, into the wholly covered cells without bound (kernel::psm_pair, tests/coupling_mass.rs).
+//!   flow, into the wholly covered cells without bound (kernel::psm_pair, tests/suite/coupling_mass.rs).
 //! - BGK is run as TRT with omega- = omega+. Guo forcing is split into its even and odd parts,
 //!   relaxed with omega+ and omega- respectively (Seta 2013), which gives the Poiseuille slip
 //!   F (16 Lambda - 3) / (24 nu) of docs/validation.md ("Poiseuille flow between halfway bounce-back walls") exactly.

@@ -2,7 +2,7 @@
 //! same state_hash as an uninterrupted run; thread count does not change the result; series.csv
 //! holds each output time exactly once after any number of resumes.
 
-mod common;
+use crate::common;
 use common::*;
 use std::time::{Duration, Instant};
 

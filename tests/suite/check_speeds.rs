@@ -1,7 +1,7 @@
 //! `lbdem check` estimates the run time from speeds it measures now with the job's own settings
 //! (`lbdem::bench::speeds`), and says so.
 
-mod common;
+use crate::common;
 use common::*;
 use lbdem::job::check::{assumed_entries_per_grain, report_job};
 use std::path::PathBuf;

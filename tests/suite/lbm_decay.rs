@@ -3,7 +3,7 @@
 //! a shear wave u_x = U sin(k y) (decay exp(-nu k^2 t)) and a 2-D Taylor-Green vortex
 //! (decay exp(-2 nu k^2 t)), N = 16, 32, 64, tau = 0.6 and 0.8, BGK, f64.
 
-mod common;
+use crate::common;
 use common::decay::viscosity_error;
 use lbdem::lbm::Precision;
 

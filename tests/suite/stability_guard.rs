@@ -12,7 +12,7 @@
 //! - DEM: paper grains softened to E = 1e7 Pa, time_step = 1.7e-4 s = 5 Rayleigh times: the
 //!   first collisions overshoot and the overlap guard (0.05 of the radius) stops the run.
 
-mod common;
+use crate::common;
 
 use lbdem::checkpoint::Checkpoint;
 use lbdem::lbm::RawDistributions;

@@ -3,7 +3,7 @@
 //! collision operator, and a DEM step beyond the measured stable fraction of the Rayleigh time.
 //! The paper-like point (BGK, tau 0.875, lattice speed 0.1) must stay free of these warnings.
 
-mod common;
+use crate::common;
 
 use lbdem::job::check::measured_class;
 use std::process::Command;

@@ -1,8 +1,8 @@
 //! Bad input through the command line: exit 2, a message naming the key and line, nothing
-//! written. The full catalogue of malformed jobs is in tests/job_spec.rs at library
+//! written. The full catalogue of malformed jobs is in tests/suite/job_spec.rs at library
 //! level; these check the end-to-end contract.
 
-mod common;
+use crate::common;
 use common::*;
 
 fn check_bad(job_text: &str, key: &str) {

@@ -1,4 +1,4 @@
-//! Decaying flows shared by the viscosity tests (tests/lbm_decay.rs in f64, tests/lbm_f16.rs in
+//! Decaying flows shared by the viscosity tests (tests/suite/lbm_decay.rs in f64, tests/suite/lbm_f16.rs in
 //! 16 bits): a shear wave u_x = U sin(k y) and a 2-D Taylor-Green vortex.
 
 use lbdem::lbm::{Fluid, FluidParams, Grid, PartialSolid, Precision};

@@ -61,7 +61,11 @@ fn kill_9_at_random_moments_never_loses_or_corrupts_the_newest() {
     let mut saw_temp = 0;
     for trial in 0..12 {
         let mut child = Command::new(std::env::current_exe().unwrap())
-            .args(["--exact", "checkpoint_writer_child", "--test-threads=1"])
+            .args([
+                "--exact",
+                "checkpoint_kill::checkpoint_writer_child",
+                "--test-threads=1",
+            ])
             .env(CHILD_ENV, dir.path())
             .stdout(std::process::Stdio::null())
             .spawn()

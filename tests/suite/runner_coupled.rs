@@ -1,7 +1,7 @@
 //! Bitwise resume and thread independence of a coupled (fluid + particles) run: grains
 //! settling through a fluid, stopped with `--until` and resumed, against one straight run.
 
-mod common;
+use crate::common;
 use common::*;
 
 fn coupled_job(name: &str) -> String {

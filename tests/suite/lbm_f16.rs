@@ -13,7 +13,7 @@
 //!   scale, which gives errors of order one) fails them;
 //! - a job in f16 resumes bitwise from its checkpoint (the file holds the 16-bit values).
 
-mod common;
+use crate::common;
 use common::*;
 
 use lbdem::lbm::{

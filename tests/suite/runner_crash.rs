@@ -2,7 +2,7 @@
 //! and the resumed run ends bitwise where the uninterrupted one ends; corrupt or truncated
 //! checkpoints are detected and skipped; a second runner on a busy folder exits at once.
 
-mod common;
+use crate::common;
 use common::*;
 use rand::{Rng, SeedableRng};
 use std::time::{Duration, Instant};

@@ -449,7 +449,7 @@ fn failed_write_keeps_previous_checkpoint() {
     let out = std::process::Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "disk_full_child",
+            "checkpoint_format::disk_full_child",
             "--nocapture",
             "--test-threads=1",
         ])

@@ -41,7 +41,7 @@ fn spawn_holder(dir: &std::path::Path, slurm: Option<&str>) -> (Holder, u32) {
     let mut cmd = Command::new(std::env::current_exe().unwrap());
     cmd.args([
         "--exact",
-        "lock_holder_child",
+        "lock_run::lock_holder_child",
         "--nocapture",
         "--test-threads=1",
     ])

@@ -32,7 +32,7 @@ fn second_signal_exits_at_once_with_75() {
     let out = Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "second_signal_child",
+            "lock_signals::second_signal_child",
             "--nocapture",
             "--test-threads=1",
         ])

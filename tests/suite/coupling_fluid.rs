@@ -336,8 +336,8 @@ fn momentum_of_fluid_plus_particle_is_conserved() {
 #[test]
 #[ignore]
 fn drag_table() {
-    // The full resolution table (minutes): `cargo test --release --test coupling_fluid
-    // drag_table -- --ignored --nocapture`. DRAG_D selects the diameters (default 6,8,12,16).
+    // The full resolution table (minutes): `cargo test --release --test suite
+    // coupling_fluid::drag_table -- --ignored --nocapture`. DRAG_D selects the diameters (default 6,8,12,16).
     let k_ref = sangani_acrivos(0.5);
     let ds: Vec<f64> = std::env::var("DRAG_D")
         .ok()

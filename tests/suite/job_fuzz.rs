@@ -6,9 +6,9 @@ use lbdem::job::spec::JobSpec;
 use proptest::prelude::*;
 
 const JOBS: [&str; 3] = [
-    include_str!("../jobs/quick/deposition-dense.toml"),
-    include_str!("../jobs/paper/collapse-dense.toml"),
-    include_str!("../jobs/validation/poiseuille.toml"),
+    include_str!("../../jobs/quick/deposition-dense.toml"),
+    include_str!("../../jobs/paper/collapse-dense.toml"),
+    include_str!("../../jobs/validation/poiseuille.toml"),
 ];
 
 /// Fragments that stress the parser and validator: numbers at the edges, wrong types, TOML syntax.

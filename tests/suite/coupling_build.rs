@@ -223,7 +223,7 @@ fn analytic_builds_match_the_reference_while_grains_move() {
 #[test]
 fn reused_bins_give_the_fresh_build_for_the_cell_decomposition() {
     // The shared sub-sampling of a row may differ from the per-cell count by one sub-sample
-    // (tests/coupling_geometry.rs), so here only the bitwise reuse check applies.
+    // (tests/suite/coupling_geometry.rs), so here only the bitwise reuse check applies.
     let n = [30, 20, 16];
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let np = 60;

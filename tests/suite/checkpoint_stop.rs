@@ -4,7 +4,7 @@
 //! checkpoint of format version 1 still resumes. Every case ends bitwise where an
 //! uninterrupted run ends.
 
-mod common;
+use crate::common;
 use common::*;
 use rand::{Rng, SeedableRng};
 use std::path::Path;

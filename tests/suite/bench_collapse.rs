@@ -1,7 +1,7 @@
 //! `lbdem bench collapse`: variants of a collapse job against resolution and DEM
 //! sub-steps run through the ordinary runner, share one parent, and are tabulated.
 
-mod common;
+use crate::common;
 use common::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;

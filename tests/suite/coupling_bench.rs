@@ -1,7 +1,7 @@
 //! Accuracy versus cost of the solid-fraction estimates, and the coupling's time per fluid
 //! step on a paper-like packing. The quick tests assert the accuracy claims of the module
 //! docs; the `#[ignore]`d ones print the timing tables (run with
-//! `cargo test --release --test coupling_bench -- --ignored --nocapture`).
+//! `cargo test --release --test suite coupling_bench:: -- --ignored --nocapture`).
 
 use lbdem::bench::coupling::{solid_fraction_cost, time_coupling, time_step_with_coupling};
 use lbdem::coupling::{BWeight, CouplingParams, SolidFractionMethod};
@@ -206,7 +206,7 @@ fn profile_quick_phase() {
 /// run: per fluid step, the coupling (build, forces, extra cost of the solid collision) against
 /// the plain fluid step, and the DEM
 /// sub-steps, for the quick-collapse-like packing and paper-like packings at 8 and 20 cells
-/// per diameter (`cargo test --release --test coupling_bench coupled_step_table -- --ignored
+/// per diameter (`cargo test --release --test suite coupling_bench::coupled_step_table -- --ignored
 /// --nocapture`; COUPLED_REPS sets the repetitions).
 #[test]
 #[ignore]
@@ -264,7 +264,7 @@ fn coupled_step_table() {
 /// `COUPLING_STEPS` steps (default 40) timed phase by phase: build, fluid step with the covered
 /// cells, forces, DEM sub-steps; and the same number of plain fluid steps on a copy of the
 /// lattice (no covered cells). Prints milliseconds per fluid step (means). Run with
-/// `cargo test --release --test coupling_bench quick_collapse_breakdown -- --ignored --nocapture`.
+/// `cargo test --release --test suite coupling_bench::quick_collapse_breakdown -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn quick_collapse_breakdown() {

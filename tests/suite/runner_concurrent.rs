@@ -1,7 +1,7 @@
 //! `lbdem run --concurrent`: the named jobs run side by side, their shared parent first and
 //! once, each job's result bitwise that of a run alone, each run's log holding its own lines.
 
-mod common;
+use crate::common;
 use common::*;
 
 /// The thread budget of `--threads 2`: 2, or the machine's cores if fewer.

@@ -4,7 +4,7 @@
 //! contact's spring survives a
 //! checkpoint bitwise.
 
-mod common;
+use crate::common;
 use common::*;
 
 const SLIDER: &str = r#"name = "slider"
