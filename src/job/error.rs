@@ -89,7 +89,7 @@ pub enum JobError {
     },
     /// A resume would run other physics than the checkpoint's: only `[time]`, `[checkpoint]`,
     /// `[output]`, `[stability]` and `name` may change.
-    #[error("{}: the job's physics changed since {} was written (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name", job.display(), checkpoint.display())]
+    #[error("{}: the job's physics changed since {} was written: {} differ (only [time], [checkpoint] and [output] may change on resume); run with --fresh to start over, or give the job a new name", job.display(), checkpoint.display(), tables(changed))]
     PhysicsChanged {
         /// The job being resumed.
         job: PathBuf,
@@ -459,4 +459,10 @@ pub fn issue_from_toml(map: &SourceMap<'_>, err: &toml::de::Error) -> Issue {
         value,
         message,
     }
+}
+
+/// `[a], [b]` for the names of changed tables.
+fn tables(names: &[String]) -> String {
+    let v: Vec<String> = names.iter().map(|k| format!("[{k}]")).collect();
+    v.join(", ")
 }

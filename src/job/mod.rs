@@ -66,10 +66,14 @@ pub fn load_job(path: &Path) -> Result<LoadedJob, JobError> {
 
 /// Whether a run folder's checkpoint may be resumed by this job: the physics must be the same;
 /// `[time]`, `[checkpoint]` and `[output]` may change between runs (e.g. a longer end time),
-/// and so may `name` and `[stability]`.
+/// and so may `name` and `[stability]`. `[start]` may name the parent differently (another copy
+/// of the parent's job file, as a study written to another `--out` folder has) when it still
+/// resolves to the checkpoint the run was forked from: `parent_ckpt`, the checkpoint this job
+/// forks from now, against the path its lineage recorded.
 pub fn check_resume_compatible(
     job: &LoadedJob,
     ck: &crate::checkpoint::Checkpoint,
+    parent_ckpt: Option<&Path>,
 ) -> Result<(), JobError> {
     fn physics(text: &str) -> Result<toml::Table, toml::de::Error> {
         let mut t: toml::Table = toml::from_str(text)?;
@@ -78,12 +82,17 @@ pub fn check_resume_compatible(
         }
         Ok(t)
     }
-    let old = physics(&ck.header().job_text).map_err(|source| JobError::StoredJobNotToml {
+    let mut old = physics(&ck.header().job_text).map_err(|source| JobError::StoredJobNotToml {
         job: job.path.clone(),
         checkpoint: ck.path().to_path_buf(),
         source: Box::new(source),
     })?;
-    let new = physics(&job.resolved_text()).expect("`JobSpec::to_toml` writes TOML");
+    let mut new = physics(&job.resolved_text()).expect("`JobSpec::to_toml` writes TOML");
+    // The same parent under another path: compare the rest.
+    if old.get("start") != new.get("start") && same_parent(ck, parent_ckpt) {
+        old.remove("start");
+        new.remove("start");
+    }
     if old != new {
         let mut changed: Vec<String> = old
             .keys()
@@ -100,4 +109,18 @@ pub fn check_resume_compatible(
         });
     }
     Ok(())
+}
+
+/// Whether `parent_ckpt` is the file the checkpoint's lineage says its run was forked from.
+fn same_parent(ck: &crate::checkpoint::Checkpoint, parent_ckpt: Option<&Path>) -> bool {
+    let (Some(lineage), Some(now)) = (ck.header().lineage.as_ref(), parent_ckpt) else {
+        return false;
+    };
+    match (
+        std::fs::canonicalize(&lineage.parent_path),
+        std::fs::canonicalize(now),
+    ) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
 }

@@ -468,7 +468,7 @@ fn starting_state(
     let newest = checkpoint::newest_valid(&folder.checkpoints())
         .map_err(RunError::checkpoint(&folder.checkpoints()))?;
     if let Some((path, ck)) = newest {
-        crate::job::check_resume_compatible(job, &ck)?;
+        crate::job::check_resume_compatible(job, &ck, parent_ckpt)?;
         let state = State::from_checkpoint(&ck, model).map_err(|source| RunError::Restore {
             path: path.clone(),
             source,

@@ -229,3 +229,49 @@ end = 0.01
         "nothing written for an invalid job"
     );
 }
+
+#[test]
+fn a_resume_takes_the_same_parent_under_another_path_and_refuses_changed_physics() {
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), "parent.toml", &parent_job("parent", 0.0));
+    let a = write(dir.path(), "a.toml", &fork_job("child", "parent.toml", 0.4));
+    let runs = dir.path().join("runs");
+    let o = run(&a, &runs, &["--until", "0.005"]);
+    assert_eq!(code(&o), 75, "{}", text(&o));
+    // Copies of the same jobs in another folder (as `lbdem bench collapse` writes its variants
+    // under another --out): the child's `from` names the copy, which resolves to the same
+    // parent run folder, so the run resumes.
+    let other = dir.path().join("copy");
+    std::fs::create_dir(&other).unwrap();
+    write(&other, "parent.toml", &parent_job("parent", 0.0));
+    let b = write(&other, "a.toml", &fork_job("child", "parent.toml", 0.4));
+    let o = run(&b, &runs, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    assert!(text(&o).contains("resuming from"), "{}", text(&o));
+    // The same as running it through from the first copy.
+    let ref_dir = tempfile::tempdir().unwrap();
+    write(ref_dir.path(), "parent.toml", &parent_job("parent", 0.0));
+    let r = write(
+        ref_dir.path(),
+        "a.toml",
+        &fork_job("child", "parent.toml", 0.4),
+    );
+    let ref_runs = ref_dir.path().join("runs");
+    assert_eq!(code(&run(&r, &ref_runs, &[])), 0);
+    assert_eq!(
+        state_hash(&runs.join("child")),
+        state_hash(&ref_runs.join("child"))
+    );
+    // A changed friction is refused (exit 2), naming the table.
+    let c = write(&other, "c.toml", &fork_job("child", "parent.toml", 0.5));
+    let o = run(&c, &runs, &["--until", "0.02"]);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(text(&o).contains("physics changed"), "{}", text(&o));
+    assert!(text(&o).contains("particles"), "{}", text(&o));
+    // So is another parent: another run folder, not the checkpoint the run was forked from.
+    write(&other, "parent2.toml", &parent_job("parent2", 0.0));
+    let d = write(&other, "d.toml", &fork_job("child", "parent2.toml", 0.4));
+    let o = run(&d, &runs, &["--until", "0.02"]);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(text(&o).contains("start"), "{}", text(&o));
+}
