@@ -233,8 +233,14 @@ end = 0.01
 #[test]
 fn a_resume_takes_the_same_parent_under_another_path_and_refuses_changed_physics() {
     let dir = tempfile::tempdir().unwrap();
+    // Absolute `from` paths, as `lbdem bench collapse` writes them into its variants.
+    let abs = |d: &std::path::Path, f: &str| d.join(f).display().to_string();
     write(dir.path(), "parent.toml", &parent_job("parent", 0.0));
-    let a = write(dir.path(), "a.toml", &fork_job("child", "parent.toml", 0.4));
+    let a = write(
+        dir.path(),
+        "a.toml",
+        &fork_job("child", &abs(dir.path(), "parent.toml"), 0.4),
+    );
     let runs = dir.path().join("runs");
     let o = run(&a, &runs, &["--until", "0.005"]);
     assert_eq!(code(&o), 75, "{}", text(&o));
@@ -244,7 +250,11 @@ fn a_resume_takes_the_same_parent_under_another_path_and_refuses_changed_physics
     let other = dir.path().join("copy");
     std::fs::create_dir(&other).unwrap();
     write(&other, "parent.toml", &parent_job("parent", 0.0));
-    let b = write(&other, "a.toml", &fork_job("child", "parent.toml", 0.4));
+    let b = write(
+        &other,
+        "a.toml",
+        &fork_job("child", &abs(&other, "parent.toml"), 0.4),
+    );
     let o = run(&b, &runs, &[]);
     assert_eq!(code(&o), 0, "{}", text(&o));
     assert!(text(&o).contains("resuming from"), "{}", text(&o));
@@ -263,14 +273,22 @@ fn a_resume_takes_the_same_parent_under_another_path_and_refuses_changed_physics
         state_hash(&ref_runs.join("child"))
     );
     // A changed friction is refused (exit 2), naming the table.
-    let c = write(&other, "c.toml", &fork_job("child", "parent.toml", 0.5));
+    let c = write(
+        &other,
+        "c.toml",
+        &fork_job("child", &abs(&other, "parent.toml"), 0.5),
+    );
     let o = run(&c, &runs, &["--until", "0.02"]);
     assert_eq!(code(&o), 2, "{}", text(&o));
     assert!(text(&o).contains("physics changed"), "{}", text(&o));
     assert!(text(&o).contains("particles"), "{}", text(&o));
     // So is another parent: another run folder, not the checkpoint the run was forked from.
     write(&other, "parent2.toml", &parent_job("parent2", 0.0));
-    let d = write(&other, "d.toml", &fork_job("child", "parent2.toml", 0.4));
+    let d = write(
+        &other,
+        "d.toml",
+        &fork_job("child", &abs(&other, "parent2.toml"), 0.4),
+    );
     let o = run(&d, &runs, &["--until", "0.02"]);
     assert_eq!(code(&o), 2, "{}", text(&o));
     assert!(text(&o).contains("start"), "{}", text(&o));
