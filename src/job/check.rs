@@ -371,7 +371,7 @@ fn expected_speed(
     if let Some(u) = fs.max_velocity {
         return Some((u, "max_velocity"));
     }
-    let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let fmag = norm(&f.body_force_n_m3);
     let h = (0..3)
         .filter(|&a| !scene.domain.periodic[a])
         .map(|a| scene.domain.size_m[a])
@@ -396,14 +396,13 @@ fn expected_speed(
     })
 }
 
+/// |v| of a vector given by components.
+fn norm(v: &[f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
 fn gravity_magnitude(scene: &Scene) -> f64 {
-    scene
-        .domain
-        .gravity_m_s2
-        .iter()
-        .map(|x| x * x)
-        .sum::<f64>()
-        .sqrt()
+    norm(&scene.domain.gravity_m_s2)
 }
 
 /// The fluid's tau and expected lattice speed against the theory's limits, the measured
@@ -478,7 +477,7 @@ fn body_force_warning(scene: &Scene, warnings: &mut Vec<String>) {
     let Some(f) = scene.fluid.as_ref() else {
         return;
     };
-    let fmag = f.body_force_n_m3.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let fmag = norm(&f.body_force_n_m3);
     if fmag == 0.0
         || scene.particles.is_some()
         || scene.forked
@@ -511,7 +510,7 @@ fn body_force_warning(scene: &Scene, warnings: &mut Vec<String>) {
     ));
 }
 
-/// `v` to four significant digits, without a trailing exponent for ordinary magnitudes.
+/// `v` rounded to four decimals, or with four digits in e-notation below 1e-3 and from 1e5.
 fn sig(v: f64) -> String {
     if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e5) {
         format!("{v:.3e}")
