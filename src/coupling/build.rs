@@ -1,5 +1,10 @@
 //! [`Coupling::build`]: the covered-cell CSR (`PartialSolid`) from the particles.
 //!
+//! With the linear solid-fraction estimate a step's CSR comes from the kept layout of
+//! `layout` (one sweep over a superset of the covered cells); this file's direct build makes
+//! that layout, and every step's CSR for the cell decomposition, for a `Coupling::direct`, and
+//! where a periodic axis is too short for the layout.
+//!
 //! The particles are converted to lattice units, binned by the lattice rows they reach
 //! (`bins`), and the rows are processed in parallel chunks, in two passes (`rows`): the first
 //! measures every chunk (pieces, solid fractions, counts), prefix sums over the chunks in chunk
@@ -68,7 +73,8 @@ impl Coupling {
     /// entries in proportion to their fractions), and u_s = v + omega x (x_cell - x_p) in lattice units. Inputs in SI,
     /// converted with `units`; `grid_n` is the lattice size, `periodic` which axes wrap.
     /// `cell_b` and `cell_v` hold each cell's sums of B_e and B_e u_e (entry order);
-    /// `cell_moments` is left to the fluid step that follows.
+    /// `cell_moments` is left to the fluid step that follows. The result is the canonical CSR
+    /// whether it came from the kept layout or the direct build, bit for bit.
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         &mut self,
@@ -88,12 +94,27 @@ impl Coupling {
             .min(omega_rad_s.len())
             .min(radius_m.len());
         let [nx, ny, nz] = grid_n;
-        let nrows = ny * nz;
-        if np == 0 || nx == 0 || nrows == 0 {
+        if np == 0 || nx == 0 || ny * nz == 0 {
             psm.clear();
             return;
         }
         self.load_particles(units, pos_m, vel_m_s, omega_rad_s, &radius_m[..np]);
+        if !self.direct_only && self.layout_applies(grid_n, periodic, params) {
+            self.build_from_layout(grid_n, periodic, params, psm);
+        } else {
+            self.build_direct(grid_n, periodic, params, psm);
+        }
+    }
+
+    /// The direct build of `self.particles` into `psm`: the rows' two passes (module docs).
+    pub(super) fn build_direct(
+        &mut self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        params: &CouplingParams,
+        psm: &mut PartialSolid,
+    ) {
+        let nrows = grid_n[1] * grid_n[2];
         self.refresh_bins(grid_n, periodic);
 
         // First pass, rows in parallel chunks: every row's pieces and solid fractions, and the

@@ -24,7 +24,9 @@
 //! * `weight`: B of eq. 2.10 (or B = eps) of a cell's total solid fraction, and its shares;
 //! * `bins`: the particles binned by the lattice rows they reach, reused while they move little;
 //! * `build` and `rows`: the covered-cell CSR (cells, entries, B, u_s), built row by row in
-//!   parallel chunks, in an order that does not depend on the thread count;
+//!   parallel chunks, in an order that does not depend on the thread count (the direct build);
+//! * `layout`: for the linear estimate, a superset of the covered cells kept while the grains
+//!   move less than its skin, from which a step's CSR is one sweep, bitwise the direct build's;
 //! * `forces`: eqs. 2.12-2.13, reduced in fixed chunks for the same reason;
 //! * `grid`: floor, ceil and minimum image without library calls.
 //!
@@ -43,16 +45,19 @@ mod bins;
 mod build;
 mod forces;
 mod grid;
+mod layout;
 mod rows;
 mod solid_fraction;
 mod weight;
 
+pub use layout::DEFAULT_COVER_SKIN;
 pub use solid_fraction::cell_solid_fraction;
 pub use weight::b_weight;
 
 use serde::{Deserialize, Serialize};
 
 use build::LatticeParticle;
+use layout::CoverLayout;
 use rows::RowChunk;
 
 /// Default sub-samples per axis for the cell decomposition (8^3 = 512 points per cut cell,
@@ -154,12 +159,37 @@ pub struct Coupling {
     partial: Vec<[f64; 6]>,
     /// Particle centres in lattice units (forces).
     centre: Vec<[f64; 3]>,
+    /// The kept superset of covered cells (`layout`).
+    layout: CoverLayout,
+    /// Its skin in cells; `None`: [`DEFAULT_COVER_SKIN`].
+    cover_skin: Option<f64>,
+    /// Build every step directly from the rows, never from a kept layout.
+    direct_only: bool,
 }
 
 impl Coupling {
     /// Empty scratch.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Empty scratch whose builds never keep a layout of covered cells: every build runs the
+    /// rows' two passes (the reference the kept layout is checked against, and the bench's
+    /// before).
+    pub fn direct() -> Self {
+        Self {
+            direct_only: true,
+            ..Self::default()
+        }
+    }
+
+    /// Empty scratch whose kept layout has a skin of `skin_cells` (default
+    /// [`DEFAULT_COVER_SKIN`]); the result does not depend on it, only the cost.
+    pub fn with_cover_skin(skin_cells: f64) -> Self {
+        Self {
+            cover_skin: Some(skin_cells),
+            ..Self::default()
+        }
     }
 
     /// How many builds binned the particles by rows afresh (the others reused the bins).

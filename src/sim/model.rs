@@ -418,8 +418,13 @@ pub const NEIGHBOURS_PER_PARTICLE: u64 = 24;
 /// Bytes per covered-cell entry of the coupling (`lbm::PartialSolid`), counting one covered
 /// cell per entry (a bound: a cell holds at least one entry): per entry the particle (u32), B
 /// (f64), u_s (3 f64) and the build's solid fraction (f64); per cell its index and entry start
-/// (u32 each), B_n and V (4 f64) and the step's moments (4 f64).
-pub const BYTES_PER_COVERED_ENTRY: u64 = (4 + 8 + 24 + 8) + (2 * 4 + 32 + 32);
+/// (u32 each), B_n and V (4 f64) and the step's moments (4 f64). Then the kept layout of the
+/// linear estimate (`coupling::layout`), counted at one layout entry per entry (its skin adds
+/// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 - 1 of them, 7 % at 20 cells per diameter): per entry
+/// the grown build's particle, B and u_s, the x shift and the sweep's solid fraction (f64 each);
+/// per cell the grown build's index, start, B_n and V, and the cell's centre (3 f64).
+pub const BYTES_PER_COVERED_ENTRY: u64 =
+    (4 + 8 + 24 + 8) + (2 * 4 + 32 + 32) + (4 + 8 + 24 + 8 + 8) + (2 * 4 + 32 + 24);
 /// Working buffers of the runner, the outputs and the thread pools, beyond the state.
 pub const BUFFER_BYTES: u64 = 64 << 20;
 

@@ -1,6 +1,7 @@
 //! The build of the partially saturated cells against an independent reference, over moving
-//! packings: the row bins that `Coupling::build` keeps between steps must never make a step's
-//! cells, weights or solid velocities those of an earlier position (docs/coupling-performance.md).
+//! packings: neither the row bins nor the layout of covered cells that `Coupling::build` keeps
+//! between steps may make a step's cells, weights or solid velocities differ from a direct
+//! build at the current positions, in any bit (docs/coupling-performance.md).
 
 use lbdem::coupling::SolidFractionMethod;
 use lbdem::coupling::{b_weight, cell_solid_fraction, BWeight, Coupling, CouplingParams};
@@ -132,10 +133,18 @@ fn bits(psm: &PartialSolid) -> Vec<u64> {
 }
 
 /// A dense random packing drifting through the box (some grains overlap, so cells are
-/// shared), followed for `steps` builds. Each step: the persistent `Coupling` (bins reused)
-/// must give bitwise what a fresh one gives, and the same cells and particles as the brute-force
-/// reference, with B and u_s equal to round-off.
-fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], steps: usize) {
+/// shared) at up to `speed` cells per step, followed for `steps` builds. Each step: the
+/// persistent `Coupling` (bins and, for the linear estimate, the layout of covered cells
+/// reused) must give bitwise what a direct build (`Coupling::direct`) gives, and the same
+/// cells and particles as the brute-force reference, with B and u_s equal to round-off.
+/// Returns (bins made, layouts made).
+fn follow(
+    method: SolidFractionMethod,
+    weight: BWeight,
+    periodic: [bool; 3],
+    steps: usize,
+    speed: f64,
+) -> (u64, u64) {
     let n = [28, 24, 18];
     let mut rng = ChaCha8Rng::seed_from_u64(23);
     let np = 90;
@@ -148,9 +157,11 @@ fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], ste
             )
         })
         .collect();
-    // Speeds up to 0.15 cells per step: the bins must be remade every few steps.
     let v: Vec<Vector3<f64>> = (0..np)
-        .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5) * 0.3)
+        .map(|_| {
+            Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5)
+                * (2.0 * speed)
+        })
         .collect();
     let w: Vec<Vector3<f64>> = (0..np)
         .map(|_| Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5) * 0.1)
@@ -163,16 +174,17 @@ fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], ste
     };
     let units = unit_lattice();
     let mut kept = Coupling::new();
+    let mut direct = Coupling::direct();
     let mut psm = PartialSolid::new();
-    let mut fresh_psm = PartialSolid::new();
+    let mut direct_psm = PartialSolid::new();
     let mut compared = 0usize;
     for _ in 0..steps {
         kept.build(n, periodic, &units, &p, &x, &v, &w, &r, &mut psm);
-        Coupling::new().build(n, periodic, &units, &p, &x, &v, &w, &r, &mut fresh_psm);
+        direct.build(n, periodic, &units, &p, &x, &v, &w, &r, &mut direct_psm);
         assert_eq!(
             bits(&psm),
-            bits(&fresh_psm),
-            "reused bins changed the result"
+            bits(&direct_psm),
+            "the kept bins or layout changed the result"
         );
         // The build's per-cell sums are those of `PartialSolid::sum_cells`, bit for bit.
         let mut summed = psm.clone();
@@ -204,19 +216,46 @@ fn follow(method: SolidFractionMethod, weight: BWeight, periodic: [bool; 3], ste
             }
         }
     }
-    let rebins = kept.rebins();
-    println!("{method:?} {weight:?} {periodic:?}: {compared} entries compared, {rebins} rebins in {steps} builds");
+    let (rebins, layouts) = (direct.rebins(), kept.layouts_made());
+    println!(
+        "{method:?} {weight:?} {periodic:?} speed {speed}: {compared} entries compared, \
+         {rebins} rebins (direct) and {layouts} layouts (kept) in {steps} builds"
+    );
     assert!(compared > 1000 * steps);
-    // The bins were reused between some steps and remade at others.
-    assert!(rebins > 1 && rebins < steps as u64, "{rebins} rebins");
+    (rebins, layouts)
 }
 
 #[test]
 fn analytic_builds_match_the_reference_while_grains_move() {
     for periodic in [[false; 3], [false, false, true], [true, true, true]] {
         for weight in [BWeight::Epsilon, BWeight::NobleTorczynski] {
-            follow(SolidFractionMethod::Analytic, weight, periodic, 12);
+            // Up to 0.15 cells per step: bins and layout are remade every few steps.
+            let (rebins, layouts) =
+                follow(SolidFractionMethod::Analytic, weight, periodic, 12, 0.15);
+            assert!(rebins > 1 && rebins < 12, "{rebins} rebins");
+            assert!(layouts > 1 && layouts <= 12, "{layouts} layouts");
         }
+    }
+}
+
+#[test]
+fn a_kept_layout_of_covered_cells_gives_the_direct_build_while_grains_creep() {
+    // Up to 0.02 cells per step: the layout (skin `DEFAULT_COVER_SKIN`) serves many steps, each
+    // of them compared bitwise with the direct build; the grains still cross cell boundaries,
+    // so the covered set changes under the kept layout.
+    for periodic in [[false; 3], [true, false, true], [true, true, true]] {
+        let (_, layouts) = follow(
+            SolidFractionMethod::Analytic,
+            BWeight::NobleTorczynski,
+            periodic,
+            40,
+            0.02,
+        );
+        // A grain crossing a periodic edge moves by the box length: the layout is remade.
+        assert!(
+            (2..=12).contains(&layouts),
+            "{layouts} layouts in 40 builds"
+        );
     }
 }
 

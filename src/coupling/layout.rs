@@ -1,0 +1,461 @@
+//! The covered cells of a step from a kept superset: [`Coupling::build`](super::Coupling::build)
+//! for the linear solid-fraction estimate, incrementally.
+//!
+//! With `SolidFractionMethod::Analytic` a cell holds an entry of particle p exactly where its
+//! centre lies closer than R_eff + 1/2 to p's centre (`solid_fraction`). The layout lists, in
+//! the canonical CSR order (cells increasing, a cell's entries by particle), every (cell,
+//! particle) whose centre distance was below R_eff + 1/2 + s at the particles' positions when
+//! it was made, s the skin ([`DEFAULT_COVER_SKIN`] cells). While no particle has moved more
+//! than s from those positions, every entry of the current step is in the layout (triangle
+//! inequality), so a step's build is one sweep over the layout: each entry's solid fraction
+//! from the particle's current centre, the entries of eps 0 dropped, and the kept ones written
+//! with their B and u_s. Dropping entries keeps the order, so the result is the canonical CSR
+//! that the direct build (`build` and `rows`) writes, bit for bit: every value is the same
+//! expression of the same cell and particle (`tests/suite/coupling_build.rs` compares the two
+//! while grains move). The layout is scratch, not state: a resumed run makes its own and gets
+//! the same bits.
+//!
+//! The layout itself is the direct build's entry set for the particles grown by s (R_eff and
+//! R both), made afresh when some particle has moved more than s, the radii, the particle
+//! count or the lattice changed. Where a periodic axis is too short for the minimum image of a
+//! grown particle to be unambiguous, or with the cell decomposition, the direct build runs
+//! instead. Costs: docs/coupling-performance.md.
+
+use rayon::prelude::*;
+
+use super::build::{CsrOut, LatticeParticle};
+use super::grid::min_image;
+use super::weight::{b_weight, share_cell_weight};
+use super::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
+use crate::lbm::PartialSolid;
+
+/// The skin of the layout (cells): how far a particle may move before the layout is made
+/// afresh. A wider skin lasts more steps and costs more entries per sweep, about
+/// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 of the covered entries (docs/coupling-performance.md).
+pub const DEFAULT_COVER_SKIN: f64 = 0.25;
+
+/// The layout's sweep runs in about this many chunks of cells (load balance for rayon; the
+/// result does not depend on it).
+const SWEEP_CHUNKS: usize = 256;
+
+/// A particle as the sweep reads it, in one cache line: centre (lattice), R_eff + 1/2,
+/// (R_eff - 1/2)^2 where R_eff > 1/2 (else -1; the linear estimate's constants as
+/// `solid_fraction` forms them) and velocity (lattice). The entries of a cell gather their
+/// particles in no spatial order, so one line per particle instead of two or three.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct SweepParticle {
+    centre: [f64; 3],
+    top: f64,
+    inner2: f64,
+    vel: [f64; 3],
+}
+
+/// Angular velocity (radians per fluid step), half a cache line.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(32))]
+struct Spin([f64; 3]);
+
+/// One chunk of the layout's cells: its scratch and where its output goes in the CSR.
+#[derive(Clone, Debug, Default)]
+struct SweepChunk {
+    /// Layout cells `c0..c1`.
+    c0: usize,
+    c1: usize,
+    /// Solid fraction of every layout entry of the chunk (entry order).
+    eps: Vec<f64>,
+    /// Per layout cell of the chunk: its entries of eps > 0.
+    count: Vec<u32>,
+    /// Covered cells and entries of the chunk, and its first of each in the CSR.
+    ncells: usize,
+    nentries: usize,
+    cell_base: usize,
+    entry_base: usize,
+}
+
+/// The kept superset of covered cells (module docs).
+#[derive(Clone, Debug, Default)]
+pub(super) struct CoverLayout {
+    /// Lattice size, periodicity and skin the layout was made for; `None`: no layout.
+    key: Option<([usize; 3], [bool; 3], u64)>,
+    /// Centre (lattice) and radius (cells) of every particle when the layout was made.
+    at: Vec<[f64; 4]>,
+    /// The centre (lattice) of every cell of the layout (`grown.cells`).
+    centre: Vec<[f64; 3]>,
+    /// Per entry of the layout: the shift of its particle's x image (lattice; 0 unless x is
+    /// periodic), as the direct build's row pieces take it.
+    shift_x: Vec<f64>,
+    /// Per particle, what the sweep reads, one cache line each (`SweepParticle`), and the
+    /// angular velocities apart (only kept entries read them).
+    shape: Vec<SweepParticle>,
+    spin: Vec<Spin>,
+    /// The layout as the direct build wrote it for the grown particles: its cells, entry
+    /// starts and entry particles are the layout's (its B and u_s are not used).
+    grown: PartialSolid,
+    /// The grown particles the layout was made from.
+    grown_particles: Vec<LatticeParticle>,
+    chunks: Vec<SweepChunk>,
+    /// How many times the layout was made (diagnostics).
+    made: u64,
+}
+
+impl Coupling {
+    /// Whether the kept layout can serve `params` on this lattice: the linear estimate, a
+    /// skin, and every periodic axis long enough that a grown particle's minimum image is
+    /// unambiguous (its span plus two cells below half the axis).
+    pub(super) fn layout_applies(
+        &self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        params: &CouplingParams,
+    ) -> bool {
+        let skin = self.cover_skin.unwrap_or(DEFAULT_COVER_SKIN);
+        if !matches!(params.method, SolidFractionMethod::Analytic)
+            || !skin.is_finite()
+            || skin < 0.0
+        {
+            return false;
+        }
+        let reach = self
+            .particles
+            .iter()
+            .fold(0.0f64, |m, lp| m.max(lp.radius.max(lp.r_eff + 0.5)))
+            + skin
+            + 2.0;
+        (0..3).all(|a| !periodic[a] || (grid_n[a] as f64) > 2.0 * reach)
+    }
+
+    /// The step's covered cells from the layout (made afresh first where it is stale), into
+    /// `psm`. `self.particles` holds the particles of this step.
+    pub(super) fn build_from_layout(
+        &mut self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        params: &CouplingParams,
+        psm: &mut PartialSolid,
+    ) {
+        let skin = self.cover_skin.unwrap_or(DEFAULT_COVER_SKIN);
+        if self.layout_stale(grid_n, periodic, skin) {
+            self.make_layout(grid_n, periodic, params, skin);
+        }
+        self.layout.load_shapes(&self.particles);
+        self.layout.sweep(grid_n, periodic, params, psm);
+    }
+
+    /// Whether some particle has moved more than `skin` since the layout was made (or its
+    /// radius, the particle count, the lattice or the skin changed, or a centre is not finite).
+    fn layout_stale(&self, grid_n: [usize; 3], periodic: [bool; 3], skin: f64) -> bool {
+        let l = &self.layout;
+        l.key != Some((grid_n, periodic, skin.to_bits()))
+            || l.at.len() != self.particles.len()
+            || l.at.iter().zip(&self.particles).any(|(a, lp)| {
+                let d = [
+                    lp.centre[0] - a[0],
+                    lp.centre[1] - a[1],
+                    lp.centre[2] - a[2],
+                ];
+                let moved2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                moved2.is_nan() || moved2 > skin * skin || lp.radius != a[3]
+            })
+    }
+
+    /// Make the layout: the direct build's entries for the particles grown by the skin (plus a
+    /// margin far above round-off, so that the triangle inequality holds as computed).
+    fn make_layout(
+        &mut self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        params: &CouplingParams,
+        skin: f64,
+    ) {
+        let grow = skin * (1.0 + 1e-9) + 1e-9;
+        let mut grown = std::mem::take(&mut self.layout.grown_particles);
+        grown.clear();
+        grown.extend(self.particles.iter().map(|lp| LatticeParticle {
+            radius: lp.radius + grow,
+            r_eff: lp.r_eff + grow,
+            ..*lp
+        }));
+        let mut out = std::mem::take(&mut self.layout.grown);
+        std::mem::swap(&mut self.particles, &mut grown);
+        self.build_direct(grid_n, periodic, params, &mut out);
+        std::mem::swap(&mut self.particles, &mut grown);
+        self.layout.grown = out;
+        self.layout.grown_particles = grown;
+
+        let l = &mut self.layout;
+        let [nx, ny, _] = grid_n;
+        l.centre.clear();
+        l.centre.extend(l.grown.cells.iter().map(|&c| {
+            let c = c as usize;
+            let (x, j, k) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            [x as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5]
+        }));
+        // The x image each entry's row piece takes in the direct build: the image of the
+        // cell nearest the particle (`rows::RowChunk::push_chord` splits a chord at the box
+        // edges, each piece keeping the shift of its centre image). The layout only applies
+        // where that image is unambiguous (`layout_applies`), and a particle that crosses the
+        // periodic edge has moved by the box length, so the layout is made afresh.
+        l.shift_x.clear();
+        let particles = &self.particles;
+        for (c, &cx) in l.centre.iter().enumerate() {
+            for e in l.grown.entries(c) {
+                let shift = if periodic[0] {
+                    let xc = particles[l.grown.entry_particle[e] as usize].centre[0];
+                    let n = nx as f64;
+                    (((xc - cx[0]) / n).round() as i64 * nx as i64) as f64
+                } else {
+                    0.0
+                };
+                l.shift_x.push(shift);
+            }
+        }
+        l.at.clear();
+        l.at.extend(
+            particles
+                .iter()
+                .map(|lp| [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius]),
+        );
+        l.key = Some((grid_n, periodic, skin.to_bits()));
+        l.made += 1;
+    }
+
+    /// How many times the kept layout of covered cells was made (diagnostics: a build that
+    /// reused it made none).
+    pub fn layouts_made(&self) -> u64 {
+        self.layout.made
+    }
+}
+
+impl CoverLayout {
+    /// The sweep's per-particle constants, formed as `solid_fraction::analytic_piece` forms
+    /// them.
+    fn load_shapes(&mut self, particles: &[LatticeParticle]) {
+        self.shape.clear();
+        self.shape.extend(particles.iter().map(|lp| {
+            let inner = lp.r_eff - 0.5;
+            SweepParticle {
+                centre: lp.centre,
+                top: lp.r_eff + 0.5,
+                inner2: if inner > 0.0 { inner * inner } else { -1.0 },
+                vel: lp.vel,
+            }
+        }));
+        self.spin.clear();
+        self.spin.extend(particles.iter().map(|lp| Spin(lp.omega)));
+    }
+
+    /// One sweep: every layout entry's solid fraction now, then the entries of eps > 0 with
+    /// their B and u_s into `psm`, in two passes over fixed chunks of cells (prefix sums over
+    /// the chunks in chunk order place each chunk, as in the direct build).
+    fn sweep(
+        &mut self,
+        grid_n: [usize; 3],
+        periodic: [bool; 3],
+        params: &CouplingParams,
+        psm: &mut PartialSolid,
+    ) {
+        let ncells = self.grown.cells.len();
+        let per_chunk = ncells.div_ceil(SWEEP_CHUNKS).max(1);
+        let nchunks = ncells.div_ceil(per_chunk);
+        if self.chunks.len() < nchunks {
+            self.chunks.resize_with(nchunks, SweepChunk::default);
+        }
+        let axes = Axes {
+            ny: grid_n[1] as f64,
+            nz: grid_n[2] as f64,
+            periodic,
+        };
+        let view = View {
+            centre: &self.centre,
+            start: &self.grown.entry_start,
+            particle: &self.grown.entry_particle,
+            shift_x: &self.shift_x,
+            shape: &self.shape,
+            spin: &self.spin,
+        };
+        let chunks = &mut self.chunks[..nchunks];
+        chunks.par_iter_mut().enumerate().for_each(|(i, ch)| {
+            ch.c0 = i * per_chunk;
+            ch.c1 = ((i + 1) * per_chunk).min(ncells);
+            ch.measure(&view, &axes);
+        });
+        let (mut nc, mut ne) = (0usize, 0usize);
+        for ch in chunks.iter_mut() {
+            ch.cell_base = nc;
+            ch.entry_base = ne;
+            nc += ch.ncells;
+            ne += ch.nentries;
+        }
+        psm.cells.resize(nc, 0);
+        psm.entry_start.resize(nc + 1, 0);
+        psm.entry_particle.resize(ne, 0);
+        psm.entry_b.resize(ne, 0.0);
+        psm.entry_us.resize(ne, [0.0; 3]);
+        psm.cell_b.resize(nc, 0.0);
+        psm.cell_v.resize(nc, [0.0; 3]);
+        psm.entry_start[nc] = ne as u32;
+        let out = CsrOut {
+            cells: psm.cells.as_mut_ptr(),
+            start: psm.entry_start.as_mut_ptr(),
+            particle: psm.entry_particle.as_mut_ptr(),
+            b: psm.entry_b.as_mut_ptr(),
+            us: psm.entry_us.as_mut_ptr(),
+            cell_b: psm.cell_b.as_mut_ptr(),
+            cell_v: psm.cell_v.as_mut_ptr(),
+        };
+        let cells = &self.grown.cells;
+        let (tau, weight) = (params.tau, params.b_weight);
+        chunks.par_iter_mut().for_each(|ch| {
+            // SAFETY: the CSR arrays are sized to the totals above and each chunk writes only
+            // its own cells and entries (prefix sums of the measured counts).
+            unsafe { ch.write(&view, cells, &axes, tau, weight, out) };
+        });
+    }
+}
+
+/// The minimum image on y and z, as the direct build's rows form dy and dz.
+struct Axes {
+    ny: f64,
+    nz: f64,
+    periodic: [bool; 3],
+}
+
+/// The layout's arrays, shared by the chunks of a sweep.
+struct View<'a> {
+    centre: &'a [[f64; 3]],
+    start: &'a [u32],
+    particle: &'a [u32],
+    shift_x: &'a [f64],
+    shape: &'a [SweepParticle],
+    spin: &'a [Spin],
+}
+
+impl View<'_> {
+    /// Cell centre minus the particle's centre (its x image as the direct build's piece takes
+    /// it, y and z by the minimum image), the same expressions as `rows` and `solid_fraction`.
+    #[inline(always)]
+    fn offset(&self, c: usize, e: usize, s: &SweepParticle, axes: &Axes) -> [f64; 3] {
+        let cc = self.centre[c];
+        let xc = s.centre[0] - self.shift_x[e];
+        [
+            cc[0] - xc,
+            min_image(cc[1] - s.centre[1], axes.ny, axes.periodic[1]),
+            min_image(cc[2] - s.centre[2], axes.nz, axes.periodic[2]),
+        ]
+    }
+}
+
+impl SweepChunk {
+    /// First pass: the solid fraction of every entry of the chunk and the counts.
+    #[inline(never)]
+    fn measure(&mut self, v: &View, axes: &Axes) {
+        let (e0, e1) = (v.start[self.c0] as usize, v.start[self.c1] as usize);
+        self.eps.clear();
+        self.eps.reserve(e1 - e0);
+        self.count.clear();
+        let (mut nc, mut ne) = (0usize, 0usize);
+        for c in self.c0..self.c1 {
+            let mut n = 0u32;
+            for e in v.start[c] as usize..v.start[c + 1] as usize {
+                let s = &v.shape[v.particle[e] as usize];
+                let d = v.offset(c, e, s, axes);
+                // `solid_fraction::analytic_piece`: r2 = d0^2 + dy^2 + dz^2 in that order.
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                let eps = if r2 <= s.inner2 {
+                    1.0
+                } else {
+                    (s.top - r2.sqrt()).clamp(0.0, 1.0)
+                };
+                self.eps.push(eps);
+                n += (eps > 0.0) as u32;
+            }
+            self.count.push(n);
+            nc += (n > 0) as usize;
+            ne += n as usize;
+        }
+        self.ncells = nc;
+        self.nentries = ne;
+    }
+
+    /// Second pass: the chunk's covered cells and their entries of eps > 0 into `out`, with
+    /// B and u_s as `rows::RowChunk::write` forms them (the same operations in the same order).
+    ///
+    /// # Safety
+    /// `out` must be valid for the chunk's ranges, which no other writer touches.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    unsafe fn write(
+        &self,
+        v: &View,
+        layout_cells: &[u32],
+        axes: &Axes,
+        tau: f64,
+        weight: BWeight,
+        out: CsrOut,
+    ) {
+        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
+                std::slice::from_raw_parts_mut(out.cell_b.add(self.cell_base), self.ncells),
+                std::slice::from_raw_parts_mut(out.cell_v.add(self.cell_base), self.ncells),
+            )
+        };
+        let e0 = v.start[self.c0] as usize;
+        let (mut ci, mut k) = (0usize, 0usize);
+        for (c, &n) in (self.c0..self.c1).zip(&self.count) {
+            if n == 0 {
+                continue;
+            }
+            cells[ci] = layout_cells[c];
+            start[ci] = (self.entry_base + k) as u32;
+            let k0 = k;
+            for e in v.start[c] as usize..v.start[c + 1] as usize {
+                let eps = self.eps[e - e0];
+                if eps <= 0.0 {
+                    continue;
+                }
+                let (p, q) = (v.particle[e], v.particle[e] as usize);
+                let sp = &v.shape[q];
+                let d = v.offset(c, e, sp, axes);
+                let (v0, w) = (sp.vel, v.spin[q].0);
+                let u = [
+                    v0[0] + w[1] * d[2] - w[2] * d[1],
+                    v0[1] + w[2] * d[0] - w[0] * d[2],
+                    v0[2] + w[0] * d[1] - w[1] * d[0],
+                ];
+                particle[k] = p;
+                us[k] = u;
+                if n == 1 {
+                    // Eq. 2.10 on the one particle's fraction, the sums from zero as
+                    // `PartialSolid::sum_cells` forms them.
+                    let b = b_weight(eps, tau, weight);
+                    bw[k] = b;
+                    cell_b[ci] = 0.0 + b;
+                    cell_v[ci] = [0.0 + b * u[0], 0.0 + b * u[1], 0.0 + b * u[2]];
+                } else {
+                    bw[k] = eps;
+                }
+                k += 1;
+            }
+            if n > 1 {
+                share_cell_weight(&mut bw[k0..k], tau, weight);
+                let (mut bt, mut vs) = (0.0f64, [0.0f64; 3]);
+                for (&b, u) in bw[k0..k].iter().zip(&us[k0..k]) {
+                    bt += b;
+                    for a in 0..3 {
+                        vs[a] += b * u[a];
+                    }
+                }
+                cell_b[ci] = bt;
+                cell_v[ci] = vs;
+            }
+            ci += 1;
+        }
+        debug_assert!(ci == self.ncells && k == self.nentries);
+    }
+}
