@@ -62,10 +62,10 @@ struct SweepChunk {
     /// Layout cells `c0..c1`.
     c0: usize,
     c1: usize,
-    /// Solid fraction of every layout entry of the chunk (entry order).
-    eps: Vec<f64>,
-    /// Per layout cell of the chunk: its entries of eps > 0.
-    count: Vec<u32>,
+    /// The chunk's entries of eps > 0, in entry order: (layout entry, eps).
+    kept: Vec<(u32, f64)>,
+    /// The chunk's covered cells, in cell order: (layout cell, its entries in `kept`).
+    covered: Vec<(u32, u32)>,
     /// Covered cells and entries of the chunk, and its first of each in the CSR.
     ncells: usize,
     nentries: usize,
@@ -82,8 +82,8 @@ pub(super) struct CoverLayout {
     at: Vec<[f64; 4]>,
     /// The centre (lattice) of every cell of the layout (`grown.cells`).
     centre: Vec<[f64; 3]>,
-    /// Per entry of the layout: the shift of its particle's x image (lattice; 0 unless x is
-    /// periodic), as the direct build's row pieces take it.
+    /// Per entry of the layout where x is periodic (else empty): the shift of its particle's
+    /// x image (lattice), as the direct build's row pieces take it.
     shift_x: Vec<f64>,
     /// Per particle, what the sweep reads, one cache line each (`SweepParticle`), and the
     /// angular velocities apart (only kept entries read them).
@@ -186,7 +186,7 @@ impl Coupling {
         let l = &mut self.layout;
         let [nx, ny, _] = grid_n;
         l.centre.clear();
-        l.centre.extend(l.grown.cells.iter().map(|&c| {
+        l.centre.par_extend(l.grown.cells.par_iter().map(|&c| {
             let c = c as usize;
             let (x, j, k) = (c % nx, (c / nx) % ny, c / (nx * ny));
             [x as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5]
@@ -195,19 +195,18 @@ impl Coupling {
         // cell nearest the particle (`rows::RowChunk::push_chord` splits a chord at the box
         // edges, each piece keeping the shift of its centre image). The layout only applies
         // where that image is unambiguous (`layout_applies`), and a particle that crosses the
-        // periodic edge has moved by the box length, so the layout is made afresh.
+        // periodic edge has moved by the box length, so the layout is made afresh. On a
+        // wall-bounded x the shift is 0 and not stored (`View::offset`).
         l.shift_x.clear();
         let particles = &self.particles;
-        for (c, &cx) in l.centre.iter().enumerate() {
-            for e in l.grown.entries(c) {
-                let shift = if periodic[0] {
+        if periodic[0] {
+            for (c, &cx) in l.centre.iter().enumerate() {
+                for e in l.grown.entries(c) {
                     let xc = particles[l.grown.entry_particle[e] as usize].centre[0];
                     let n = nx as f64;
-                    (((xc - cx[0]) / n).round() as i64 * nx as i64) as f64
-                } else {
-                    0.0
-                };
-                l.shift_x.push(shift);
+                    l.shift_x
+                        .push((((xc - cx[0]) / n).round() as i64 * nx as i64) as f64);
+                }
             }
         }
         l.at.clear();
@@ -337,7 +336,13 @@ impl View<'_> {
     #[inline(always)]
     fn offset(&self, c: usize, e: usize, s: &SweepParticle, axes: &Axes) -> [f64; 3] {
         let cc = self.centre[c];
-        let xc = s.centre[0] - self.shift_x[e];
+        // The direct build's piece subtracts a shift of 0.0 on a wall-bounded x, which
+        // changes no bit.
+        let xc = if axes.periodic[0] {
+            s.centre[0] - self.shift_x[e]
+        } else {
+            s.centre[0]
+        };
         [
             cc[0] - xc,
             min_image(cc[1] - s.centre[1], axes.ny, axes.periodic[1]),
@@ -351,9 +356,13 @@ impl SweepChunk {
     #[inline(never)]
     fn measure(&mut self, v: &View, axes: &Axes) {
         let (e0, e1) = (v.start[self.c0] as usize, v.start[self.c1] as usize);
-        self.eps.clear();
-        self.eps.reserve(e1 - e0);
-        self.count.clear();
+        // Filled without a branch per entry or cell (whether an entry has eps > 0 follows
+        // the grains, not a pattern a predictor learns): every slot is written, and the
+        // next one starts where the last kept one ended.
+        self.kept.clear();
+        self.kept.resize(e1 - e0, (0, 0.0));
+        self.covered.clear();
+        self.covered.resize(self.c1 - self.c0, (0, 0));
         let (mut nc, mut ne) = (0usize, 0usize);
         for c in self.c0..self.c1 {
             let mut n = 0u32;
@@ -367,13 +376,16 @@ impl SweepChunk {
                 } else {
                     (s.top - r2.sqrt()).clamp(0.0, 1.0)
                 };
-                self.eps.push(eps);
-                n += (eps > 0.0) as u32;
+                self.kept[ne] = (e as u32, eps);
+                let hit = (eps > 0.0) as u32;
+                n += hit;
+                ne += hit as usize;
             }
-            self.count.push(n);
+            self.covered[nc] = (c as u32, n);
             nc += (n > 0) as usize;
-            ne += n as usize;
         }
+        self.kept.truncate(ne);
+        self.covered.truncate(nc);
         self.ncells = nc;
         self.nentries = ne;
     }
@@ -405,20 +417,14 @@ impl SweepChunk {
                 std::slice::from_raw_parts_mut(out.cell_v.add(self.cell_base), self.ncells),
             )
         };
-        let e0 = v.start[self.c0] as usize;
-        let (mut ci, mut k) = (0usize, 0usize);
-        for (c, &n) in (self.c0..self.c1).zip(&self.count) {
-            if n == 0 {
-                continue;
-            }
+        let mut k = 0usize;
+        for (ci, &(c, n)) in self.covered.iter().enumerate() {
+            let c = c as usize;
             cells[ci] = layout_cells[c];
             start[ci] = (self.entry_base + k) as u32;
             let k0 = k;
-            for e in v.start[c] as usize..v.start[c + 1] as usize {
-                let eps = self.eps[e - e0];
-                if eps <= 0.0 {
-                    continue;
-                }
+            for &(e, eps) in &self.kept[k0..k0 + n as usize] {
+                let e = e as usize;
                 let (p, q) = (v.particle[e], v.particle[e] as usize);
                 let sp = &v.shape[q];
                 let d = v.offset(c, e, sp, axes);
@@ -454,8 +460,7 @@ impl SweepChunk {
                 cell_b[ci] = bt;
                 cell_v[ci] = vs;
             }
-            ci += 1;
         }
-        debug_assert!(ci == self.ncells && k == self.nentries);
+        debug_assert!(self.covered.len() == self.ncells && k == self.nentries);
     }
 }
