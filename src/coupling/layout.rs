@@ -31,7 +31,8 @@ use crate::lbm::PartialSolid;
 
 /// The skin of the layout (cells): how far a particle may move before the layout is made
 /// afresh. A wider skin lasts more steps and costs more entries per sweep, about
-/// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 of the covered entries (docs/coupling-performance.md).
+/// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 of the covered entries; 0.1, 0.25 and 0.5 measured
+/// on the quick collapse (docs/coupling-performance.md, "A kept layout of covered cells").
 pub const DEFAULT_COVER_SKIN: f64 = 0.25;
 
 /// The layout's sweep runs in about this many chunks of cells (load balance for rayon; the
