@@ -198,8 +198,14 @@ fn place_chunks(chunks: &mut [RowChunk], psm: &mut PartialSolid) -> CsrOut {
         ncells += ch.ncells;
         nentries += ch.nentries;
     }
+    size_csr(psm, ncells, nentries)
+}
+
+/// Size the arrays of `psm` to `ncells` covered cells and `nentries` entries (the end of the
+/// entry starts set) and return where the writers of the two builds write.
+pub(super) fn size_csr(psm: &mut PartialSolid, ncells: usize, nentries: usize) -> CsrOut {
     // Resize without clearing first: every element below the new lengths is overwritten by
-    // the second pass, so only a growing tail is written twice.
+    // the writers, so only a growing tail is written twice.
     psm.cells.resize(ncells, 0);
     psm.entry_start.resize(ncells + 1, 0);
     psm.entry_particle.resize(nentries, 0);

@@ -23,9 +23,9 @@
 
 use rayon::prelude::*;
 
-use super::build::{CsrOut, LatticeParticle};
+use super::build::{size_csr, CsrOut, LatticeParticle};
 use super::grid::min_image;
-use super::weight::{b_weight, share_cell_weight};
+use super::weight::{weigh_shared_cell, weigh_single_cell};
 use super::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use crate::lbm::PartialSolid;
 
@@ -287,23 +287,7 @@ impl CoverLayout {
             nc += ch.ncells;
             ne += ch.nentries;
         }
-        psm.cells.resize(nc, 0);
-        psm.entry_start.resize(nc + 1, 0);
-        psm.entry_particle.resize(ne, 0);
-        psm.entry_b.resize(ne, 0.0);
-        psm.entry_us.resize(ne, [0.0; 3]);
-        psm.cell_b.resize(nc, 0.0);
-        psm.cell_v.resize(nc, [0.0; 3]);
-        psm.entry_start[nc] = ne as u32;
-        let out = CsrOut {
-            cells: psm.cells.as_mut_ptr(),
-            start: psm.entry_start.as_mut_ptr(),
-            particle: psm.entry_particle.as_mut_ptr(),
-            b: psm.entry_b.as_mut_ptr(),
-            us: psm.entry_us.as_mut_ptr(),
-            cell_b: psm.cell_b.as_mut_ptr(),
-            cell_v: psm.cell_v.as_mut_ptr(),
-        };
+        let out = size_csr(psm, nc, ne);
         let cells = &self.grown.cells;
         let (tau, weight) = (params.tau, params.b_weight);
         chunks.par_iter_mut().for_each(|ch| {
@@ -438,28 +422,18 @@ impl SweepChunk {
                 particle[k] = p;
                 us[k] = u;
                 if n == 1 {
-                    // Eq. 2.10 on the one particle's fraction, the sums from zero as
-                    // `PartialSolid::sum_cells` forms them.
-                    let b = b_weight(eps, tau, weight);
+                    let (b, v) = weigh_single_cell(eps, u, tau, weight);
                     bw[k] = b;
                     cell_b[ci] = 0.0 + b;
-                    cell_v[ci] = [0.0 + b * u[0], 0.0 + b * u[1], 0.0 + b * u[2]];
+                    cell_v[ci] = v;
                 } else {
                     bw[k] = eps;
                 }
                 k += 1;
             }
             if n > 1 {
-                share_cell_weight(&mut bw[k0..k], tau, weight);
-                let (mut bt, mut vs) = (0.0f64, [0.0f64; 3]);
-                for (&b, u) in bw[k0..k].iter().zip(&us[k0..k]) {
-                    bt += b;
-                    for a in 0..3 {
-                        vs[a] += b * u[a];
-                    }
-                }
-                cell_b[ci] = bt;
-                cell_v[ci] = vs;
+                (cell_b[ci], cell_v[ci]) =
+                    weigh_shared_cell(&mut bw[k0..k], &us[k0..k], tau, weight);
             }
         }
         debug_assert!(self.covered.len() == self.ncells && k == self.nentries);

@@ -13,7 +13,7 @@
 use super::build::{CsrOut, Geometry, LatticeParticle};
 use super::grid::{ceil_i64, floor_i64, interval_distance, min_image};
 use super::solid_fraction::piece_fractions;
-use super::weight::{b_weight, share_cell_weight};
+use super::weight::{weigh_shared_cell, weigh_single_cell};
 use super::SolidFractionMethod;
 
 /// The flag of [`RowChunk`]'s `cell_of` for a cell covered by one particle (a chunk holds
@@ -243,14 +243,12 @@ impl RowChunk {
                     ];
                     us[k] = u;
                     if own & SINGLE != 0 {
-                        // Eq. 2.10 on the one particle's fraction; the cell's sums B_n = B and
-                        // V = B u as `PartialSolid::sum_cells` forms them (from zero, so that
-                        // a -0 product sums to +0 there and here).
-                        let b = b_weight(v, tau, weight);
+                        // Eq. 2.10 on the one particle's fraction, and the cell's sums.
+                        let (b, sums) = weigh_single_cell(v, u, tau, weight);
                         bw[k] = b;
                         let ci = (own & !SINGLE) as usize;
                         cell_b[ci] = 0.0 + b;
-                        cell_v[ci] = [0.0 + b * u[0], 0.0 + b * u[1], 0.0 + b * u[2]];
+                        cell_v[ci] = sums;
                     } else {
                         // The solid fraction for now; the shared cell's weight follows below.
                         bw[k] = v;
@@ -268,16 +266,8 @@ impl RowChunk {
                 } else {
                     e as usize
                 };
-                share_cell_weight(&mut bw[k..kend], tau, weight);
-                let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
-                for (&b, u) in bw[k..kend].iter().zip(&us[k..kend]) {
-                    bt += b;
-                    for a in 0..3 {
-                        v[a] += b * u[a];
-                    }
-                }
-                cell_b[ci] = bt;
-                cell_v[ci] = v;
+                (cell_b[ci], cell_v[ci]) =
+                    weigh_shared_cell(&mut bw[k..kend], &us[k..kend], tau, weight);
             }
             for &[x, _] in cover {
                 slot[x as usize] = 0;

@@ -45,6 +45,41 @@ pub(super) fn share_cell_weight(b: &mut [f64], tau: f64, weight: BWeight) {
     }
 }
 
+/// A shared cell's entries (`b` holding their solid fractions on entry, `us` their solid
+/// velocities) weighted by [`share_cell_weight`], and the cell's sums B_n = sum B_e and
+/// V = sum B_e u_e in entry order from 0, as `PartialSolid::sum_cells` forms them.
+#[inline]
+pub(super) fn weigh_shared_cell(
+    b: &mut [f64],
+    us: &[[f64; 3]],
+    tau: f64,
+    weight: BWeight,
+) -> (f64, [f64; 3]) {
+    share_cell_weight(b, tau, weight);
+    let (mut bt, mut v) = (0.0f64, [0.0f64; 3]);
+    for (&be, u) in b.iter().zip(us) {
+        bt += be;
+        for a in 0..3 {
+            v[a] += be * u[a];
+        }
+    }
+    (bt, v)
+}
+
+/// A cell of one entry: its weight B(eps) (eq. 2.10) and the cell's sums B_n = B and V = B u,
+/// from 0 as `PartialSolid::sum_cells` forms them (so that a -0 product sums to +0 there and
+/// here).
+#[inline]
+pub(super) fn weigh_single_cell(
+    eps: f64,
+    u: [f64; 3],
+    tau: f64,
+    weight: BWeight,
+) -> (f64, [f64; 3]) {
+    let b = b_weight(eps, tau, weight);
+    (b, [0.0 + b * u[0], 0.0 + b * u[1], 0.0 + b * u[2]])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
