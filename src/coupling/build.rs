@@ -54,6 +54,45 @@ pub(super) struct CsrOut {
 unsafe impl Send for CsrOut {}
 unsafe impl Sync for CsrOut {}
 
+/// One writer's part of the CSR: cells `cell_base..cell_base + ncells` and entries
+/// `entry_base..entry_base + nentries` of every array, as slices.
+pub(super) type CsrPart<'a> = (
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [u32],
+    &'a mut [f64],
+    &'a mut [[f64; 3]],
+    &'a mut [f64],
+    &'a mut [[f64; 3]],
+);
+
+impl CsrOut {
+    /// The cells, entry starts, entry particles, B, u_s, B_n and V of one writer's ranges.
+    ///
+    /// # Safety
+    /// The ranges must lie within the arrays `size_csr` sized, and no other writer may touch
+    /// them while the slices live.
+    pub(super) unsafe fn part<'a>(
+        self,
+        cell_base: usize,
+        ncells: usize,
+        entry_base: usize,
+        nentries: usize,
+    ) -> CsrPart<'a> {
+        unsafe {
+            (
+                std::slice::from_raw_parts_mut(self.cells.add(cell_base), ncells),
+                std::slice::from_raw_parts_mut(self.start.add(cell_base), ncells),
+                std::slice::from_raw_parts_mut(self.particle.add(entry_base), nentries),
+                std::slice::from_raw_parts_mut(self.b.add(entry_base), nentries),
+                std::slice::from_raw_parts_mut(self.us.add(entry_base), nentries),
+                std::slice::from_raw_parts_mut(self.cell_b.add(cell_base), ncells),
+                std::slice::from_raw_parts_mut(self.cell_v.add(cell_base), ncells),
+            )
+        }
+    }
+}
+
 /// Rows per build chunk are chosen so that there are about this many chunks (load balance for
 /// rayon; the result does not depend on it).
 const BUILD_CHUNKS: usize = 256;

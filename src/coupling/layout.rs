@@ -391,17 +391,8 @@ impl SweepChunk {
         weight: BWeight,
         out: CsrOut,
     ) {
-        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.cell_b.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.cell_v.add(self.cell_base), self.ncells),
-            )
-        };
+        let (cells, start, particle, bw, us, cell_b, cell_v) =
+            unsafe { out.part(self.cell_base, self.ncells, self.entry_base, self.nentries) };
         let mut k = 0usize;
         for (ci, &(c, n)) in self.covered.iter().enumerate() {
             let c = c as usize;

@@ -170,17 +170,8 @@ impl RowChunk {
     ) {
         let nx = geo.n[0];
         // The chunk's own parts of the CSR, as slices (no other writer, no aliasing).
-        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(out.cells.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.start.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.particle.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.b.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.us.add(self.entry_base), self.nentries),
-                std::slice::from_raw_parts_mut(out.cell_b.add(self.cell_base), self.ncells),
-                std::slice::from_raw_parts_mut(out.cell_v.add(self.cell_base), self.ncells),
-            )
-        };
+        let (cells, start, particle, bw, us, cell_b, cell_v) =
+            unsafe { out.part(self.cell_base, self.ncells, self.entry_base, self.nentries) };
         let (tau, weight) = (geo.params.tau, geo.params.b_weight);
         let entry_base = self.entry_base as u32;
         // Next cell and entry of the chunk (local indices).
