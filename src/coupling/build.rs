@@ -54,8 +54,18 @@ pub(super) struct CsrOut {
 unsafe impl Send for CsrOut {}
 unsafe impl Sync for CsrOut {}
 
-/// One writer's part of the CSR: cells `cell_base..cell_base + ncells` and entries
-/// `entry_base..entry_base + nentries` of every array, as slices.
+/// Where one writer's cells and entries go in the CSR: its counts, from its first pass, and
+/// its first cell and entry, from [`place`].
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct CsrRange {
+    pub(super) ncells: usize,
+    pub(super) nentries: usize,
+    pub(super) cell_base: usize,
+    pub(super) entry_base: usize,
+}
+
+/// One writer's part of the CSR (its [`CsrRange`] of every array), as slices: cells, entry
+/// starts, entry particles, B, u_s, B_n and V.
 pub(super) type CsrPart<'a> = (
     &'a mut [u32],
     &'a mut [u32],
@@ -67,27 +77,22 @@ pub(super) type CsrPart<'a> = (
 );
 
 impl CsrOut {
-    /// The cells, entry starts, entry particles, B, u_s, B_n and V of one writer's ranges.
+    /// The slices of range `r`.
     ///
     /// # Safety
-    /// The ranges must lie within the arrays `size_csr` sized, and no other writer may touch
-    /// them while the slices live.
-    pub(super) unsafe fn part<'a>(
-        self,
-        cell_base: usize,
-        ncells: usize,
-        entry_base: usize,
-        nentries: usize,
-    ) -> CsrPart<'a> {
+    /// `r` must be a range that [`place`] placed for these arrays, and no other writer may
+    /// touch it while the slices live.
+    pub(super) unsafe fn part<'a>(self, r: &CsrRange) -> CsrPart<'a> {
+        let (c, nc, e, ne) = (r.cell_base, r.ncells, r.entry_base, r.nentries);
         unsafe {
             (
-                std::slice::from_raw_parts_mut(self.cells.add(cell_base), ncells),
-                std::slice::from_raw_parts_mut(self.start.add(cell_base), ncells),
-                std::slice::from_raw_parts_mut(self.particle.add(entry_base), nentries),
-                std::slice::from_raw_parts_mut(self.b.add(entry_base), nentries),
-                std::slice::from_raw_parts_mut(self.us.add(entry_base), nentries),
-                std::slice::from_raw_parts_mut(self.cell_b.add(cell_base), ncells),
-                std::slice::from_raw_parts_mut(self.cell_v.add(cell_base), ncells),
+                std::slice::from_raw_parts_mut(self.cells.add(c), nc),
+                std::slice::from_raw_parts_mut(self.start.add(c), nc),
+                std::slice::from_raw_parts_mut(self.particle.add(e), ne),
+                std::slice::from_raw_parts_mut(self.b.add(e), ne),
+                std::slice::from_raw_parts_mut(self.us.add(e), ne),
+                std::slice::from_raw_parts_mut(self.cell_b.add(c), nc),
+                std::slice::from_raw_parts_mut(self.cell_v.add(c), nc),
             )
         }
     }
@@ -180,10 +185,10 @@ impl Coupling {
 
         // Each chunk's place in the CSR, then the second pass writes every chunk's cells and
         // entries straight into the final arrays.
-        let out = place_chunks(chunks, psm);
+        let out = place(chunks.iter_mut().map(|ch| &mut ch.range), psm);
         chunks.par_iter_mut().enumerate().for_each(|(c, ch)| {
             let r0 = c * rows_per_chunk;
-            // SAFETY: `out` holds every chunk's cells and entries (`place_chunks`), and this
+            // SAFETY: `out` holds every chunk's cells and entries (`place`), and this
             // chunk writes only its own ranges (`CsrOut`).
             unsafe { ch.write(r0, particles, &geo, out) };
         });
@@ -227,22 +232,20 @@ impl Coupling {
     }
 }
 
-/// Give each chunk its first cell and entry in the CSR (prefix sums of the measured counts, in
-/// chunk order), size the arrays of `psm` to the totals, and return where the chunks write.
-fn place_chunks(chunks: &mut [RowChunk], psm: &mut PartialSolid) -> CsrOut {
+/// Give each writer its first cell and entry in the CSR (prefix sums of the measured counts,
+/// in the writers' order, which is the CSR's), size the arrays of `psm` to the totals, and
+/// return where the writers write.
+pub(super) fn place<'a>(
+    ranges: impl Iterator<Item = &'a mut CsrRange>,
+    psm: &mut PartialSolid,
+) -> CsrOut {
     let (mut ncells, mut nentries) = (0usize, 0usize);
-    for ch in chunks.iter_mut() {
-        ch.cell_base = ncells;
-        ch.entry_base = nentries;
-        ncells += ch.ncells;
-        nentries += ch.nentries;
+    for r in ranges {
+        r.cell_base = ncells;
+        r.entry_base = nentries;
+        ncells += r.ncells;
+        nentries += r.nentries;
     }
-    size_csr(psm, ncells, nentries)
-}
-
-/// Size the arrays of `psm` to `ncells` covered cells and `nentries` entries (the end of the
-/// entry starts set) and return where the writers of the two builds write.
-pub(super) fn size_csr(psm: &mut PartialSolid, ncells: usize, nentries: usize) -> CsrOut {
     // Resize without clearing first: every element below the new lengths is overwritten by
     // the writers, so only a growing tail is written twice.
     psm.cells.resize(ncells, 0);

@@ -5,7 +5,7 @@
 //! centre lies closer than R_eff + 1/2 to p's centre (`solid_fraction`). The layout lists, in
 //! the canonical CSR order (cells increasing, a cell's entries by particle), every (cell,
 //! particle) whose centre distance was below R_eff + 1/2 + s at the particles' positions when
-//! it was made, s the skin ([`DEFAULT_COVER_SKIN`] cells). While no particle has moved more
+//! it was made, s the skin ([`COVER_SKIN`] cells). While no particle has moved more
 //! than s from those positions, every entry of the current step is in the layout (triangle
 //! inequality), so a step's build is one sweep over the layout: each entry's solid fraction
 //! from the particle's current centre, the entries of eps 0 dropped, and the kept ones written
@@ -23,7 +23,7 @@
 
 use rayon::prelude::*;
 
-use super::build::{size_csr, CsrOut, LatticeParticle};
+use super::build::{place, CsrOut, CsrRange, LatticeParticle};
 use super::grid::min_image;
 use super::weight::{weigh_shared_cell, weigh_single_cell};
 use super::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
@@ -33,7 +33,7 @@ use crate::lbm::PartialSolid;
 /// afresh. A wider skin lasts more steps and costs more entries per sweep, about
 /// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 of the covered entries; 0.1, 0.25 and 0.5 measured
 /// on the quick collapse (docs/coupling-performance.md, "A kept layout of covered cells").
-pub const DEFAULT_COVER_SKIN: f64 = 0.25;
+pub(super) const COVER_SKIN: f64 = 0.25;
 
 /// The layout's sweep runs in about this many chunks of cells (load balance for rayon; the
 /// result does not depend on it).
@@ -67,18 +67,15 @@ struct SweepChunk {
     kept: Vec<(u32, f64)>,
     /// The chunk's covered cells, in cell order: (layout cell, its entries in `kept`).
     covered: Vec<(u32, u32)>,
-    /// Covered cells and entries of the chunk, and its first of each in the CSR.
-    ncells: usize,
-    nentries: usize,
-    cell_base: usize,
-    entry_base: usize,
+    /// The chunk's covered cells and entries, and its place in the CSR.
+    range: CsrRange,
 }
 
 /// The kept superset of covered cells (module docs).
 #[derive(Clone, Debug, Default)]
 pub(super) struct CoverLayout {
-    /// Lattice size, periodicity and skin the layout was made for; `None`: no layout.
-    key: Option<([usize; 3], [bool; 3], u64)>,
+    /// Lattice size and periodicity the layout was made for; `None`: no layout.
+    key: Option<([usize; 3], [bool; 3])>,
     /// Centre (lattice) and radius (cells) of every particle when the layout was made.
     at: Vec<[f64; 4]>,
     /// The centre (lattice) of every cell of the layout (`grown.cells`).
@@ -101,8 +98,8 @@ pub(super) struct CoverLayout {
 }
 
 impl Coupling {
-    /// Whether the kept layout can serve `params` on this lattice: the linear estimate, a
-    /// skin, and every periodic axis long enough that a grown particle's minimum image is
+    /// Whether the kept layout can serve `params` on this lattice: the linear estimate, and
+    /// every periodic axis long enough that a grown particle's minimum image is
     /// unambiguous (its span plus two cells below half the axis).
     pub(super) fn layout_applies(
         &self,
@@ -110,18 +107,14 @@ impl Coupling {
         periodic: [bool; 3],
         params: &CouplingParams,
     ) -> bool {
-        let skin = self.cover_skin.unwrap_or(DEFAULT_COVER_SKIN);
-        if !matches!(params.method, SolidFractionMethod::Analytic)
-            || !skin.is_finite()
-            || skin < 0.0
-        {
+        if !matches!(params.method, SolidFractionMethod::Analytic) {
             return false;
         }
         let reach = self
             .particles
             .iter()
             .fold(0.0f64, |m, lp| m.max(lp.radius.max(lp.r_eff + 0.5)))
-            + skin
+            + COVER_SKIN
             + 2.0;
         (0..3).all(|a| !periodic[a] || (grid_n[a] as f64) > 2.0 * reach)
     }
@@ -135,19 +128,19 @@ impl Coupling {
         params: &CouplingParams,
         psm: &mut PartialSolid,
     ) {
-        let skin = self.cover_skin.unwrap_or(DEFAULT_COVER_SKIN);
-        if self.layout_stale(grid_n, periodic, skin) {
-            self.make_layout(grid_n, periodic, params, skin);
+        if self.layout_stale(grid_n, periodic) {
+            self.make_layout(grid_n, periodic, params);
         }
         self.layout.load_shapes(&self.particles);
         self.layout.sweep(grid_n, periodic, params, psm);
     }
 
-    /// Whether some particle has moved more than `skin` since the layout was made (or its
-    /// radius, the particle count, the lattice or the skin changed, or a centre is not finite).
-    fn layout_stale(&self, grid_n: [usize; 3], periodic: [bool; 3], skin: f64) -> bool {
+    /// Whether some particle has moved more than the skin since the layout was made (or its
+    /// radius, the particle count or the lattice changed, or a centre is not finite).
+    fn layout_stale(&self, grid_n: [usize; 3], periodic: [bool; 3]) -> bool {
         let l = &self.layout;
-        l.key != Some((grid_n, periodic, skin.to_bits()))
+        let skin = COVER_SKIN;
+        l.key != Some((grid_n, periodic))
             || l.at.len() != self.particles.len()
             || l.at.iter().zip(&self.particles).any(|(a, lp)| {
                 let d = [
@@ -162,14 +155,8 @@ impl Coupling {
 
     /// Make the layout: the direct build's entries for the particles grown by the skin (plus a
     /// margin far above round-off, so that the triangle inequality holds as computed).
-    fn make_layout(
-        &mut self,
-        grid_n: [usize; 3],
-        periodic: [bool; 3],
-        params: &CouplingParams,
-        skin: f64,
-    ) {
-        let grow = skin * (1.0 + 1e-9) + 1e-9;
+    fn make_layout(&mut self, grid_n: [usize; 3], periodic: [bool; 3], params: &CouplingParams) {
+        let grow = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
         let mut grown = std::mem::take(&mut self.layout.grown_particles);
         grown.clear();
         grown.extend(self.particles.iter().map(|lp| LatticeParticle {
@@ -216,7 +203,7 @@ impl Coupling {
                 .iter()
                 .map(|lp| [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius]),
         );
-        l.key = Some((grid_n, periodic, skin.to_bits()));
+        l.key = Some((grid_n, periodic));
         l.made += 1;
     }
 
@@ -280,19 +267,12 @@ impl CoverLayout {
             ch.c1 = ((i + 1) * per_chunk).min(ncells);
             ch.measure(&view, &axes);
         });
-        let (mut nc, mut ne) = (0usize, 0usize);
-        for ch in chunks.iter_mut() {
-            ch.cell_base = nc;
-            ch.entry_base = ne;
-            nc += ch.ncells;
-            ne += ch.nentries;
-        }
-        let out = size_csr(psm, nc, ne);
+        let out = place(chunks.iter_mut().map(|ch| &mut ch.range), psm);
         let cells = &self.grown.cells;
         let (tau, weight) = (params.tau, params.b_weight);
         chunks.par_iter_mut().for_each(|ch| {
-            // SAFETY: the CSR arrays are sized to the totals above and each chunk writes only
-            // its own cells and entries (prefix sums of the measured counts).
+            // SAFETY: `place` sized the CSR arrays to the totals and each chunk writes only its
+            // own range (prefix sums of the measured counts).
             unsafe { ch.write(&view, cells, &axes, tau, weight, out) };
         });
     }
@@ -371,8 +351,8 @@ impl SweepChunk {
         }
         self.kept.truncate(ne);
         self.covered.truncate(nc);
-        self.ncells = nc;
-        self.nentries = ne;
+        self.range.ncells = nc;
+        self.range.nentries = ne;
     }
 
     /// Second pass: the chunk's covered cells and their entries of eps > 0 into `out`, with
@@ -391,13 +371,12 @@ impl SweepChunk {
         weight: BWeight,
         out: CsrOut,
     ) {
-        let (cells, start, particle, bw, us, cell_b, cell_v) =
-            unsafe { out.part(self.cell_base, self.ncells, self.entry_base, self.nentries) };
+        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe { out.part(&self.range) };
         let mut k = 0usize;
         for (ci, &(c, n)) in self.covered.iter().enumerate() {
             let c = c as usize;
             cells[ci] = layout_cells[c];
-            start[ci] = (self.entry_base + k) as u32;
+            start[ci] = (self.range.entry_base + k) as u32;
             let k0 = k;
             for &(e, eps) in &self.kept[k0..k0 + n as usize] {
                 let e = e as usize;
@@ -427,6 +406,6 @@ impl SweepChunk {
                     weigh_shared_cell(&mut bw[k0..k], &us[k0..k], tau, weight);
             }
         }
-        debug_assert!(self.covered.len() == self.ncells && k == self.nentries);
+        debug_assert!(self.covered.len() == self.range.ncells && k == self.range.nentries);
     }
 }

@@ -50,7 +50,6 @@ mod rows;
 mod solid_fraction;
 mod weight;
 
-pub use layout::DEFAULT_COVER_SKIN;
 pub use solid_fraction::cell_solid_fraction;
 pub use weight::b_weight;
 
@@ -161,8 +160,6 @@ pub struct Coupling {
     centre: Vec<[f64; 3]>,
     /// The kept superset of covered cells (`layout`).
     layout: CoverLayout,
-    /// Its skin in cells; `None`: [`DEFAULT_COVER_SKIN`].
-    cover_skin: Option<f64>,
     /// Build every step directly from the rows, never from a kept layout.
     direct_only: bool,
 }
@@ -179,15 +176,6 @@ impl Coupling {
     pub fn direct() -> Self {
         Self {
             direct_only: true,
-            ..Self::default()
-        }
-    }
-
-    /// Empty scratch whose kept layout has a skin of `skin_cells` (default
-    /// [`DEFAULT_COVER_SKIN`]); the result does not depend on it, only the cost.
-    pub fn with_cover_skin(skin_cells: f64) -> Self {
-        Self {
-            cover_skin: Some(skin_cells),
             ..Self::default()
         }
     }

@@ -10,7 +10,7 @@
 //! order of `PartialSolid` whatever the thread count or chunking, and every value is a pure
 //! function of one cell and one particle.
 
-use super::build::{CsrOut, Geometry, LatticeParticle};
+use super::build::{CsrOut, CsrRange, Geometry, LatticeParticle};
 use super::grid::{ceil_i64, floor_i64, interval_distance, min_image};
 use super::solid_fraction::piece_fractions;
 use super::weight::{weigh_shared_cell, weigh_single_cell};
@@ -53,12 +53,9 @@ pub(super) struct RowChunk {
     covered: Vec<[u32; 2]>,
     /// Solid fraction of every cell of every piece (from `Piece::eps_off`).
     eps: Vec<f64>,
-    /// Covered cells and entries of the chunk (counted in the first pass).
-    pub(super) ncells: usize,
-    pub(super) nentries: usize,
-    /// The chunk's first cell and first entry in the CSR (prefix sums over the chunks).
-    pub(super) cell_base: usize,
-    pub(super) entry_base: usize,
+    /// The chunk's covered cells and entries (counted in the first pass) and its place in the
+    /// CSR.
+    pub(super) range: CsrRange,
     /// Per cell of a row (length nx): entries counted, then the next entry slot; all zero
     /// between rows.
     slot: Vec<u32>,
@@ -92,8 +89,8 @@ impl RowChunk {
         self.row_cover_end.clear();
         self.covered.clear();
         self.eps.clear();
-        self.ncells = 0;
-        self.nentries = 0;
+        self.range.ncells = 0;
+        self.range.nentries = 0;
         if self.slot.len() != nx {
             self.slot.clear();
             self.slot.resize(nx, 0);
@@ -129,7 +126,7 @@ impl RowChunk {
                 for (s, &e) in slot.iter_mut().zip(eps) {
                     let hit = (e > 0.0) as u32;
                     *s += hit;
-                    self.nentries += hit as usize;
+                    self.range.nentries += hit as usize;
                 }
             }
             // The row's covered cells in increasing x, without a branch per cell (whether a
@@ -149,7 +146,7 @@ impl RowChunk {
             self.row_end.push(self.pieces.len() as u32);
             self.row_cover_end.push(self.covered.len() as u32);
         }
-        self.ncells = self.covered.len();
+        self.range.ncells = self.covered.len();
     }
 
     /// Second pass: write the chunk's cells (increasing) and entries (by particle index within
@@ -170,10 +167,9 @@ impl RowChunk {
     ) {
         let nx = geo.n[0];
         // The chunk's own parts of the CSR, as slices (no other writer, no aliasing).
-        let (cells, start, particle, bw, us, cell_b, cell_v) =
-            unsafe { out.part(self.cell_base, self.ncells, self.entry_base, self.nentries) };
+        let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe { out.part(&self.range) };
         let (tau, weight) = (geo.params.tau, geo.params.b_weight);
-        let entry_base = self.entry_base as u32;
+        let entry_base = self.range.entry_base as u32;
         // Next cell and entry of the chunk (local indices).
         let mut c = 0usize;
         let mut e = 0u32;
@@ -264,7 +260,7 @@ impl RowChunk {
                 slot[x as usize] = 0;
             }
         }
-        debug_assert!(c == self.ncells && e as usize == self.nentries);
+        debug_assert!(c == self.range.ncells && e as usize == self.range.nentries);
     }
 
     /// The pieces of one row: every listed particle's chord, split at the box edges on a

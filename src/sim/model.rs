@@ -421,10 +421,11 @@ pub const NEIGHBOURS_PER_PARTICLE: u64 = 24;
 /// (u32 each), B_n and V (4 f64) and the step's moments (4 f64). Then the kept layout of the
 /// linear estimate (`coupling::layout`), counted at one layout entry per entry (its skin adds
 /// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 - 1 of them, 7 % at 20 cells per diameter): per entry
-/// the grown build's particle, B and u_s, the x shift and the sweep's solid fraction (f64 each);
-/// per cell the grown build's index, start, B_n and V, and the cell's centre (3 f64).
+/// the grown build's particle, B and u_s, the x shift (a periodic x only) and the sweep's kept
+/// entry (its index and solid fraction, 16 bytes aligned); per cell the grown build's index,
+/// start, B_n and V, the cell's centre (3 f64) and the sweep's covered cell (2 u32).
 pub const BYTES_PER_COVERED_ENTRY: u64 =
-    (4 + 8 + 24 + 8) + (2 * 4 + 32 + 32) + (4 + 8 + 24 + 8 + 8) + (2 * 4 + 32 + 24);
+    (4 + 8 + 24 + 8) + (2 * 4 + 32 + 32) + (4 + 8 + 24 + 8 + 16) + (2 * 4 + 32 + 24 + 8);
 /// Working buffers of the runner, the outputs and the thread pools, beyond the state.
 pub const BUFFER_BYTES: u64 = 64 << 20;
 

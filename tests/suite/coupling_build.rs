@@ -240,7 +240,7 @@ fn analytic_builds_match_the_reference_while_grains_move() {
 
 #[test]
 fn a_kept_layout_of_covered_cells_gives_the_direct_build_while_grains_creep() {
-    // Up to 0.02 cells per step: the layout (skin `DEFAULT_COVER_SKIN`) serves many steps, each
+    // Up to 0.02 cells per step: the layout (a skin of 0.25 cells) serves many steps, each
     // of them compared bitwise with the direct build; the grains still cross cell boundaries,
     // so the covered set changes under the kept layout.
     for periodic in [[false; 3], [true, false, true], [true, true, true]] {
