@@ -6,7 +6,8 @@
 //! [`sim::State`] (what evolves); the runner ([`run`]) advances the state and hands it to the
 //! [`checkpoint`] and [`output`] writers.
 //!
-//! Imports run one way: [`units`] and [`simd`] import nothing of the crate; [`lbm`] and
+//! Imports run one way: [`units`] and [`simd`] import nothing of the crate, [`host`] only
+//! [`simd`] (the kernels' level, for the machine's line in logs and bench tables); [`lbm`] and
 //! [`dem`] import neither each other nor anything above them; [`coupling`] imports both;
 //! [`scene`] builds on [`dem`]; [`sim`] aggregates the physics; [`observe`] and [`output`] read
 //! plain data; [`checkpoint`] encodes a [`sim::State`]; [`job`] reads job files into scenes;
@@ -18,6 +19,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod coupling;
 pub mod dem;
+pub mod host;
 pub mod job;
 pub mod lbm;
 pub mod observe;

@@ -204,7 +204,8 @@ impl BenchError {
     }
 }
 
-/// Write `rows` under `header` as `out/name`.
+/// Write `rows` under `header` as `out/name`, and the machine that measured them
+/// ([`crate::host::describe`]) as `out/name.machine.txt`.
 pub(crate) fn write_csv(
     out: &std::path::Path,
     name: &str,
@@ -217,8 +218,10 @@ pub(crate) fn write_csv(
         text.push_str(r);
         text.push('\n');
     }
+    let machine = out.join(format!("{name}.machine.txt"));
     std::fs::create_dir_all(out)
         .and_then(|_| std::fs::write(&path, text))
+        .and_then(|_| std::fs::write(&machine, format!("{}\n", crate::host::describe())))
         .map_err(BenchError::io(path.display().to_string()))?;
     println!("(written to {})", path.display());
     Ok(())
@@ -242,6 +245,7 @@ fn parse_grid(v: &str) -> Result<[usize; 3], String> {
 /// Run a benchmark.
 pub fn run(args: &BenchArgs) -> Result<(), BenchError> {
     let out = args.out.as_path();
+    println!("machine: {}", crate::host::describe());
     match &args.which {
         BenchWhich::Lbm {
             threads,

@@ -684,6 +684,7 @@ fn run_locked(
         "{name}: pool of {threads} worker thread{}",
         if threads == 1 { "" } else { "s" }
     );
+    info!("{name}: machine: {}", crate::host::describe());
     let mut writer =
         crate::run::outputs::Outputs::open(folder, &job.spec, scene, model, &state, resumed)?;
     let sched = crate::run::schedule::Schedule::from_job(&job.spec, model);
