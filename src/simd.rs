@@ -958,6 +958,125 @@ pub(crate) mod x86 {
         }
     }
 
+    impl Neg for F64x8 {
+        type Output = Self;
+        #[inline(always)]
+        fn neg(self) -> Self {
+            // SAFETY: as for the arithmetic (module doc). Flips the sign bit, as scalar
+            // negation does.
+            unsafe {
+                F64x8(_mm512_castsi512_pd(_mm512_xor_si512(
+                    _mm512_castpd_si512(self.0),
+                    _mm512_set1_epi64(i64::MIN),
+                )))
+            }
+        }
+    }
+
+    /// The contact sweeps' operations on 8 lanes: comparisons give AVX-512 mask registers,
+    /// the u32 indices live in an AVX register (AVX2 gathers them), the f64 offsets in an
+    /// AVX-512 one. Every operation is the scalar one lane by lane, as for [`F64x4`].
+    impl F64Lanes for F64x8 {
+        type Mask = __mmask8;
+        type U32 = __m256i;
+        type Idx = __m512i;
+        #[inline(always)]
+        fn sqrt(self) -> Self {
+            // SAFETY: as above.
+            unsafe { F64x8(_mm512_sqrt_pd(self.0)) }
+        }
+        #[inline(always)]
+        fn abs(self) -> Self {
+            // SAFETY: as above. Clears the sign bit.
+            unsafe {
+                F64x8(_mm512_castsi512_pd(_mm512_and_si512(
+                    _mm512_castpd_si512(self.0),
+                    _mm512_set1_epi64(i64::MAX),
+                )))
+            }
+        }
+        #[inline(always)]
+        fn gt(self, o: Self) -> __mmask8 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_GT_OQ>(self.0, o.0) }
+        }
+        #[inline(always)]
+        fn lt(self, o: Self) -> __mmask8 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_LT_OQ>(self.0, o.0) }
+        }
+        #[inline(always)]
+        fn not_ge(self, o: Self) -> __mmask8 {
+            // SAFETY: as above.
+            unsafe { _mm512_cmp_pd_mask::<_CMP_NGE_UQ>(self.0, o.0) }
+        }
+        #[inline(always)]
+        fn select(m: __mmask8, a: Self, b: Self) -> Self {
+            // SAFETY: as above.
+            unsafe { F64x8(_mm512_mask_blend_pd(m, b.0, a.0)) }
+        }
+        #[inline(always)]
+        fn keep(m: __mmask8, a: Self) -> Self {
+            // SAFETY: as above. Zeroed lanes are +0.
+            unsafe { F64x8(_mm512_maskz_mov_pd(m, a.0)) }
+        }
+        #[inline(always)]
+        fn bits(m: __mmask8) -> u32 {
+            m as u32
+        }
+        #[inline(always)]
+        unsafe fn load_u32(p: *const u32) -> __m256i {
+            unsafe { _mm256_loadu_si256(p as *const __m256i) }
+        }
+        #[inline(always)]
+        unsafe fn store_u32(v: __m256i, p: *mut u32) {
+            unsafe { _mm256_storeu_si256(p as *mut __m256i, v) }
+        }
+        #[inline(always)]
+        fn add_u32(v: __m256i, s: u32) -> __m256i {
+            // SAFETY: as above (AVX2 with AVX-512F).
+            unsafe { _mm256_add_epi32(v, _mm256_set1_epi32(s as i32)) }
+        }
+        #[inline(always)]
+        unsafe fn gather_u32(base: *const u32, k: __m256i) -> __m256i {
+            // The indices stay below 2^31 as for F64x4.
+            unsafe { _mm256_i32gather_epi32::<4>(base as *const i32, k) }
+        }
+        #[inline(always)]
+        fn offsets<const M: u32>(v: __m256i) -> __m512i {
+            // SAFETY: as above.
+            unsafe {
+                let w = _mm512_cvtepu32_epi64(v);
+                match M {
+                    1 => w,
+                    2 => _mm512_slli_epi64::<1>(w),
+                    3 => _mm512_add_epi64(_mm512_slli_epi64::<1>(w), w),
+                    _ => _mm512_mul_epu32(w, _mm512_set1_epi64(M as i64)),
+                }
+            }
+        }
+        #[inline(always)]
+        unsafe fn gather(base: *const f64, i: __m512i) -> Self {
+            unsafe { F64x8(_mm512_i64gather_pd::<8>(i, base)) }
+        }
+        #[inline(always)]
+        unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {
+            // The 8 x 8 transpose through the stack: row r's lane q goes to rec(q) + r.
+            let mut t = [[0.0f64; 8]; 8];
+            for (r, row) in rows.iter().enumerate() {
+                // SAFETY: 8 writable values.
+                unsafe { _mm512_storeu_pd(t[r].as_mut_ptr(), row.0) };
+            }
+            for q in 0..count.min(8) {
+                let p = rec(q);
+                for (r, tr) in t.iter().enumerate() {
+                    // SAFETY: the caller guarantees 8 writable values at p.
+                    unsafe { *p.add(r) = tr[q] };
+                }
+            }
+        }
+    }
+
     impl Neg for F64x4 {
         type Output = Self;
         #[inline(always)]

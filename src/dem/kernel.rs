@@ -426,6 +426,16 @@ pub(crate) fn contact_pairs(
 ) -> Option<(f64, usize, f64)> {
     #[cfg(target_arch = "x86_64")]
     {
+        if simd::level().avx512() {
+            // SAFETY: the processor has AVX-512F, AVX2 and FMA (detected).
+            return unsafe {
+                if hw_gather_for_contacts() {
+                    avx512::contacts::<true>(ctx, touching, spring, out)
+                } else {
+                    avx512::contacts::<false>(ctx, touching, spring, out)
+                }
+            };
+        }
         if simd::level().avx2() {
             // SAFETY: the processor has AVX2 and FMA (detected).
             return unsafe {
@@ -500,6 +510,38 @@ macro_rules! level_sweeps {
 level_sweeps!(base, <f64 as Real>::V);
 #[cfg(target_arch = "x86_64")]
 level_sweeps!(avx2, <f64 as Real>::Y, "avx2,fma");
+
+/// The contact sweep on AVX-512 registers (8 lanes: one lane group per batch of [`LANES`]
+/// pairs); the touching sweep stays on AVX2, as its lane compaction takes at most 4 lanes.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::*;
+
+    /// [`contact_sweep`] with AVX-512F.
+    ///
+    /// # Safety
+    /// The processor has AVX-512F (and so AVX2 and FMA).
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[inline(never)]
+    pub(super) unsafe fn contacts<const HW: bool>(
+        ctx: &PairCtx<'_>,
+        touching: &[u32],
+        spring: &mut [Vector3<f64>],
+        out: &mut [PairOut],
+    ) -> Option<(f64, usize, f64)> {
+        contact_sweep::<<f64 as Real>::W, HW>(ctx, touching, spring, out)
+    }
+
+    /// [`contact_batch`] with AVX-512F.
+    ///
+    /// # Safety
+    /// The processor has AVX-512F.
+    #[cfg(test)]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub(super) unsafe fn batch(a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
+        contact_batch::<<f64 as Real>::W>(a, dt_s, o)
+    }
+}
 
 /// The minimum image of one axis of a separation, `(half, -half, len, -len)` of the axis:
 /// x + s with s = -L if x > L/2, else L if x < -L/2, else 0 ([`Wrap::apply`]).
@@ -890,10 +932,10 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// A whole trajectory (frictional grains under gravity, a periodic axis, walls, list
-    /// rebuilds) is bitwise the same with the AVX2 code (either fill) and with the baseline
-    /// code.
+    /// rebuilds) is bitwise the same with the code of the detected level (AVX2, or AVX-512's
+    /// contact sweep with AVX2's touching sweep; either fill) and with the baseline code.
     #[test]
-    fn avx2_and_baseline_trajectories_are_bitwise_equal() {
+    fn detected_level_and_baseline_trajectories_are_bitwise_equal() {
         use crate::dem::{Dem, DemDomain, DemParams, Particles};
         // (level, fill): the baseline code, and the detected level's code with either
         // contact fill.
@@ -1143,6 +1185,11 @@ mod tests {
             if simd::detected_level().avx2() {
                 // SAFETY: the processor has AVX2 and FMA (checked).
                 runs.push(|a, dt, o| unsafe { avx2::batch(a, dt, o) });
+            }
+            #[cfg(target_arch = "x86_64")]
+            if simd::detected_level().avx512() {
+                // SAFETY: the processor has AVX-512F (checked).
+                runs.push(|a, dt, o| unsafe { avx512::batch(a, dt, o) });
             }
             for run in runs {
                 let mut o = BatchOut::default();
