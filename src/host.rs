@@ -48,10 +48,14 @@ impl Cpu {
 }
 
 /// One line: processor, threads available to the process and the kernels' instruction-set
-/// level, e.g. `AMD EPYC (family 26, model 2), 2 threads available, kernels at Avx512`.
-pub fn describe() -> String {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    line(&Cpu::this(), threads, crate::simd::detected_level())
+/// level, e.g. `AMD EPYC (family 26, model 2), 2 threads available, kernels at Avx512`. Read
+/// once per process.
+pub fn describe() -> &'static str {
+    static LINE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    LINE.get_or_init(|| {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        line(&Cpu::this(), threads, crate::simd::detected_level())
+    })
 }
 
 fn line(cpu: &Cpu, threads: usize, level: crate::simd::Level) -> String {

@@ -426,23 +426,16 @@ pub(crate) fn contact_pairs(
 ) -> Option<(f64, usize, f64)> {
     #[cfg(target_arch = "x86_64")]
     {
-        if simd::level().avx512() {
-            // SAFETY: the processor has AVX-512F, AVX2 and FMA (detected).
+        let level = simd::level();
+        if level.avx2() {
+            // SAFETY: the processor has the instructions of the code called (detected):
+            // AVX-512F with AVX2 and FMA, or AVX2 and FMA.
             return unsafe {
-                if hw_gather_for_contacts() {
-                    avx512::contacts::<true>(ctx, touching, spring, out)
-                } else {
-                    avx512::contacts::<false>(ctx, touching, spring, out)
-                }
-            };
-        }
-        if simd::level().avx2() {
-            // SAFETY: the processor has AVX2 and FMA (detected).
-            return unsafe {
-                if hw_gather_for_contacts() {
-                    avx2::contacts::<true>(ctx, touching, spring, out)
-                } else {
-                    avx2::contacts::<false>(ctx, touching, spring, out)
+                match (level.avx512(), hw_gather_for_contacts()) {
+                    (true, true) => avx512::contacts::<true>(ctx, touching, spring, out),
+                    (true, false) => avx512::contacts::<false>(ctx, touching, spring, out),
+                    (false, true) => avx2::contacts::<true>(ctx, touching, spring, out),
+                    (false, false) => avx2::contacts::<false>(ctx, touching, spring, out),
                 }
             };
         }
