@@ -291,6 +291,45 @@ pub(crate) trait LaneIo<T> {
     unsafe fn store(self, p: *mut T);
 }
 
+/// For each mask of up to 4 lanes (lane `l` at bit `l`), the set lanes in order, then
+/// padding: a lane compaction as one table load (the sweeps that keep some lanes of a group
+/// store these indices, offset by the group's start, and advance by the mask's popcount).
+pub(crate) static COMPRESS_LANES: [[u32; 4]; 16] = {
+    let mut t = [[0u32; 4]; 16];
+    let mut mask = 0;
+    while mask < 16 {
+        let mut n = 0;
+        let mut l = 0;
+        while l < 4 {
+            if mask >> l & 1 == 1 {
+                t[mask][n] = l as u32;
+                n += 1;
+            }
+            l += 1;
+        }
+        mask += 1;
+    }
+    t
+};
+
+/// For each mask of up to 4 lanes, the number of set lanes below each lane: where lane `l`
+/// lands in a compaction by [`COMPRESS_LANES`].
+pub(crate) static PREFIX_LANES: [[u32; 4]; 16] = {
+    let mut t = [[0u32; 4]; 16];
+    let mut mask = 0;
+    while mask < 16 {
+        let mut n = 0;
+        let mut l = 0;
+        while l < 4 {
+            t[mask][l] = n;
+            n += (mask >> l & 1) as u32;
+            l += 1;
+        }
+        mask += 1;
+    }
+    t
+};
+
 /// The f64 operations of the contact sweeps besides [`Arith`]: square root, absolute value,
 /// comparisons and selects, and gathers through element offsets. Every one is exact or
 /// correctly rounded, lane by lane, as the scalar operation it stands for.
@@ -337,6 +376,14 @@ pub(crate) trait F64Lanes: Arith<S = f64> + LaneIo<f64> + Neg<Output = Self> {
     /// # Safety
     /// Every `base + i` valid for a read.
     unsafe fn gather(base: *const f64, i: Self::Idx) -> Self;
+    /// The first four values of every lane's record at `base + S k` (`k` the lane's value of
+    /// the `LANES` u32 at `k`), as four lane groups: group `r` holds value `r` of each record.
+    /// Scalar-addressed loads and a transpose, for records read whole where the processor's
+    /// gathers are slow.
+    ///
+    /// # Safety
+    /// `k` valid for `LANES` reads; every `base + S k .. base + S k + 4` readable.
+    unsafe fn load_rows<const S: usize>(base: *const f64, k: *const u32) -> [Self; 4];
     /// Writes lane `q` of the eight `rows` to the eight consecutive values at `rec(q)`, for
     /// `q < count` (a transpose: row `r` goes to `rec(q) + r`).
     ///
@@ -677,6 +724,20 @@ impl<const N: usize> F64Lanes for Lanes<f64, N> {
     unsafe fn gather(base: *const f64, i: [usize; N]) -> Self {
         // SAFETY: the caller guarantees every base + i readable.
         Lanes(i.map(|i| unsafe { *base.add(i) }))
+    }
+    #[inline(always)]
+    unsafe fn load_rows<const S: usize>(base: *const f64, k: *const u32) -> [Self; 4] {
+        let mut rows = [Lanes([0.0; N]); 4];
+        for l in 0..N {
+            // SAFETY: the caller guarantees N indices at k and 4 readable values per record.
+            unsafe {
+                let p = base.add(S * *k.add(l) as usize);
+                for (r, row) in rows.iter_mut().enumerate() {
+                    row.0[l] = *p.add(r);
+                }
+            }
+        }
+        rows
     }
     #[inline(always)]
     unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {
@@ -1060,6 +1121,21 @@ pub(crate) mod x86 {
             unsafe { F64x8(_mm512_i64gather_pd::<8>(i, base)) }
         }
         #[inline(always)]
+        unsafe fn load_rows<const S: usize>(base: *const f64, k: *const u32) -> [Self; 4] {
+            // Two 4 x 4 transposes (lanes 0-3 and 4-7), joined.
+            // SAFETY: as the trait requires; AVX-512F (module doc).
+            unsafe {
+                let lo = transpose4::<S>(base, k);
+                let hi = transpose4::<S>(base, k.add(4));
+                [0, 1, 2, 3].map(|r| {
+                    F64x8(_mm512_insertf64x4::<1>(
+                        _mm512_castpd256_pd512(lo[r]),
+                        hi[r],
+                    ))
+                })
+            }
+        }
+        #[inline(always)]
         unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {
             // The 8 x 8 transpose through the stack: row r's lane q goes to rec(q) + r.
             let mut t = [[0.0f64; 8]; 8];
@@ -1074,6 +1150,30 @@ pub(crate) mod x86 {
                     unsafe { *p.add(r) = tr[q] };
                 }
             }
+        }
+    }
+
+    /// The first four values of the records at `base + S k[l]` for the four lanes `l`,
+    /// transposed: value `r` of every record in register `r`.
+    ///
+    /// # Safety
+    /// AVX2; `k` valid for 4 reads; every record's 4 values readable.
+    #[inline(always)]
+    unsafe fn transpose4<const S: usize>(base: *const f64, k: *const u32) -> [__m256d; 4] {
+        // SAFETY: as the function requires.
+        unsafe {
+            let row = |l: usize| _mm256_loadu_pd(base.add(S * *k.add(l) as usize));
+            let (a0, a1, a2, a3) = (row(0), row(1), row(2), row(3));
+            let t0 = _mm256_unpacklo_pd(a0, a1);
+            let t1 = _mm256_unpackhi_pd(a0, a1);
+            let t2 = _mm256_unpacklo_pd(a2, a3);
+            let t3 = _mm256_unpackhi_pd(a2, a3);
+            [
+                _mm256_permute2f128_pd::<0x20>(t0, t2),
+                _mm256_permute2f128_pd::<0x20>(t1, t3),
+                _mm256_permute2f128_pd::<0x31>(t0, t2),
+                _mm256_permute2f128_pd::<0x31>(t1, t3),
+            ]
         }
     }
 
@@ -1170,6 +1270,11 @@ pub(crate) mod x86 {
         #[inline(always)]
         unsafe fn gather(base: *const f64, i: __m256i) -> Self {
             unsafe { F64x4(_mm256_i64gather_pd::<8>(base, i)) }
+        }
+        #[inline(always)]
+        unsafe fn load_rows<const S: usize>(base: *const f64, k: *const u32) -> [Self; 4] {
+            // SAFETY: as the trait requires; AVX2 (module doc).
+            unsafe { transpose4::<S>(base, k).map(F64x4) }
         }
         #[inline(always)]
         unsafe fn store_records(rows: &[Self; 8], rec: impl Fn(usize) -> *mut f64, count: usize) {

@@ -28,6 +28,7 @@ use super::grid::min_image;
 use super::weight::{weigh_shared_cell, weigh_single_cell};
 use super::{BWeight, Coupling, CouplingParams, SolidFractionMethod};
 use crate::lbm::PartialSolid;
+use crate::simd::{self, F64Lanes, Real, COMPRESS_LANES, PREFIX_LANES};
 
 /// The skin of the layout (cells): how far a particle may move before the layout is made
 /// afresh. A wider skin lasts more steps and costs more entries per sweep, about
@@ -63,9 +64,17 @@ struct SweepChunk {
     /// Layout cells `c0..c1`.
     c0: usize,
     c1: usize,
-    /// The chunk's entries of eps > 0, in entry order: (layout entry, eps).
-    kept: Vec<(u32, f64)>,
-    /// The chunk's covered cells, in cell order: (layout cell, its entries in `kept`).
+    /// The solid fraction of every layout entry of the chunk, from its first. The four
+    /// arrays are scratch grown to the largest chunk seen; only their fronts are this step's.
+    eps: Vec<f64>,
+    /// Per layout entry of the chunk, how many of the chunk's entries before it have eps > 0,
+    /// then the chunk's total.
+    before: Vec<u32>,
+    /// The chunk's entries of eps > 0 (layout entries), in entry order: the first
+    /// `range.nentries`.
+    kept: Vec<u32>,
+    /// The chunk's covered cells, in cell order: (layout cell, its entries in `kept`); the
+    /// first `range.ncells`.
     covered: Vec<(u32, u32)>,
     /// The chunk's covered cells and entries, and its place in the CSR.
     range: CsrRange,
@@ -78,8 +87,10 @@ pub(super) struct CoverLayout {
     key: Option<([usize; 3], [bool; 3])>,
     /// Centre (lattice) and radius (cells) of every particle when the layout was made.
     at: Vec<[f64; 4]>,
-    /// The centre (lattice) of every cell of the layout (`grown.cells`).
+    /// The centre (lattice) of every cell of the layout (`grown.cells`), then one unused.
     centre: Vec<[f64; 3]>,
+    /// The layout cell (index into `grown.cells`) of every layout entry.
+    entry_cell: Vec<u32>,
     /// Per entry of the layout where x is periodic (else empty): the shift of its particle's
     /// x image (lattice), as the direct build's row pieces take it.
     shift_x: Vec<f64>,
@@ -185,6 +196,11 @@ impl Coupling {
         // where that image is unambiguous (`layout_applies`), and a particle that crosses the
         // periodic edge has moved by the box length, so the layout is made afresh. On a
         // wall-bounded x the shift is 0 and not stored (`View::offset`).
+        l.entry_cell.clear();
+        for c in 0..l.grown.cells.len() {
+            let n = l.grown.entries(c).len();
+            l.entry_cell.extend(std::iter::repeat_n(c as u32, n));
+        }
         l.shift_x.clear();
         let particles = &self.particles;
         if periodic[0] {
@@ -197,6 +213,9 @@ impl Coupling {
                 }
             }
         }
+        // One cell more than the layout's, so that a cell's centre can be read as four values
+        // (`F64Lanes::load_rows`).
+        l.centre.push([0.0; 3]);
         l.at.clear();
         l.at.extend(
             particles
@@ -256,6 +275,7 @@ impl CoverLayout {
         let view = View {
             centre: &self.centre,
             start: &self.grown.entry_start,
+            cell: &self.entry_cell,
             particle: &self.grown.entry_particle,
             shift_x: &self.shift_x,
             shape: &self.shape,
@@ -289,6 +309,7 @@ struct Axes {
 struct View<'a> {
     centre: &'a [[f64; 3]],
     start: &'a [u32],
+    cell: &'a [u32],
     particle: &'a [u32],
     shift_x: &'a [f64],
     shape: &'a [SweepParticle],
@@ -317,40 +338,37 @@ impl View<'_> {
 }
 
 impl SweepChunk {
-    /// First pass: the solid fraction of every entry of the chunk and the counts.
+    /// First pass: the solid fraction of every entry of the chunk (in lane groups, entry
+    /// after entry across the chunk's cells: a cell holds 1.4 entries on average), the kept
+    /// entries and each cell's count of them.
     #[inline(never)]
     fn measure(&mut self, v: &View, axes: &Axes) {
         let (e0, e1) = (v.start[self.c0] as usize, v.start[self.c1] as usize);
-        // Filled without a branch per entry or cell (whether an entry has eps > 0 follows
-        // the grains, not a pattern a predictor learns): every slot is written, and the
-        // next one starts where the last kept one ended.
-        self.kept.clear();
-        self.kept.resize(e1 - e0, (0, 0.0));
-        self.covered.clear();
-        self.covered.resize(self.c1 - self.c0, (0, 0));
-        let (mut nc, mut ne) = (0usize, 0usize);
+        let n = e1 - e0;
+        // Grown, never cleared: every slot read is written first (no memset per step).
+        grow(&mut self.eps, n, 0.0);
+        grow(&mut self.before, n + 1, 0);
+        grow(&mut self.kept, n, 0);
+        grow(&mut self.covered, self.c1 - self.c0, (0, 0));
+        let ne = entry_fractions(
+            v,
+            axes,
+            e0,
+            e1,
+            &mut self.eps[..n],
+            &mut self.before[..n + 1],
+            &mut self.kept[..n],
+        );
+        self.before[n] = ne as u32;
+        // The cells, without a branch per cell: every slot is written, the next one starts
+        // where the last covered one ended.
+        let mut nc = 0usize;
         for c in self.c0..self.c1 {
-            let mut n = 0u32;
-            for e in v.start[c] as usize..v.start[c + 1] as usize {
-                let s = &v.shape[v.particle[e] as usize];
-                let d = v.offset(c, e, s, axes);
-                // `solid_fraction::analytic_piece`: r2 = d0^2 + dy^2 + dz^2 in that order.
-                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                let eps = if r2 <= s.inner2 {
-                    1.0
-                } else {
-                    (s.top - r2.sqrt()).clamp(0.0, 1.0)
-                };
-                self.kept[ne] = (e as u32, eps);
-                let hit = (eps > 0.0) as u32;
-                n += hit;
-                ne += hit as usize;
-            }
-            self.covered[nc] = (c as u32, n);
-            nc += (n > 0) as usize;
+            let (a, b) = (v.start[c] as usize - e0, v.start[c + 1] as usize - e0);
+            let k = self.before[b] - self.before[a];
+            self.covered[nc] = (c as u32, k);
+            nc += (k > 0) as usize;
         }
-        self.kept.truncate(ne);
-        self.covered.truncate(nc);
         self.range.ncells = nc;
         self.range.nentries = ne;
     }
@@ -372,14 +390,16 @@ impl SweepChunk {
         out: CsrOut,
     ) {
         let (cells, start, particle, bw, us, cell_b, cell_v) = unsafe { out.part(&self.range) };
+        let e0 = v.start[self.c0] as usize;
         let mut k = 0usize;
-        for (ci, &(c, n)) in self.covered.iter().enumerate() {
+        for (ci, &(c, n)) in self.covered[..self.range.ncells].iter().enumerate() {
             let c = c as usize;
             cells[ci] = layout_cells[c];
             start[ci] = (self.range.entry_base + k) as u32;
             let k0 = k;
-            for &(e, eps) in &self.kept[k0..k0 + n as usize] {
+            for &e in &self.kept[k0..k0 + n as usize] {
                 let e = e as usize;
+                let eps = self.eps[e - e0];
                 let (p, q) = (v.particle[e], v.particle[e] as usize);
                 let sp = &v.shape[q];
                 let d = v.offset(c, e, sp, axes);
@@ -406,6 +426,260 @@ impl SweepChunk {
                     weigh_shared_cell(&mut bw[k0..k], &us[k0..k], tau, weight);
             }
         }
-        debug_assert!(self.covered.len() == self.range.ncells && k == self.range.nentries);
+        debug_assert!(k == self.range.nentries);
+    }
+}
+
+/// `v` at least `n` long (new slots `fill`), its contents kept.
+fn grow<T: Copy>(v: &mut Vec<T>, n: usize, fill: T) {
+    if v.len() < n {
+        v.resize(n, fill);
+    }
+}
+
+/// The solid fraction of one layout entry: `solid_fraction::analytic_piece`'s linear estimate,
+/// r2 = d0^2 + dy^2 + dz^2 in that order.
+#[inline(always)]
+fn entry_eps(v: &View, axes: &Axes, e: usize) -> f64 {
+    let s = &v.shape[v.particle[e] as usize];
+    let d = v.offset(v.cell[e] as usize, e, s, axes);
+    let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    if r2 <= s.inner2 {
+        1.0
+    } else {
+        (s.top - r2.sqrt()).clamp(0.0, 1.0)
+    }
+}
+
+/// The solid fractions of the layout entries `e0..e1` into `eps` (from `e0`), with the
+/// kept ones (eps > 0) listed in `kept` and, per entry, the count of kept ones before it in
+/// `before`. Returns the kept count. Lane groups at the best level present, bitwise the
+/// scalar [`entry_eps`] (tests/suite/coupling_build.rs compares the sweep with the direct
+/// build at every level).
+fn entry_fractions(
+    v: &View,
+    axes: &Axes,
+    e0: usize,
+    e1: usize,
+    eps: &mut [f64],
+    before: &mut [u32],
+    kept: &mut [u32],
+) -> usize {
+    assert!(eps.len() == e1 - e0 && before.len() > e1 - e0 && kept.len() == e1 - e0);
+    assert!(e1 <= v.particle.len() && e1 <= v.cell.len());
+    // A cell's centre is read as four values: the layout keeps one unused cell after its own.
+    assert!(v.centre.len() == v.start.len() && v.shape.len() == v.spin.len());
+    assert!(!axes.periodic[0] || e1 <= v.shift_x.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        if simd::level().avx2() {
+            // SAFETY: AVX2 and FMA are present (detected); the lengths are asserted above.
+            return unsafe { fractions_avx2(v, axes, e0, e1, eps, before, kept) };
+        }
+    }
+    // SAFETY: as above, baseline instructions only.
+    unsafe { fractions_lanes::<<f64 as Real>::V>(v, axes, e0, e1, eps, before, kept) }
+}
+
+/// [`fractions_lanes`] on AVX2 registers (4 lanes; the compaction takes at most 4).
+///
+/// # Safety
+/// The processor has AVX2 and FMA; the slices as [`entry_fractions`] asserts.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+unsafe fn fractions_avx2(
+    v: &View,
+    axes: &Axes,
+    e0: usize,
+    e1: usize,
+    eps: &mut [f64],
+    before: &mut [u32],
+    kept: &mut [u32],
+) -> usize {
+    unsafe { fractions_lanes::<<f64 as Real>::Y>(v, axes, e0, e1, eps, before, kept) }
+}
+
+/// The minimum image of one axis of a group of displacements, as [`min_image`] forms it for
+/// a displacement within one period of the box, and the lanes it leaves outside half a
+/// period (to be redone by [`min_image`]).
+#[inline(always)]
+fn image_lanes<V: F64Lanes>(d: V, n: f64, periodic: bool) -> (V, u32) {
+    if !periodic {
+        return (d, 0);
+    }
+    let half = 0.5 * n;
+    let (h, nh, len) = (V::splat(half), V::splat(-half), V::splat(n));
+    let r = V::select(d.gt(h), d - len, V::select(d.lt(nh), d + len, d));
+    (r, V::bits(r.gt(h)) | V::bits(r.lt(nh)))
+}
+
+/// [`entry_fractions`] with lane groups `V` (at most 4 lanes), the last entries and any group
+/// with a displacement beyond one period one at a time.
+///
+/// # Safety
+/// The slices as [`entry_fractions`] asserts; `V::LANES <= 4`.
+#[inline(always)]
+unsafe fn fractions_lanes<V: F64Lanes>(
+    v: &View,
+    axes: &Axes,
+    e0: usize,
+    e1: usize,
+    eps: &mut [f64],
+    before: &mut [u32],
+    kept: &mut [u32],
+) -> usize {
+    const { assert!(V::LANES <= 4) };
+    let lanes = V::LANES;
+    let full = e0 + (e1 - e0) / lanes * lanes;
+    let shape = v.shape.as_ptr() as *const f64;
+    let centre = v.centre.as_ptr() as *const f64;
+    let (zero, one) = (V::splat(0.0), V::splat(1.0));
+    let mut ne = 0usize;
+    let one_by_one =
+        |e: usize, ne: &mut usize, eps: &mut [f64], before: &mut [u32], kept: &mut [u32]| {
+            let x = entry_eps(v, axes, e);
+            eps[e - e0] = x;
+            before[e - e0] = *ne as u32;
+            kept[*ne] = e as u32;
+            *ne += (x > 0.0) as usize;
+        };
+    let mut e = e0;
+    while e < full {
+        // SAFETY: e + lanes <= full <= e1, within `particle`, `cell` and (periodic x)
+        // `shift_x`; the particles and cells they name lie in `shape` and `centre`, whose
+        // records are 8 and 3 values long; ne <= e - e0, so the lanes stored at ne fit in
+        // `kept`, and those at e - e0 in `eps` and `before`.
+        let done = unsafe {
+            let [sx, sy, sz, top] = V::load_rows::<8>(shape, v.particle.as_ptr().add(e));
+            let [cx, cy, cz, _] = V::load_rows::<3>(centre, v.cell.as_ptr().add(e));
+            let xc = if axes.periodic[0] {
+                sx - V::load(v.shift_x.as_ptr().add(e))
+            } else {
+                sx
+            };
+            let d0 = cx - xc;
+            let (d1, bad1) = image_lanes(cy - sy, axes.ny, axes.periodic[1]);
+            let (d2, bad2) = image_lanes(cz - sz, axes.nz, axes.periodic[2]);
+            if bad1 | bad2 != 0 {
+                false
+            } else {
+                let r2 = d0 * d0 + d1 * d1 + d2 * d2;
+                let inner2 = V::gather(
+                    shape.add(4),
+                    V::offsets::<8>(V::load_u32(v.particle.as_ptr().add(e))),
+                );
+                let t = top - r2.sqrt();
+                let clamped = V::select(t.lt(zero), zero, V::select(t.gt(one), one, t));
+                // `r2 <= inner2` gives 1; its negation, NaN included, the clamped chord.
+                let x = V::select(inner2.not_ge(r2), clamped, one);
+                x.store(eps.as_mut_ptr().add(e - e0));
+                let on = V::bits(x.gt(zero)) as usize;
+                let pre = V::load_u32(PREFIX_LANES[on].as_ptr());
+                V::store_u32(V::add_u32(pre, ne as u32), before.as_mut_ptr().add(e - e0));
+                let idx = V::load_u32(COMPRESS_LANES[on].as_ptr());
+                V::store_u32(V::add_u32(idx, e as u32), kept.as_mut_ptr().add(ne));
+                ne += on.count_ones() as usize;
+                true
+            }
+        };
+        if !done {
+            for q in e..e + lanes {
+                one_by_one(q, &mut ne, eps, before, kept);
+            }
+        }
+        e += lanes;
+    }
+    for q in full..e1 {
+        one_by_one(q, &mut ne, eps, before, kept);
+    }
+    ne
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simd::{detected_level, testing, Level};
+    use crate::units::FluidUnits;
+    use nalgebra::Vector3;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The CSR's arrays as bits.
+    fn bits(p: &PartialSolid) -> Vec<u64> {
+        let mut b: Vec<u64> = p.cells.iter().map(|&c| c as u64).collect();
+        b.extend(p.entry_start.iter().map(|&c| c as u64));
+        b.extend(p.entry_particle.iter().map(|&c| c as u64));
+        b.extend(p.entry_b.iter().map(|v| v.to_bits()));
+        b.extend(p.entry_us.iter().flatten().map(|v| v.to_bits()));
+        b.extend(p.cell_b.iter().map(|v| v.to_bits()));
+        b.extend(p.cell_v.iter().flatten().map(|v| v.to_bits()));
+        b
+    }
+
+    /// Builds a moving packing for `steps` steps through the kept layout at `level` and
+    /// returns every step's CSR bits, and how many layouts were made.
+    fn sweep_at(level: Level, periodic: [bool; 3], steps: usize) -> (Vec<Vec<u64>>, u64) {
+        let _forced = testing::force(level);
+        let n = [26, 22, 17];
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        let np = 80;
+        let mut x: Vec<Vector3<f64>> = (0..np)
+            .map(|_| Vector3::from_fn(|a, _| rng.random::<f64>() * n[a] as f64))
+            .collect();
+        let v: Vec<Vector3<f64>> = (0..np)
+            .map(|_| Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 0.06))
+            .collect();
+        let w: Vec<Vector3<f64>> = (0..np)
+            .map(|_| Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 0.1))
+            .collect();
+        // Radii from below half a cell (no interior cells) to three cells.
+        let r: Vec<f64> = (0..np).map(|_| 0.3 + 2.7 * rng.random::<f64>()).collect();
+        let units = FluidUnits {
+            dx_m: 1.0,
+            dt_s: 1.0,
+            rho_kg_m3: 1.0,
+            nu_m2_s: 0.1,
+            tau: 0.8,
+        };
+        let params = CouplingParams {
+            method: SolidFractionMethod::Analytic,
+            b_weight: BWeight::NobleTorczynski,
+            tau: 0.8,
+        };
+        let mut c = Coupling::new();
+        let mut psm = PartialSolid::new();
+        let mut out = Vec::new();
+        for _ in 0..steps {
+            c.build(n, periodic, &units, &params, &x, &v, &w, &r, &mut psm);
+            out.push(bits(&psm));
+            for (xi, vi) in x.iter_mut().zip(&v) {
+                *xi += vi;
+                for a in 0..3 {
+                    if periodic[a] {
+                        xi[a] = xi[a].rem_euclid(n[a] as f64);
+                    }
+                }
+            }
+        }
+        (out, c.layouts_made())
+    }
+
+    #[test]
+    fn the_sweep_in_lanes_gives_the_baseline_bits_at_every_level() {
+        for periodic in [[false; 3], [true, false, true], [true, true, true]] {
+            let (base, made) = sweep_at(Level::Baseline, periodic, 30);
+            assert!((2..30).contains(&made), "{made} layouts in 30 builds");
+            assert!(base.iter().all(|b| b.len() > 3000));
+            for level in [Level::Avx2, Level::Avx512] {
+                if level <= detected_level() {
+                    let (got, _) = sweep_at(level, periodic, 30);
+                    assert!(
+                        got == base,
+                        "{level:?} differs from the baseline ({periodic:?})"
+                    );
+                }
+            }
+        }
     }
 }

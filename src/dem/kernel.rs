@@ -27,7 +27,7 @@
 use super::contact::PairCoeffs;
 use super::neighbour::{PairOut, PairStatic};
 use super::{at, Wrap};
-use crate::simd::{self, F64Lanes, Lanes, Real};
+use crate::simd::{self, F64Lanes, Lanes, Real, COMPRESS_LANES};
 use nalgebra::Vector3;
 
 /// Pairs per batch (a power of two).
@@ -556,25 +556,6 @@ fn wrap_consts<V: F64Lanes>(wrap: Wrap) -> [(V, V, V, V); 3] {
     };
     [axis(0), axis(1), axis(2)]
 }
-
-/// For each 4-bit mask of touching lanes, the touching lanes in order (then padding).
-static COMPRESS_LANES: [[u32; 4]; 16] = {
-    let mut t = [[0u32; 4]; 16];
-    let mut mask = 0;
-    while mask < 16 {
-        let mut n = 0;
-        let mut l = 0;
-        while l < 4 {
-            if mask >> l & 1 == 1 {
-                t[mask][n] = l as u32;
-                n += 1;
-            }
-            l += 1;
-        }
-        mask += 1;
-    }
-    t
-};
 
 /// The `n` flags at `p` (bools: bytes 0 or 1) as bits, flag `b` at bit `b`.
 ///
