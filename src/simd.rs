@@ -483,6 +483,20 @@ pub(crate) trait Stored: Copy + Default + Send + Sync + 'static {
     fn add_real(self, k: Self::R) -> Self {
         Self::from_real(self.to_real() + k)
     }
+    /// `narrow(widen(self) + k)`: the value plus an f64 wall constant, rounded once. With
+    /// `k = +0` (the periodic and resting-wall ends of a row, most of them) no conversion is
+    /// needed: the sum is the value itself, except that -0 becomes +0 (and a NaN is left to
+    /// the general path), so that branch gives the same bits.
+    #[inline(always)]
+    fn add_wide(self, k: f64) -> Self {
+        if k.to_bits() == 0 {
+            self.plus_zero()
+        } else {
+            Self::narrow(self.widen() + k)
+        }
+    }
+    /// `narrow(widen(self) + 0.0)`, bit for bit.
+    fn plus_zero(self) -> Self;
 }
 
 /// The scale of 16-bit storage: a stored binary16 number is the value times 2^15.
@@ -522,6 +536,12 @@ macro_rules! stored_as_computed {
             fn narrow(v: f64) -> Self {
                 v as $t
             }
+            #[inline(always)]
+            fn plus_zero(self) -> Self {
+                // Exact but for -0 + 0 = +0, in either precision (a NaN stays a NaN of the
+                // same payload, quieted, as through f64).
+                self + 0.0
+            }
         }
     };
 }
@@ -552,6 +572,19 @@ impl Stored for half::f16 {
     fn narrow(v: f64) -> Self {
         // One rounding, straight from f64 (the scaling is exact).
         half::f16::from_f64(v * F16_SCALE as f64)
+    }
+    #[inline(always)]
+    fn plus_zero(self) -> Self {
+        // The scaling is a power of two and every binary16 value is exact in f32 and f64, so
+        // the round trip returns the value; -0 comes back as +0. A NaN takes the round trip
+        // (its payload through the conversions).
+        if self.is_nan() {
+            Self::narrow(self.widen() + 0.0)
+        } else if self.to_bits() == 0x8000 {
+            half::f16::from_bits(0)
+        } else {
+            self
+        }
     }
 }
 
@@ -1305,6 +1338,51 @@ pub(crate) mod x86 {
                     _mm256_store_pd(p.add(4), hi[q]);
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Stored;
+
+    /// `plus_zero` against the round trip it stands for, on every binary16 value and on f32
+    /// and f64 values of every kind (zeros of both signs, subnormals, infinities, NaNs).
+    #[test]
+    fn plus_zero_is_the_round_trip_through_f64_bit_for_bit() {
+        for b in 0..=u16::MAX {
+            let x = half::f16::from_bits(b);
+            let want = <half::f16 as Stored>::narrow(x.widen() + 0.0);
+            assert_eq!(x.plus_zero().to_bits(), want.to_bits(), "f16 bits {b:#06x}");
+        }
+        let f32s = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -3.5e-3,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE / 8.0,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::from_bits(0x7fa0_0001),
+        ];
+        for x in f32s {
+            let want = <f32 as Stored>::narrow(x.widen() + 0.0);
+            assert_eq!(x.plus_zero().to_bits(), want.to_bits(), "f32 {x:e}");
+        }
+        for x in [
+            0.0f64,
+            -0.0,
+            2.5e-300,
+            -1.0e-320,
+            f64::INFINITY,
+            f64::NAN,
+            -7.25,
+        ] {
+            let want = <f64 as Stored>::narrow(x.widen() + 0.0);
+            assert_eq!(x.plus_zero().to_bits(), want.to_bits(), "f64 {x:e}");
         }
     }
 }

@@ -1215,7 +1215,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         }
                         for i in 0..Q {
                             let (idx, k) = geom.loc(odd, cell0 + c, i);
-                            buf[i][c] = E::narrow((*ptr.get().add(idx)).widen() + k);
+                            buf[i][c] = (*ptr.get().add(idx)).add_wide(k);
                         }
                     }
                     for i in 0..Q {
@@ -1250,7 +1250,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         for (x, side) in edge_columns(x0, len, nx) {
                             for (m, &i) in X_DIRS[side].iter().enumerate() {
                                 let (idx, k) = edges[side][m];
-                                buf[i][x - x0] = E::narrow((*ptr.get().add(idx)).widen() + k);
+                                buf[i][x - x0] = (*ptr.get().add(idx)).add_wide(k);
                             }
                         }
                     }
@@ -1313,7 +1313,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         }
                         for i in 0..Q {
                             let (idx, k) = geom.loc(odd, cell0 + c, i);
-                            *ptr.get().add(idx) = E::narrow(buf[i][c].widen() + k);
+                            *ptr.get().add(idx) = buf[i][c].add_wide(k);
                         }
                     }
                 } else {
@@ -1340,7 +1340,7 @@ fn run_block<E: Stored>(ctx: &Ctx<'_, E>, b: usize) {
                         for (x, side) in edge_columns(x0, len, nx) {
                             for (m, &i) in X_DIRS[side].iter().enumerate() {
                                 let (idx, k) = edges[side][m];
-                                *ptr.get().add(idx) = E::narrow(buf[i][x - x0].widen() + k);
+                                *ptr.get().add(idx) = buf[i][x - x0].add_wide(k);
                             }
                         }
                     }
