@@ -350,15 +350,12 @@ impl SweepChunk {
         grow(&mut self.before, n + 1, 0);
         grow(&mut self.kept, n, 0);
         grow(&mut self.covered, self.c1 - self.c0, (0, 0));
-        let ne = entry_fractions(
-            v,
-            axes,
-            e0,
-            e1,
-            &mut self.eps[..n],
-            &mut self.before[..n + 1],
-            &mut self.kept[..n],
-        );
+        let out = Fractions {
+            eps: &mut self.eps[..n],
+            before: &mut self.before[..n + 1],
+            kept: &mut self.kept[..n],
+        };
+        let ne = entry_fractions(v, axes, e0, e1, out);
         self.before[n] = ne as u32;
         // The cells, without a branch per cell: every slot is written, the next one starts
         // where the last covered one ended.
@@ -451,21 +448,23 @@ fn entry_eps(v: &View, axes: &Axes, e: usize) -> f64 {
     }
 }
 
-/// The solid fractions of the layout entries `e0..e1` into `eps` (from `e0`), with the
-/// kept ones (eps > 0) listed in `kept` and, per entry, the count of kept ones before it in
-/// `before`. Returns the kept count. Lane groups at the best level present, bitwise the
+/// What the sweep's first pass writes for the layout entries `e0..e1` of a chunk, from `e0`.
+struct Fractions<'a> {
+    /// Every entry's solid fraction.
+    eps: &'a mut [f64],
+    /// Every entry's count of kept entries (eps > 0) before it; one slot more for the total.
+    before: &'a mut [u32],
+    /// The kept entries, from the front.
+    kept: &'a mut [u32],
+}
+
+/// The solid fractions of the layout entries `e0..e1` into `out` ([`Fractions`]). Returns
+/// the kept count. Lane groups at the best level present, bitwise the
 /// scalar [`entry_eps`] (tests/suite/coupling_build.rs compares the sweep with the direct
 /// build at every level).
-fn entry_fractions(
-    v: &View,
-    axes: &Axes,
-    e0: usize,
-    e1: usize,
-    eps: &mut [f64],
-    before: &mut [u32],
-    kept: &mut [u32],
-) -> usize {
-    assert!(eps.len() == e1 - e0 && before.len() > e1 - e0 && kept.len() == e1 - e0);
+fn entry_fractions(v: &View, axes: &Axes, e0: usize, e1: usize, out: Fractions) -> usize {
+    let n = e1 - e0;
+    assert!(out.eps.len() == n && out.before.len() > n && out.kept.len() == n);
     assert!(e1 <= v.particle.len() && e1 <= v.cell.len());
     // A cell's centre is read as four values: the layout keeps one unused cell after its own.
     assert!(v.centre.len() == v.start.len() && v.shape.len() == v.spin.len());
@@ -474,11 +473,11 @@ fn entry_fractions(
     {
         if simd::level().avx2() {
             // SAFETY: AVX2 and FMA are present (detected); the lengths are asserted above.
-            return unsafe { fractions_avx2(v, axes, e0, e1, eps, before, kept) };
+            return unsafe { fractions_avx2(v, axes, e0, e1, out) };
         }
     }
     // SAFETY: as above, baseline instructions only.
-    unsafe { fractions_lanes::<<f64 as Real>::V>(v, axes, e0, e1, eps, before, kept) }
+    unsafe { fractions_lanes::<<f64 as Real>::V>(v, axes, e0, e1, out) }
 }
 
 /// [`fractions_lanes`] on AVX2 registers (4 lanes; the compaction takes at most 4).
@@ -488,16 +487,8 @@ fn entry_fractions(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-unsafe fn fractions_avx2(
-    v: &View,
-    axes: &Axes,
-    e0: usize,
-    e1: usize,
-    eps: &mut [f64],
-    before: &mut [u32],
-    kept: &mut [u32],
-) -> usize {
-    unsafe { fractions_lanes::<<f64 as Real>::Y>(v, axes, e0, e1, eps, before, kept) }
+unsafe fn fractions_avx2(v: &View, axes: &Axes, e0: usize, e1: usize, out: Fractions) -> usize {
+    unsafe { fractions_lanes::<<f64 as Real>::Y>(v, axes, e0, e1, out) }
 }
 
 /// The minimum image of one axis of a group of displacements, as [`min_image`] forms it for
@@ -525,10 +516,9 @@ unsafe fn fractions_lanes<V: F64Lanes>(
     axes: &Axes,
     e0: usize,
     e1: usize,
-    eps: &mut [f64],
-    before: &mut [u32],
-    kept: &mut [u32],
+    out: Fractions,
 ) -> usize {
+    let Fractions { eps, before, kept } = out;
     const { assert!(V::LANES <= 4) };
     let lanes = V::LANES;
     let full = e0 + (e1 - e0) / lanes * lanes;
