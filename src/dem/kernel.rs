@@ -659,20 +659,37 @@ unsafe fn touching_sweep<V: F64Lanes>(
     const { assert!(V::LANES <= 4) };
     debug_assert!(k1 <= pi.len() && (k1 - k0).is_multiple_of(V::LANES) && m0 <= k0);
     let base = pos.as_ptr() as *const f64;
+    let last = pos.len().wrapping_sub(1) as u32;
     let [ax, ay, az] = wrap_consts::<V>(wrap);
     let mut m = m0;
     let mut k = k0;
     while k < k1 {
         // SAFETY: k + V::LANES <= k1 <= len, the common length; pi, pj name particles of
-        // `pos` (the list was built for them), so the gathered offsets 3 i + c lie in `pos`;
+        // `pos` (the list was built for them), so the gathered offsets 3 i + c lie in `pos`,
+        // and so do the four values read from 3 i for every particle but the last;
         // m <= k, so the V::LANES indices stored at m fit in `touching`.
         unsafe {
-            let i3 = V::offsets::<3>(V::load_u32(pi.as_ptr().add(k)));
-            let j3 = V::offsets::<3>(V::load_u32(pj.as_ptr().add(k)));
-            let g = |c: usize, idx: V::Idx| V::gather(base.add(c), idx);
-            let dx = wrap_lanes(g(0, j3) - g(0, i3), ax);
-            let dy = wrap_lanes(g(1, j3) - g(1, i3), ay);
-            let dz = wrap_lanes(g(2, j3) - g(2, i3), az);
+            // Each position read as four values (its own three and the next particle's x)
+            // and transposed, which is faster than gathers on some processors; a group
+            // holding the last particle (always a pair's j, as j > i) takes the gathers.
+            let (ip, jp) = (pi.as_ptr().add(k), pj.as_ptr().add(k));
+            let holds_last = (0..V::LANES).any(|l| *jp.add(l) == last);
+            let ([xi, yi, zi], [xj, yj, zj]) = if holds_last {
+                let i3 = V::offsets::<3>(V::load_u32(ip));
+                let j3 = V::offsets::<3>(V::load_u32(jp));
+                let g = |c: usize, idx: V::Idx| V::gather(base.add(c), idx);
+                (
+                    [g(0, i3), g(1, i3), g(2, i3)],
+                    [g(0, j3), g(1, j3), g(2, j3)],
+                )
+            } else {
+                let [xi, yi, zi, _] = V::load_rows::<3>(base, ip);
+                let [xj, yj, zj, _] = V::load_rows::<3>(base, jp);
+                ([xi, yi, zi], [xj, yj, zj])
+            };
+            let dx = wrap_lanes(xj - xi, ax);
+            let dy = wrap_lanes(yj - yi, ay);
+            let dz = wrap_lanes(zj - zi, az);
             let d2 = dx * dx + dy * dy + dz * dz;
             // Not `<`: a NaN distance counts as touching, so the guards see it.
             let on = V::bits(d2.not_ge(V::load(cut2.as_ptr().add(k))));
