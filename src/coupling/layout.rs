@@ -356,7 +356,6 @@ impl SweepChunk {
             kept: &mut self.kept[..n],
         };
         let ne = entry_fractions(v, axes, e0, e1, out);
-        self.before[n] = ne as u32;
         // The cells, without a branch per cell: every slot is written, the next one starts
         // where the last covered one ended.
         let mut nc = 0usize;
@@ -458,8 +457,8 @@ struct Fractions<'a> {
     kept: &'a mut [u32],
 }
 
-/// The solid fractions of the layout entries `e0..e1` into `out` ([`Fractions`]). Returns
-/// the kept count. Lane groups at the best level present, bitwise the
+/// The solid fractions of the layout entries `e0..e1` into `out` ([`Fractions`], the total
+/// of kept entries in the slot after the last). Returns the kept count. Lane groups at the best level present, bitwise the
 /// scalar [`entry_eps`] (tests/suite/coupling_build.rs compares the sweep with the direct
 /// build at every level).
 fn entry_fractions(v: &View, axes: &Axes, e0: usize, e1: usize, out: Fractions) -> usize {
@@ -555,10 +554,7 @@ unsafe fn fractions_lanes<V: F64Lanes>(
                 false
             } else {
                 let r2 = d0 * d0 + d1 * d1 + d2 * d2;
-                let inner2 = V::gather(
-                    shape.add(4),
-                    V::offsets::<8>(V::load_u32(v.particle.as_ptr().add(e))),
-                );
+                let [inner2, ..] = V::load_rows::<8>(shape.add(4), v.particle.as_ptr().add(e));
                 let t = top - r2.sqrt();
                 let clamped = V::select(t.lt(zero), zero, V::select(t.gt(one), one, t));
                 // `r2 <= inner2` gives 1; its negation, NaN included, the clamped chord.
@@ -583,6 +579,7 @@ unsafe fn fractions_lanes<V: F64Lanes>(
     for q in full..e1 {
         one_by_one(q, &mut ne, eps, before, kept);
     }
+    before[e1 - e0] = ne as u32;
     ne
 }
 

@@ -445,8 +445,43 @@ pub(crate) fn contact_pairs(
 }
 
 /// The sweeps compiled for one instruction set, with lane groups `$v`. Each is a function of
-/// its own (`#[inline(never)]`), so that its loop keeps its pointers in registers.
+/// its own (`#[inline(never)]`), so that its loop keeps its pointers in registers. With
+/// `contacts` first, only the contact sweep and its test batch.
 macro_rules! level_sweeps {
+    (@contacts $v:ty $(, $feat:literal)?) => {
+        /// [`contact_sweep`] at this level, filling the lanes with hardware gathers
+        /// (`HW`) or scalar loads.
+        ///
+        /// # Safety
+        /// The processor has this level's instructions.
+        $(#[target_feature(enable = $feat)])?
+        #[inline(never)]
+        pub(super) unsafe fn contacts<const HW: bool>(
+            ctx: &PairCtx<'_>,
+            touching: &[u32],
+            spring: &mut [Vector3<f64>],
+            out: &mut [PairOut],
+        ) -> Option<(f64, usize, f64)> {
+            contact_sweep::<$v, HW>(ctx, touching, spring, out)
+        }
+
+        /// [`contact_batch`] at this level.
+        ///
+        /// # Safety
+        /// The processor has this level's instructions.
+        #[cfg(test)]
+        $(#[target_feature(enable = $feat)])?
+        pub(super) unsafe fn batch(a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
+            contact_batch::<$v>(a, dt_s, o)
+        }
+    };
+    (contacts $name:ident, $v:ty $(, $feat:literal)?) => {
+        mod $name {
+            use super::*;
+
+            level_sweeps!(@contacts $v $(, $feat)?);
+        }
+    };
     ($name:ident, $v:ty $(, $feat:literal)?) => {
         mod $name {
             use super::*;
@@ -472,69 +507,17 @@ macro_rules! level_sweeps {
                 touching_chunk::<$v>(pi, pj, cut2, pos, wrap, active, spring, out, touching)
             }
 
-            /// [`contact_sweep`] at this level, filling the lanes with hardware gathers
-            /// (`HW`) or scalar loads.
-            ///
-            /// # Safety
-            /// The processor has this level's instructions.
-            $(#[target_feature(enable = $feat)])?
-            #[inline(never)]
-            pub(super) unsafe fn contacts<const HW: bool>(
-                ctx: &PairCtx<'_>,
-                touching: &[u32],
-                spring: &mut [Vector3<f64>],
-                out: &mut [PairOut],
-            ) -> Option<(f64, usize, f64)> {
-                contact_sweep::<$v, HW>(ctx, touching, spring, out)
-            }
-
-            /// [`contact_batch`] at this level.
-            ///
-            /// # Safety
-            /// The processor has this level's instructions.
-            #[cfg(test)]
-            $(#[target_feature(enable = $feat)])?
-            pub(super) unsafe fn batch(a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
-                contact_batch::<$v>(a, dt_s, o)
-            }
+            level_sweeps!(@contacts $v $(, $feat)?);
         }
     };
 }
 level_sweeps!(base, <f64 as Real>::V);
 #[cfg(target_arch = "x86_64")]
 level_sweeps!(avx2, <f64 as Real>::Y, "avx2,fma");
-
-/// The contact sweep on AVX-512 registers (8 lanes: one lane group per batch of [`LANES`]
-/// pairs); the touching sweep stays on AVX2, as its lane compaction takes at most 4 lanes.
+// The contact sweep on AVX-512 registers (8 lanes: one lane group per batch of `LANES` pairs);
+// the touching sweep stays on AVX2, as its lane compaction takes at most 4 lanes.
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use super::*;
-
-    /// [`contact_sweep`] with AVX-512F.
-    ///
-    /// # Safety
-    /// The processor has AVX-512F (and so AVX2 and FMA).
-    #[target_feature(enable = "avx512f,avx2,fma")]
-    #[inline(never)]
-    pub(super) unsafe fn contacts<const HW: bool>(
-        ctx: &PairCtx<'_>,
-        touching: &[u32],
-        spring: &mut [Vector3<f64>],
-        out: &mut [PairOut],
-    ) -> Option<(f64, usize, f64)> {
-        contact_sweep::<<f64 as Real>::W, HW>(ctx, touching, spring, out)
-    }
-
-    /// [`contact_batch`] with AVX-512F.
-    ///
-    /// # Safety
-    /// The processor has AVX-512F.
-    #[cfg(test)]
-    #[target_feature(enable = "avx512f,avx2,fma")]
-    pub(super) unsafe fn batch(a: &BatchIn, dt_s: f64, o: &mut BatchOut) {
-        contact_batch::<<f64 as Real>::W>(a, dt_s, o)
-    }
-}
+level_sweeps!(contacts avx512, <f64 as Real>::W, "avx512f,avx2,fma");
 
 /// The minimum image of one axis of a separation, `(half, -half, len, -len)` of the axis:
 /// x + s with s = -L if x > L/2, else L if x < -L/2, else 0 ([`Wrap::apply`]).
