@@ -16,10 +16,15 @@
 //! the same bits.
 //!
 //! The layout itself is the direct build's entry set for the particles grown by s (R_eff and
-//! R both), made afresh when some particle has moved more than s, the radii, the particle
-//! count or the lattice changed. Where a periodic axis is too short for the minimum image of a
-//! grown particle to be unambiguous, or with the cell decomposition, the direct build runs
-//! instead. Costs: docs/coupling-performance.md.
+//! R both), made whole at the start and when the radii, the particle count or the lattice
+//! changed. When some particles have moved more than s from where the layout placed them,
+//! only they (and those that have moved more than half of s) get their entries made afresh
+//! at their current centres, merged in cell order into the others' (a patch): in a collapse
+//! a few fast grains leave their skin every few steps while thousands barely move, and a
+//! patch costs a merge of the layout's arrays where the whole layout cost a direct build.
+//! Where a periodic axis is too short for the minimum image of a grown particle to be
+//! unambiguous, or with the cell decomposition, the direct build runs instead. Costs:
+//! docs/coupling-performance.md.
 
 use rayon::prelude::*;
 
@@ -35,6 +40,13 @@ use crate::simd::{self, F64Lanes, Real, COMPRESS_LANES, PREFIX_LANES};
 /// ((R_eff + 1/2 + s) / (R_eff + 1/2))^3 of the covered entries; 0.1, 0.25 and 0.5 measured
 /// on the quick collapse (docs/coupling-performance.md, "A kept layout of covered cells").
 pub(super) const COVER_SKIN: f64 = 0.25;
+
+/// A patch of the layout refreshes, with the particles that left their skin, every particle
+/// that has moved more than this share of it, so that the next patch comes later.
+const PATCH_REACH: f64 = 0.5;
+
+/// Above this share of the particles to refresh, the layout is made whole instead of patched.
+const PATCH_SHARE: f64 = 0.25;
 
 /// The layout's sweep runs in about this many chunks of cells (load balance for rayon; the
 /// result does not depend on it).
@@ -98,14 +110,47 @@ pub(super) struct CoverLayout {
     /// angular velocities apart (only kept entries read them).
     shape: Vec<SweepParticle>,
     spin: Vec<Spin>,
-    /// The layout as the direct build wrote it for the grown particles: its cells, entry
-    /// starts and entry particles are the layout's (its B and u_s are not used).
+    /// The layout as the direct build wrote it for the grown particles, then as patches
+    /// merged particles' fresh entries into it: its cells, entry starts and entry particles
+    /// are the layout's (its other arrays are the direct build's and not used).
     grown: PartialSolid,
     /// The grown particles the layout was made from.
     grown_particles: Vec<LatticeParticle>,
     chunks: Vec<SweepChunk>,
-    /// How many times the layout was made (diagnostics).
+    /// The scratch of a patch (`Coupling::patch_layout`).
+    patch: PatchScratch,
+    /// How many times the layout was made whole, and patched (diagnostics).
     made: u64,
+    patched: u64,
+}
+
+/// What a patch of the layout works in, grown and kept between patches: the particles it
+/// refreshes (and a mark per particle), their new entries, and the merged layout's arrays,
+/// swapped with the layout's own at the end.
+#[derive(Clone, Debug, Default)]
+struct PatchScratch {
+    refresh: Vec<u32>,
+    mark: Vec<bool>,
+    /// (layout cell's lattice index, particle, x shift) of every refreshed particle's entry,
+    /// sorted by cell, then particle.
+    new: Vec<(u32, u32, f64)>,
+    cells: Vec<u32>,
+    start: Vec<u32>,
+    particle: Vec<u32>,
+    entry_cell: Vec<u32>,
+    shift_x: Vec<f64>,
+    centre: Vec<[f64; 3]>,
+}
+
+/// What a step's build does with the kept layout.
+enum Refresh {
+    /// Every particle is within the skin of where the layout placed it: the layout serves.
+    None,
+    /// Some particles left their skin: their entries are made afresh and merged in
+    /// (`Coupling::patch_layout`); the list is in the patch scratch.
+    Some,
+    /// The layout is made afresh from the direct build.
+    Whole,
 }
 
 impl Coupling {
@@ -139,29 +184,52 @@ impl Coupling {
         params: &CouplingParams,
         psm: &mut PartialSolid,
     ) {
-        if self.layout_stale(grid_n, periodic) {
-            self.make_layout(grid_n, periodic, params);
+        match self.layout_refresh(grid_n, periodic) {
+            Refresh::None => {}
+            Refresh::Some => self.patch_layout(grid_n, periodic),
+            Refresh::Whole => self.make_layout(grid_n, periodic, params),
         }
         self.layout.load_shapes(&self.particles);
         self.layout.sweep(grid_n, periodic, params, psm);
     }
 
-    /// Whether some particle has moved more than the skin since the layout was made (or its
-    /// radius, the particle count or the lattice changed, or a centre is not finite).
-    fn layout_stale(&self, grid_n: [usize; 3], periodic: [bool; 3]) -> bool {
-        let l = &self.layout;
-        let skin = COVER_SKIN;
-        l.key != Some((grid_n, periodic))
-            || l.at.len() != self.particles.len()
-            || l.at.iter().zip(&self.particles).any(|(a, lp)| {
-                let d = [
-                    lp.centre[0] - a[0],
-                    lp.centre[1] - a[1],
-                    lp.centre[2] - a[2],
-                ];
-                let moved2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                moved2.is_nan() || moved2 > skin * skin || lp.radius != a[3]
-            })
+    /// What the layout needs this step: nothing while every particle is within the skin of
+    /// where the layout placed it; a patch where some particles have left it (they, and every
+    /// particle that has moved more than [`PATCH_REACH`] of the skin, are refreshed, listed in
+    /// the patch scratch); made whole where more than [`PATCH_SHARE`] of the particles would
+    /// be refreshed, a radius, the particle count or the lattice changed, or a centre is not
+    /// finite.
+    fn layout_refresh(&mut self, grid_n: [usize; 3], periodic: [bool; 3]) -> Refresh {
+        let l = &mut self.layout;
+        if l.key != Some((grid_n, periodic)) || l.at.len() != self.particles.len() {
+            return Refresh::Whole;
+        }
+        let (skin2, near2) = (COVER_SKIN * COVER_SKIN, (PATCH_REACH * COVER_SKIN).powi(2));
+        let mut stale = false;
+        let refresh = &mut l.patch.refresh;
+        refresh.clear();
+        for (p, (a, lp)) in l.at.iter().zip(&self.particles).enumerate() {
+            let d = [
+                lp.centre[0] - a[0],
+                lp.centre[1] - a[1],
+                lp.centre[2] - a[2],
+            ];
+            let moved2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            if moved2.is_nan() || lp.radius != a[3] {
+                return Refresh::Whole;
+            }
+            stale |= moved2 > skin2;
+            if moved2 > near2 {
+                refresh.push(p as u32);
+            }
+        }
+        if !stale {
+            Refresh::None
+        } else if refresh.len() as f64 > PATCH_SHARE * self.particles.len() as f64 {
+            Refresh::Whole
+        } else {
+            Refresh::Some
+        }
     }
 
     /// Make the layout: the direct build's entries for the particles grown by the skin (plus a
@@ -226,10 +294,129 @@ impl Coupling {
         l.made += 1;
     }
 
-    /// How many times the kept layout of covered cells was made (diagnostics: a build that
-    /// reused it made none).
+    /// Patch the layout: the entries of the particles in the patch scratch's list made afresh
+    /// at their current centres (every cell whose centre lies closer than R_eff + 1/2 + the
+    /// skin, with the margin of `make_layout`) and merged, cell by cell and within a cell by
+    /// particle, with the other particles' entries, which stay as they were. Each particle's
+    /// entries then hold every cell within R_eff + 1/2 + skin of its `at`, so the layout is a
+    /// superset of the covered entries while no particle moves more than the skin from its
+    /// `at` (module docs); where it holds more cells than the direct build of the grown
+    /// particles would, they are entries of eps 0 at every step the layout serves, and the
+    /// sweep drops them. The sweep's output does not depend on how the layout was made.
+    fn patch_layout(&mut self, grid_n: [usize; 3], periodic: [bool; 3]) {
+        let [nx, ny, nz] = grid_n;
+        let grow = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
+        let particles = &self.particles;
+        let l = &mut self.layout;
+        let ps = &mut l.patch;
+        ps.mark.clear();
+        ps.mark.resize(particles.len(), false);
+        ps.new.clear();
+        for &p in &ps.refresh {
+            ps.mark[p as usize] = true;
+            fresh_entries(
+                &particles[p as usize],
+                p,
+                grow,
+                grid_n,
+                periodic,
+                &mut ps.new,
+            );
+        }
+        ps.new
+            .sort_unstable_by_key(|e| ((e.0 as u64) << 32) | e.1 as u64);
+
+        // The merge, cell by cell in lattice order.
+        let (oc, os, op) = (
+            &l.grown.cells,
+            &l.grown.entry_start,
+            &l.grown.entry_particle,
+        );
+        let (new, mark) = (&ps.new, &ps.mark);
+        let px = periodic[0];
+        for v in [
+            &mut ps.cells,
+            &mut ps.start,
+            &mut ps.particle,
+            &mut ps.entry_cell,
+        ] {
+            v.clear();
+        }
+        ps.shift_x.clear();
+        ps.centre.clear();
+        let (nold, nnew) = (oc.len(), new.len());
+        let (mut i, mut j) = (0usize, 0usize);
+        while i < nold || j < nnew {
+            let ci = oc.get(i).copied().unwrap_or(u32::MAX);
+            let cj = new.get(j).map_or(u32::MAX, |e| e.0);
+            let cell = ci.min(cj);
+            let first = ps.particle.len();
+            let (mut a, a1) = if ci == cell {
+                (os[i] as usize, os[i + 1] as usize)
+            } else {
+                (0, 0)
+            };
+            loop {
+                while a < a1 && mark[op[a] as usize] {
+                    a += 1;
+                }
+                let from_new = j < nnew && new[j].0 == cell;
+                if a < a1 && (!from_new || op[a] < new[j].1) {
+                    ps.particle.push(op[a]);
+                    if px {
+                        ps.shift_x.push(l.shift_x[a]);
+                    }
+                    a += 1;
+                } else if from_new {
+                    ps.particle.push(new[j].1);
+                    if px {
+                        ps.shift_x.push(new[j].2);
+                    }
+                    j += 1;
+                } else {
+                    break;
+                }
+            }
+            if ci == cell {
+                i += 1;
+            }
+            let n = ps.particle.len() - first;
+            if n > 0 {
+                let k = ps.cells.len() as u32;
+                ps.cells.push(cell);
+                ps.start.push(first as u32);
+                ps.entry_cell.extend(std::iter::repeat_n(k, n));
+                let c = cell as usize;
+                let (x, y, z) = (c % nx, (c / nx) % ny, c / (nx * ny));
+                debug_assert!(z < nz);
+                ps.centre
+                    .push([x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5]);
+            }
+        }
+        ps.start.push(ps.particle.len() as u32);
+        ps.centre.push([0.0; 3]);
+        std::mem::swap(&mut l.grown.cells, &mut ps.cells);
+        std::mem::swap(&mut l.grown.entry_start, &mut ps.start);
+        std::mem::swap(&mut l.grown.entry_particle, &mut ps.particle);
+        std::mem::swap(&mut l.entry_cell, &mut ps.entry_cell);
+        std::mem::swap(&mut l.shift_x, &mut ps.shift_x);
+        std::mem::swap(&mut l.centre, &mut ps.centre);
+        for &p in &ps.refresh {
+            let lp = &particles[p as usize];
+            l.at[p as usize] = [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius];
+        }
+        l.patched += 1;
+    }
+
+    /// How many times the kept layout of covered cells was made whole (diagnostics: a build
+    /// that reused it made none).
     pub fn layouts_made(&self) -> u64 {
         self.layout.made
+    }
+
+    /// How many times the kept layout was patched (some particles' entries made afresh).
+    pub fn layouts_patched(&self) -> u64 {
+        self.layout.patched
     }
 }
 
@@ -423,6 +610,63 @@ impl SweepChunk {
             }
         }
         debug_assert!(k == self.range.nentries);
+    }
+}
+
+/// Every cell whose centre lies closer than R_eff + 1/2 + `grow` (with the relative margin
+/// of the direct build's bound) to the centre of particle `p` (`lp`), as (lattice index, p,
+/// the x shift of the particle's image nearest the cell, as `make_layout` takes it) into
+/// `out`: the minimum image on periodic y and z, the cells of the box on walled axes. The
+/// layout applies only where a periodic axis is longer than twice this reach, so no cell
+/// comes twice.
+fn fresh_entries(
+    lp: &LatticeParticle,
+    p: u32,
+    grow: f64,
+    [nx, ny, nz]: [usize; 3],
+    periodic: [bool; 3],
+    out: &mut Vec<(u32, u32, f64)>,
+) {
+    let top = lp.r_eff + grow + 0.5;
+    let bound2 = top * top * (1.0 + 1e-9) + 1e-9;
+    let reach = bound2.sqrt();
+    let c = lp.centre;
+    let n = [nx, ny, nz];
+    // The cells whose centre a + 1/2 lies within `reach` of c on axis `ax`, as (cell, d).
+    let span = |ax: usize| {
+        let (lo, hi) = (
+            (c[ax] - 0.5 - reach).floor() as i64,
+            (c[ax] - 0.5 + reach).ceil() as i64,
+        );
+        let m = n[ax] as i64;
+        let (lo, hi) = if periodic[ax] {
+            (lo, hi)
+        } else {
+            (lo.max(0), hi.min(m - 1))
+        };
+        (lo..=hi).map(move |a| a.rem_euclid(m.max(1)) as usize)
+    };
+    for z in span(2) {
+        let dz = min_image(z as f64 + 0.5 - c[2], nz as f64, periodic[2]);
+        for y in span(1) {
+            let dy = min_image(y as f64 + 0.5 - c[1], ny as f64, periodic[1]);
+            let dyz2 = dy * dy + dz * dz;
+            if dyz2 >= bound2 {
+                continue;
+            }
+            for x in span(0) {
+                let cx = x as f64 + 0.5;
+                let shift = if periodic[0] {
+                    (((c[0] - cx) / nx as f64).round() as i64 * nx as i64) as f64
+                } else {
+                    0.0
+                };
+                let d0 = cx - (c[0] - shift);
+                if d0 * d0 + dyz2 < bound2 {
+                    out.push(((x + nx * (y + ny * z)) as u32, p, shift));
+                }
+            }
+        }
     }
 }
 

@@ -137,14 +137,25 @@ fn bits(psm: &PartialSolid) -> Vec<u64> {
 /// persistent `Coupling` (bins and, for the linear estimate, the layout of covered cells
 /// reused) must give bitwise what a direct build (`Coupling::direct`) gives, and the same
 /// cells and particles as the brute-force reference, with B and u_s equal to round-off.
-/// Returns (bins made, layouts made).
+/// Returns (bins made, layouts made whole, layouts patched).
 fn follow(
     method: SolidFractionMethod,
     weight: BWeight,
     periodic: [bool; 3],
     steps: usize,
     speed: f64,
-) -> (u64, u64) {
+) -> (u64, u64, u64) {
+    follow_with(method, weight, periodic, steps, |_| speed)
+}
+
+/// [`follow`] with particle k's speed `speed(k)`.
+fn follow_with(
+    method: SolidFractionMethod,
+    weight: BWeight,
+    periodic: [bool; 3],
+    steps: usize,
+    speed: impl Fn(usize) -> f64,
+) -> (u64, u64, u64) {
     let n = [28, 24, 18];
     let mut rng = ChaCha8Rng::seed_from_u64(23);
     let np = 90;
@@ -158,9 +169,9 @@ fn follow(
         })
         .collect();
     let v: Vec<Vector3<f64>> = (0..np)
-        .map(|_| {
+        .map(|k| {
             Vector3::new(rng.random(), rng.random(), rng.random()).map(|c: f64| c - 0.5)
-                * (2.0 * speed)
+                * (2.0 * speed(k))
         })
         .collect();
     let w: Vec<Vector3<f64>> = (0..np)
@@ -216,24 +227,29 @@ fn follow(
             }
         }
     }
-    let (rebins, layouts) = (direct.rebins(), kept.layouts_made());
+    let (rebins, layouts, patches) = (direct.rebins(), kept.layouts_made(), kept.layouts_patched());
     println!(
-        "{method:?} {weight:?} {periodic:?} speed {speed}: {compared} entries compared, \
-         {rebins} rebins (direct) and {layouts} layouts (kept) in {steps} builds"
+        "{method:?} {weight:?} {periodic:?}: {compared} entries compared, {rebins} rebins \
+         (direct), {layouts} layouts made and {patches} patched (kept) in {steps} builds"
     );
     assert!(compared > 1000 * steps);
-    (rebins, layouts)
+    (rebins, layouts, patches)
 }
 
 #[test]
 fn analytic_builds_match_the_reference_while_grains_move() {
     for periodic in [[false; 3], [false, false, true], [true, true, true]] {
         for weight in [BWeight::Epsilon, BWeight::NobleTorczynski] {
-            // Up to 0.15 cells per step: bins and layout are remade every few steps.
-            let (rebins, layouts) =
+            // Up to 0.15 cells per step: bins and layout are remade or patched every few
+            // steps.
+            let (rebins, layouts, patches) =
                 follow(SolidFractionMethod::Analytic, weight, periodic, 12, 0.15);
             assert!(rebins > 1 && rebins < 12, "{rebins} rebins");
-            assert!(layouts > 1 && layouts <= 12, "{layouts} layouts");
+            assert!(
+                layouts >= 1 && layouts + patches > 1,
+                "{layouts} + {patches} layouts"
+            );
+            assert!(layouts + patches <= 12, "{layouts} + {patches} layouts");
         }
     }
 }
@@ -244,18 +260,37 @@ fn a_kept_layout_of_covered_cells_gives_the_direct_build_while_grains_creep() {
     // of them compared bitwise with the direct build; the grains still cross cell boundaries,
     // so the covered set changes under the kept layout.
     for periodic in [[false; 3], [true, false, true], [true, true, true]] {
-        let (_, layouts) = follow(
+        let (_, layouts, patches) = follow(
             SolidFractionMethod::Analytic,
             BWeight::NobleTorczynski,
             periodic,
             40,
             0.02,
         );
-        // A grain crossing a periodic edge moves by the box length: the layout is remade.
+        // A grain crossing a periodic edge moves by the box length: it is refreshed.
         assert!(
-            (2..=12).contains(&layouts),
-            "{layouts} layouts in 40 builds"
+            (2..=12).contains(&(layouts + patches)),
+            "{layouts} + {patches} layouts in 40 builds"
         );
+    }
+}
+
+#[test]
+fn a_patched_layout_gives_the_direct_build_when_a_few_grains_run_ahead() {
+    // Every tenth grain at up to 0.2 cells per step, the others at 0.004: the fast ones
+    // leave their skin every few steps and are merged in afresh while the slow ones keep
+    // their entries; every step is compared bitwise with the direct build, on walled,
+    // partly and fully periodic boxes (grains crossing the periodic edges included).
+    for periodic in [[false; 3], [true, false, true], [true, true, true]] {
+        let (_, layouts, patches) = follow_with(
+            SolidFractionMethod::Analytic,
+            BWeight::NobleTorczynski,
+            periodic,
+            40,
+            |k| if k % 10 == 0 { 0.2 } else { 0.004 },
+        );
+        assert_eq!(layouts, 1, "made whole only at the start");
+        assert!(patches >= 10, "{patches} patches in 40 builds");
     }
 }
 
