@@ -123,14 +123,15 @@ fn variants_share_the_parent_and_are_tabulated() {
     assert_eq!(parent_final, parent_again, "the parent must not rerun");
 
     // `bench coupled` times the same collapse's coupled step against its parts, from the
-    // parent's final checkpoint.
+    // parent's final checkpoint (medians of three repeats: with the other tests sharing the
+    // cores a single 2-step repeat once timed its fluid phase at four times the plain step).
     let o = Command::new(bin())
         .arg("bench")
         .arg("coupled")
         .arg(&child)
         .arg("--runs")
         .arg(&runs)
-        .args(["--threads", "1,2", "--steps", "2", "--reps", "1", "--out"])
+        .args(["--threads", "1,2", "--steps", "4", "--reps", "3", "--out"])
         .arg(&out)
         .output()
         .unwrap();
