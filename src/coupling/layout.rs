@@ -132,8 +132,11 @@ struct PatchScratch {
     refresh: Vec<u32>,
     mark: Vec<bool>,
     /// (layout cell's lattice index, particle, x shift) of every refreshed particle's entry,
-    /// sorted by cell, then particle.
+    /// particle by particle.
     new: Vec<(u32, u32, f64)>,
+    /// `new` sorted by cell (stably), and the radix sort's counts.
+    sorted: Vec<(u32, u32, f64)>,
+    count: Vec<u32>,
     cells: Vec<u32>,
     start: Vec<u32>,
     particle: Vec<u32>,
@@ -304,7 +307,7 @@ impl Coupling {
     /// particles would, they are entries of eps 0 at every step the layout serves, and the
     /// sweep drops them. The sweep's output does not depend on how the layout was made.
     fn patch_layout(&mut self, grid_n: [usize; 3], periodic: [bool; 3]) {
-        let [nx, ny, nz] = grid_n;
+        let [nx, ny, _] = grid_n;
         let grow = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
         let particles = &self.particles;
         let l = &mut self.layout;
@@ -323,36 +326,61 @@ impl Coupling {
                 &mut ps.new,
             );
         }
-        ps.new
-            .sort_unstable_by_key(|e| ((e.0 as u64) << 32) | e.1 as u64);
+        // By cell, stably: the list comes particle by particle in increasing order, so a
+        // cell's new entries stay in particle order.
+        sort_by_cell(&mut ps.new, &mut ps.sorted, &mut ps.count);
 
-        // The merge, cell by cell in lattice order.
+        // The merge, cell by cell in lattice order, into arrays sized for the most it can
+        // write (every old entry kept and every new one added) and cut to what it wrote.
         let (oc, os, op) = (
             &l.grown.cells,
             &l.grown.entry_start,
             &l.grown.entry_particle,
         );
-        let (new, mark) = (&ps.new, &ps.mark);
-        let px = periodic[0];
-        for v in [
-            &mut ps.cells,
-            &mut ps.start,
-            &mut ps.particle,
-            &mut ps.entry_cell,
-        ] {
-            v.clear();
-        }
-        ps.shift_x.clear();
-        ps.centre.clear();
+        let (new, mark, px) = (&ps.sorted, &ps.mark, periodic[0]);
         let (nold, nnew) = (oc.len(), new.len());
-        let (mut i, mut j) = (0usize, 0usize);
-        while i < nold || j < nnew {
-            let ci = oc.get(i).copied().unwrap_or(u32::MAX);
+        let (max_c, max_e) = (nold + nnew, op.len() + nnew);
+        grow_vec(&mut ps.cells, max_c, 0);
+        grow_vec(&mut ps.start, max_c + 1, 0);
+        grow_vec(&mut ps.centre, max_c + 1, [0.0; 3]);
+        grow_vec(&mut ps.particle, max_e, 0);
+        grow_vec(&mut ps.entry_cell, max_e, 0);
+        if px {
+            grow_vec(&mut ps.shift_x, max_e, 0.0);
+        }
+        let (cells, start, centre) = (&mut ps.cells, &mut ps.start, &mut ps.centre);
+        let (particle, entry_cell, shift) = (&mut ps.particle, &mut ps.entry_cell, &mut ps.shift_x);
+        let (mut i, mut j, mut nc, mut ne) = (0usize, 0usize, 0usize, 0usize);
+        loop {
             let cj = new.get(j).map_or(u32::MAX, |e| e.0);
-            let cell = ci.min(cj);
-            let first = ps.particle.len();
-            let (mut a, a1) = if ci == cell {
-                (os[i] as usize, os[i + 1] as usize)
+            // The old cells before the next new entry's: their entries but the refreshed
+            // particles', without a branch per entry (each slot is written, the count moves
+            // past the kept ones); the cell's centre as it was.
+            while i < nold && oc[i] < cj {
+                let first = ne;
+                let (a0, a1) = (os[i] as usize, os[i + 1] as usize);
+                for (a, &q) in (a0..a1).zip(&op[a0..a1]) {
+                    particle[ne] = q;
+                    entry_cell[ne] = nc as u32;
+                    if px {
+                        shift[ne] = l.shift_x[a];
+                    }
+                    ne += !mark[q as usize] as usize;
+                }
+                cells[nc] = oc[i];
+                start[nc] = first as u32;
+                centre[nc] = l.centre[i];
+                nc += (ne > first) as usize;
+                i += 1;
+            }
+            if j == nnew {
+                break;
+            }
+            // The cell of new entries: the old ones left and the new merged by particle.
+            let first = ne;
+            let (mut a, a1) = if i < nold && oc[i] == cj {
+                i += 1;
+                (os[i - 1] as usize, os[i] as usize)
             } else {
                 (0, 0)
             };
@@ -360,47 +388,46 @@ impl Coupling {
                 while a < a1 && mark[op[a] as usize] {
                     a += 1;
                 }
-                let from_new = j < nnew && new[j].0 == cell;
-                if a < a1 && (!from_new || op[a] < new[j].1) {
-                    ps.particle.push(op[a]);
-                    if px {
-                        ps.shift_x.push(l.shift_x[a]);
-                    }
+                let from_new = j < nnew && new[j].0 == cj;
+                let (q, sx) = if a < a1 && (!from_new || op[a] < new[j].1) {
                     a += 1;
+                    (op[a - 1], if px { l.shift_x[a - 1] } else { 0.0 })
                 } else if from_new {
-                    ps.particle.push(new[j].1);
-                    if px {
-                        ps.shift_x.push(new[j].2);
-                    }
                     j += 1;
+                    (new[j - 1].1, new[j - 1].2)
                 } else {
                     break;
+                };
+                particle[ne] = q;
+                entry_cell[ne] = nc as u32;
+                if px {
+                    shift[ne] = sx;
                 }
+                ne += 1;
             }
-            if ci == cell {
-                i += 1;
-            }
-            let n = ps.particle.len() - first;
-            if n > 0 {
-                let k = ps.cells.len() as u32;
-                ps.cells.push(cell);
-                ps.start.push(first as u32);
-                ps.entry_cell.extend(std::iter::repeat_n(k, n));
-                let c = cell as usize;
+            if ne > first {
+                let c = cj as usize;
                 let (x, y, z) = (c % nx, (c / nx) % ny, c / (nx * ny));
-                debug_assert!(z < nz);
-                ps.centre
-                    .push([x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5]);
+                cells[nc] = cj;
+                start[nc] = first as u32;
+                centre[nc] = [x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5];
+                nc += 1;
             }
         }
-        ps.start.push(ps.particle.len() as u32);
-        ps.centre.push([0.0; 3]);
-        std::mem::swap(&mut l.grown.cells, &mut ps.cells);
-        std::mem::swap(&mut l.grown.entry_start, &mut ps.start);
-        std::mem::swap(&mut l.grown.entry_particle, &mut ps.particle);
-        std::mem::swap(&mut l.entry_cell, &mut ps.entry_cell);
-        std::mem::swap(&mut l.shift_x, &mut ps.shift_x);
-        std::mem::swap(&mut l.centre, &mut ps.centre);
+        start[nc] = ne as u32;
+        centre[nc] = [0.0; 3];
+        cells.truncate(nc);
+        start.truncate(nc + 1);
+        centre.truncate(nc + 1);
+        particle.truncate(ne);
+        entry_cell.truncate(ne);
+        shift.truncate(if px { ne } else { 0 });
+        std::mem::swap(&mut l.grown.cells, cells);
+        std::mem::swap(&mut l.grown.entry_start, start);
+        std::mem::swap(&mut l.grown.entry_particle, particle);
+        std::mem::swap(&mut l.entry_cell, entry_cell);
+        std::mem::swap(&mut l.shift_x, shift);
+        std::mem::swap(&mut l.centre, centre);
         for &p in &ps.refresh {
             let lp = &particles[p as usize];
             l.at[p as usize] = [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius];
@@ -533,10 +560,10 @@ impl SweepChunk {
         let (e0, e1) = (v.start[self.c0] as usize, v.start[self.c1] as usize);
         let n = e1 - e0;
         // Grown, never cleared: every slot read is written first (no memset per step).
-        grow(&mut self.eps, n, 0.0);
-        grow(&mut self.before, n + 1, 0);
-        grow(&mut self.kept, n, 0);
-        grow(&mut self.covered, self.c1 - self.c0, (0, 0));
+        grow_vec(&mut self.eps, n, 0.0);
+        grow_vec(&mut self.before, n + 1, 0);
+        grow_vec(&mut self.kept, n, 0);
+        grow_vec(&mut self.covered, self.c1 - self.c0, (0, 0));
         let out = Fractions {
             eps: &mut self.eps[..n],
             before: &mut self.before[..n + 1],
@@ -629,11 +656,10 @@ fn fresh_entries(
 ) {
     let top = lp.r_eff + grow + 0.5;
     let bound2 = top * top * (1.0 + 1e-9) + 1e-9;
-    let reach = bound2.sqrt();
     let c = lp.centre;
     let n = [nx, ny, nz];
-    // The cells whose centre a + 1/2 lies within `reach` of c on axis `ax`, as (cell, d).
-    let span = |ax: usize| {
+    // The cells whose centre a + 1/2 lies within `reach` of c on axis `ax`.
+    let span = |ax: usize, reach: f64| {
         let (lo, hi) = (
             (c[ax] - 0.5 - reach).floor() as i64,
             (c[ax] - 0.5 + reach).ceil() as i64,
@@ -646,15 +672,18 @@ fn fresh_entries(
         };
         (lo..=hi).map(move |a| a.rem_euclid(m.max(1)) as usize)
     };
-    for z in span(2) {
+    let reach = bound2.sqrt();
+    for z in span(2, reach) {
         let dz = min_image(z as f64 + 0.5 - c[2], nz as f64, periodic[2]);
-        for y in span(1) {
+        for y in span(1, reach) {
             let dy = min_image(y as f64 + 0.5 - c[1], ny as f64, periodic[1]);
             let dyz2 = dy * dy + dz * dz;
             if dyz2 >= bound2 {
                 continue;
             }
-            for x in span(0) {
+            // The row's cells within reach: x + 1/2 within h of c[0].
+            let h = (bound2 - dyz2).sqrt();
+            for x in span(0, h) {
                 let cx = x as f64 + 0.5;
                 let shift = if periodic[0] {
                     (((c[0] - cx) / nx as f64).round() as i64 * nx as i64) as f64
@@ -670,8 +699,41 @@ fn fresh_entries(
     }
 }
 
+/// `v` sorted by its cell (`.0`) into `out`, stably: a least-significant-digit radix sort in
+/// three passes of 11 bits (the cell indices are u32), `count` its scratch; `v` is left as
+/// scratch.
+fn sort_by_cell(
+    v: &mut Vec<(u32, u32, f64)>,
+    out: &mut Vec<(u32, u32, f64)>,
+    count: &mut Vec<u32>,
+) {
+    const BITS: u32 = 11;
+    out.clear();
+    out.resize(v.len(), (0, 0, 0.0));
+    for pass in 0..3 {
+        let shift = BITS * pass;
+        let digit = |e: &(u32, u32, f64)| ((e.0 >> shift) & ((1 << BITS) - 1)) as usize;
+        count.clear();
+        count.resize((1 << BITS) + 1, 0);
+        for e in v.iter() {
+            count[digit(e) + 1] += 1;
+        }
+        for d in 0..1 << BITS {
+            count[d + 1] += count[d];
+        }
+        for e in v.iter() {
+            let d = digit(e);
+            out[count[d] as usize] = *e;
+            count[d] += 1;
+        }
+        std::mem::swap(v, out);
+    }
+    // Each pass leaves its result in `v`.
+    std::mem::swap(v, out);
+}
+
 /// `v` at least `n` long (new slots `fill`), its contents kept.
-fn grow<T: Copy>(v: &mut Vec<T>, n: usize, fill: T) {
+fn grow_vec<T: Copy>(v: &mut Vec<T>, n: usize, fill: T) {
     if v.len() < n {
         v.resize(n, fill);
     }
@@ -894,6 +956,21 @@ mod tests {
             }
         }
         (out, c.layouts_made())
+    }
+
+    #[test]
+    fn the_radix_sort_orders_by_cell_and_keeps_the_particle_order_of_a_cell() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // Cells over all 32 bits (every digit of the three passes), few enough to repeat.
+        let pool: Vec<u32> = (0..40).map(|_| rng.random()).collect();
+        let mut v: Vec<(u32, u32, f64)> = (0..3000u32)
+            .map(|p| (pool[rng.random_range(0..pool.len())], p, p as f64))
+            .collect();
+        let mut want = v.clone();
+        want.sort_by_key(|e| e.0);
+        let (mut out, mut count) = (Vec::new(), Vec::new());
+        sort_by_cell(&mut v, &mut out, &mut count);
+        assert_eq!(out, want);
     }
 
     #[test]
