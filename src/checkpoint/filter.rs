@@ -18,6 +18,9 @@
 //! every residual, then byte 1, ...), and the predictor reads no value outside the frame (a neighbour in the plane before the frame counts as zero), so frames decode
 //! independently and in parallel.
 //!
+//! f32 fields take a specialised encoder ([`Predictable::encode_frame`]) that writes the same
+//! bytes in 32-bit integers and loops without carried values (vector registers).
+//!
 //! Prediction from the cell's own equilibrium and from the opposite direction was measured as
 //! well and compresses worse on the quick collapse's distributions (docs/checkpoints.md).
 
@@ -69,6 +72,9 @@ pub trait Predictable: Element + Add<Output = Self> + Sub<Output = Self> {
 }
 
 impl Predictable for f32 {
+    fn encode_frame(src: &[Self], nx: usize, ny: usize, out: &mut Vec<u8>) {
+        encode_lattice_f32(src, nx, ny, out)
+    }
     fn ordered(self) -> u64 {
         let b = self.to_bits();
         // Negative: all bits flipped; positive: the sign bit set.
@@ -224,6 +230,58 @@ pub fn encode_lattice<T: Predictable>(src: &[T], nx: usize, ny: usize, out: &mut
             for k in 0..w {
                 let dst = &mut out[k * len + at..k * len + at + nx];
                 for (o, &r) in dst.iter_mut().zip(&res) {
+                    *o = (r >> (8 * k)) as u8;
+                }
+            }
+            at += nx;
+        }
+    }
+}
+
+/// [`encode_lattice`] for f32 fields, the same bytes: the residuals formed in 32-bit
+/// integers (the low half of the generic 64-bit difference, zigzag-folded at width 4) over
+/// whole rows, in loops without a carried value, so that they run in vector registers.
+fn encode_lattice_f32(src: &[f32], nx: usize, ny: usize, out: &mut Vec<u8>) {
+    const W: usize = 4;
+    let ord = |v: f32| {
+        let b = v.to_bits();
+        b ^ (((b as i32 >> 31) as u32) | 1 << 31)
+    };
+    let plane = nx * ny;
+    let len = src.len();
+    debug_assert_eq!(len % plane.max(1), 0);
+    // Every byte is written below: a buffer of the right length (the writer's, reused from the
+    // frame before) is not cleared first.
+    if out.len() != len * W {
+        out.clear();
+        out.resize(len * W, 0);
+    }
+    if nx == 0 {
+        return;
+    }
+    let zeros = vec![0.0f32; nx];
+    let mut res = vec![0u32; nx];
+    let mut at = 0;
+    for (z, cur) in src.chunks_exact(plane.max(1)).enumerate() {
+        let prev = (z > 0).then(|| &src[(z - 1) * plane..z * plane]);
+        for y in 0..ny {
+            let row = &cur[y * nx..(y + 1) * nx];
+            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
+            let (b, c, d, res) = (&b[..nx], &c[..nx], &d[..nx], &mut res[..nx]);
+            // f(x) predicted by f(x-1) + q[x], q as `lorenzo_rest` forms it (the same
+            // operations in the same order), f(-1) = +0 as the generic encoder takes it.
+            let fold = |v: f32, p: f32| {
+                let s = ord(v).wrapping_sub(ord(p)) as i32;
+                ((s << 1) ^ (s >> 31)) as u32
+            };
+            res[0] = fold(row[0], 0.0 + (((b[0] + c[0]) - (0.0 + d[0])) + 0.0));
+            for x in 1..nx {
+                let q = ((b[x] + c[x]) - ((b[x - 1] + c[x - 1]) + d[x])) + d[x - 1];
+                res[x] = fold(row[x], row[x - 1] + q);
+            }
+            for k in 0..W {
+                let dst = &mut out[k * len + at..k * len + at + nx];
+                for (o, &r) in dst.iter_mut().zip(res.iter()) {
                     *o = (r >> (8 * k)) as u8;
                 }
             }
@@ -446,6 +504,45 @@ mod tests {
         let nonzero = out.iter().filter(|&&b| b != 0).count();
         assert!(nonzero < lin.len() / 4, "{nonzero} of {}", lin.len());
         round_trip(&lin, nx, ny);
+    }
+
+    #[test]
+    fn the_f32_encoder_writes_the_generic_bytes() {
+        // Smooth, random and awkward values (signed zeros, subnormals, infinities, NaNs), on
+        // rows of one, two and thirteen cells: every byte as the generic encoder writes it.
+        let mut seed = 12345u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as u32
+        };
+        for (nx, ny, nz) in [(1, 1, 1), (1, 5, 3), (2, 3, 4), (13, 7, 5)] {
+            let n = nx * ny * nz;
+            let fields: [Vec<f32>; 3] = [
+                (0..n)
+                    .map(|i| 0.05 + 1e-4 * (i as f32 * 0.37).sin())
+                    .collect(),
+                (0..n).map(|_| f32::from_bits(next())).collect(),
+                (0..n)
+                    .map(|i| match i % 6 {
+                        0 => f32::NAN,
+                        1 => -0.0,
+                        2 => f32::from_bits(1),
+                        3 => f32::NEG_INFINITY,
+                        4 => f32::MAX,
+                        _ => -(i as f32),
+                    })
+                    .collect(),
+            ];
+            for v in &fields {
+                let (mut generic, mut fast) = (Vec::new(), vec![7u8; 4 * n]);
+                encode_lattice(v, nx, ny, &mut generic);
+                f32::encode_frame(v, nx, ny, &mut fast);
+                assert_eq!(generic, fast, "{nx} x {ny} x {nz}");
+                round_trip(v, nx, ny);
+            }
+        }
     }
 
     #[test]
