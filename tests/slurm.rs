@@ -126,11 +126,14 @@ series_every = 0.5
 
 /// The deposition's wall time on one core: longer than the 27 s after which Slurm's first
 /// warning comes (slurmctld looks at time limits every 30 s from its start, and the job starts
-/// about 3 s after it), so that the warning stops its first run.
-const DEPOSITION_WALL: f64 = 40.0;
+/// about 3 s after it), so that the warning stops its first run, with room for the test's own
+/// preemption of the next: at 40 s a host that ran 1.5 times faster after the calibration than
+/// during it left 0.4 s to the run after the first requeue, which ended before the test's
+/// preemption 2 s in (2026-12-25).
+const DEPOSITION_WALL: f64 = 60.0;
 
 /// The deposition's simulated end (s), scaled so that it takes [`DEPOSITION_WALL`] on one
-/// core at the speed of a short run of it here and now, within 20 to 80 s: a faster machine
+/// core at the speed of a short run of it here and now, within 30 to 120 s: a faster machine
 /// must not finish the first run before Slurm's warning.
 fn deposition_end() -> f64 {
     let dir = tempfile::tempdir().unwrap();
@@ -147,7 +150,7 @@ fn deposition_end() -> f64 {
     );
     assert_eq!(code(&o), 75, "calibration: {}", text(&o));
     let speed = 2.0 / t.elapsed().as_secs_f64();
-    (DEPOSITION_WALL * speed).clamp(20.0, 80.0).round()
+    (DEPOSITION_WALL * speed).clamp(30.0, 120.0).round()
 }
 
 /// The ensemble's friction values, one per array task.
