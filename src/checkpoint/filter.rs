@@ -201,41 +201,54 @@ fn neighbour_rows<'r, T>(
     }
 }
 
+/// Every row of a frame of `planes` xy planes (`src`, x fastest), in order: `f(row, b, c, d,
+/// at)` with the rows [`lorenzo_rest`] reads for it ([`neighbour_rows`]) and the row's first
+/// value's index in the frame. The walk the encoders share.
+fn for_each_row<T: Copy + Default>(
+    src: &[T],
+    nx: usize,
+    ny: usize,
+    mut f: impl FnMut(&[T], &[T], &[T], &[T], usize),
+) {
+    let plane = nx * ny;
+    let zeros = vec![T::default(); nx];
+    let mut at = 0;
+    for (z, cur) in src.chunks_exact(plane.max(1)).enumerate() {
+        let prev = (z > 0).then(|| &src[(z - 1) * plane..z * plane]);
+        for y in 0..ny {
+            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
+            f(&cur[y * nx..(y + 1) * nx], b, c, d, at);
+            at += nx;
+        }
+    }
+}
+
 /// Encodes `planes` xy planes of one field (`src`: `planes * nx * ny` values, x fastest) into
 /// `out` (cleared and filled): the residuals' byte `k` of every value of the frame, then byte
 /// `k + 1`, ... (the byte shuffle over the whole frame).
 pub fn encode_lattice<T: Predictable>(src: &[T], nx: usize, ny: usize, out: &mut Vec<u8>) {
     let w = T::WIDTH;
-    let plane = nx * ny;
     let len = src.len();
-    debug_assert_eq!(len % plane.max(1), 0);
+    debug_assert_eq!(len % (nx * ny).max(1), 0);
     out.clear();
     out.resize(len * w, 0);
-    let zeros = vec![T::default(); nx];
     let mut q = vec![T::default(); nx];
     let mut res = vec![0u64; nx];
-    let mut at = 0;
-    for (z, cur) in src.chunks_exact(plane.max(1)).enumerate() {
-        let prev = (z > 0).then(|| &src[(z - 1) * plane..z * plane]);
-        for y in 0..ny {
-            let row = &cur[y * nx..(y + 1) * nx];
-            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
-            lorenzo_rest(b, c, d, &mut q);
-            let mut a = T::default();
-            for ((r, &v), &qx) in res.iter_mut().zip(row).zip(&q) {
-                let p = a + qx;
-                *r = zigzag(v.ordered().wrapping_sub(p.ordered()), w);
-                a = v;
-            }
-            for k in 0..w {
-                let dst = &mut out[k * len + at..k * len + at + nx];
-                for (o, &r) in dst.iter_mut().zip(&res) {
-                    *o = (r >> (8 * k)) as u8;
-                }
-            }
-            at += nx;
+    for_each_row(src, nx, ny, |row, b, c, d, at| {
+        lorenzo_rest(b, c, d, &mut q);
+        let mut a = T::default();
+        for ((r, &v), &qx) in res.iter_mut().zip(row).zip(&q) {
+            let p = a + qx;
+            *r = zigzag(v.ordered().wrapping_sub(p.ordered()), w);
+            a = v;
         }
-    }
+        for k in 0..w {
+            let dst = &mut out[k * len + at..k * len + at + nx];
+            for (o, &r) in dst.iter_mut().zip(&res) {
+                *o = (r >> (8 * k)) as u8;
+            }
+        }
+    });
 }
 
 /// [`encode_lattice`] for f32 fields, the same bytes: the residuals formed in 32-bit
@@ -247,9 +260,8 @@ fn encode_lattice_f32(src: &[f32], nx: usize, ny: usize, out: &mut Vec<u8>) {
         let b = v.to_bits();
         b ^ (((b as i32 >> 31) as u32) | 1 << 31)
     };
-    let plane = nx * ny;
     let len = src.len();
-    debug_assert_eq!(len % plane.max(1), 0);
+    debug_assert_eq!(len % (nx * ny).max(1), 0);
     // Every byte is written below: a buffer of the right length (the writer's, reused from the
     // frame before) is not cleared first.
     if out.len() != len * W {
@@ -259,35 +271,27 @@ fn encode_lattice_f32(src: &[f32], nx: usize, ny: usize, out: &mut Vec<u8>) {
     if nx == 0 {
         return;
     }
-    let zeros = vec![0.0f32; nx];
     let mut res = vec![0u32; nx];
-    let mut at = 0;
-    for (z, cur) in src.chunks_exact(plane.max(1)).enumerate() {
-        let prev = (z > 0).then(|| &src[(z - 1) * plane..z * plane]);
-        for y in 0..ny {
-            let row = &cur[y * nx..(y + 1) * nx];
-            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
-            let (b, c, d, res) = (&b[..nx], &c[..nx], &d[..nx], &mut res[..nx]);
-            // f(x) predicted by f(x-1) + q[x], q as `lorenzo_rest` forms it (the same
-            // operations in the same order), f(-1) = +0 as the generic encoder takes it.
-            let fold = |v: f32, p: f32| {
-                let s = ord(v).wrapping_sub(ord(p)) as i32;
-                ((s << 1) ^ (s >> 31)) as u32
-            };
-            res[0] = fold(row[0], 0.0 + (((b[0] + c[0]) - (0.0 + d[0])) + 0.0));
-            for x in 1..nx {
-                let q = ((b[x] + c[x]) - ((b[x - 1] + c[x - 1]) + d[x])) + d[x - 1];
-                res[x] = fold(row[x], row[x - 1] + q);
-            }
-            for k in 0..W {
-                let dst = &mut out[k * len + at..k * len + at + nx];
-                for (o, &r) in dst.iter_mut().zip(res.iter()) {
-                    *o = (r >> (8 * k)) as u8;
-                }
-            }
-            at += nx;
+    for_each_row(src, nx, ny, |row, b, c, d, at| {
+        let (b, c, d, res) = (&b[..nx], &c[..nx], &d[..nx], &mut res[..nx]);
+        // f(x) predicted by f(x-1) + q[x], q as `lorenzo_rest` forms it (the same operations
+        // in the same order), f(-1) = +0 as the generic encoder takes it.
+        let fold = |v: f32, p: f32| {
+            let s = ord(v).wrapping_sub(ord(p)) as i32;
+            ((s << 1) ^ (s >> 31)) as u32
+        };
+        res[0] = fold(row[0], 0.0 + (((b[0] + c[0]) - (0.0 + d[0])) + 0.0));
+        for x in 1..nx {
+            let q = ((b[x] + c[x]) - ((b[x - 1] + c[x - 1]) + d[x])) + d[x - 1];
+            res[x] = fold(row[x], row[x - 1] + q);
         }
-    }
+        for k in 0..W {
+            let dst = &mut out[k * len + at..k * len + at + nx];
+            for (o, &r) in dst.iter_mut().zip(res.iter()) {
+                *o = (r >> (8 * k)) as u8;
+            }
+        }
+    });
 }
 
 /// Inverse of [`encode_lattice`]: rebuilds `dst` (`planes * nx * ny` values) from `src`.
@@ -333,40 +337,30 @@ pub fn decode_lattice<T: Predictable>(src: &[u8], nx: usize, ny: usize, dst: &mu
 fn encode_lattice_f16(src: &[half::f16], nx: usize, ny: usize, out: &mut Vec<u8>) {
     use half::slice::HalfFloatSliceExt;
     const W: usize = 2;
-    let plane = nx * ny;
     let len = src.len();
-    debug_assert_eq!(len % plane.max(1), 0);
+    debug_assert_eq!(len % (nx * ny).max(1), 0);
     out.clear();
     out.resize(len * W, 0);
     let mut wide = vec![0.0f32; len];
     src.convert_to_f32_slice(&mut wide);
-    let zeros = vec![0.0f32; nx];
     let mut q = vec![0.0f32; nx];
     let mut p = vec![half::f16::ZERO; nx];
-    let mut at = 0;
-    for z in 0..len / plane.max(1) {
-        let cur = &wide[z * plane..(z + 1) * plane];
-        let prev = (z > 0).then(|| &wide[(z - 1) * plane..z * plane]);
-        for y in 0..ny {
-            let row = &cur[y * nx..(y + 1) * nx];
-            let (b, c, d) = neighbour_rows(cur, prev, y, nx, &zeros);
-            lorenzo_rest(b, c, d, &mut q);
-            // f(x-1) + q[x], then one rounding of the whole row to binary16; at x = 0 the
-            // decoder adds q to +0, which turns a -0 into +0 as this does.
-            q[0] += 0.0;
-            for x in (1..nx).rev() {
-                q[x] += row[x - 1];
-            }
-            p.convert_from_f32_slice(&q);
-            let stored = &src[at..at + nx];
-            for (x, (&v, &px)) in stored.iter().zip(&p).enumerate() {
-                let r = zigzag(v.ordered().wrapping_sub(px.ordered()), W);
-                out[at + x] = r as u8;
-                out[len + at + x] = (r >> 8) as u8;
-            }
-            at += nx;
+    for_each_row(&wide, nx, ny, |row, b, c, d, at| {
+        lorenzo_rest(b, c, d, &mut q);
+        // f(x-1) + q[x], then one rounding of the whole row to binary16; at x = 0 the
+        // decoder adds q to +0, which turns a -0 into +0 as this does.
+        q[0] += 0.0;
+        for x in (1..nx).rev() {
+            q[x] += row[x - 1];
         }
-    }
+        p.convert_from_f32_slice(&q);
+        let stored = &src[at..at + nx];
+        for (x, (&v, &px)) in stored.iter().zip(&p).enumerate() {
+            let r = zigzag(v.ordered().wrapping_sub(px.ordered()), W);
+            out[at + x] = r as u8;
+            out[len + at + x] = (r >> 8) as u8;
+        }
+    });
 }
 
 /// Inverse of [`encode_lattice_f16`].
