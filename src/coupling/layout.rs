@@ -41,6 +41,16 @@ use crate::simd::{self, F64Lanes, Real, COMPRESS_LANES, PREFIX_LANES};
 /// on the quick collapse (docs/coupling-performance.md, "A kept layout of covered cells").
 pub(super) const COVER_SKIN: f64 = 0.25;
 
+/// How far the layout grows each particle: the skin plus a margin far above round-off, so
+/// that the triangle inequality holds as computed (the whole layout and patches alike).
+const GROWN_SKIN: f64 = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
+
+/// Where the layout placed a particle: its centre (lattice) and radius (cells), as `at` keeps
+/// them.
+fn placed(lp: &LatticeParticle) -> [f64; 4] {
+    [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius]
+}
+
 /// A patch of the layout refreshes, with the particles that left their skin, every particle
 /// that has moved more than this share of it, so that the next patch comes later.
 const PATCH_REACH: f64 = 0.5;
@@ -238,7 +248,7 @@ impl Coupling {
     /// Make the layout: the direct build's entries for the particles grown by the skin (plus a
     /// margin far above round-off, so that the triangle inequality holds as computed).
     fn make_layout(&mut self, grid_n: [usize; 3], periodic: [bool; 3], params: &CouplingParams) {
-        let grow = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
+        let grow = GROWN_SKIN;
         let mut grown = std::mem::take(&mut self.layout.grown_particles);
         grown.clear();
         grown.extend(self.particles.iter().map(|lp| LatticeParticle {
@@ -288,11 +298,7 @@ impl Coupling {
         // (`F64Lanes::load_rows`).
         l.centre.push([0.0; 3]);
         l.at.clear();
-        l.at.extend(
-            particles
-                .iter()
-                .map(|lp| [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius]),
-        );
+        l.at.extend(particles.iter().map(placed));
         l.key = Some((grid_n, periodic));
         l.made += 1;
     }
@@ -308,7 +314,7 @@ impl Coupling {
     /// sweep drops them. The sweep's output does not depend on how the layout was made.
     fn patch_layout(&mut self, grid_n: [usize; 3], periodic: [bool; 3]) {
         let [nx, ny, _] = grid_n;
-        let grow = COVER_SKIN * (1.0 + 1e-9) + 1e-9;
+        let grow = GROWN_SKIN;
         let particles = &self.particles;
         let l = &mut self.layout;
         let ps = &mut l.patch;
@@ -430,7 +436,7 @@ impl Coupling {
         std::mem::swap(&mut l.centre, centre);
         for &p in &ps.refresh {
             let lp = &particles[p as usize];
-            l.at[p as usize] = [lp.centre[0], lp.centre[1], lp.centre[2], lp.radius];
+            l.at[p as usize] = placed(lp);
         }
         l.patched += 1;
     }
